@@ -1,0 +1,44 @@
+# polyplan — every target creates the local virtualenv (.venv) on first use.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+MAP    ?= maps/fig2.yaml
+OUT    ?= artifacts
+PIPELINE ?= pipelines/default.yaml
+STAMP  := $(VENV)/.installed
+
+.PHONY: pipeline test lint bench-decompose validate-maps clean help
+
+help:
+	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
+	@echo "make test                                             run the test suite"
+	@echo "make lint                                             ruff"
+	@echo "make validate-maps                                    validate every map in maps/"
+	@echo "make bench-decompose                                  decomposition benchmark table"
+	@echo "make clean                                            remove artifacts/ and .venv/"
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+pipeline: $(STAMP)
+	$(BIN)/polyplan run $(MAP) --pipeline $(PIPELINE) --out $(OUT)
+
+# pytest exits 5 when it collected no test: that is a failure, never a pass.
+test: $(STAMP)
+	@$(BIN)/python -m pytest; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+lint: $(STAMP)
+	$(BIN)/ruff check polyplan tests benchmarks
+
+validate-maps: $(STAMP)
+	@for m in maps/*.yaml; do $(BIN)/polyplan validate $$m || exit 2; done
+
+bench-decompose: $(STAMP)
+	$(BIN)/python benchmarks/decompose.py
+
+clean:
+	rm -rf $(OUT) $(VENV)

@@ -1,0 +1,346 @@
+"""Partition the free space into strictly convex, conforming cells (FORMULATION 1 and 2).
+
+``auto``: constrained Delaunay triangulation (GEOS, through shapely) followed by
+Hertel-Mehlhorn merging: a diagonal is removed when the merged cell stays *strictly*
+convex at both of its end points. ``triangles``: the triangulation alone. ``cells``: the
+user's own cells, validated. In every case the cells around the goal are then split so
+that the goal is a strictly convex vertex of each of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from math import hypot
+from typing import NamedTuple
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from ..errors import GeometryError
+from ..tolerances import AREA_TOL
+from .polygon import Environment, snap_across, fmt_num, fmt_point, halfspaces, signed_area
+
+METHODS = ("auto", "triangles", "cells")
+
+
+class Adjacency(NamedTuple):
+    """Cells ``i < j`` share face ``face_i`` of ``i``, which is face ``face_j`` of ``j``."""
+
+    i: int
+    j: int
+    face_i: int
+    face_j: int
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """Cells as CCW lists of indices into ``vertices``; face ``f`` of a cell is the edge from
+    its ``f``-th to its ``(f+1)``-th vertex."""
+
+    vertices: np.ndarray  # (V, 2)
+    cells: tuple[tuple[int, ...], ...]
+    method: str
+    goal_vertex: int | None = None  # index into vertices, for a stabilization objective
+
+    @cached_property
+    def adjacency(self) -> tuple[Adjacency, ...]:
+        return adjacency(self.cells)
+
+    def cell_vertices(self, c: int) -> np.ndarray:
+        return self.vertices[list(self.cells[c])]
+
+    def halfspaces(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        return halfspaces(self.cell_vertices(c))
+
+    @cached_property
+    def areas(self) -> np.ndarray:
+        return np.array([signed_area(self.cell_vertices(c)) for c in range(len(self.cells))])
+
+    @cached_property
+    def centroids(self) -> np.ndarray:
+        out = np.empty((len(self.cells), 2))
+        for c in range(len(self.cells)):
+            p = self.cell_vertices(c)
+            q = np.roll(p, -1, axis=0)
+            w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+            out[c] = ((p + q) * w[:, None]).sum(axis=0) / (3.0 * w.sum())
+        return out
+
+    def face_midpoint(self, c: int, f: int) -> np.ndarray:
+        cell = self.cells[c]
+        return 0.5 * (self.vertices[cell[f]] + self.vertices[cell[(f + 1) % len(cell)]])
+
+
+def adjacency(cells) -> tuple[Adjacency, ...]:
+    owner = {}
+    for ci, c in enumerate(cells):
+        for f in range(len(c)):
+            owner[(c[f], c[(f + 1) % len(c)])] = (ci, f)
+    out = []
+    for (u, v), (ci, fi) in owner.items():
+        other = owner.get((v, u))
+        if other is not None and ci < other[0]:
+            out.append(Adjacency(ci, other[0], fi, other[1]))
+    return tuple(sorted(out))
+
+
+# ----------------------------------------------------------------------- triangulation
+
+
+def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float], int]]:
+    index: dict[tuple[float, float], int] = {}
+    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+        for p in ring:
+            index.setdefault((float(p[0]), float(p[1])), len(index))
+    return np.array(list(index), dtype=float).reshape(-1, 2), index
+
+
+def triangulate(env: Environment) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """Constrained Delaunay triangulation of the free space, as CCW vertex-id triples."""
+    vertices, index = _vertex_table(env)
+    tris = shapely.constrained_delaunay_triangles(env.polygon)
+    coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
+    out = []
+    for tri in coords:
+        try:
+            ids = [index[(float(x), float(y))] for x, y in tri]
+        except KeyError as err:  # GEOS never adds points; if it did, that is a bug here
+            raise RuntimeError(f"triangulation introduced a new vertex {err}") from err
+        a, b, c = tri
+        cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        out.append((ids[0], ids[1], ids[2]) if cross > 0 else (ids[0], ids[2], ids[1]))
+    return vertices, out
+
+
+# -------------------------------------------------------------------- Hertel-Mehlhorn
+
+
+def _turn(pu, pv, pw) -> float:
+    """Signed distance of ``pv`` from the line ``pu -> pw``; > 0 for a left turn."""
+    dx, dy = pw[0] - pu[0], pw[1] - pu[1]
+    length = hypot(dx, dy)
+    if length == 0.0:
+        return 0.0
+    return -(dx * (pv[1] - pu[1]) - dy * (pv[0] - pu[0])) / length
+
+
+def merge_convex(vertices: np.ndarray, cells, tol: float,
+                 candidates: set[tuple[int, int]] | None = None) -> list[tuple[int, ...]]:
+    """Hertel-Mehlhorn: remove shared edges while both cells merge into a strictly convex one.
+
+    Merging only ever widens angles, so an edge that cannot be removed now never can later:
+    one pass over the shared edges is enough. Longer edges are tried first, which tends to
+    leave fewer, rounder cells. ``candidates`` (undirected ``(min, max)`` pairs) restricts
+    which shared edges may be removed.
+    """
+    pts = [(float(x), float(y)) for x, y in vertices]
+    cells = [list(c) for c in cells]
+    alive = [True] * len(cells)
+    owner: dict[tuple[int, int], int] = {}
+    for ci, c in enumerate(cells):
+        for k in range(len(c)):
+            owner[(c[k], c[(k + 1) % len(c)])] = ci
+    diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
+                 and (candidates is None or (u, v) in candidates)]
+    diagonals.sort(key=lambda e: -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1]))
+    for u, v in diagonals:
+        a, b = owner.get((u, v)), owner.get((v, u))
+        if a is None or b is None or a == b:
+            continue
+        ca, cb = cells[a], cells[b]
+        ia, ib = ca.index(v), cb.index(u)
+        ra = ca[ia:] + ca[:ia]  # v ... u
+        rb = cb[ib:] + cb[:ib]  # u ... v
+        if (_turn(pts[ra[-2]], pts[u], pts[rb[1]]) > tol
+                and _turn(pts[rb[-2]], pts[v], pts[ra[1]]) > tol):
+            cells[a] = ra + rb[1:-1]
+            alive[b] = False
+            del owner[(u, v)], owner[(v, u)]
+            for k in range(len(rb) - 1):
+                owner[(rb[k], rb[k + 1])] = a
+    return [tuple(c) for c, keep in zip(cells, alive, strict=True) if keep]
+
+
+# ------------------------------------------------------------------------ goal split
+
+
+def split_at_goal(vertices: np.ndarray, cells, goal, tol: float, merge: bool = True,
+                  where: str = "objective.goal"):
+    """Make ``goal`` a strictly convex vertex of every cell containing it (FORMULATION 2).
+
+    Returns ``(vertices, cells, goal_id)``. A goal on an existing vertex needs no split; a
+    goal inside a cell or on an edge (shared or boundary) becomes a new vertex and each cell
+    containing it is fanned from it. With ``merge``, the fan triangles of each split cell are
+    merged back while the goal stays strictly convex.
+    """
+    g = np.asarray(goal, dtype=float)
+    dist = np.hypot(*(vertices - g).T)
+    nearest = int(np.argmin(dist))
+    if dist[nearest] <= tol:
+        return vertices, [tuple(c) for c in cells], nearest
+    gid = len(vertices)
+    out, fan_edges, touched = [], set(), False
+    for c in cells:
+        a, b = halfspaces(vertices[list(c)])
+        slack = b - a @ g
+        if slack.min() < -tol:
+            out.append(tuple(c))
+            continue
+        touched = True
+        on = [f for f in range(len(c)) if slack[f] <= tol]
+        if len(on) > 1:  # pragma: no cover - excluded by the vertex test above
+            raise GeometryError(f"goal {fmt_point(g)} is ambiguous", where=where)
+        ring = list(c)
+        if on:
+            e = on[0]
+            ring = ring[: e + 1] + [gid] + ring[e + 1:]
+            k = ring.index(gid)
+            ring = ring[k + 1:] + ring[:k]  # the other vertices, in order, after the goal
+            pairs = zip(ring[:-1], ring[1:], strict=True)
+        else:
+            pairs = zip(ring, ring[1:] + ring[:1], strict=True)
+        for p, q in pairs:
+            out.append((gid, p, q))
+            fan_edges.add((min(gid, p), max(gid, p)))
+    if not touched:
+        raise GeometryError(f"point {fmt_point(g)} lies in no cell", where=where)
+    vertices = np.vstack([vertices, g])
+    if merge:
+        out = merge_convex(vertices, out, tol, candidates=fan_edges)
+    return vertices, out, gid
+
+
+# ------------------------------------------------------------------------ user cells
+
+
+def validate_user_cells(env: Environment, cells: list[tuple[str, np.ndarray]]):
+    """Check the user's cells (``method: cells``): strictly convex, inside the free space,
+    non-overlapping, covering it exactly and conforming. Returns ``(vertices, cells)``."""
+    tol = env.tol
+    env_vertices, _ = _vertex_table(env)
+    rings = []
+    for where, raw in cells:
+        ring = np.asarray(raw, dtype=float)
+        if len(ring) >= 2 and np.hypot(*(ring[0] - ring[-1])) <= tol:
+            ring = ring[:-1]
+        if len(ring) < 3:
+            raise GeometryError(f"a cell needs at least 3 vertices, got {len(ring)}", where=where)
+        if signed_area(ring) < 0:
+            ring = ring[::-1]
+        rings.append(ring)
+    # Snap to the environment's vertices (which come first, so they win) and to each other.
+    env_vertices, *rings = snap_across([env_vertices, *rings], tol)
+    snapped = np.concatenate([env_vertices, *rings])
+    index: dict[tuple[float, float], int] = {}
+    for p in snapped:
+        index.setdefault((float(p[0]), float(p[1])), len(index))
+    vertices = np.array(list(index), dtype=float)
+    id_cells = []
+    for (where, _), ring in zip(cells, rings, strict=True):
+        ids = [index[(float(x), float(y))] for x, y in ring]
+        if len(set(ids)) != len(ids):
+            raise GeometryError("a cell repeats a vertex", where=where)
+        for k in range(len(ring)):
+            u, v, w = ring[k - 1], ring[k], ring[(k + 1) % len(ring)]
+            t = _turn(u, v, w)
+            if t <= tol:
+                kind = "collinear with its neighbours" if abs(t) <= tol else "a reflex corner"
+                raise GeometryError(
+                    f"vertex {fmt_point(v)} is {kind}; cells must be strictly convex "
+                    "(every interior angle below 180 degrees)", where=where)
+        id_cells.append(tuple(ids))
+    free = env.polygon
+    polys = [Polygon(r) for r in rings]
+    eps = AREA_TOL * free.area
+    for (where, _), p in zip(cells, polys, strict=True):
+        outside = p.difference(free)
+        if outside.area > eps:
+            at = outside.representative_point()
+            raise GeometryError(
+                f"the cell extends outside the free space around {fmt_point((at.x, at.y))} "
+                f"(area {fmt_num(outside.area)})", where=where)
+    stree = shapely.STRtree(polys)
+    left, right = stree.query(polys, predicate="intersects")
+    for i, j in sorted({(min(a, b), max(a, b)) for a, b in zip(left, right, strict=True) if a != b}):
+        inter = polys[i].intersection(polys[j])
+        if inter.area > eps:
+            at = inter.representative_point()
+            raise GeometryError(
+                f"cells {i} and {j} overlap around {fmt_point((at.x, at.y))} "
+                f"(area {fmt_num(inter.area)})", where=cells[j][0])
+    gap = free.difference(shapely.union_all(polys))
+    if gap.area > eps:
+        at = gap.representative_point()
+        raise GeometryError(
+            f"the cells leave part of the free space uncovered around {fmt_point((at.x, at.y))} "
+            f"(area {fmt_num(gap.area)})", where="decomposition.cells")
+    _check_conforming(vertices, id_cells, tol, [w for w, _ in cells])
+    return vertices, id_cells
+
+
+def _check_conforming(vertices, cells, tol, wheres) -> None:
+    """Every vertex lying on a cell's edge must be an end point of that edge."""
+    segs, owner = [], []
+    for ci, c in enumerate(cells):
+        for f in range(len(c)):
+            segs.append((vertices[c[f]], vertices[c[(f + 1) % len(c)]]))
+            owner.append((ci, f))
+    lines = shapely.linestrings(np.array(segs))
+    pts = shapely.points(vertices)
+    p_idx, s_idx = shapely.STRtree(lines).query(pts, predicate="dwithin", distance=tol)
+    for pi, si in zip(p_idx, s_idx, strict=True):
+        ci, f = owner[si]
+        c = cells[ci]
+        if pi in (c[f], c[(f + 1) % len(c)]):
+            continue
+        a, b = segs[si]
+        raise GeometryError(
+            f"vertex {fmt_point(vertices[pi])} lies inside edge {fmt_point(a)}-{fmt_point(b)} "
+            f"of cell {ci} but is not one of its vertices: the partition is not conforming "
+            "(split that edge there)", where=wheres[ci])
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def decompose(env: Environment, method: str = "auto", goal=None,
+              user_cells: list[tuple[str, np.ndarray]] | None = None) -> Decomposition:
+    """The decompose stage (pure): environment -> strictly convex conforming cells."""
+    if method not in METHODS:
+        raise GeometryError(f"unknown method '{method}' (use one of {', '.join(METHODS)})",
+                            where="decomposition.method")
+    if method == "cells":
+        if not user_cells:
+            raise GeometryError("method 'cells' needs a list of cells",
+                                where="decomposition.cells")
+        vertices, cells = validate_user_cells(env, user_cells)
+    else:
+        vertices, cells = triangulate(env)
+        if method == "auto":
+            cells = merge_convex(vertices, cells, env.tol)
+    goal_id = None
+    if goal is not None:
+        vertices, cells, goal_id = split_at_goal(vertices, cells, goal, env.tol,
+                                                 merge=method != "triangles")
+    return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
+                         method=method, goal_vertex=goal_id)
+
+
+def reflex_vertices(env: Environment) -> int:
+    """Number of reflex corners of the free space (each ring is stored with the free space on
+    its left, so a right turn is reflex). A touch point counts once per ring through it."""
+    count = 0
+    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+        n = len(ring)
+        for k in range(n):
+            if _turn(ring[k - 1], ring[k], ring[(k + 1) % n]) < -env.tol:
+                count += 1
+    return count
+
+
+def cell_count_lower_bound(env: Environment) -> int:
+    """Lower bound ``max(1, ceil(r/2) + 1 - h)`` on a convex partition by diagonals."""
+    r = reflex_vertices(env)
+    return max(1, -(-r // 2) + 1 - len(env.holes))

@@ -1,0 +1,381 @@
+"""Clean and validate the environment; H-representation of a convex cell (FORMULATION 1).
+
+Cleaning removes what carries no geometry (repeated closing point, duplicate vertices,
+vertices on a straight run) and makes touching rings share their touch point exactly.
+It never repairs: a self-intersection, a hole outside the boundary or two overlapping
+holes is a :class:`GeometryError` that says why and where.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+from shapely.geometry import LineString, Point, Polygon
+
+from ..errors import GeometryError
+from ..tolerances import AREA_TOL, geom_tol
+
+
+@dataclass(frozen=True)
+class RingInput:
+    """One ring as the user wrote it, with the place it came from (for error messages)."""
+
+    where: str
+    vertices: np.ndarray  # (k, 2)
+    name: str | None = None  # hole name; None for the outer boundary
+
+
+@dataclass(frozen=True)
+class Hole:
+    name: str
+    vertices: np.ndarray  # (k, 2), clockwise (shapely's convention for interiors)
+    where: str
+
+
+@dataclass(frozen=True)
+class Environment:
+    """The cleaned, valid free space: outer ring CCW, holes CW, no duplicate or collinear
+    vertices except touch points shared by two rings."""
+
+    boundary: np.ndarray  # (k, 2), counter-clockwise
+    holes: tuple[Hole, ...]
+    scale: float  # diagonal of the boundary's bounding box
+    boundary_where: str = "environment.boundary"
+
+    @property
+    def tol(self) -> float:
+        return geom_tol(self.scale)
+
+    @cached_property
+    def polygon(self) -> Polygon:
+        return Polygon(self.boundary, [h.vertices for h in self.holes])
+
+    @property
+    def area(self) -> float:
+        return float(self.polygon.area)
+
+    def hole(self, name: str) -> Hole | None:
+        return next((h for h in self.holes if h.name == name), None)
+
+    def locate(self, point) -> str | None:
+        """``None`` if ``point`` is in the (closed) free space, else a reason that names it."""
+        p = Point(point)
+        if self.polygon.distance(p) <= self.tol:
+            return None
+        for h in self.holes:
+            if Polygon(h.vertices).contains(p):
+                return f"point {fmt_point(point)} is inside hole '{h.name}'"
+        return f"point {fmt_point(point)} is outside the free space"
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.boundary) + sum(len(h.vertices) for h in self.holes)
+
+
+def fmt_num(x: float) -> str:
+    return f"{float(x):.10g}"
+
+
+def fmt_point(p) -> str:
+    return f"({fmt_num(p[0])}, {fmt_num(p[1])})"
+
+
+def map_scale(points: np.ndarray) -> float:
+    span = np.ptp(np.asarray(points, dtype=float), axis=0)
+    return float(np.hypot(*span)) or 1.0
+
+
+# --------------------------------------------------------------------------- cleaning
+
+
+def _drop_duplicates(ring: np.ndarray, tol: float) -> np.ndarray:
+    """Drop the closing point and consecutive points closer than ``tol``."""
+    keep = [ring[0]]
+    for p in ring[1:]:
+        if np.hypot(*(p - keep[-1])) > tol:
+            keep.append(p)
+    while len(keep) > 1 and np.hypot(*(keep[-1] - keep[0])) <= tol:
+        keep.pop()
+    return np.array(keep, dtype=float).reshape(-1, 2)
+
+
+def snap_across(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """Make points of different rings that are within ``tol`` of each other identical."""
+    pts = np.concatenate(rings)
+    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
+    if len(pairs) == 0:
+        return rings
+    parent = np.arange(len(pts))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in pairs:
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+    snapped = pts[[find(i) for i in range(len(pts))]]
+    out, start = [], 0
+    for r in rings:
+        out.append(snapped[start : start + len(r)])
+        start += len(r)
+    return out
+
+
+def _node_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """Insert into each ring the vertices of *other* rings that lie inside one of its edges,
+    so that rings which touch at a point share that point as a vertex."""
+    segs, owner = [], []
+    for r_id, r in enumerate(rings):
+        nxt = np.roll(r, -1, axis=0)
+        for e in range(len(r)):
+            segs.append((r[e], nxt[e]))
+            owner.append((r_id, e))
+    if not segs:
+        return rings
+    seg_arr = np.array(segs)
+    lines = shapely.linestrings(seg_arr)
+    tree = shapely.STRtree(lines)
+    all_pts = [(r_id, p) for r_id, r in enumerate(rings) for p in r]
+    pts = shapely.points(np.array([p for _, p in all_pts]))
+    p_idx, s_idx = tree.query(pts, predicate="dwithin", distance=tol)
+    inserts: dict[tuple[int, int], list[np.ndarray]] = {}
+    for pi, si in zip(p_idx, s_idx, strict=True):
+        r_id, p = all_pts[pi]
+        sr, se = owner[si]
+        if sr == r_id:
+            continue
+        a, b = seg_arr[si]
+        if np.hypot(*(p - a)) <= tol or np.hypot(*(p - b)) <= tol:
+            continue
+        inserts.setdefault((sr, se), []).append(p)
+    if not inserts:
+        return rings
+    out = []
+    for r_id, r in enumerate(rings):
+        new = []
+        for e in range(len(r)):
+            new.append(r[e])
+            extra = inserts.get((r_id, e))
+            if extra:
+                a = r[e]
+                d = r[(e + 1) % len(r)] - a
+                extra = sorted({tuple(p) for p in extra}, key=lambda p: np.dot(np.subtract(p, a), d))
+                new.extend(np.array(extra))
+        out.append(np.array(new))
+    return out
+
+
+def _drop_collinear(ring: np.ndarray, tol: float, keep: set[tuple[float, float]]) -> np.ndarray:
+    """Remove vertices lying on the straight segment between their neighbours (not spikes,
+    which are an error for validation to report, and not touch points in ``keep``)."""
+    pts = [tuple(p) for p in ring]
+    changed = True
+    while changed and len(pts) > 3:
+        changed = False
+        i = 0
+        while i < len(pts) and len(pts) > 3:
+            u, v, w = (np.array(pts[(i - 1) % len(pts)]), np.array(pts[i]),
+                       np.array(pts[(i + 1) % len(pts)]))
+            if pts[i] not in keep and is_collinear_run(u, v, w, tol):
+                pts.pop(i)
+                changed = True
+            else:
+                i += 1
+    return np.array(pts, dtype=float)
+
+
+def is_collinear_run(u: np.ndarray, v: np.ndarray, w: np.ndarray, tol: float) -> bool:
+    """``v`` lies on the segment from ``u`` to ``w`` (within ``tol``), going forward."""
+    d = w - u
+    length = np.hypot(*d)
+    if length <= tol:
+        return False
+    dist = abs(d[0] * (v[1] - u[1]) - d[1] * (v[0] - u[0])) / length
+    return dist <= tol and np.dot(v - u, d) > 0 and np.dot(w - v, d) > 0
+
+
+def turn_distance(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> float:
+    """Signed distance of ``v`` to the line ``u -> w``, positive when ``u, v, w`` turns left
+    (``v`` is then a strictly convex vertex of a CCW polygon if the value exceeds the tolerance)."""
+    d = w - u
+    length = np.hypot(*d)
+    if length == 0.0:
+        return 0.0
+    return float(-(d[0] * (v[1] - u[1]) - d[1] * (v[0] - u[0])) / length)
+
+
+def signed_area(ring: np.ndarray) -> float:
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+# ------------------------------------------------------------------------- validation
+
+_REASON = re.compile(r"^(?P<what>[^\[]+)\[(?P<x>\S+) (?P<y>\S+)\]")
+
+
+def _reason(geom) -> tuple[str, tuple[float, float] | None]:
+    text = shapely.is_valid_reason(geom)
+    m = _REASON.match(text)
+    if not m:
+        return text, None
+    return m.group("what").strip(), (float(m.group("x")), float(m.group("y")))
+
+
+def _all_collinear(ring: np.ndarray, tol: float) -> bool:
+    rel = ring - ring[0]
+    far = rel[np.argmax(np.hypot(*rel.T))]
+    length = np.hypot(*far)
+    if length <= tol:
+        return True
+    return bool(np.max(np.abs(far[0] * rel[:, 1] - far[1] * rel[:, 0])) / length <= tol)
+
+
+def _check_ring(r: RingInput, ring: np.ndarray, tol: float) -> None:
+    if len(ring) < 3:
+        raise GeometryError(
+            f"needs at least 3 distinct, non-collinear vertices, got {len(ring)} "
+            "after removing duplicate and collinear ones", where=r.where)
+    if _all_collinear(ring, tol):
+        raise GeometryError("all vertices are collinear: the ring encloses no area", where=r.where)
+    poly = Polygon(ring)
+    if poly.is_valid:
+        return
+    what, at = _reason(poly)
+    if "self-intersection" in what.lower() or "self intersection" in what.lower():
+        where_txt = f" at {fmt_point(at)}" if at else ""
+        raise GeometryError(f"the ring intersects itself{where_txt}", where=r.where)
+    raise GeometryError(f"invalid ring: {what}" + (f" at {fmt_point(at)}" if at else ""),
+                        where=r.where)
+
+
+def _shared_segment(a: Polygon, b: Polygon, tol: float):
+    inter = a.boundary.intersection(b.boundary)
+    for g in getattr(inter, "geoms", [inter]):
+        if isinstance(g, LineString) and g.length > tol:
+            return g
+    return None
+
+
+def _hole_label(h: RingInput) -> str:
+    return f"'{h.name}'"
+
+
+def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environment:
+    """Clean and validate the rings; raise :class:`GeometryError` naming the first problem."""
+    for r in [boundary, *holes]:
+        if len(r.vertices) < 3:
+            raise GeometryError(f"needs at least 3 vertices, got {len(r.vertices)}", where=r.where)
+    scale = map_scale(boundary.vertices)
+    tol = geom_tol(scale)
+    inputs = [boundary, *holes]
+    rings = [_drop_duplicates(np.asarray(r.vertices, dtype=float), tol) for r in inputs]
+    for r, ring in zip(inputs, rings, strict=True):
+        if len(ring) < 3:
+            raise GeometryError(f"needs at least 3 distinct vertices, got {len(ring)}", where=r.where)
+    rings = snap_across(rings, tol)
+    rings = [_drop_duplicates(ring, tol) for ring in rings]
+    rings = _node_rings(rings, tol)
+    # Touch points (a vertex shared by two rings) must survive collinear-vertex removal.
+    count: dict[tuple[float, float], set[int]] = {}
+    for r_id, ring in enumerate(rings):
+        for p in ring:
+            count.setdefault(tuple(p), set()).add(r_id)
+    shared = {p for p, ids in count.items() if len(ids) > 1}
+    rings = [_drop_collinear(ring, tol, shared) for ring in rings]
+    for r, ring in zip(inputs, rings, strict=True):
+        _check_ring(r, ring, tol)
+    # Orientation: boundary CCW, holes CW.
+    rings = [ring if (signed_area(ring) > 0) == (i == 0) else ring[::-1].copy()
+             for i, ring in enumerate(rings)]
+
+    outer = Polygon(rings[0])
+    hole_polys = [Polygon(r) for r in rings[1:]]
+    area_eps = AREA_TOL * outer.area
+    for h, hp in zip(holes, hole_polys, strict=True):
+        if not outer.intersects(hp) or outer.intersection(hp).area <= area_eps:
+            raise GeometryError(
+                f"hole {_hole_label(h)} lies outside the boundary "
+                f"(vertex {fmt_point(hp.exterior.coords[0])})", where=h.where)
+        outside = hp.difference(outer)
+        if outside.area > area_eps:
+            at = outside.representative_point()
+            raise GeometryError(
+                f"hole {_hole_label(h)} crosses the boundary: part of it lies outside, "
+                f"e.g. at {fmt_point((at.x, at.y))}", where=h.where)
+        seg = _shared_segment(outer, hp, tol)
+        if seg is not None:
+            (x0, y0), (x1, y1) = seg.coords[0], seg.coords[-1]
+            raise GeometryError(
+                f"hole {_hole_label(h)} runs along the boundary from {fmt_point((x0, y0))} to "
+                f"{fmt_point((x1, y1))}; carve it into the boundary instead (holes may touch "
+                "the boundary only at points)", where=h.where)
+    if hole_polys:
+        tree = shapely.STRtree(hole_polys)
+        left, right = tree.query(hole_polys, predicate="intersects")
+        for i, j in sorted({(min(a, b), max(a, b)) for a, b in zip(left, right, strict=True)
+                            if a != b}):
+            a, b = hole_polys[i], hole_polys[j]
+            inter = a.intersection(b)
+            hi, hj = holes[i], holes[j]
+            if inter.area > area_eps:
+                if a.covers(b) or b.covers(a):
+                    inner, outer_h = (hj, hi) if a.covers(b) else (hi, hj)
+                    raise GeometryError(
+                        f"hole {_hole_label(inner)} lies inside hole {_hole_label(outer_h)}",
+                        where=inner.where)
+                at = inter.representative_point()
+                raise GeometryError(
+                    f"hole {_hole_label(hj)} overlaps hole {_hole_label(hi)} "
+                    f"(overlap area {fmt_num(inter.area)} around {fmt_point((at.x, at.y))})",
+                    where=hj.where)
+            seg = _shared_segment(a, b, tol)
+            if seg is not None:
+                (x0, y0), (x1, y1) = seg.coords[0], seg.coords[-1]
+                raise GeometryError(
+                    f"hole {_hole_label(hj)} shares an edge with hole {_hole_label(hi)} from "
+                    f"{fmt_point((x0, y0))} to {fmt_point((x1, y1))}; merge them into one hole "
+                    "(holes may touch each other only at points)", where=hj.where)
+    env = Environment(
+        boundary=rings[0],
+        holes=tuple(Hole(name=h.name or f"hole{i}", vertices=r, where=h.where)
+                    for i, (h, r) in enumerate(zip(holes, rings[1:], strict=True))),
+        scale=scale,
+        boundary_where=boundary.where,
+    )
+    poly = env.polygon
+    if not poly.is_valid:
+        what, at = _reason(poly)
+        at_txt = f" at {fmt_point(at)}" if at else ""
+        if "disconnected" in what.lower():
+            raise GeometryError(
+                f"the holes cut the free space into separate pieces (they touch the boundary "
+                f"or each other in a closed chain{at_txt}); the free space must be connected",
+                where="environment")
+        raise GeometryError(f"invalid free space: {what}{at_txt}", where="environment")
+    return env
+
+
+# ----------------------------------------------------------------- H-representation
+
+
+def halfspaces(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """H-representation ``A x <= b`` of a CCW convex polygon (FORMULATION 1).
+
+    Row ``i`` is the outward unit normal of face ``i`` (the edge ``p_i -> p_{i+1}``) and
+    ``b_i = a_i . p_i``.
+    """
+    p = np.asarray(vertices, dtype=float)
+    d = np.roll(p, -1, axis=0) - p
+    normals = np.column_stack([d[:, 1], -d[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals, np.einsum("ij,ij->i", normals, p)

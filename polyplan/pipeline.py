@@ -1,0 +1,285 @@
+"""The stage registry, artifacts, manifests, caching and atomic writes.
+
+This is the only module that reads or writes files. A stage is described by a
+:class:`Stage`: which config sections and upstream stages its result depends on, a
+pure ``compute`` function on typed values, and how to turn the value into artifact files
+and back. ``artifacts/<map>/<stage>/manifest.json`` records the hash of those inputs; a
+stage whose hash is unchanged is skipped (``force`` reruns it). A stage's folder is
+written under a temporary name and renamed into place, so an interrupted run never
+leaves a half-written result behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from . import __version__, artifacts, plots
+from .config import MapConfig, _Strict, _first_error, read_yaml
+from .errors import ConfigError, PipelineError
+from .geometry.decompose import decompose
+from .planning import make_plan
+
+#: Bump when a stage's output for the same inputs changes (invalidates caches).
+ARTIFACT_SCHEMA = 1
+
+_PACKAGES = ("numpy", "shapely", "scipy", "networkx", "pydantic", "matplotlib", "casadi",
+             "control", "click", "pyyaml")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage. ``compute(cfg, upstream)`` is pure; ``upstream`` maps the names
+    in ``requires`` to their values. ``files`` turns the value into ``{filename: bytes}``;
+    ``load`` reads the value back from the stage's folder when the stage is skipped."""
+
+    name: str
+    requires: tuple[str, ...]
+    sections: Callable[[MapConfig], str]  # canonical text of the inputs that matter
+    compute: Callable[[MapConfig, dict[str, Any]], Any]
+    files: Callable[[MapConfig, Any, dict[str, Any]], dict[str, bytes]]
+    load: Callable[[Path], Any]
+    counts: Callable[[Any], dict[str, Any]]
+    help: str = ""
+
+
+STAGES: dict[str, Stage] = {}
+
+
+def register(stage: Stage) -> Stage:
+    for r in stage.requires:
+        if r not in STAGES:
+            raise ValueError(f"stage {stage.name} requires unknown stage {r}")
+    STAGES[stage.name] = stage
+    return stage
+
+
+def _json_bytes(data) -> bytes:
+    return (json.dumps(data, indent=1, sort_keys=False) + "\n").encode()
+
+
+def _read_json(path: Path):
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+# ------------------------------------------------------------------------ the stages
+
+
+def _user_cells(cfg: MapConfig):
+    cells = cfg.spec.decomposition.cells
+    if cells is None:
+        return None
+    return [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
+
+
+def _goal(cfg: MapConfig):
+    return cfg.objective.goal if cfg.objective.kind == "stabilize" else None
+
+
+register(Stage(
+    name="decompose",
+    requires=(),
+    sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition")
+    + json.dumps(_goal(cfg)),
+    compute=lambda cfg, up: decompose(cfg.environment, cfg.spec.decomposition.method,
+                                      _goal(cfg), _user_cells(cfg)),
+    files=lambda cfg, dec, up: {
+        "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
+        "cells.png": plots.to_png(plots.cells_figure(cfg.environment, dec, cfg.name)),
+    },
+    load=lambda d: artifacts.decomposition_from_json(_read_json(d / "cells.json")),
+    counts=lambda dec: {"cells": len(dec.cells), "vertices": len(dec.vertices),
+                        "shared_faces": len(dec.adjacency)},
+    help="partition the free space into strictly convex, conforming cells",
+))
+
+register(Stage(
+    name="plan",
+    requires=("decompose",),
+    sections=lambda cfg: cfg.section_json("objective"),
+    compute=lambda cfg, up: make_plan(up["decompose"], cfg.environment, cfg.objective),
+    files=lambda cfg, plan, up: {
+        "plan.json": _json_bytes(artifacts.plan_to_json(plan, up["decompose"])),
+        "plan.png": plots.to_png(plots.plan_figure(cfg.environment, up["decompose"], plan,
+                                                   cfg.name)),
+    },
+    load=lambda d: artifacts.plan_from_json(_read_json(d / "plan.json")),
+    counts=lambda plan: {"cells": len(plan.cells),
+                         "goal_cells": sum(p.mode == "goal" for p in plan.cells),
+                         "cycle_cells": len(plan.cycle or ())},
+    help="choose one exit face per cell (towards the goal, or around the patrol cycle)",
+))
+
+
+# ----------------------------------------------------------------------- pipeline file
+
+
+class PipelineSpec(_Strict):
+    """``pipelines/*.yaml``: which stages ``polyplan run`` executes, in order."""
+
+    description: str | None = None
+    stages: list[str]
+
+
+def load_pipeline(path: str | Path) -> list[str]:
+    from pydantic import ValidationError
+
+    path = Path(path)
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError("the file must be a YAML mapping with a 'stages' list", where=str(path))
+    try:
+        spec = PipelineSpec.model_validate(data)
+    except ValidationError as err:
+        raise _first_error(err).located(str(path)) from None
+    for i, s in enumerate(spec.stages):
+        if s not in STAGES:
+            raise ConfigError(f"unknown stage '{s}' (known: {', '.join(STAGES)})",
+                              where=f"{path}: stages[{i}]")
+    return spec.stages
+
+
+def stage_order(selected: list[str] | None, until: str | None) -> list[str]:
+    """The selected stages plus everything they need, in registry order, cut at ``until``."""
+    names = list(STAGES)
+    if until is not None and until not in STAGES:
+        raise PipelineError(f"unknown stage '{until}' (known: {', '.join(names)})",
+                            where="--until")
+    wanted = set(selected if selected is not None else names)
+    if until is not None:
+        wanted = {s for s in wanted if names.index(s) <= names.index(until)} | {until}
+    closure = set()
+    stack = list(wanted)
+    while stack:
+        s = stack.pop()
+        if s not in closure:
+            closure.add(s)
+            stack.extend(STAGES[s].requires)
+    return [s for s in names if s in closure]
+
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass
+class StageReport:
+    stage: str
+    status: str  # "ran" | "skipped"
+    folder: Path
+    seconds: float
+    counts: dict[str, Any] = field(default_factory=dict)
+
+    def line(self) -> str:
+        counts = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in self.counts.items())
+        if self.status == "skipped":
+            return (f"[{self.stage}] skipped: inputs unchanged ({counts}) -> {self.folder}/ "
+                    "(--force reruns)")
+        return f"[{self.stage}] ran in {self.seconds:.2f} s ({counts}) -> {self.folder}/"
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version(), "polyplan": __version__}
+    for p in _PACKAGES:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = "not installed"
+    try:
+        import shapely
+
+        out["geos"] = shapely.geos_version_string
+    except Exception:  # noqa: BLE001 - informational only
+        pass
+    return out
+
+
+def input_hash(cfg: MapConfig, stage: Stage, upstream_hashes: dict[str, str]) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"stage": stage.name, "schema": ARTIFACT_SCHEMA,
+                         "polyplan": __version__,
+                         "upstream": [upstream_hashes[r] for r in stage.requires]}).encode())
+    h.update(stage.sections(cfg).encode())
+    return h.hexdigest()
+
+
+def _cached(folder: Path, digest: str) -> bool:
+    manifest = folder / "manifest.json"
+    if not manifest.is_file():
+        return False
+    try:
+        data = _read_json(manifest)
+    except (OSError, ValueError):
+        return False
+    return (data.get("input_hash") == digest
+            and all((folder / f).is_file() for f in data.get("files", [])))
+
+
+def write_atomic(folder: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` into ``folder`` as one unit: a temporary sibling is filled, then
+    renamed into place (the manifest, written last, is what marks it complete)."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.parent / f".{folder.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    for name, data in files.items():
+        (tmp / name).write_bytes(data)
+    if folder.exists():
+        old = folder.parent / f".{folder.name}.old-{os.getpid()}"
+        if old.exists():
+            shutil.rmtree(old)
+        folder.rename(old)
+        tmp.rename(folder)
+        shutil.rmtree(old)
+    else:
+        tmp.rename(folder)
+
+
+def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None = None,
+        until: str | None = None, force: bool = False,
+        echo: Callable[[str], None] | None = None) -> list[StageReport]:
+    """Run the stages for one validated map, skipping those whose inputs did not change."""
+    root = Path(out) / cfg.name
+    values: dict[str, Any] = {}
+    hashes: dict[str, str] = {}
+    reports = []
+    for name in stage_order(stages, until):
+        stage = STAGES[name]
+        folder = root / name
+        digest = input_hash(cfg, stage, hashes)
+        hashes[name] = digest
+        up = {r: values[r] for r in stage.requires}
+        if not force and _cached(folder, digest):
+            values[name] = stage.load(folder)
+            rep = StageReport(name, "skipped", folder, 0.0, stage.counts(values[name]))
+        else:
+            t0 = time.perf_counter()
+            value = stage.compute(cfg, up)
+            seconds = time.perf_counter() - t0
+            files = stage.files(cfg, value, up)
+            counts = stage.counts(value)
+            manifest = {
+                "stage": name, "map": cfg.name, "map_file": str(cfg.path),
+                "input_hash": digest, "upstream": {r: hashes[r] for r in stage.requires},
+                "wall_time_s": round(seconds, 6), "counts": counts,
+                "files": sorted(files), "packages": package_versions(),
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            }
+            files["manifest.json"] = _json_bytes(manifest)
+            write_atomic(folder, files)
+            values[name] = value
+            rep = StageReport(name, "ran", folder, seconds, counts)
+        reports.append(rep)
+        if echo is not None:
+            echo(rep.line())
+    return reports

@@ -1,0 +1,109 @@
+"""Every figure polyplan draws. Nothing else imports matplotlib.
+
+Functions return a matplotlib ``Figure``; :func:`to_png` renders it to bytes, so that
+only the pipeline layer writes files.
+"""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import PolyCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from .geometry.decompose import Decomposition  # noqa: E402
+from .geometry.polygon import Environment  # noqa: E402
+from .planning import Plan  # noqa: E402
+
+_CELL = "#dbe9f6"
+_CYCLE = "#fde0b2"
+_GOAL = "#cdebc5"
+
+
+def to_png(fig: Figure, dpi: int = 130) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _axes(env: Environment, title: str):
+    span = np.ptp(env.boundary, axis=0)
+    w = 8.0
+    h = max(3.0, min(12.0, w * span[1] / max(span[0], 1e-12)))
+    fig, ax = plt.subplots(figsize=(w, h))
+    ax.set_aspect("equal")
+    ax.set_title(title)
+    ring = np.vstack([env.boundary, env.boundary[:1]])
+    ax.plot(ring[:, 0], ring[:, 1], color="black", lw=1.8, zorder=4)
+    for hole in env.holes:
+        ax.fill(hole.vertices[:, 0], hole.vertices[:, 1], color="#777777", zorder=3)
+        c = hole.vertices.mean(axis=0)
+        ax.text(c[0], c[1], hole.name, ha="center", va="center", fontsize=7, color="white",
+                zorder=5)
+    return fig, ax
+
+
+def _cells(ax, dec: Decomposition, colors, labels: bool = True):
+    polys = [dec.cell_vertices(c) for c in range(len(dec.cells))]
+    ax.add_collection(PolyCollection(polys, facecolors=colors, edgecolors="#4a6fa5",
+                                     linewidths=0.7, zorder=1))
+    if labels and len(dec.cells) <= 400:
+        size = 8 if len(dec.cells) <= 60 else 5
+        for c, p in enumerate(dec.centroids):
+            ax.text(p[0], p[1], str(c), ha="center", va="center", fontsize=size, zorder=6)
+
+
+def _goal(ax, dec: Decomposition):
+    if dec.goal_vertex is not None:
+        g = dec.vertices[dec.goal_vertex]
+        ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, label="goal")
+
+
+def cells_figure(env: Environment, dec: Decomposition, name: str) -> Figure:
+    fig, ax = _axes(env, f"{name}: {len(dec.cells)} convex cells ({dec.method})")
+    _cells(ax, dec, [_CELL] * len(dec.cells))
+    ax.plot(dec.vertices[:, 0], dec.vertices[:, 1], ".", color="#4a6fa5", ms=3, zorder=2)
+    _goal(ax, dec)
+    ax.autoscale_view()
+    return fig
+
+
+def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> Figure:
+    if plan.objective == "stabilize":
+        title = f"{name}: plan to the goal"
+    elif plan.around is not None:
+        title = f"{name}: patrol {plan.direction} around '{plan.around}' ({len(plan.cycle)} cells)"
+    else:
+        title = f"{name}: patrol through the waypoints ({len(plan.cycle)} cells)"
+    fig, ax = _axes(env, title)
+    cycle = set(plan.cycle or ())
+    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
+              for p in plan.cells]
+    _cells(ax, dec, colors)
+    cen = dec.centroids
+    for a in dec.adjacency:
+        m = dec.face_midpoint(a.i, a.face_i)
+        pts = np.array([cen[a.i], m, cen[a.j]])
+        ax.plot(pts[:, 0], pts[:, 1], color="#9aa5b1", lw=0.6, ls=":", zorder=2)
+    for p in plan.cells:
+        if p.exit_face is None:
+            continue
+        start = cen[p.cell]
+        mid = dec.face_midpoint(p.cell, p.exit_face)
+        d = mid - start
+        # run the arrow through the exit face, a little into the next cell
+        end = mid + 0.3 * d
+        color = "#c45a00" if p.cell in cycle else "#1f3b73"
+        ax.annotate("", xy=end, xytext=start, zorder=7,
+                    arrowprops=dict(arrowstyle="-|>", color=color, lw=1.2,
+                                    mutation_scale=12))
+    _goal(ax, dec)
+    ax.autoscale_view()
+    return fig
