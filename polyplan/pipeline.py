@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__, artifacts, plots
-from .config import MapConfig, _Strict, _first_error, read_yaml
+from .config import MapConfig, _first_error, _Strict, read_yaml
 from .errors import ConfigError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan

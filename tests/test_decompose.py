@@ -3,10 +3,10 @@ of exactly the free space; the goal becomes a strictly convex vertex of its cell
 
 import numpy as np
 import pytest
-from shapely.geometry import Polygon
 from hypothesis import assume, given
 from hypothesis import strategies as st
 from partition_checks import assert_valid_partition
+from shapely.geometry import Polygon
 from strategies import environments
 
 from polyplan.errors import GeometryError

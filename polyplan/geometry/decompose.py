@@ -20,7 +20,7 @@ from shapely.geometry import Polygon
 
 from ..errors import GeometryError
 from ..tolerances import AREA_TOL
-from .polygon import Environment, snap_across, fmt_num, fmt_point, halfspaces, signed_area
+from .polygon import Environment, fmt_num, fmt_point, halfspaces, signed_area, snap_across
 
 METHODS = ("auto", "triangles", "cells")
 
@@ -99,19 +99,22 @@ def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float
 
 def triangulate(env: Environment) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """Constrained Delaunay triangulation of the free space, as CCW vertex-id triples."""
-    vertices, index = _vertex_table(env)
+    vertices, _ = _vertex_table(env)
     tris = shapely.constrained_delaunay_triangles(env.polygon)
     coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
-    out = []
-    for tri in coords:
-        try:
-            ids = [index[(float(x), float(y))] for x, y in tri]
-        except KeyError as err:  # GEOS never adds points; if it did, that is a bug here
-            raise RuntimeError(f"triangulation introduced a new vertex {err}") from err
-        a, b, c = tri
-        cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-        out.append((ids[0], ids[1], ids[2]) if cross > 0 else (ids[0], ids[2], ids[1]))
-    return vertices, out
+    # GEOS returns the input coordinates exactly: look them up in the sorted vertex table.
+    keys = vertices[:, 0] + 1j * vertices[:, 1]
+    order = np.argsort(keys)
+    flat = (coords[..., 0] + 1j * coords[..., 1]).ravel()
+    pos = np.clip(np.searchsorted(keys[order], flat), 0, len(keys) - 1)
+    ids = order[pos]
+    if not np.array_equal(keys[ids], flat):  # GEOS never adds points; if it did, a bug here
+        raise RuntimeError("the triangulation introduced a vertex that is not in the map")
+    ids = ids.reshape(-1, 3)
+    a, b, c = coords[:, 0], coords[:, 1], coords[:, 2]
+    ccw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 0
+    ids[~ccw] = ids[~ccw][:, [0, 2, 1]]
+    return vertices, [tuple(t) for t in ids.tolist()]
 
 
 # -------------------------------------------------------------------- Hertel-Mehlhorn
@@ -126,14 +129,39 @@ def _turn(pu, pv, pw) -> float:
     return -(dx * (pv[1] - pu[1]) - dy * (pv[0] - pu[0])) / length
 
 
+def _reflex_corners(pts, cells, owner, tol) -> set[int]:
+    """Vertices whose total angle in the free space exceeds pi (within ``tol``): walk the
+    boundary edges (those without a twin) and test the turn at each end."""
+    nxt = {}
+    for (u, v) in owner:
+        if (v, u) not in owner:
+            nxt.setdefault(u, []).append(v)
+    prv = {}
+    for u, vs in nxt.items():
+        for v in vs:
+            prv.setdefault(v, []).append(u)
+    out = set()
+    for v, ws in nxt.items():
+        # a touch point has several boundary chains through it; pair each incoming edge with
+        # the outgoing one that turns least to the right is overkill here: any reflex pairing
+        # marks the vertex, which only affects the merge order, never correctness
+        for u in prv.get(v, ()):
+            for w in ws:
+                if _turn(pts[u], pts[v], pts[w]) < -tol:
+                    out.add(v)
+    return out
+
+
 def merge_convex(vertices: np.ndarray, cells, tol: float,
                  candidates: set[tuple[int, int]] | None = None) -> list[tuple[int, ...]]:
     """Hertel-Mehlhorn: remove shared edges while both cells merge into a strictly convex one.
 
     Merging only ever widens angles, so an edge that cannot be removed now never can later:
-    one pass over the shared edges is enough. Longer edges are tried first, which tends to
-    leave fewer, rounder cells. ``candidates`` (undirected ``(min, max)`` pairs) restricts
-    which shared edges may be removed.
+    one pass over the shared edges is enough. The order decides how many cells remain: an
+    edge is only ever needed at a reflex corner, and one between two reflex corners can
+    resolve both, so edges with fewer reflex end points are removed first (longest first
+    among equals). ``candidates`` (undirected ``(min, max)`` pairs) restricts which shared
+    edges may be removed.
     """
     pts = [(float(x), float(y)) for x, y in vertices]
     cells = [list(c) for c in cells]
@@ -144,7 +172,9 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
             owner[(c[k], c[(k + 1) % len(c)])] = ci
     diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
                  and (candidates is None or (u, v) in candidates)]
-    diagonals.sort(key=lambda e: -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1]))
+    reflex = _reflex_corners(pts, cells, owner, tol)
+    diagonals.sort(key=lambda e: ((e[0] in reflex) + (e[1] in reflex),
+                                  -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1])))
     for u, v in diagonals:
         a, b = owner.get((u, v)), owner.get((v, u))
         if a is None or b is None or a == b:

@@ -1,0 +1,55 @@
+"""Environment cleaning and the H-representation of a cell (FORMULATION 1)."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from strategies import star_ring
+
+from polyplan.errors import GeometryError
+from polyplan.geometry import RingInput, build_environment, halfspaces
+from polyplan.geometry.polygon import signed_area
+
+
+def test_cleaning_drops_duplicates_closing_point_and_collinear_runs_and_orients():
+    # clockwise input, repeated vertex, explicit closing point, collinear run on two edges
+    ring = np.array([(0, 0), (0, 5), (0, 10), (10, 10), (10, 10), (10, 0), (5, 0), (0, 0)],
+                    dtype=float)
+    hole = np.array([(2, 2), (4, 2), (6, 2), (6, 4), (2, 4)], dtype=float)  # CCW
+    env = build_environment(RingInput("b", ring), [RingInput("h", hole, "box")])
+    assert len(env.boundary) == 4 and signed_area(env.boundary) > 0
+    assert len(env.holes[0].vertices) == 4 and signed_area(env.holes[0].vertices) < 0
+    assert env.area == pytest.approx(100 - 8)
+
+
+def test_spike_is_an_error_not_silently_removed():
+    ring = np.array([(0, 0), (10, 0), (10, 10), (5, 10), (5, 15), (5, 10), (0, 10)], dtype=float)
+    with pytest.raises(GeometryError, match="intersects itself"):
+        build_environment(RingInput("environment.boundary", ring), [])
+
+
+def test_touch_point_on_an_edge_is_kept_even_if_collinear():
+    ring = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
+    hole = np.array([(5, 0), (6, 2), (4, 2)], dtype=float)
+    env = build_environment(RingInput("b", ring), [RingInput("h", hole, "t")])
+    assert any(np.array_equal(p, (5, 0)) for p in env.boundary)
+
+
+@given(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4), st.floats(0.01, 1e3), st.data())
+def test_halfspaces_outward_unit_normals(cx, cy, r, data):
+    ring = data.draw(star_ring((cx, cy), r, 3, 9))
+    hull = np.array(__import__("shapely").geometry.MultiPoint(ring).convex_hull.exterior.coords)[:-1]
+    if signed_area(hull) < 0:
+        hull = hull[::-1]
+    a, b = halfspaces(hull)
+    assert np.allclose(np.linalg.norm(a, axis=1), 1.0)
+    # every vertex satisfies every row; face i is tight at p_i and p_{i+1}
+    slack = b[None, :] - hull @ a.T
+    assert slack.min() >= -1e-9 * r
+    n = len(hull)
+    for i in range(n):
+        assert abs(slack[i, i]) <= 1e-9 * max(r, abs(cx), abs(cy))
+        assert abs(slack[(i + 1) % n, i]) <= 1e-9 * max(r, abs(cx), abs(cy))
+    # outward: the centroid is strictly inside
+    c = hull.mean(axis=0)
+    assert np.all(b - a @ c > 0)
