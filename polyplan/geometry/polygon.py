@@ -301,7 +301,12 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
     outer = Polygon(rings[0])
     hole_polys = [Polygon(r) for r in rings[1:]]
     area_eps = AREA_TOL * outer.area
-    for h, hp in zip(holes, hole_polys, strict=True):
+    shapely.prepare(outer)
+    # most holes lie properly inside: only the others need the detailed (slower) checks
+    proper = shapely.contains_properly(outer, np.array(hole_polys, dtype=object)) if holes else []
+    for h, hp, ok in zip(holes, hole_polys, proper, strict=True):
+        if ok:
+            continue
         if not outer.intersects(hp) or outer.intersection(hp).area <= area_eps:
             raise GeometryError(
                 f"hole {_hole_label(h)} lies outside the boundary "
