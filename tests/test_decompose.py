@@ -179,3 +179,16 @@ def test_translation_and_scale_give_the_same_cells():
         env = build_environment(RingInput("b", ring), [])
         decs.append(decompose(env, "auto", goal=np.array((8.0, 2.0)) * k + shift))
     assert decs[0].cells == decs[1].cells == decs[2].cells
+
+
+def test_goal_on_a_shared_edge_in_the_full_decomposition():
+    ring = np.array([(0, 0), (10, 0), (10, 4), (6, 4), (6, 10), (0, 10)], dtype=float)
+    env = build_environment(RingInput("b", ring), [])
+    dec = decompose(env, "auto")
+    assert len(dec.cells) == 2 and len(dec.adjacency) == 1
+    a = dec.adjacency[0]
+    goal = dec.face_midpoint(a.i, a.face_i)
+    split = decompose(env, "auto", goal=goal)
+    assert_valid_partition(env.polygon, split.vertices, split.cells, env.tol)
+    around = [c for c in split.cells if split.goal_vertex in c]
+    assert len(around) == len(split.cells) >= 4  # both cells were split, each in >= 2
