@@ -58,3 +58,116 @@ def plan_from_json(data: dict) -> Plan:
         direction=data["direction"],
         around=data["around"],
     )
+
+
+# ------------------------------------------------------------ synthesize/controllers.json
+
+
+def _box_json(box) -> dict | None:
+    return None if box is None else {"A": box.A.tolist(), "b": box.b.tolist()}
+
+
+def _box_from(data):
+    from .synthesis.models import BoxSet
+
+    if data is None:
+        return None
+    A, b = np.array(data["A"], dtype=float), np.array(data["b"], dtype=float)
+    # polyplan writes boxes |z_i| <= bound (rows +x, +y, -x, -y); nothing else is read back
+    if A.shape != (4, 2) or not np.array_equal(A, BoxSet.box(1.0).A) or not np.all(b == b[0]):
+        raise ValueError("only box input and velocity sets can be read back")
+    return BoxSet.box(float(b[0]))
+
+
+def controllers_to_json(ctrl) -> dict:
+    """FORMULATION 9: the contract other tools and the regression read (extra keys allowed)."""
+    cells = []
+    for c in ctrl.cells:
+        s = c.spec
+        cell = {
+            "id": s.id, "vertices": s.vertices.tolist(), "A": s.A.tolist(), "b": s.b.tolist(),
+            "landmarks": s.landmarks.tolist(), "mode": s.mode, "exit_face": s.exit_face,
+            "goal_vertex": s.goal_vertex, "next_cell": s.next_cell, "n": s.n.tolist(),
+            "v0": s.v0, "barrier_faces": list(s.barrier_faces), "status": c.status,
+        }
+        for key, val in c.gains.items():
+            cell[key] = np.asarray(val).tolist()
+        cell["slacks"] = c.slacks
+        cell["objective"] = c.objective
+        cell["lp_objective"] = c.lp_objective
+        cell["solve_time_s"] = c.solve_time
+        cell["solver_time_s"] = c.solver_time
+        cell["violations"] = c.violations
+        cells.append(cell)
+    return {
+        "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
+        "input_set": _box_json(ctrl.input_set), "velocity_set": _box_json(ctrl.velocity_set),
+        "solver": ctrl.solver, "tiebreak_solver": ctrl.tiebreak_solver,
+        "formulation": ctrl.formulation, "stats": ctrl.stats, "cells": cells,
+    }
+
+
+def controllers_from_json(data: dict):
+    from .cellspec import CellSpec
+    from .synthesis.design import ControllerCell, Controllers
+
+    cells = []
+    for c in data["cells"]:
+        spec = CellSpec(
+            id=c["id"], vertices=np.array(c["vertices"], dtype=float),
+            A=np.array(c["A"], dtype=float), b=np.array(c["b"], dtype=float),
+            landmarks=np.array(c["landmarks"], dtype=float), mode=c["mode"],
+            exit_face=c["exit_face"], goal_vertex=c["goal_vertex"], next_cell=c["next_cell"],
+            n=np.array(c["n"], dtype=float), v0=float(c["v0"]),
+            barrier_faces=tuple(c["barrier_faces"]))
+        keys = ("k",) if data["order"] == 1 else ("K1", "K2")
+        gains = {k: np.array(c[k], dtype=float) for k in keys}
+        cells.append(ControllerCell(spec, c["status"], gains, c["slacks"], c["objective"],
+                                    c.get("lp_objective"), c.get("solve_time_s", 0.0),
+                                    c.get("solver_time_s", 0.0), c.get("violations", [])))
+    return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
+                       _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
+                       data.get("tiebreak_solver", ""), data.get("formulation", "dual"),
+                       data.get("stats", {}))
+
+
+# ------------------------------------------------------------------- check/check.json
+
+
+def _poles_json(p) -> list[list[float]]:
+    return [[float(np.real(z)), float(np.imag(z))] for z in p]
+
+
+def _poles_from(data) -> np.ndarray:
+    return np.array([complex(re, im) for re, im in data], dtype=complex)
+
+
+def check_to_json(name: str, rep) -> dict:
+    fams = ("progress", "clf", "barrier", "input", "velocity")
+    return {
+        "map": name,
+        "all_certified": not rep.failed,
+        "certified_cells": sum(c.certified for c in rep.certificates),
+        "cells_total": len(rep.certificates),
+        "gain_poles": {k: _poles_json(p) for k, p in rep.gain_poles.items()},
+        "cells": [{
+            "id": c.cell, "mode": c.mode, "status": st, "certified": c.certified,
+            "failures": c.failures,
+            "worst": {f: c.worst(f) for f in fams if c.worst(f) is not None},
+            "margins": [{"family": m.family, "index": m.index, "margin": m.margin,
+                         "vertex": m.vertex, "tol": m.tol} for m in c.margins],
+            "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
+        } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
+    }
+
+
+def check_from_json(data: dict):
+    from .certify import Certificate, CheckReport, Margin
+
+    certs = [Certificate(c["id"], c["mode"],
+                         [Margin(m["family"], m["index"], m["margin"], m["vertex"], m["tol"])
+                          for m in c["margins"]],
+                         _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]))
+             for c in data["cells"]]
+    return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
+                       [c["status"] for c in data["cells"]])

@@ -3,6 +3,8 @@
     polyplan validate MAP          check a map file, write nothing
     polyplan decompose MAP         convex cells             -> artifacts/<map>/decompose/
     polyplan plan MAP              one exit face per cell   -> artifacts/<map>/plan/
+    polyplan synthesize MAP        robust LP per cell       -> artifacts/<map>/synthesize/
+    polyplan check MAP             certificates and poles   -> artifacts/<map>/check/
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
 """
 
@@ -19,7 +21,16 @@ from .errors import PolyplanError
 
 def _fail(err: PolyplanError) -> None:
     click.echo(f"error: {err}", err=True)
-    sys.exit(2)
+    sys.exit(err.exit_code)
+
+
+def _progress(it, length: int, label: str):
+    """A progress bar on stderr when there are more than a handful of items."""
+    if length <= 20:
+        yield from it
+        return
+    with click.progressbar(it, length=length, label=label, file=sys.stderr) as bar:
+        yield from bar
 
 
 _out = click.option("--out", "out", default="artifacts", show_default=True,
@@ -57,16 +68,31 @@ def validate(map_file: Path) -> None:
 
 
 def _run(map_file: Path, out: Path, force: bool, until: str | None,
-         pipeline: Path | None = None) -> None:
+         pipeline: Path | None = None, solver: str | None = None,
+         formulation: str | None = None, allow_infeasible: bool = False) -> None:
     from .config import load_map
-    from .pipeline import load_pipeline, run
+    from .pipeline import RunContext, load_pipeline, run
 
     try:
         stages = load_pipeline(pipeline) if pipeline is not None else None
-        cfg = load_map(map_file)
-        run(cfg, out=out, stages=stages, until=until, force=force, echo=click.echo)
+        cfg = load_map(map_file).with_synthesis(solver=solver, formulation=formulation)
+        ctx = RunContext(progress=_progress, allow_infeasible=allow_infeasible)
+        run(cfg, out=out, stages=stages, until=until, force=force, echo=click.echo, ctx=ctx)
     except PolyplanError as err:
         _fail(err)
+
+
+def _synthesis_options(f):
+    f = click.option("--allow-infeasible", is_flag=True,
+                     help="Exit 0 even if some cells are infeasible (their diagnostics are "
+                          "still written).")(f)
+    f = click.option("--formulation", type=click.Choice(["dual", "vertex"]), default=None,
+                     help="LP formulation: the dual (default) or the vertex-enumerated primal "
+                          "(for cross-checking). Overrides synthesis.formulation.")(f)
+    f = click.option("--solver", default=None, metavar="PLUGIN",
+                     help="CasADi conic plugin for the LP, e.g. highs (default) or clp. "
+                          "Overrides synthesis.solver.")(f)
+    return f
 
 
 @main.command()
@@ -95,6 +121,40 @@ def plan(map_file: Path, out: Path, force: bool) -> None:
     _run(map_file, out, force, "plan")
 
 
+@main.command()
+@_map
+@_out
+@_force
+@_synthesis_options
+def synthesize(map_file: Path, out: Path, force: bool, solver: str | None,
+               formulation: str | None, allow_infeasible: bool) -> None:
+    """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
+
+    Checks first that the gains stabilize their transversal dynamics. Writes
+    synthesize/controllers.json (FORMULATION 9) and synthesize/summary.md. Exits 1 if a
+    cell is infeasible (the summary says which constraint fails where, and what to change),
+    unless --allow-infeasible.
+    """
+    _run(map_file, out, force, "synthesize", solver=solver, formulation=formulation,
+         allow_infeasible=allow_infeasible)
+
+
+@main.command()
+@_map
+@_out
+@_force
+@_synthesis_options
+def check(map_file: Path, out: Path, force: bool, solver: str | None, formulation: str | None,
+          allow_infeasible: bool) -> None:
+    """Certify every cell's controller of MAP at the vertices, independently of the LP.
+
+    Writes check/check.json (the margin of every constraint, closed-loop poles) and
+    check/summary.md. Exits 1 if a cell is not certified.
+    """
+    _run(map_file, out, force, "check", solver=solver, formulation=formulation,
+         allow_infeasible=allow_infeasible)
+
+
 @main.command("run")
 @_map
 @click.option("--pipeline", "pipeline", type=click.Path(path_type=Path), default=None,
@@ -104,10 +164,12 @@ def plan(map_file: Path, out: Path, force: bool) -> None:
               help="Stop after this stage.")
 @_out
 @_force
+@_synthesis_options
 def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
-            force: bool) -> None:
+            force: bool, solver: str | None, formulation: str | None,
+            allow_infeasible: bool) -> None:
     """Run the pipeline's stages on MAP, skipping those that are up to date."""
-    _run(map_file, out, force, until, pipeline)
+    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible)
 
 
 @main.command()

@@ -185,6 +185,9 @@ class DynamicsSpec(_Strict):
             raise ValueError("order 2 needs 'velocity_bound'")
         if self.order == 1 and self.velocity_bound is not None:
             raise ValueError("'velocity_bound' is only used with order 2")
+        if self.order == 1 and self.input_bound is None:
+            raise ValueError("order 1 needs 'input_bound' (without it the LP is unbounded: "
+                             "the controller could be scaled up without limit)")
         return self
 
 
@@ -213,6 +216,20 @@ class SimulationSpec(_Strict):
     seed: Int = 0
 
 
+class WeightsSpec(_Strict):
+    beta: Number = 1.0
+    S_l: Number = 1.0
+    S_b: Number = 1.0
+    S_w: Number = 1.0
+
+
+class SynthesisSpec(_Strict):
+    solver: Str = "highs"
+    tiebreak_solver: Str = "qpoases"
+    formulation: Literal["dual", "vertex"] = "dual"
+    weights: WeightsSpec = WeightsSpec()
+
+
 class MapSpec(_Strict):
     name: Str | None = None
     environment: EnvironmentSpec
@@ -220,6 +237,7 @@ class MapSpec(_Strict):
     dynamics: DynamicsSpec = DynamicsSpec()
     gains: GainsSpec
     decomposition: DecompositionSpec = DecompositionSpec()
+    synthesis: SynthesisSpec = SynthesisSpec()
     simulation: SimulationSpec = SimulationSpec()
 
     @model_validator(mode="after")
@@ -265,6 +283,20 @@ class MapConfig:
     @property
     def objective(self) -> ObjectiveSpec:
         return self.spec.objective
+
+    def with_synthesis(self, **changes) -> MapConfig:
+        """A copy with some ``synthesis`` options replaced (CLI overrides); ``None`` values
+        are ignored. The result goes through validation again."""
+        changes = {k: v for k, v in changes.items() if v is not None}
+        if not changes:
+            return self
+        data = self.spec.model_dump(mode="json")
+        data["synthesis"].update(changes)
+        try:
+            spec = MapSpec.model_validate(data)
+        except ValidationError as err:
+            raise _first_error(err).located("command line") from None
+        return MapConfig(path=self.path, name=self.name, spec=spec, environment=self.environment)
 
     def section_json(self, *keys: str) -> str:
         """Canonical JSON of some top-level sections (for input hashes)."""

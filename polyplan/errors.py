@@ -10,6 +10,8 @@ from __future__ import annotations
 class PolyplanError(Exception):
     """Base class of every error caused by user input."""
 
+    exit_code = 2
+
     def __init__(self, message: str, *, where: str | None = None):
         self.where = where
         self.detail = message
@@ -35,3 +37,10 @@ class PlanError(PolyplanError):
 
 class PipelineError(PolyplanError):
     """A stage cannot run: unknown stage, missing upstream artifact, etc."""
+
+
+class DesignError(PolyplanError):
+    """The input is valid but the design fails: infeasible cells, a failed certificate.
+    The stage's artifacts are written (they explain why); the exit code is 1, not 2."""
+
+    exit_code = 1

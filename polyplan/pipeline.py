@@ -24,11 +24,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from . import __version__, artifacts, plots
+from . import __version__, artifacts, plots, summaries
+from .certify import check_controllers
 from .config import MapConfig, _first_error, _Strict, read_yaml
-from .errors import ConfigError, PipelineError
+from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan
+from .synthesis.design import design
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
 ARTIFACT_SCHEMA = 1
@@ -37,20 +39,33 @@ _PACKAGES = ("numpy", "shapely", "scipy", "networkx", "pydantic", "matplotlib", 
              "control", "click", "pyyaml")
 
 
+@dataclass
+class RunContext:
+    """What a run passes to every stage besides its inputs: a progress wrapper
+    ``progress(iterable, length, label)`` and flags that change verdicts, not results."""
+
+    progress: Callable[[Any, int, str], Any] = lambda it, n, label: it
+    allow_infeasible: bool = False
+
+
 @dataclass(frozen=True)
 class Stage:
-    """One pipeline stage. ``compute(cfg, upstream)`` is pure; ``upstream`` maps the names
-    in ``requires`` to their values. ``files`` turns the value into ``{filename: bytes}``;
-    ``load`` reads the value back from the stage's folder when the stage is skipped."""
+    """One pipeline stage. ``compute(cfg, upstream, ctx)`` is pure; ``upstream`` maps the
+    names in ``requires`` to their values. ``files`` turns the value into
+    ``{filename: bytes}``; ``load`` reads the value back from the stage's folder when the
+    stage is skipped. ``verdict`` raises :class:`DesignError` when the (written) result
+    is a failure; ``summary`` is printed after the stage runs."""
 
     name: str
     requires: tuple[str, ...]
     sections: Callable[[MapConfig], str]  # canonical text of the inputs that matter
-    compute: Callable[[MapConfig, dict[str, Any]], Any]
+    compute: Callable[[MapConfig, dict[str, Any], RunContext], Any]
     files: Callable[[MapConfig, Any, dict[str, Any]], dict[str, bytes]]
     load: Callable[[Path], Any]
     counts: Callable[[Any], dict[str, Any]]
     help: str = ""
+    verdict: Callable[[MapConfig, Any, RunContext], None] | None = None
+    summary: Callable[[MapConfig, Any], str] | None = None
 
 
 STAGES: dict[str, Stage] = {}
@@ -91,7 +106,7 @@ register(Stage(
     requires=(),
     sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition")
     + json.dumps(_goal(cfg)),
-    compute=lambda cfg, up: decompose(cfg.environment, cfg.spec.decomposition.method,
+    compute=lambda cfg, up, ctx: decompose(cfg.environment, cfg.spec.decomposition.method,
                                       _goal(cfg), _user_cells(cfg)),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
@@ -107,7 +122,7 @@ register(Stage(
     name="plan",
     requires=("decompose",),
     sections=lambda cfg: cfg.section_json("objective"),
-    compute=lambda cfg, up: make_plan(up["decompose"], cfg.environment, cfg.objective),
+    compute=lambda cfg, up, ctx: make_plan(up["decompose"], cfg.environment, cfg.objective),
     files=lambda cfg, plan, up: {
         "plan.json": _json_bytes(artifacts.plan_to_json(plan, up["decompose"])),
         "plan.png": plots.to_png(plots.plan_figure(cfg.environment, up["decompose"], plan,
@@ -118,6 +133,62 @@ register(Stage(
                          "goal_cells": sum(p.mode == "goal" for p in plan.cells),
                          "cycle_cells": len(plan.cycle or ())},
     help="choose one exit face per cell (towards the goal, or around the patrol cycle)",
+))
+
+
+def _synth_verdict(cfg: MapConfig, ctrl, ctx: RunContext) -> None:
+    bad = ctrl.infeasible
+    if bad and not ctx.allow_infeasible:
+        first = bad[0].violations[0]["message"] if bad[0].violations else f"cell {bad[0].spec.id}"
+        raise DesignError(f"{len(bad)} of {len(ctrl.cells)} cells are infeasible (see "
+                          f"synthesize/summary.md); first: {first}; --allow-infeasible "
+                          "continues anyway", where=cfg.name)
+
+
+register(Stage(
+    name="synthesize",
+    requires=("decompose", "plan"),
+    sections=lambda cfg: cfg.section_json("dynamics", "gains", "synthesis"),
+    compute=lambda cfg, up, ctx: design(cfg.name, up["decompose"], up["plan"], cfg.spec,
+                                        progress=ctx.progress),
+    files=lambda cfg, ctrl, up: {
+        "controllers.json": _json_bytes(artifacts.controllers_to_json(ctrl)),
+        "summary.md": summaries.synthesis_summary(ctrl).encode(),
+    },
+    load=lambda d: artifacts.controllers_from_json(_read_json(d / "controllers.json")),
+    counts=lambda ctrl: {"cells": len(ctrl.cells),
+                         "optimal": sum(c.status == "optimal" for c in ctrl.cells),
+                         "infeasible": len(ctrl.infeasible)},
+    help="solve the robust LP of every cell (CasADi conic, HiGHS) and break ties",
+    verdict=_synth_verdict,
+    summary=lambda cfg, ctrl: summaries.synthesis_summary(ctrl),
+))
+
+
+def _check_verdict(cfg: MapConfig, rep, ctx: RunContext) -> None:
+    failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
+              if not c.certified and not (ctx.allow_infeasible and st != "optimal")]
+    if failed:
+        c = failed[0]
+        raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
+                          f"{c.cell}: {c.failures[0]}", where=cfg.name)
+
+
+register(Stage(
+    name="check",
+    requires=("synthesize",),
+    sections=lambda cfg: "",
+    compute=lambda cfg, up, ctx: check_controllers(up["synthesize"]),
+    files=lambda cfg, rep, up: {
+        "check.json": _json_bytes(artifacts.check_to_json(cfg.name, rep)),
+        "summary.md": summaries.check_summary(cfg.name, rep).encode(),
+    },
+    load=lambda d: artifacts.check_from_json(_read_json(d / "check.json")),
+    counts=lambda rep: {"cells": len(rep.certificates),
+                        "certified": len(rep.certificates) - len(rep.failed)},
+    help="certify every cell at the vertices (independent of the LP) and report poles",
+    verdict=_check_verdict,
+    summary=lambda cfg, rep: summaries.check_summary(cfg.name, rep),
 ))
 
 
@@ -247,8 +318,13 @@ def write_atomic(folder: Path, files: dict[str, bytes]) -> None:
 
 def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None = None,
         until: str | None = None, force: bool = False,
-        echo: Callable[[str], None] | None = None) -> list[StageReport]:
-    """Run the stages for one validated map, skipping those whose inputs did not change."""
+        echo: Callable[[str], None] | None = None,
+        ctx: RunContext | None = None) -> list[StageReport]:
+    """Run the stages for one validated map, skipping those whose inputs did not change.
+
+    A stage whose verdict fails (e.g. infeasible cells) has written its artifacts; the
+    :class:`DesignError` is raised after them and the later stages do not run."""
+    ctx = ctx or RunContext()
     root = Path(out) / cfg.name
     values: dict[str, Any] = {}
     hashes: dict[str, str] = {}
@@ -264,7 +340,7 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
             rep = StageReport(name, "skipped", folder, 0.0, stage.counts(values[name]))
         else:
             t0 = time.perf_counter()
-            value = stage.compute(cfg, up)
+            value = stage.compute(cfg, up, ctx)
             seconds = time.perf_counter() - t0
             files = stage.files(cfg, value, up)
             counts = stage.counts(value)
@@ -282,4 +358,8 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
         reports.append(rep)
         if echo is not None:
             echo(rep.line())
+            if rep.status == "ran" and stage.summary is not None:
+                echo(stage.summary(cfg, values[name]))
+        if stage.verdict is not None:
+            stage.verdict(cfg, values[name], ctx)
     return reports

@@ -1,0 +1,78 @@
+"""Per-cell control problem data (FORMULATION 1 and 3): H-representation, landmarks,
+the Lyapunov direction ``n`` with offset ``v0``, and the barrier faces.
+
+This is the *problem statement* shared by synthesis and certification; it contains no
+LP code. ``V(x) = n . x + v0`` and ``h_i(x) = b_i - a_i . x``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry.decompose import Decomposition
+from .geometry.polygon import halfspaces
+from .planning import Plan
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    id: int
+    vertices: np.ndarray  # (d, 2), CCW
+    A: np.ndarray  # (d, 2) outward unit normals, row i = face i
+    b: np.ndarray  # (d,)
+    landmarks: np.ndarray  # (m, 2)
+    mode: str  # "exit" | "goal"
+    exit_face: int | None
+    goal_vertex: int | None  # index into vertices
+    next_cell: int | None
+    n: np.ndarray  # (2,)
+    v0: float
+    barrier_faces: tuple[int, ...]
+
+    @property
+    def goal(self) -> np.ndarray | None:
+        return None if self.goal_vertex is None else self.vertices[self.goal_vertex]
+
+    def translated(self, offset: np.ndarray) -> CellSpec:
+        """The same cell in coordinates whose origin is ``offset`` (x' = x - offset).
+
+        The landmark controllers depend only on relative displacements, so their gains are
+        unchanged; ``b`` and ``v0`` absorb the shift."""
+        o = np.asarray(offset, dtype=float)
+        return CellSpec(self.id, self.vertices - o, self.A, self.b - self.A @ o,
+                        self.landmarks - o, self.mode, self.exit_face, self.goal_vertex,
+                        self.next_cell, self.n, float(self.v0 + self.n @ o),
+                        self.barrier_faces)
+
+
+def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,
+             exit_face: int | None, goal_vertex: int | None) -> tuple[np.ndarray, float]:
+    """``(n, v0)`` of FORMULATION 3: the inward normal of the exit face with ``v0 = b_e``, or
+    for a goal cell the normalized inward bisector at the goal with ``v0 = -n . g``."""
+    if mode == "exit":
+        return -A[exit_face], float(b[exit_face])
+    d = len(vertices)
+    i2 = goal_vertex  # face starting at g
+    i1 = (goal_vertex - 1) % d  # face ending at g
+    s = A[i1] + A[i2]
+    n = -s / np.linalg.norm(s)
+    return n, float(-n @ vertices[goal_vertex])
+
+
+def cell_spec(c: int, vertices: np.ndarray, mode: str, exit_face: int | None,
+              goal_vertex: int | None, next_cell: int | None,
+              landmarks: np.ndarray | None = None) -> CellSpec:
+    vertices = np.asarray(vertices, dtype=float)
+    A, b = halfspaces(vertices)
+    n, v0 = lyapunov(A, b, vertices, mode, exit_face, goal_vertex)
+    barrier = tuple(i for i in range(len(vertices)) if mode == "goal" or i != exit_face)
+    return CellSpec(c, vertices, A, b, vertices.copy() if landmarks is None else landmarks,
+                    mode, exit_face, goal_vertex, next_cell, n, v0, barrier)
+
+
+def cell_specs(dec: Decomposition, plan: Plan) -> list[CellSpec]:
+    """The control problem of every cell; landmarks are the cell's own vertices."""
+    return [cell_spec(p.cell, dec.cell_vertices(p.cell), p.mode, p.exit_face, p.goal_vertex,
+                      p.next_cell) for p in plan.cells]

@@ -1,0 +1,242 @@
+"""Certificates (FORMULATION 5) and pole checks (FORMULATION 6).
+
+The certificate evaluates every constraint of FORMULATION 4, with its slack set to zero,
+at every vertex of the cell (first order) or of cell x velocity box (second order),
+straight from the formulas for ``u``, ``V`` and ``h_i``. It shares no code with the LP:
+it is what says "certified", for synthesized, stored or deformed controllers alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from .cellspec import CellSpec
+from .errors import ConfigError
+from .geometry.polygon import fmt_point
+
+#: A constraint value below ``CERT_TOL * (1 + magnitude of its terms)`` counts as zero.
+CERT_TOL = 1e-9
+#: Goal cells: distance of the closed-loop equilibrium from the goal, relative to the
+#: cell's diameter.
+EQUILIBRIUM_TOL = 1e-7
+
+
+# ----------------------------------------------------------------------- poles (6)
+
+
+def transversal_poles(K) -> np.ndarray:
+    """Poles of ``A - B K`` for the relative-degree-r chain (A: shift, B = e_r)."""
+    K = np.atleast_1d(np.asarray(K, dtype=float))
+    r = len(K)
+    A = np.diag(np.ones(r - 1), 1) if r > 1 else np.zeros((1, 1))
+    B = np.zeros((r, 1))
+    B[-1, 0] = 1.0
+    sys = control.ss(A - B @ K[None, :], B, np.eye(r), np.zeros((r, 1)))
+    return np.sort_complex(np.asarray(sys.poles(), dtype=complex))
+
+
+def gain_poles(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
+    return {name: transversal_poles(K) for name, K in gains.items() if K is not None}
+
+
+def fmt_poles(poles) -> str:
+    def one(p):
+        p = complex(p)
+        if abs(p.imag) < 1e-12:
+            return f"{p.real:.6g}"
+        return f"{p.real:.6g}{p.imag:+.6g}j"
+
+    return "[" + ", ".join(one(p) for p in poles) + "]"
+
+
+def check_gains(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
+    """Raise if a gain does not stabilize its transversal dynamics (before any LP)."""
+    poles = gain_poles(gains)
+    for name, p in poles.items():
+        if np.any(p.real >= 0):
+            raise ConfigError(
+                f"the transversal dynamics of {name} = {list(gains[name])} are not stable: "
+                f"poles {fmt_poles(p)} (every real part must be negative)", where=f"gains.{name}")
+    return poles
+
+
+def closed_loop_poles(A: np.ndarray) -> np.ndarray:
+    n = A.shape[0]
+    sys = control.ss(A, np.zeros((n, 1)), np.eye(n), np.zeros((n, 1)))
+    return np.sort_complex(np.asarray(sys.poles(), dtype=complex))
+
+
+# ------------------------------------------------------------------ certificate (5)
+
+
+@dataclass
+class Margin:
+    family: str  # progress | clf | barrier | input | velocity
+    index: int | None  # face (barrier) or row (input, velocity)
+    margin: float  # -(max over vertices of the constraint value), slack = 0
+    vertex: list[float]  # where the worst value is reached (x, or x then v)
+    tol: float
+
+    @property
+    def holds(self) -> bool:
+        return self.margin >= -self.tol
+
+    @property
+    def name(self) -> str:
+        return self.family if self.index is None else f"{self.family}[{self.index}]"
+
+
+@dataclass
+class Certificate:
+    cell: int
+    mode: str
+    margins: list[Margin]
+    poles: np.ndarray  # closed loop of the cell (FORMULATION 6)
+    equilibrium: list[float] | None  # closed-loop equilibrium position (goal cells)
+    failures: list[str] = field(default_factory=list)
+
+    @property
+    def certified(self) -> bool:
+        return not self.failures
+
+    def worst(self, family: str) -> float | None:
+        ms = [m.margin for m in self.margins if m.family == family]
+        return min(ms) if ms else None
+
+
+def _margin(family, index, values, mags, points) -> Margin:
+    j = int(np.argmax(values))
+    tol = CERT_TOL * (1.0 + float(np.max(mags)))
+    return Margin(family, index, float(-values[j]), np.asarray(points[j]).tolist(), tol)
+
+
+def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificate:
+    for m in cert.margins:
+        if not m.holds:
+            cert.failures.append(
+                f"{m.name} is violated by {-m.margin:.3g} at {fmt_point(m.vertex[:2])}")
+    if cell.mode == "exit":
+        m = min((m for m in cert.margins if m.family == strict_family), key=lambda m: m.margin)
+        if m.holds and m.margin <= m.tol:
+            what = "progress towards the exit" if strict_family == "progress" else "the CLF decrease"
+            cert.failures.append(
+                f"{what} has no strict margin (margin {m.margin:.3g} at {fmt_point(m.vertex[:2])}): "
+                "the exit face may never be reached")
+    else:
+        if np.any(cert.poles.real >= 0):
+            cert.failures.append(f"the closed loop is not Hurwitz: poles {fmt_poles(cert.poles)}")
+        g = cell.goal
+        diam = float(np.max(np.ptp(cell.vertices, axis=0)))
+        if cert.equilibrium is None or not np.all(np.isfinite(cert.equilibrium)):
+            cert.failures.append("the closed loop has no unique equilibrium")
+        elif np.hypot(*(np.asarray(cert.equilibrium) - g)) > EQUILIBRIUM_TOL * diam:
+            cert.failures.append(f"the equilibrium {fmt_point(cert.equilibrium)} is not at the goal "
+                                 f"{fmt_point(g)}")
+    return cert
+
+
+def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certificate:
+    """FORMULATION 5 for ``xdot = u``, ``u(x) = Y k - (1^T k) x``, at the cell's vertices."""
+    k = np.asarray(k, dtype=float)
+    (c_h,), (c_V,) = K_h, K_V
+    P = cell.vertices  # (d, 2)
+    Yk = cell.landmarks.T @ k
+    sk = float(k.sum())
+    U = Yk[None, :] - sk * P  # u at each vertex
+    Umag = np.abs(cell.landmarks.T)[None] @ np.abs(k) + abs(sk) * np.abs(P)
+    V = P @ cell.n + cell.v0
+    margins = []
+    nu = U @ cell.n
+    margins.append(_margin("progress", None, nu, Umag.sum(1), P))
+    margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P))
+    for i in cell.barrier_faces:
+        a = cell.A[i]
+        h = cell.b[i] - P @ a
+        margins.append(_margin("barrier", i, U @ a - c_h * h, Umag.sum(1) + c_h * np.abs(h), P))
+    for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
+        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P))
+    A_cl = -sk * np.eye(2)
+    eq = (Yk / sk).tolist() if abs(sk) > 1e-300 else None
+    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
+                       eq if cell.mode == "goal" else None)
+    return _finish(cert, cell, "progress")
+
+
+def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input_b,
+                         vel_A, vel_b, vel_vertices) -> Certificate:
+    """FORMULATION 5 for ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``, at the vertices
+    of cell x velocity set."""
+    K1 = np.asarray(K1, dtype=float)
+    K2 = np.asarray(K2, dtype=float)
+    k0, k1 = K_h
+    c0, c1 = K_V
+    (c_w,) = K_vel
+    m = len(cell.landmarks)
+    Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
+    const = K1 @ cell.landmarks.ravel()
+    Xv = np.repeat(cell.vertices, len(vel_vertices), axis=0)
+    Vv = np.tile(np.asarray(vel_vertices, dtype=float), (len(cell.vertices), 1))
+    pts = np.hstack([Xv, Vv])
+    U = const[None, :] - Xv @ Kbar.T + Vv @ K2.T
+    Umag = (np.abs(K1) @ np.abs(cell.landmarks.ravel()))[None, :] + np.abs(Xv) @ np.abs(Kbar).T \
+        + np.abs(Vv) @ np.abs(K2).T
+    um = Umag.sum(1)
+    n = cell.n
+    Vf = Xv @ n + cell.v0
+    margins = [_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
+                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts)]
+    for i in cell.barrier_faces:
+        a = cell.A[i]
+        h = cell.b[i] - Xv @ a
+        margins.append(_margin("barrier", i, U @ a + k1 * (Vv @ a) - k0 * h,
+                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts))
+    for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
+        hw = bw - Vv @ a
+        margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts))
+    if input_A is not None:
+        for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts))
+    A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
+    eq = None
+    if cell.mode == "goal":
+        try:
+            eq = np.linalg.solve(Kbar, const).tolist()
+        except np.linalg.LinAlgError:
+            eq = None
+    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq)
+    return _finish(cert, cell, "clf")
+
+
+# ------------------------------------------------------------------- whole designs
+
+
+@dataclass
+class CheckReport:
+    gain_poles: dict[str, np.ndarray]
+    certificates: list[Certificate]
+    statuses: list[str]  # synthesis status per cell
+
+    @property
+    def failed(self) -> list[Certificate]:
+        return [c for c in self.certificates if not c.certified]
+
+
+def certify_cell(ctrl, cell) -> Certificate:
+    """The certificate of one stored controller (``ctrl``: a Controllers value)."""
+    g = ctrl.gains
+    inp = ctrl.input_set
+    if ctrl.order == 1:
+        return certify_first_order(cell.spec, cell.gains["k"], g["K_h"], g["K_V"], inp.A, inp.b)
+    vel = ctrl.velocity_set
+    return certify_second_order(cell.spec, cell.gains["K1"], cell.gains["K2"], g["K_h"],
+                                g["K_V"], g["K_vel"], None if inp is None else inp.A,
+                                None if inp is None else inp.b, vel.A, vel.b, vel.vertices)
+
+
+def check_controllers(ctrl) -> CheckReport:
+    """The check stage (pure): gain poles, and the certificate of every cell."""
+    return CheckReport(gain_poles(ctrl.gains), [certify_cell(ctrl, c) for c in ctrl.cells],
+                       [c.status for c in ctrl.cells])

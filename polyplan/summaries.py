@@ -1,0 +1,81 @@
+"""Human-readable summaries (Markdown tables) of stage results, for stdout and summary.md."""
+
+from __future__ import annotations
+
+from .certify import CheckReport, fmt_poles
+
+
+def _f(x, digits=4) -> str:
+    if x is None:
+        return "—"
+    return f"{x:.{digits}g}"
+
+
+def _slacks(c) -> str:
+    s = c.slacks
+    parts = []
+    if s.get("beta") is not None:
+        parts.append(f"β {_f(s['beta'], 3)}")
+    parts.append(f"S_l {_f(s['S_l'], 3)}")
+    if s["S_b"]:
+        parts.append(f"max S_b {_f(max(s['S_b']), 3)}")
+    if s.get("S_w"):
+        parts.append(f"max S_w {_f(max(s['S_w']), 3)}")
+    return ", ".join(parts)
+
+
+def synthesis_summary(ctrl) -> str:
+    st = ctrl.stats
+    n = len(ctrl.cells)
+    bad = ctrl.infeasible
+    lines = [
+        f"# Synthesis: {ctrl.map} (order {ctrl.order}, {ctrl.formulation} LP, {ctrl.solver} + "
+        f"{ctrl.tiebreak_solver} tie-break)",
+        "",
+        f"Gains: {', '.join(f'{k} = {v}' for k, v in ctrl.gains.items())}. "
+        f"{n - len(bad)} of {n} cells optimal, {len(bad)} infeasible. "
+        f"Wall time {st.get('wall_time_s', 0):.3f} s ({1e3 * st.get('wall_time_s', 0) / max(n, 1):.2f}"
+        f" ms per cell), {st.get('solver_time_s', 0):.3f} s inside the solvers, "
+        f"{st.get('solver_builds', 0)} solver structures built.",
+        "",
+        "| cell | mode | status | objective | slacks | solve ms |",
+        "|---:|---|---|---:|---|---:|",
+    ]
+    for c in ctrl.cells:
+        mode = c.spec.mode if c.spec.mode == "goal" else f"exit f{c.spec.exit_face}→{c.spec.next_cell}"
+        lines.append(f"| {c.spec.id} | {mode} | {c.status} | {_f(c.objective, 6)} | {_slacks(c)} "
+                     f"| {1e3 * c.solve_time:.2f} |")
+    if bad:
+        lines += ["", "## Infeasible cells", ""]
+        for c in bad:
+            for v in c.violations:
+                lines.append(f"* {v['message']}")
+    return "\n".join(lines) + "\n"
+
+
+def check_summary(name: str, rep: CheckReport) -> str:
+    n = len(rep.certificates)
+    ok = n - len(rep.failed)
+    lines = [
+        f"# Check: {name}",
+        "",
+        "Transversal dynamics (FORMULATION 6): "
+        + "; ".join(f"{k} poles {fmt_poles(p)}" for k, p in rep.gain_poles.items()) + ".",
+        "",
+        f"{ok} of {n} cells certified.",
+        "",
+        "| cell | mode | certified | progress | clf | barrier | input | velocity | closed-loop poles |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for c, status in zip(rep.certificates, rep.statuses, strict=True):
+        cert = "yes" if c.certified else ("no (infeasible)" if status != "optimal" else "**no**")
+        lines.append(
+            f"| {c.cell} | {c.mode} | {cert} | {_f(c.worst('progress'))} | {_f(c.worst('clf'))} | "
+            f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "
+            f"{fmt_poles(c.poles)} |")
+    fails = [(c, f) for c in rep.certificates for f in c.failures]
+    if fails:
+        lines += ["", "## Failures", ""] + [f"* cell {c.cell}: {f}" for c, f in fails]
+    lines += ["", "Margins are the worst value of each constraint over the vertices with its "
+              "slack set to zero, negated: positive means the constraint holds with room."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,219 @@
+"""Constraint generators: one function per robot model (FORMULATION 4a, 4b).
+
+A generator turns a cell's control problem (:class:`~polyplan.cellspec.CellSpec`, in
+cell-local coordinates) and the gains into a :class:`CellProblem`: the decision
+variables with their bounds and costs, and the robust constraints as
+:class:`~polyplan.synthesis.robust.RobustSet` values. Dualization, solving and the
+tie-break are shared (``robust.py``, ``solve.py``); a new model (say a general LTI
+system with the landmark controller) is one more generator here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cellspec import CellSpec
+from .robust import Polytope, RobustSet
+
+BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+@dataclass(frozen=True)
+class BoxSet:
+    """``{z : A z <= b}`` as stored in ``controllers.json``, with its vertices."""
+
+    A: np.ndarray
+    b: np.ndarray
+    vertices: np.ndarray
+
+    @staticmethod
+    def box(bound: float) -> BoxSet:
+        v = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float) * bound
+        return BoxSet(BOX_NORMALS.copy(), np.full(4, float(bound)), v)
+
+    def polytope(self) -> Polytope:
+        return Polytope(self.A, self.b, self.vertices)
+
+
+@dataclass
+class Layout:
+    """Named blocks of the decision vector theta."""
+
+    blocks: dict[str, slice]
+
+    @staticmethod
+    def of(**sizes: int) -> Layout:
+        out, start = {}, 0
+        for name, size in sizes.items():
+            out[name] = slice(start, start + size)
+            start += size
+        return Layout(out)
+
+    @property
+    def size(self) -> int:
+        return max(s.stop for s in self.blocks.values())
+
+    def index(self, name: str, i: int = 0) -> int:
+        return self.blocks[name].start + i
+
+
+@dataclass
+class CellProblem:
+    cell: CellSpec  # in local coordinates
+    offset: np.ndarray  # local origin, in map coordinates
+    order: int
+    layout: Layout
+    lb: np.ndarray
+    ub: np.ndarray
+    cost: np.ndarray
+    sets: list[RobustSet]
+    gain_blocks: tuple[str, ...]  # minimized in the tie-break
+    slack_blocks: tuple[str, ...]
+    gains: dict[str, list[float]]  # K_h, K_V (, K_vel): for diagnostics
+
+    @property
+    def gain_mask(self) -> np.ndarray:
+        m = np.zeros(self.layout.size, dtype=bool)
+        for b in self.gain_blocks:
+            m[self.layout.blocks[b]] = True
+        return m
+
+
+def _bounds(layout: Layout, slack_blocks) -> tuple[np.ndarray, np.ndarray]:
+    lb = np.full(layout.size, -np.inf)
+    ub = np.full(layout.size, np.inf)
+    for b in slack_blocks:
+        ub[layout.blocks[b]] = 0.0
+    return lb, ub
+
+
+def _cost(layout: Layout, weights: dict[str, float]) -> np.ndarray:
+    cost = np.zeros(layout.size)
+    for name, w in weights.items():
+        if name in layout.blocks:
+            cost[layout.blocks[name]] = w
+    return cost
+
+
+class _Rows:
+    """Accumulates the rows of one RobustSet."""
+
+    def __init__(self, n_theta: int, ds: int):
+        self.n, self.ds = n_theta, ds
+        self.C, self.c0, self.D, self.d0, self.family, self.index = [], [], [], [], [], []
+
+    def add(self, family, index, C, c0, D, d0):
+        self.C.append(C)
+        self.c0.append(c0)
+        self.D.append(D)
+        self.d0.append(d0)
+        self.family.append(family)
+        self.index.append(index)
+
+    def build(self, Q: Polytope) -> RobustSet:
+        return RobustSet(Q, np.array(self.C).reshape(-1, self.ds, self.n), np.array(self.c0),
+                         np.array(self.D), np.array(self.d0, dtype=float), self.family, self.index)
+
+
+def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
+                weights: dict[str, float]) -> CellProblem:
+    """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell."""
+    (c_h,), (c_V,) = K_h, K_V
+    Y = cell.landmarks.T  # (2, m)
+    m = Y.shape[1]
+    nb = len(cell.barrier_faces)
+    lay = Layout.of(k=m, beta=1, S_l=1, S_b=nb)
+    n = lay.size
+    kb = lay.blocks["k"]
+    rows = _Rows(n, 2)
+
+    def u_dot(w):
+        """w . u(x) = (Y^T w) . k - (1^T k) (w . x): its C (x-coefficients) and D parts."""
+        C = np.zeros((2, n))
+        C[:, kb] = -np.asarray(w)[:, None]
+        D = np.zeros(n)
+        D[kb] = Y.T @ w
+        return C, D
+
+    def slack(D, name, i=0):
+        D = D.copy()
+        D[lay.index(name, i)] = -1.0
+        return D
+
+    C, D = u_dot(cell.n)
+    rows.add("progress", None, C, np.zeros(2), slack(D, "beta"), 0.0)
+    rows.add("clf", None, C, c_V * cell.n, slack(D, "S_l"), c_V * cell.v0)
+    for j, i in enumerate(cell.barrier_faces):
+        a = cell.A[i]
+        C, D = u_dot(a)
+        rows.add("barrier", i, C, c_h * a, slack(D, "S_b", j), -c_h * cell.b[i])
+    for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
+        C, D = u_dot(a)
+        rows.add("input", r, C, np.zeros(2), D, -bu)
+    Q = Polytope(cell.A, cell.b, cell.vertices)
+    lb, ub = _bounds(lay, ("beta", "S_l", "S_b"))
+    return CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, _cost(lay, weights),
+                       [rows.build(Q)], ("k",), ("beta", "S_l", "S_b"),
+                       {"K_h": list(K_h), "K_V": list(K_V)})
+
+
+def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | None,
+                 velocity_set: BoxSet, weights: dict[str, float]) -> CellProblem:
+    """FORMULATION 4b: ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``,
+    s = (x, v), Q = cell x velocity set."""
+    k0, k1 = K_h
+    c0, c1 = K_V
+    (c_w,) = K_vel
+    Ybar = cell.landmarks.ravel()  # (2m,)
+    m = len(cell.landmarks)
+    nb = len(cell.barrier_faces)
+    nw = len(velocity_set.b)
+    lay = Layout.of(K1=2 * 2 * m, K2=4, S_l=1, S_b=nb, S_w=nw)
+    n = lay.size
+    k1s, k2s = lay.blocks["K1"], lay.blocks["K2"]
+    rows = _Rows(n, 4)
+
+    def u_dot(w):
+        """w . u = w^T K1 Ybar - w^T Kbar x + w^T K2 v, with K1 and K2 stored row-major."""
+        w = np.asarray(w, dtype=float)
+        C = np.zeros((4, n))
+        D = np.zeros(n)
+        D[k1s] = np.outer(w, Ybar).ravel()
+        K1c = np.zeros((2, 2, 2 * m))  # [x-coordinate c, row r, column]
+        for c in range(2):
+            K1c[c, :, c::2] = -w[:, None]
+        C[0:2, k1s] = K1c.reshape(2, -1)
+        K2c = np.zeros((2, 2, 2))
+        for c in range(2):
+            K2c[c, :, c] = w
+        C[2:4, k2s] = K2c.reshape(2, -1)
+        return C, D
+
+    def slack(D, name, i=0):
+        D = D.copy()
+        D[lay.index(name, i)] = -1.0
+        return D
+
+    z2 = np.zeros(2)
+    C, D = u_dot(cell.n)
+    rows.add("clf", None, C, np.concatenate([c0 * cell.n, c1 * cell.n]), slack(D, "S_l"),
+             c0 * cell.v0)
+    for j, i in enumerate(cell.barrier_faces):
+        a = cell.A[i]
+        C, D = u_dot(a)
+        rows.add("barrier", i, C, np.concatenate([k0 * a, k1 * a]), slack(D, "S_b", j),
+                 -k0 * cell.b[i])
+    for j, (a, bw) in enumerate(zip(velocity_set.A, velocity_set.b, strict=True)):
+        C, D = u_dot(a)
+        rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), slack(D, "S_w", j), -c_w * bw)
+    if input_set is not None:
+        for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
+            C, D = u_dot(a)
+            rows.add("input", r, C, np.zeros(4), D, -bu)
+    Q = Polytope(cell.A, cell.b, cell.vertices).product(velocity_set.polytope())
+    lb, ub = _bounds(lay, ("S_l", "S_b", "S_w"))
+    return CellProblem(cell, np.asarray(offset, float), 2, lay, lb, ub, _cost(lay, weights),
+                       [rows.build(Q)], ("K1", "K2"), ("S_l", "S_b", "S_w"),
+                       {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)})

@@ -1,0 +1,290 @@
+"""Solve one cell: CasADi conic (HiGHS by default), tie-break, tight slacks, diagnostics.
+
+FORMULATION 4 and 4c. The LP (dual or vertex formulation) is solved through CasADi's
+``conic`` interface; a solver object is built once per sparsity pattern and reused with
+new numbers for every cell of that structure. The tie-break then minimizes the squared
+norm of the gains subject to the same constraints and ``objective <= J* + tol`` (a
+strictly convex QP in the gains), so the gains are unique. The reported slacks are the
+tight values implied by those gains. An infeasible cell is solved again with its slacks
+allowed above zero (elastic), and the constraints that still fail are reported with the
+vertex where they fail worst and a hint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import io
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigError
+from ..geometry.polygon import fmt_point
+from .models import CellProblem
+from .robust import LinearProgram, dual_program, vertex_program, worst_values
+
+#: Relative slack on the optimal objective allowed in the tie-break QP.
+TIEBREAK_TOL = 1e-10
+#: A slack above this (relative to the problem's magnitudes) means a constraint fails.
+SLACK_TOL = 1e-9
+
+_CHATTY = {"clp", "cbc", "qpoases"}  # plugins that print to stdout regardless of options
+
+
+def _libc_flush() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # pragma: no cover - not a glibc-like platform
+        pass
+
+
+@contextlib.contextmanager
+def _quiet(enabled: bool):
+    """Silence C-level stdout (file descriptor 1) for solvers that cannot be told to."""
+    if not enabled:
+        yield
+        return
+    sys.stdout.flush()
+    _libc_flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        with contextlib.redirect_stdout(io.StringIO()):  # CasADi may print through Python
+            yield
+    finally:
+        _libc_flush()  # C/C++ buffers must empty into /dev/null, not after the restore
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _options(plugin: str) -> dict:
+    opts = {"error_on_fail": False}
+    if plugin == "highs":
+        opts["highs"] = {"output_flag": False, "primal_feasibility_tolerance": 1e-10,
+                         "dual_feasibility_tolerance": 1e-10}
+    elif plugin == "qrqp":
+        opts["print_iter"] = False
+        opts["print_header"] = False
+        opts["print_info"] = False
+    elif plugin == "osqp":
+        opts["osqp"] = {"verbose": False}
+    elif plugin == "qpoases":
+        opts["printLevel"] = "none"
+    return opts
+
+
+@dataclass
+class SolveOutcome:
+    x: np.ndarray
+    ok: bool
+    status: str
+    cost: float
+    solver_time: float  # seconds inside the solver, as CasADi measures it
+
+
+class ConicCache:
+    """CasADi conic solvers keyed by (plugin, sparsity pattern), built once and reused."""
+
+    def __init__(self):
+        self._solvers: dict[tuple, tuple] = {}
+        self.builds = 0
+        self.calls = 0
+
+    def solve(self, plugin: str, lp: LinearProgram, hess_diag: np.ndarray | None = None,
+              extra_row: tuple[np.ndarray, float] | None = None) -> SolveOutcome:
+        A, lba, uba = lp.A, lp.lba, lp.uba
+        if extra_row is not None:
+            A = np.vstack([A, extra_row[0]])
+            lba = np.append(lba, -np.inf)
+            uba = np.append(uba, extra_row[1])
+        nr, nc = A.shape
+        cols, rows = np.nonzero(A.T)  # column-major order = CasADi's storage order
+        h_idx = np.array([], dtype=int) if hess_diag is None else np.flatnonzero(hess_diag)
+        key = (plugin, nr, nc, rows.tobytes(), cols.tobytes(), h_idx.tobytes())
+        entry = self._solvers.get(key)
+        if entry is None:
+            sp_a = ca.Sparsity.triplet(nr, nc, rows.tolist(), cols.tolist())
+            sp_h = ca.Sparsity.triplet(nc, nc, h_idx.tolist(), h_idx.tolist())
+            try:
+                with _quiet(plugin in _CHATTY):
+                    solver = ca.conic("cell", plugin, {"a": sp_a, "h": sp_h}, _options(plugin))
+            except RuntimeError as err:
+                first = str(err).strip().splitlines()[-1][:200]
+                raise ConfigError(f"CasADi cannot create a '{plugin}' solver for this problem "
+                                  f"({first})", where="synthesis.solver") from None
+            entry = (solver, sp_a, sp_h)
+            self._solvers[key] = entry
+            self.builds += 1
+        solver, sp_a, sp_h = entry
+        args = {"a": ca.DM(sp_a, A[rows, cols]),
+                "g": ca.DM(lp.cost), "lba": ca.DM(lba), "uba": ca.DM(uba),
+                "lbx": ca.DM(lp.lbx), "ubx": ca.DM(lp.ubx)}
+        if hess_diag is not None:
+            args["h"] = ca.DM(sp_h, hess_diag[h_idx])
+        self.calls += 1
+        with _quiet(plugin in _CHATTY):
+            try:
+                res = solver(**args)
+            except RuntimeError as err:
+                return SolveOutcome(np.full(nc, np.nan), False, str(err).splitlines()[0], np.nan,
+                                    0.0)
+        st = solver.stats()
+        x = np.array(res["x"]).ravel()
+        return SolveOutcome(x, bool(st.get("success")), str(st.get("return_status")),
+                            float(res["cost"]), float(st.get("t_wall_solver", 0.0)))
+
+
+@dataclass
+class Violation:
+    """A constraint that the (elastic) solution cannot meet."""
+
+    family: str
+    index: int | None  # face (barrier), row (input/velocity), None (clf/progress)
+    amount: float  # how much it is violated (its tight slack)
+    vertex: list[float]  # where, in map coordinates (second order: x then v)
+    hint: str
+
+    def line(self, cell: int) -> str:
+        what = {"barrier": f"barrier of face {self.index}", "input": f"input limit row {self.index}",
+                "velocity": f"velocity barrier row {self.index}", "clf": "CLF decrease",
+                "progress": "progress towards the exit"}[self.family]
+        return f"cell {cell}: {what} fails by {self.amount:.3g} at {fmt_point(self.vertex[:2])}: {self.hint}"
+
+
+@dataclass
+class CellResult:
+    problem: CellProblem
+    status: str  # "optimal" | "infeasible"
+    theta: np.ndarray  # gains with tight slacks
+    lp_objective: float
+    objective: float  # cost . theta with tight slacks
+    solve_time: float  # wall time for this cell
+    solver_time: float  # time inside the solver(s)
+    violations: list[Violation] = field(default_factory=list)
+
+    def block(self, name: str) -> np.ndarray:
+        return self.theta[self.problem.layout.blocks[name]]
+
+
+def _tight(prob: CellProblem, theta: np.ndarray):
+    """Replace the slack variables by the worst value of their constraint at ``theta``."""
+    t = theta.copy()
+    slack_idx = np.zeros(len(t), dtype=bool)
+    for b in prob.slack_blocks:
+        slack_idx[prob.layout.blocks[b]] = True
+    t[slack_idx] = 0.0
+    worst = worst_values(prob.sets, t)
+    for s, (vals, _) in zip(prob.sets, worst, strict=True):
+        for k in range(s.K):
+            j = np.flatnonzero(slack_idx & (s.D[k] == -1.0))
+            if len(j):
+                t[j[0]] = vals[k]
+    return t, worst
+
+
+def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
+    """What to change, for a constraint that fails at the (cell-local) point ``x_local``."""
+    cell = prob.cell
+    if family == "clf":
+        if prob.order == 1:
+            (c_V,) = prob.gains["K_V"]
+            cap = _speed_cap(prob, cell.n)
+            if cap is not None:
+                need = c_V * float(cell.n @ x_local + cell.v0)
+                if need > cap:
+                    return (f"the CLF needs speed {need:.3g} towards the exit there but the "
+                            f"input bound allows {cap:.3g}: lower K_V or split the cell")
+            return "the decrease rate K_V conflicts with the barriers: lower K_V or raise K_h"
+        return "lower K_V (c0, c1) or raise K_vel; large cells need slower convergence rates"
+    if family == "progress":
+        return ("no landmark controller moves towards the exit face everywhere in the cell: "
+                "raise K_h or split the cell")
+    if family == "barrier":
+        return f"face {index} cannot be kept safe together with the CLF: raise K_h or lower K_V"
+    if family == "velocity":
+        return "the velocity limit cannot be kept: raise K_vel or lower K_V"
+    return "the input limit is too tight for this cell: raise the input bound or split the cell"
+
+
+def _speed_cap(prob: CellProblem, w: np.ndarray) -> float | None:
+    """Largest w . u over the input set (box), or None without input limits."""
+    for s in prob.sets:
+        for fam, idx, d0 in zip(s.family, s.index, s.d0, strict=True):
+            if fam == "input" and idx == 0:
+                bound = -d0
+                return float(bound * np.abs(w).sum())
+    return None
+
+
+def _elastic(lp: LinearProgram, prob: CellProblem) -> LinearProgram:
+    """Phase one: the slacks may exceed zero, and the total excess ``sum_j e_j`` (with
+    ``e_j >= 0``, ``S_j <= e_j``) is minimized. Bounded, unlike dropping the slack
+    bounds: that would let one slack run to minus infinity while another pays."""
+    J = np.flatnonzero(np.isfinite(lp.ubx[:lp.n_theta]) & (lp.ubx[:lp.n_theta] == 0.0))
+    nx, ne = lp.A.shape[1], len(J)
+    rows = np.zeros((ne, nx + ne))
+    rows[np.arange(ne), J] = 1.0
+    rows[np.arange(ne), nx + np.arange(ne)] = -1.0
+    A = np.vstack([np.hstack([lp.A, np.zeros((lp.A.shape[0], ne))]), rows])
+    ubx = lp.ubx.copy()
+    ubx[J] = np.inf
+    return LinearProgram(A, np.concatenate([lp.lba, np.full(ne, -np.inf)]),
+                         np.concatenate([lp.uba, np.zeros(ne)]),
+                         np.concatenate([lp.lbx, np.zeros(ne)]), np.concatenate([ubx, np.full(ne, np.inf)]),
+                         np.concatenate([np.zeros(nx), np.ones(ne)]), lp.n_theta)
+
+
+def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
+               tiebreak_solver: str = "qpoases", formulation: str = "dual") -> CellResult:
+    """Solve the cell's LP, break ties, and report tight slacks (FORMULATION 4, 4c)."""
+    t0 = time.perf_counter()
+    build = dual_program if formulation == "dual" else vertex_program
+    lp = build(prob.sets, prob.lb, prob.ub, prob.cost)
+    out = cache.solve(solver, lp)
+    solver_time = out.solver_time
+    status = "optimal"
+    if not out.ok:
+        status = "infeasible"
+        lp = _elastic(lp, prob)
+        out = cache.solve(solver, lp)
+        solver_time += out.solver_time
+        if not out.ok:
+            raise RuntimeError(f"cell {prob.cell.id}: even the elastic LP failed ({out.status})")
+    j_star = float(lp.cost @ out.x)
+    # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol.
+    hess = np.zeros(len(lp.cost))
+    hess[:lp.n_theta][prob.gain_mask] = 2.0
+    tol = TIEBREAK_TOL * max(1.0, abs(j_star))
+    qp = LinearProgram(lp.A, lp.lba, lp.uba, lp.lbx, lp.ubx, np.zeros(len(lp.cost)), lp.n_theta)
+    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(lp.cost, j_star + tol))
+    solver_time += tb.solver_time
+    x = tb.x if tb.ok else out.x
+    theta, worst = _tight(prob, x[:lp.n_theta])
+    objective = float(prob.cost @ theta)
+    violations = []
+    if status == "infeasible":
+        violations = _violations(prob, worst)
+    return CellResult(prob, status, theta, j_star, objective, time.perf_counter() - t0,
+                      solver_time, violations)
+
+
+def _violations(prob: CellProblem, worst) -> list[Violation]:
+    out = []
+    for s, (vals, arg) in zip(prob.sets, worst, strict=True):
+        scale = 1.0 + np.abs(s.d0).max()
+        for k in range(s.K):
+            if vals[k] > SLACK_TOL * scale:
+                local = s.Q.vertices[arg[k]]
+                where = local.copy()
+                where[:2] += prob.offset
+                out.append(Violation(s.family[k], s.index[k], float(vals[k]), where.tolist(),
+                                     _hint(prob, s.family[k], s.index[k], local[:2])))
+    out.sort(key=lambda v: -v.amount)
+    return out

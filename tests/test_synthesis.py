@@ -1,0 +1,175 @@
+"""Robust LP synthesis (FORMULATION 4): closed forms, dual vs vertex LP, invariances,
+solvers, infeasibility diagnostics."""
+
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+from synth_helpers import controllers_for, convex_cell, problem, solve, spec
+
+from polyplan.certify import certify_cell
+
+SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
+
+
+def test_worked_example_of_formulation_4c():
+    res = solve(problem(spec(SQUARE, "exit", 1)))
+    assert res.status == "optimal"
+    assert res.lp_objective == pytest.approx(-2.8, rel=1e-9)
+    assert res.objective == pytest.approx(-2.8, rel=1e-7)
+    np.testing.assert_allclose(res.block("k"), [-0.04, 0.05, 0.05, -0.04], atol=1e-7)
+    assert res.block("beta")[0] == pytest.approx(-0.8, abs=1e-7)
+    assert res.block("S_l")[0] == pytest.approx(-0.8, abs=1e-7)
+    np.testing.assert_allclose(res.block("S_b"), [-0.1, -0.1, -1.0], atol=1e-7)
+    # the field points towards (50, 5): equilibrium Y k / 1^T k
+    k = res.block("k")
+    np.testing.assert_allclose(SQUARE.T @ k / k.sum(), [50, 5], atol=1e-5)
+
+
+def test_same_gains_with_every_solver_and_formulation():
+    prob = problem(spec(SQUARE, "exit", 1))
+    ref = solve(prob).block("k")
+    for kw in [dict(formulation="vertex"), dict(solver="clp"), dict(tiebreak_solver="highs"),
+               dict(solver="clp", formulation="vertex", tiebreak_solver="highs")]:
+        np.testing.assert_allclose(solve(prob, **kw).block("k"), ref, atol=1e-7, err_msg=str(kw))
+
+
+def test_repeated_solves_give_the_same_gains():
+    # the solver objects are reused (and may warm-start), so equality is to round-off
+    prob = problem(spec(SQUARE, "goal", 2))
+    a, b = solve(prob), solve(prob)
+    np.testing.assert_allclose(a.theta, b.theta, rtol=0, atol=1e-12)
+
+
+def test_first_order_goal_cell_has_its_equilibrium_at_the_goal():
+    tri = np.array([(0, 0), (12, 2), (5, 9), (-1, 6)], dtype=float)
+    for g in range(4):
+        cell = spec(tri, "goal", g)
+        res = solve(problem(cell))
+        assert res.status == "optimal"
+        k = res.block("k")
+        assert k.sum() > 0  # Hurwitz: xdot = -(1^T k) x + Y k
+        np.testing.assert_allclose(tri.T @ k / k.sum(), tri[g], atol=1e-6)
+        ctrl, cc = controllers_for(cell, res)
+        assert certify_cell(ctrl, cc).certified
+
+
+@st.composite
+def random_cell(draw):
+    pts = draw(st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20)), min_size=3,
+                        max_size=8))
+    ring = convex_cell(pts)
+    assume(ring is not None)
+    d = np.ptp(ring, axis=0)
+    assume(d.min() > 1.0)
+    mode = draw(st.sampled_from(["exit", "goal"]))
+    face = draw(st.integers(0, len(ring) - 1))
+    return spec(ring + draw(st.sampled_from([0.0, 100.0])), mode, face)
+
+
+@given(random_cell(), st.sampled_from([1, 2]))
+def test_dual_and_vertex_formulations_agree(cell, order):
+    prob = problem(cell, order)
+    dual = solve(prob, formulation="dual")
+    vert = solve(prob, formulation="vertex")
+    assert dual.status == vert.status
+    assert dual.lp_objective == pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9)
+    if dual.status == "optimal":
+        # a synthesized, optimal cell satisfies its certificate up to its strictness rule
+        ctrl, cc = controllers_for(cell, dual, order)
+        cert = certify_cell(ctrl, cc)
+        assert all(m.holds for m in cert.margins), cert.failures
+
+
+@given(random_cell())
+def test_tampered_gains_are_caught_and_the_broken_constraint_named(cell):
+    prob = problem(cell, 1)
+    res = solve(prob)
+    assume(res.status == "optimal")
+    ctrl, cc = controllers_for(cell, res)
+    cert = certify_cell(ctrl, cc)
+    assume(all(m.holds for m in cert.margins))
+    # push one landmark gain until some constraint breaks
+    k = cc.gains["k"].copy()
+    for step in 10.0 ** np.arange(-3, 3):
+        cc.gains["k"] = k.copy()
+        cc.gains["k"][0] += step
+        bad = certify_cell(ctrl, cc)
+        broken = [m for m in bad.margins if not m.holds]
+        if broken:
+            assert not bad.certified
+            assert any(m.name in f for m in broken for f in bad.failures)
+            return
+    pytest.fail("no perturbation broke the certificate")
+
+
+def _map_objectives(shift=(0.0, 0.0), scale=1.0, order=1, gains=None):
+    cell = spec(SQUARE * scale + shift, "exit", 1)
+    res = solve(problem(cell, order, **(gains or {})))
+    return res
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_translation_changes_nothing(order):
+    a = _map_objectives(order=order)
+    b = _map_objectives(shift=(1e4, -3e3), order=order)
+    assert b.objective == pytest.approx(a.objective, rel=1e-7)
+    np.testing.assert_allclose(b.theta, a.theta, atol=1e-7)
+
+
+def test_scaling_by_1000_is_the_same_as_scaling_the_position_gains():
+    # first order: LP at scale s with (c_h, c_V) == LP at scale 1 with (s c_h, s c_V),
+    # with k' = k / s (the same velocities at corresponding points)
+    s = 1000.0
+    big = _map_objectives(scale=s, gains={"K_h": [1.0 / s], "K_V": [0.02 / s]})
+    ref = _map_objectives()
+    assert big.objective == pytest.approx(ref.objective, rel=1e-7)
+    np.testing.assert_allclose(big.block("k") * s, ref.block("k"), atol=1e-7)
+    # and with the same gains the barrier and CLF terms grow with the size: the
+    # objective changes (here it is as good as the input bound allows)
+    same = _map_objectives(scale=s)
+    assert same.objective != pytest.approx(ref.objective, rel=1e-3)
+
+
+def test_second_order_scaling():
+    # second order: positions scale, velocities do not: k0 and c0 scale, the rest stays
+    s = 1000.0
+    big = _map_objectives(scale=s, order=2, gains={"K_h": [0.1 / s, 0.5], "K_V": [0.01 / s, 0.5]})
+    ref = _map_objectives(order=2)
+    assert big.objective == pytest.approx(ref.objective, rel=1e-7)
+
+
+SECOND = {"K_vel": (1.0,), "K_h": [0.1, 0.5], "u_max": None}
+
+
+@pytest.mark.parametrize("side", [10.0, 30.0])
+def test_second_order_gains_from_the_issue_note(side):
+    sq = SQUARE * side / 10
+    for mode, face in [("exit", 1), ("goal", 2)]:
+        cell = spec(sq, mode, face)
+        res = solve(problem(cell, 2, K_V=[0.01, 0.5], **SECOND))
+        ctrl, cc = controllers_for(cell, res, 2, K_V=[0.01, 0.5], u_max=None)
+        assert res.status == "optimal" and certify_cell(ctrl, cc).certified, (mode, side)
+    # K_V = [0.05, 0.5]: the exit cell loses its strict CLF margin (or becomes infeasible)
+    cell = spec(sq, "exit", 1)
+    res = solve(problem(cell, 2, K_V=[0.05, 0.5], **SECOND))
+    ctrl, cc = controllers_for(cell, res, 2, K_V=[0.05, 0.5], u_max=None)
+    cert = certify_cell(ctrl, cc)
+    assert not cert.certified
+    # K_V = [0.01, 1.0]: the goal cell is infeasible, and the CLF is what fails
+    cell = spec(sq, "goal", 2)
+    res = solve(problem(cell, 2, K_V=[0.01, 1.0], **SECOND))
+    assert res.status == "infeasible"
+    assert res.violations and res.violations[0].family == "clf"
+
+
+def test_infeasible_first_order_cell_is_diagnosed_with_a_hint():
+    cell = spec(SQUARE, "exit", 1)
+    res = solve(problem(cell, 1, K_V=[0.5]))
+    assert res.status == "infeasible"
+    worst = res.violations[0]
+    assert worst.family == "clf"
+    assert worst.vertex[0] == pytest.approx(0.0)  # the far side from the exit face x = 10
+    assert "needs speed 5 towards the exit" in worst.hint
+    assert "input bound allows 1" in worst.hint and "lower K_V" in worst.hint
+    assert worst.line(0).startswith("cell 0: CLF decrease fails by")
