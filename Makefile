@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline test lint bench-decompose validate-maps clean help
+.PHONY: pipeline test lint bench-decompose bench-synthesize regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -15,6 +15,8 @@ help:
 	@echo "make lint                                             ruff"
 	@echo "make validate-maps                                    validate every map in maps/"
 	@echo "make bench-decompose                                  decomposition benchmark table"
+	@echo "make bench-synthesize                                 synthesis benchmark table (installs cvxpy)"
+	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
 $(STAMP): pyproject.toml
@@ -39,6 +41,14 @@ validate-maps: $(STAMP)
 
 bench-decompose: $(STAMP)
 	$(BIN)/python benchmarks/decompose.py
+
+bench-synthesize: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(BIN)/python benchmarks/synthesize.py
+
+# Only when a change is meant to change the stored gains; say why in the commit.
+regen-gains: $(STAMP)
+	$(BIN)/python -m polyplan.regression regen
 
 clean:
 	rm -rf $(OUT) $(VENV)

@@ -97,6 +97,7 @@ def controllers_to_json(ctrl) -> dict:
         cell["lp_objective"] = c.lp_objective
         cell["solve_time_s"] = c.solve_time
         cell["solver_time_s"] = c.solver_time
+        cell["tiebreak_time_s"] = c.tiebreak_time
         cell["violations"] = c.violations
         cells.append(cell)
     return {
@@ -124,7 +125,8 @@ def controllers_from_json(data: dict):
         gains = {k: np.array(c[k], dtype=float) for k in keys}
         cells.append(ControllerCell(spec, c["status"], gains, c["slacks"], c["objective"],
                                     c.get("lp_objective"), c.get("solve_time_s", 0.0),
-                                    c.get("solver_time_s", 0.0), c.get("violations", [])))
+                                    c.get("solver_time_s", 0.0), c.get("tiebreak_time_s", 0.0),
+                                    c.get("violations", [])))
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),

@@ -35,7 +35,8 @@ def synthesis_summary(ctrl) -> str:
         f"Gains: {', '.join(f'{k} = {v}' for k, v in ctrl.gains.items())}. "
         f"{n - len(bad)} of {n} cells optimal, {len(bad)} infeasible. "
         f"Wall time {st.get('wall_time_s', 0):.3f} s ({1e3 * st.get('wall_time_s', 0) / max(n, 1):.2f}"
-        f" ms per cell), {st.get('solver_time_s', 0):.3f} s inside the solvers, "
+        f" ms per cell), {st.get('solver_time_s', 0):.3f} s inside the LP solver and "
+        f"{st.get('tiebreak_time_s', 0):.3f} s inside the tie-break solver, "
         f"{st.get('solver_builds', 0)} solver structures built.",
         "",
         "| cell | mode | status | objective | slacks | solve ms |",

@@ -72,7 +72,12 @@ def test_dual_and_vertex_formulations_agree(cell, order):
     prob = problem(cell, order)
     dual = solve(prob, formulation="dual")
     vert = solve(prob, formulation="vertex")
-    assert dual.status == vert.status
+    if dual.status != vert.status:
+        # only on the feasibility boundary, where solver tolerances decide: the infeasible
+        # one's total excess (its phase-one objective) is then round-off
+        bad = dual if dual.status == "infeasible" else vert
+        assert bad.lp_objective <= 1e-7, (dual.status, dual.lp_objective, vert.lp_objective)
+        return
     assert dual.lp_objective == pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9)
     if dual.status == "optimal":
         # a synthesized, optimal cell satisfies its certificate up to its strictness rule

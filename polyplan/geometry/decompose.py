@@ -220,8 +220,12 @@ def split_at_goal(vertices: np.ndarray, cells, goal, tol: float, merge: bool = T
             continue
         touched = True
         on = [f for f in range(len(c)) if slack[f] <= tol]
-        if len(on) > 1:  # pragma: no cover - excluded by the vertex test above
-            raise GeometryError(f"goal {fmt_point(g)} is ambiguous", where=where)
+        if len(on) > 1:
+            # within tolerance of two face lines: at a sharp corner, the goal cannot be told
+            # apart from the corner vertex (no strictly convex split exists), so it is that
+            # vertex
+            near = min(c, key=lambda v: float(np.hypot(*(vertices[v] - g))))
+            return vertices, [tuple(cc) for cc in cells], int(near)
         ring = list(c)
         if on:
             e = on[0]

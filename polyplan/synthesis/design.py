@@ -31,7 +31,8 @@ class ControllerCell:
     objective: float
     lp_objective: float | None = None
     solve_time: float = 0.0
-    solver_time: float = 0.0
+    solver_time: float = 0.0  # inside the LP solver
+    tiebreak_time: float = 0.0  # inside the tie-break QP solver
     violations: list[dict] = field(default_factory=list)
 
 
@@ -92,11 +93,12 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
                       "S_b": res.block("S_b").tolist(), "S_w": res.block("S_w").tolist()}
         cells.append(ControllerCell(
             cell, res.status, cg, slacks, res.objective, res.lp_objective, res.solve_time,
-            res.solver_time,
+            res.solver_time, res.tiebreak_time,
             [{"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
               "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
+             "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
              "solver_builds": cache.builds, "solver_calls": cache.calls}
     return Controllers(name, dyn.order, gains, input_set, velocity_set, cells, syn.solver,
                        syn.tiebreak_solver, syn.formulation, stats)

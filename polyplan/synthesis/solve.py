@@ -166,7 +166,8 @@ class CellResult:
     lp_objective: float
     objective: float  # cost . theta with tight slacks
     solve_time: float  # wall time for this cell
-    solver_time: float  # time inside the solver(s)
+    solver_time: float  # time inside the LP solver (both phases if infeasible)
+    tiebreak_time: float  # time inside the tie-break QP solver
     violations: list[Violation] = field(default_factory=list)
 
     def block(self, name: str) -> np.ndarray:
@@ -199,7 +200,8 @@ def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
             if cap is not None:
                 need = c_V * float(cell.n @ x_local + cell.v0)
                 if need > cap:
-                    return (f"the CLF needs speed {need:.3g} towards the exit there but the "
+                    target = "exit" if cell.mode == "exit" else "goal"
+                    return (f"the CLF needs speed {need:.3g} towards the {target} there but the "
                             f"input bound allows {cap:.3g}: lower K_V or split the cell")
             return "the decrease rate K_V conflicts with the barriers: lower K_V or raise K_h"
         return "lower K_V (c0, c1) or raise K_vel; large cells need slower convergence rates"
@@ -264,7 +266,6 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
     qp = LinearProgram(lp.A, lp.lba, lp.uba, lp.lbx, lp.ubx, np.zeros(len(lp.cost)), lp.n_theta)
     tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(lp.cost, j_star + tol))
-    solver_time += tb.solver_time
     x = tb.x if tb.ok else out.x
     theta, worst = _tight(prob, x[:lp.n_theta])
     objective = float(prob.cost @ theta)
@@ -272,7 +273,7 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     if status == "infeasible":
         violations = _violations(prob, worst)
     return CellResult(prob, status, theta, j_star, objective, time.perf_counter() - t0,
-                      solver_time, violations)
+                      solver_time, tb.solver_time, violations)
 
 
 def _violations(prob: CellProblem, worst) -> list[Violation]:
