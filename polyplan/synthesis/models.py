@@ -98,11 +98,15 @@ def _cost(layout: Layout, weights: dict[str, float]) -> np.ndarray:
 
 
 class _Rows:
-    """Accumulates the rows of one RobustSet."""
+    """Accumulates the rows of one RobustSet, with their structural patterns: an entry
+    that depends on the cell's geometry (a normal, a landmark) is structural even where
+    this cell happens to make it zero, so every cell of one shape shares one solver."""
 
-    def __init__(self, n_theta: int, ds: int):
+    def __init__(self, n_theta: int, ds: int, C_struct: np.ndarray, D_struct: np.ndarray):
         self.n, self.ds = n_theta, ds
+        self.C_struct, self.D_struct = C_struct, D_struct
         self.C, self.c0, self.D, self.d0, self.family, self.index = [], [], [], [], [], []
+        self.Dm = []
 
     def add(self, family, index, C, c0, D, d0):
         self.C.append(C)
@@ -111,10 +115,14 @@ class _Rows:
         self.d0.append(d0)
         self.family.append(family)
         self.index.append(index)
+        self.Dm.append(self.D_struct | (D != 0))
 
     def build(self, Q: Polytope) -> RobustSet:
+        K = len(self.d0)
         return RobustSet(Q, np.array(self.C).reshape(-1, self.ds, self.n), np.array(self.c0),
-                         np.array(self.D), np.array(self.d0, dtype=float), self.family, self.index)
+                         np.array(self.D), np.array(self.d0, dtype=float), self.family, self.index,
+                         np.broadcast_to(self.C_struct, (K, self.ds, self.n)).copy(),
+                         np.array(self.Dm))
 
 
 def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
@@ -127,7 +135,11 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
     lay = Layout.of(k=m, beta=1, S_l=1, S_b=nb)
     n = lay.size
     kb = lay.blocks["k"]
-    rows = _Rows(n, 2)
+    C_struct = np.zeros((2, n), dtype=bool)
+    C_struct[:, kb] = True
+    D_struct = np.zeros(n, dtype=bool)
+    D_struct[kb] = True
+    rows = _Rows(n, 2, C_struct, D_struct)
 
     def u_dot(w):
         """w . u(x) = (Y^T w) . k - (1^T k) (w . x): its C (x-coefficients) and D parts."""
@@ -173,7 +185,12 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
     lay = Layout.of(K1=2 * 2 * m, K2=4, S_l=1, S_b=nb, S_w=nw)
     n = lay.size
     k1s, k2s = lay.blocks["K1"], lay.blocks["K2"]
-    rows = _Rows(n, 4)
+    C_struct = np.zeros((4, n), dtype=bool)
+    C_struct[0:2, k1s] = True
+    C_struct[2:4, k2s] = True
+    D_struct = np.zeros(n, dtype=bool)
+    D_struct[k1s] = True
+    rows = _Rows(n, 4, C_struct, D_struct)
 
     def u_dot(w):
         """w . u = w^T K1 Ybar - w^T Kbar x + w^T K2 v, with K1 and K2 stored row-major."""

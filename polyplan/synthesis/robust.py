@@ -28,6 +28,7 @@ class Polytope:
     G: np.ndarray  # (r, ds)
     h: np.ndarray  # (r,)
     vertices: np.ndarray  # (nv, ds)
+    pattern: np.ndarray | None = None  # structural non-zeros of G (default: dense)
 
     @property
     def dim(self) -> int:
@@ -37,8 +38,9 @@ class Polytope:
         """``self x other``: block-diagonal ``G``, vertices = all pairs."""
         va = np.repeat(self.vertices, len(other.vertices), axis=0)
         vb = np.tile(other.vertices, (len(self.vertices), 1))
+        pattern = block_diag(np.ones(self.G.shape), np.ones(other.G.shape)) > 0
         return Polytope(block_diag(self.G, other.G), np.concatenate([self.h, other.h]),
-                        np.hstack([va, vb]))
+                        np.hstack([va, vb]), pattern)
 
 
 @dataclass
@@ -53,6 +55,15 @@ class RobustSet:
     d0: np.ndarray  # (K,)
     family: list[str] = field(default_factory=list)  # e.g. "clf", "barrier"
     index: list[int | None] = field(default_factory=list)  # face / row within the family
+    C_mask: np.ndarray | None = None  # structural non-zeros of C (default: C != 0)
+    D_mask: np.ndarray | None = None  # structural non-zeros of D (default: D != 0)
+
+    def masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """Entries that may be non-zero for *some* cell of this structure: the sparsity
+        pattern that CasADi solvers are built and cached for."""
+        C = self.C != 0 if self.C_mask is None else self.C_mask | (self.C != 0)
+        D = self.D != 0 if self.D_mask is None else self.D_mask | (self.D != 0)
+        return C, D
 
     @property
     def K(self) -> int:
@@ -61,7 +72,8 @@ class RobustSet:
 
 @dataclass(frozen=True)
 class LinearProgram:
-    """``min cost . x  s.t.  lba <= A x <= uba,  lbx <= x <= ubx`` (dense, small)."""
+    """``min cost . x  s.t.  lba <= A x <= uba,  lbx <= x <= ubx`` (dense, small).
+    ``pattern`` marks the structural non-zeros of ``A`` (a superset of ``A != 0``)."""
 
     A: np.ndarray
     lba: np.ndarray
@@ -70,6 +82,7 @@ class LinearProgram:
     ubx: np.ndarray
     cost: np.ndarray
     n_theta: int  # the first n_theta entries of x are the model's variables
+    pattern: np.ndarray | None = None
 
 
 def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
@@ -80,48 +93,65 @@ def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
     n_eq = sum(s.K * s.Q.dim for s in sets)
     n_in = sum(s.K for s in sets)
     A = np.zeros((n_eq + n_in, n + n_lam))
+    P = np.zeros(A.shape, dtype=bool)
     lba = np.empty(n_eq + n_in)
     uba = np.empty(n_eq + n_in)
     row, col = 0, n
     for s in sets:
         r, ds = len(s.Q.h), s.Q.dim
+        Cm, _ = s.masks()
+        Gm = block_pattern(s.Q)
         for k in range(s.K):
             # G^T lambda - C theta = c0
             A[row:row + ds, :n] = -s.C[k]
             A[row:row + ds, col:col + r] = s.Q.G.T
+            P[row:row + ds, :n] = Cm[k]
+            P[row:row + ds, col:col + r] = Gm.T
             lba[row:row + ds] = uba[row:row + ds] = s.c0[k]
             row += ds
             col += r
     col = n
     for s in sets:
         r = len(s.Q.h)
+        _, Dm = s.masks()
         for k in range(s.K):
             # h^T lambda + D theta <= -d0
             A[row, :n] = s.D[k]
             A[row, col:col + r] = s.Q.h
+            P[row, :n] = Dm[k]
+            P[row, col:col + r] = True
             lba[row], uba[row] = -np.inf, -s.d0[k]
             row += 1
             col += r
     lbx = np.concatenate([lb, np.zeros(n_lam)])
     ubx = np.concatenate([ub, np.full(n_lam, np.inf)])
-    return LinearProgram(A, lba, uba, lbx, ubx, np.concatenate([cost, np.zeros(n_lam)]), n)
+    return LinearProgram(A, lba, uba, lbx, ubx, np.concatenate([cost, np.zeros(n_lam)]), n, P)
+
+
+def block_pattern(Q: Polytope) -> np.ndarray:
+    """Structural pattern of ``G``: dense within each factor of a product polytope (the
+    split dual of FORMULATION 4b), so that axis-aligned faces do not change it."""
+    return Q.pattern if Q.pattern is not None else np.ones(Q.G.shape, dtype=bool)
 
 
 def vertex_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
                    cost: np.ndarray) -> LinearProgram:
     """The same constraints enforced at every vertex of Q instead (FORMULATION 5): row
     ``(k, v)`` is ``(C[k]^T s_v + D[k]) theta <= -(c0[k] . s_v + d0[k])``."""
-    blocks, rhs = [], []
+    blocks, rhs, pats = [], [], []
     for s in sets:
         V = s.Q.vertices  # (nv, ds)
         # (K, nv, n): sum over ds of V[v, i] C[k, i, :]
         coef = np.einsum("vi,kin->kvn", V, s.C) + s.D[:, None, :]
         blocks.append(coef.reshape(-1, len(lb)))
+        Cm, Dm = s.masks()
+        pat = (Cm.any(axis=1) | Dm)[:, None, :].repeat(len(V), axis=1)
+        pats.append(pat.reshape(-1, len(lb)))
         rhs.append(-(s.c0 @ V.T + s.d0[:, None]).ravel())
     A = np.vstack(blocks)
     uba = np.concatenate(rhs)
     return LinearProgram(A, np.full(len(uba), -np.inf), uba, lb.copy(), ub.copy(), cost.copy(),
-                         len(lb))
+                         len(lb), np.vstack(pats))
 
 
 def worst_values(sets: list[RobustSet], theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -33,7 +33,9 @@ TIEBREAK_TOL = 1e-10
 #: A slack above this (relative to the problem's magnitudes) means a constraint fails.
 SLACK_TOL = 1e-9
 
-_CHATTY = {"clp", "cbc", "qpoases"}  # plugins that print to stdout regardless of options
+# plugins that print to stdout whatever their options say: when solving, when built
+_CHATTY_CALLS = {"clp", "cbc"}
+_CHATTY_BUILD = _CHATTY_CALLS | {"qpoases"}
 
 
 def _libc_flush() -> None:
@@ -67,8 +69,9 @@ def _quiet(enabled: bool):
 def _options(plugin: str) -> dict:
     opts = {"error_on_fail": False}
     if plugin == "highs":
-        opts["highs"] = {"output_flag": False, "primal_feasibility_tolerance": 1e-10,
-                         "dual_feasibility_tolerance": 1e-10}
+        # presolve costs more than it saves on these small LPs
+        opts["highs"] = {"output_flag": False, "presolve": "off",
+                         "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
     elif plugin == "qrqp":
         opts["print_iter"] = False
         opts["print_header"] = False
@@ -100,12 +103,14 @@ class ConicCache:
     def solve(self, plugin: str, lp: LinearProgram, hess_diag: np.ndarray | None = None,
               extra_row: tuple[np.ndarray, float] | None = None) -> SolveOutcome:
         A, lba, uba = lp.A, lp.lba, lp.uba
+        P = A != 0 if lp.pattern is None else lp.pattern | (A != 0)
         if extra_row is not None:
             A = np.vstack([A, extra_row[0]])
+            P = np.vstack([P, extra_row[0] != 0])
             lba = np.append(lba, -np.inf)
             uba = np.append(uba, extra_row[1])
         nr, nc = A.shape
-        cols, rows = np.nonzero(A.T)  # column-major order = CasADi's storage order
+        cols, rows = np.nonzero(P.T)  # column-major order = CasADi's storage order
         h_idx = np.array([], dtype=int) if hess_diag is None else np.flatnonzero(hess_diag)
         key = (plugin, nr, nc, rows.tobytes(), cols.tobytes(), h_idx.tobytes())
         entry = self._solvers.get(key)
@@ -113,7 +118,7 @@ class ConicCache:
             sp_a = ca.Sparsity.triplet(nr, nc, rows.tolist(), cols.tolist())
             sp_h = ca.Sparsity.triplet(nc, nc, h_idx.tolist(), h_idx.tolist())
             try:
-                with _quiet(plugin in _CHATTY):
+                with _quiet(plugin in _CHATTY_BUILD):
                     solver = ca.conic("cell", plugin, {"a": sp_a, "h": sp_h}, _options(plugin))
             except RuntimeError as err:
                 first = str(err).strip().splitlines()[-1][:200]
@@ -129,7 +134,7 @@ class ConicCache:
         if hess_diag is not None:
             args["h"] = ca.DM(sp_h, hess_diag[h_idx])
         self.calls += 1
-        with _quiet(plugin in _CHATTY):
+        with _quiet(plugin in _CHATTY_CALLS):
             try:
                 res = solver(**args)
             except RuntimeError as err:
@@ -237,37 +242,47 @@ def _elastic(lp: LinearProgram, prob: CellProblem) -> LinearProgram:
     A = np.vstack([np.hstack([lp.A, np.zeros((lp.A.shape[0], ne))]), rows])
     ubx = lp.ubx.copy()
     ubx[J] = np.inf
+    P = None
+    if lp.pattern is not None:
+        P = np.vstack([np.hstack([lp.pattern, np.zeros((lp.A.shape[0], ne), dtype=bool)]),
+                       rows != 0])
     return LinearProgram(A, np.concatenate([lp.lba, np.full(ne, -np.inf)]),
                          np.concatenate([lp.uba, np.zeros(ne)]),
                          np.concatenate([lp.lbx, np.zeros(ne)]), np.concatenate([ubx, np.full(ne, np.inf)]),
-                         np.concatenate([np.zeros(nx), np.ones(ne)]), lp.n_theta)
+                         np.concatenate([np.zeros(nx), np.ones(ne)]), lp.n_theta, P)
 
 
 def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
                tiebreak_solver: str = "qpoases", formulation: str = "dual") -> CellResult:
     """Solve the cell's LP, break ties, and report tight slacks (FORMULATION 4, 4c)."""
     t0 = time.perf_counter()
-    build = dual_program if formulation == "dual" else vertex_program
-    lp = build(prob.sets, prob.lb, prob.ub, prob.cost)
+    vertex_lp = vertex_program(prob.sets, prob.lb, prob.ub, prob.cost)
+    lp = vertex_lp if formulation == "vertex" else dual_program(prob.sets, prob.lb, prob.ub,
+                                                                 prob.cost)
     out = cache.solve(solver, lp)
     solver_time = out.solver_time
     status = "optimal"
     if not out.ok:
         status = "infeasible"
         lp = _elastic(lp, prob)
+        vertex_lp = _elastic(vertex_lp, prob)
         out = cache.solve(solver, lp)
         solver_time += out.solver_time
         if not out.ok:
             raise RuntimeError(f"cell {prob.cell.id}: even the elastic LP failed ({out.status})")
     j_star = float(lp.cost @ out.x)
-    # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol.
-    hess = np.zeros(len(lp.cost))
-    hess[:lp.n_theta][prob.gain_mask] = 2.0
+    # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
+    # constraints on theta are the same in both formulations; the vertex form has no
+    # lambdas, so its QP is several times smaller and faster.
+    tlp = vertex_lp
+    hess = np.zeros(len(tlp.cost))
+    hess[:tlp.n_theta][prob.gain_mask] = 2.0
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
-    qp = LinearProgram(lp.A, lp.lba, lp.uba, lp.lbx, lp.ubx, np.zeros(len(lp.cost)), lp.n_theta)
-    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(lp.cost, j_star + tol))
+    qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
+                       tlp.n_theta, tlp.pattern)
+    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(tlp.cost, j_star + tol))
     x = tb.x if tb.ok else out.x
-    theta, worst = _tight(prob, x[:lp.n_theta])
+    theta, worst = _tight(prob, x[:prob.layout.size])
     objective = float(prob.cost @ theta)
     violations = []
     if status == "infeasible":
