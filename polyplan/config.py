@@ -223,11 +223,27 @@ class WeightsSpec(_Strict):
     S_w: Number = 1.0
 
 
+_CONIC = ("highs", "clp", "cbc", "qpoases", "osqp", "proxqp", "qrqp", "gurobi", "cplex",
+          "mosek", "superscs", "ooqp", "sqic", "hpipm", "daqp", "clarabel")
+
+
 class SynthesisSpec(_Strict):
     solver: Str = "highs"
     tiebreak_solver: Str = "qpoases"
     formulation: Literal["dual", "vertex"] = "dual"
     weights: WeightsSpec = WeightsSpec()
+
+    @model_validator(mode="after")
+    def _plugins(self) -> SynthesisSpec:
+        import casadi
+
+        for key in ("solver", "tiebreak_solver"):
+            name = getattr(self, key)
+            if not casadi.has_conic(name):
+                have = ", ".join(p for p in _CONIC if casadi.has_conic(p))
+                raise _PathError(("synthesis", key), f"CasADi has no conic plugin '{name}' "
+                                 f"(available here: {have})")
+        return self
 
 
 class MapSpec(_Strict):

@@ -8,7 +8,7 @@ from .certify import CheckReport, fmt_poles
 def _f(x, digits=4) -> str:
     if x is None:
         return "—"
-    return f"{x:.{digits}g}"
+    return f"{x + 0.0:.{digits}g}"  # + 0.0 turns -0 into 0
 
 
 def _slacks(c) -> str:
