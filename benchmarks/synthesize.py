@@ -90,7 +90,7 @@ def main() -> None:
     ap.add_argument("--order", type=int, default=1, choices=[1, 2])
     ap.add_argument("--cvxpy-sample", type=int, default=200)
     args = ap.parse_args()
-    ks = [1, 6, 20, 64]
+    ks = [2, 7, 21, 68]  # about 10, 100, 1,000 and 10,000 cells
     if args.quick:
         ks = ks[:2]
     sp = spec(args.order)

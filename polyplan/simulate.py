@@ -1,0 +1,414 @@
+"""Exact simulation of the switched closed loop (FORMULATION 7).
+
+Inside a cell the closed loop is affine, ``zdot = M z + c``. First order (``z = x``,
+``M = -(1^T k) I``) has a closed form, and every face function ``h_i(t)`` is monotone, so
+its crossing time is a formula. Second order (``z = (x, v)``) is evaluated with the matrix
+exponential of the augmented system ``w = (z, 1)``; a face crossing is the first root of
+``f(t) = q . w(t)``, found by safe stepping: from ``t_j`` a Taylor bound with a rigorous
+bound on ``|f''|`` over the step gives an interval where ``f`` cannot vanish (advance
+there) and, when ``f`` is decreasing, an interval by which it must have vanished. The
+bracket shrinks like Newton's method onto the *first* root, so a crossing that leaves
+and re-enters within a step cannot be missed. Nothing depends on a user time step; the
+output sampling is only for plots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from math import log, sqrt
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import brentq
+
+from .cellspec import CellSpec
+from .geometry.polygon import fmt_point
+
+#: Relative accuracy of crossing times (times the current time scale).
+TIME_RTOL = 1e-11
+#: A face function must drop below ``-FACE_TOL * scale`` to count as crossed (grazing a
+#: face within round-off, e.g. leaving through a vertex, is not a crossing).
+FACE_TOL = 1e-9
+#: Zeno guard: this many cell changes within ``ZENO_WINDOW * time_limit`` is a failure.
+ZENO_SWITCHES = 50
+ZENO_WINDOW = 1e-9
+MAX_SWITCHES = 100_000
+MAX_STEPS = 200_000
+
+
+@dataclass(frozen=True)
+class CellLoop:
+    """The closed loop of one cell: ``zdot = M z + c``, with its faces and exit."""
+
+    spec: CellSpec
+    M: np.ndarray
+    c: np.ndarray
+    order: int
+    vel_A: np.ndarray | None = None  # velocity box, second order
+    vel_b: np.ndarray | None = None
+
+    def field(self, z: np.ndarray) -> np.ndarray:
+        return self.M @ z + self.c
+
+
+def cell_loop(ctrl, cell) -> CellLoop:
+    """Closed loop of a stored controller (FORMULATION 6)."""
+    s = cell.spec
+    if ctrl.order == 1:
+        k = np.asarray(cell.gains["k"], dtype=float)
+        return CellLoop(s, -k.sum() * np.eye(2), s.landmarks.T @ k, 1)
+    K1 = np.asarray(cell.gains["K1"], dtype=float)
+    K2 = np.asarray(cell.gains["K2"], dtype=float)
+    m = len(s.landmarks)
+    Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
+    M = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
+    c = np.concatenate([np.zeros(2), K1 @ s.landmarks.ravel()])
+    vel = ctrl.velocity_set
+    return CellLoop(s, M, c, 2, vel.A, vel.b)
+
+
+# --------------------------------------------------------------- exact propagation
+
+
+class Propagator:
+    """``z(t)`` of one cell from ``z0``, exactly."""
+
+    def __init__(self, loop: CellLoop, z0: np.ndarray):
+        self.loop, self.z0 = loop, np.asarray(z0, dtype=float)
+        n = len(self.z0)
+        Ma = np.zeros((n + 1, n + 1))
+        Ma[:n, :n] = loop.M
+        Ma[:n, n] = loop.c
+        self.Ma = Ma
+        self.w0 = np.append(self.z0, 1.0)
+        if loop.order == 1:
+            self.s = -loop.M[0, 0]
+            self.u0 = loop.field(self.z0)
+            # the equilibrium, where it is well defined (1^T k not ~0); only arrival uses it
+            xs = loop.c / self.s if self.s != 0.0 else None
+            ok = xs is not None and np.all(np.isfinite(xs)) and \
+                np.linalg.norm(xs) < 1e9 * (1.0 + np.linalg.norm(self.z0))
+            self.xstar = xs if ok else None
+
+    def phi(self, t: float) -> float:
+        """``(1 - e^{-s t}) / s``, stable for ``s -> 0`` (then ``t``)."""
+        if abs(self.s * t) < 1e-300:
+            return t
+        return -np.expm1(-self.s * t) / self.s
+
+    def z(self, t: float) -> np.ndarray:
+        if self.loop.order == 1:
+            return self.z0 + self.u0 * self.phi(t)  # = x* + (x0 - x*) e^{-s t}
+        return (expm(self.Ma * t) @ self.w0)[:-1]
+
+    def w(self, t: float) -> np.ndarray:
+        return np.append(self.z(t), 1.0)
+
+
+def _lognorm(A: np.ndarray) -> float:
+    """Largest eigenvalue of the symmetric part: ``|e^{A t}| <= e^{mu t}`` (2-norm)."""
+    return float(np.linalg.eigvalsh(0.5 * (A + A.T)).max())
+
+
+def _first_root_quadratic(a: float, b: float, c: float) -> float | None:
+    """Smallest positive root of ``a + b t + c t^2 / 2`` (or None)."""
+    if c == 0.0:
+        return -a / b if b < 0 else None
+    disc = b * b - 2.0 * c * a
+    if disc < 0:
+        return None
+    r = sqrt(disc)
+    roots = sorted([(-b - r) / c, (-b + r) / c])
+    pos = [x for x in roots if x > 0]
+    return pos[0] if pos else None
+
+
+def first_crossing_linear(prop: Propagator, Q: np.ndarray, level: np.ndarray, horizon: float,
+                          scale_t: float) -> tuple[float, int] | None:
+    """First time in ``(0, horizon]`` where some ``f_i(t) = Q[i] . w(t)`` drops below
+    ``level[i]`` (second order), with the index ``i``; None if none does.
+
+    Taylor with remainder: over a span ``S`` from ``t``, ``f(t + s)`` lies between
+    ``f + f1 s + (f2 -/+ C) s^2 / 2`` (f1, f2: first and second derivatives at t), with
+    ``C = S max|f3|``. Since ``f3 = q_z M^2 zdot`` and ``zdot(t + s) = e^{M s} zdot(t)``,
+    ``|f3| <= |q_z M^2| e^{mu s} |zdot(t)|``: the bound depends on velocities and
+    accelerations only, not on where the cell is, and stays tight when the trajectory
+    grazes a face. The lower quadratic says how far ``f`` surely stays positive; the upper
+    one, when it reaches zero, by when ``f`` has surely vanished.
+    """
+    M = prop.loop.M
+    n = M.shape[0]
+    QM = Q @ prop.Ma
+    QzM = Q[:, :n] @ M
+    nQzM2 = np.linalg.norm(QzM @ M, axis=1)
+    mu = max(_lognorm(M), 0.0)
+    cap = (log(2.0) / mu) if mu > 0 else horizon
+    xtol = TIME_RTOL * max(scale_t, 1.0)
+    t = 0.0
+    span = min(cap, horizon)
+    lows = highs = None
+    for _ in range(MAX_STEPS):
+        if t >= horizon:
+            return None
+        w = prop.w(t)
+        f = np.maximum(Q @ w - level, 0.0)  # at the start, grazing faces sit at (or a hair below) 0
+        f1 = QM @ w
+        zdot = M @ w[:n] + prop.loop.c
+        f2 = QzM @ zdot
+        nz = float(np.linalg.norm(zdot))
+        span = min(cap, horizon - t, max(4.0 * span, xtol))
+        for _retry in range(4):
+            C = nQzM2 * nz * np.exp(mu * span) * span
+            lows = np.full(len(f), np.inf)
+            highs = np.full(len(f), np.inf)
+            for i in range(len(f)):
+                if f[i] <= 0.0 and f1[i] < 0:
+                    lows[i] = highs[i] = 0.0  # on the level and leaving now
+                    continue
+                lo = _first_root_quadratic(f[i], f1[i], f2[i] - C[i])
+                hi = _first_root_quadratic(f[i], f1[i], f2[i] + C[i])
+                lows[i] = np.inf if lo is None else lo
+                highs[i] = np.inf if hi is None else hi
+            smallest = float(lows.min())
+            if smallest >= span / 8 or span <= xtol:
+                break
+            span = max(2.0 * smallest, xtol)  # a shorter span gives a tighter remainder
+        i_high = int(np.argmin(highs))
+        others = np.delete(lows, i_high)
+        first_other = float(others.min()) if len(others) else np.inf
+        if (highs[i_high] <= span and highs[i_high] - lows[i_high] <= xtol
+                and highs[i_high] <= first_other + xtol):
+            return _refine(prop, Q[i_high], level[i_high], t + lows[i_high], t + highs[i_high]), i_high
+        step = float(lows.min())
+        t += span if step >= span else max(step, xtol * 1e-3)
+    raise RuntimeError(f"crossing search did not converge (t = {t}, lows = {lows}, highs = {highs})")
+
+
+def _refine(prop, q, lev, a, b) -> float:
+    fa = q @ prop.w(a) - lev
+    fb = q @ prop.w(b) - lev
+    if fa > 0 and fb < 0:
+        return brentq(lambda t: q @ prop.w(t) - lev, a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+    return b
+
+
+def first_crossing_first_order(prop: Propagator, A: np.ndarray, b: np.ndarray,
+                               level: np.ndarray, horizon: float) -> tuple[float, int] | None:
+    """Closed form: ``h_i(t) = h_i(0) - (a_i . u_0) (1 - e^{-s t}) / s`` is monotone in t,
+    so it reaches ``level_i`` at ``t = -log1p(-s r) / s`` with ``r = h_i(0) / (a_i . u_0)``
+    (``t = r`` when ``s = 0``), written so that ``1^T k -> 0`` (constant fields) is exact."""
+    x0, u0, s = prop.z0, prop.u0, prop.s
+    best = None
+    for i, (a, bi) in enumerate(zip(A, b, strict=True)):
+        h0 = bi - a @ x0 - level[i]
+        rate = a @ u0  # h decreases at this rate at t = 0
+        t = None
+        if h0 < 0 or (h0 == 0 and rate > 0):
+            t = 0.0  # already beyond it, or on it and leaving
+        elif h0 > 0 and rate > 0:
+            r = h0 / rate
+            if s == 0.0:
+                t = r
+            elif 1.0 - s * r > 0:
+                t = -np.log1p(-s * r) / s
+        if t is not None and t <= horizon and (best is None or t < best[0]):
+            best = (float(t), i)
+    return best
+
+
+# ----------------------------------------------------------------------- trajectories
+
+
+@dataclass
+class Segment:
+    cell: int
+    t0: float
+    t1: float
+    z0: np.ndarray
+    z1: np.ndarray
+    end: str  # "exit" | "arrived" | "time" | "barrier" | "velocity"
+
+
+@dataclass
+class Trajectory:
+    start: list[float]
+    start_velocity: list[float] | None
+    status: str  # "arrived" | "patrolling" | "failed"
+    message: str
+    segments: list[Segment] = field(default_factory=list)
+    time: float = 0.0  # time to the goal (arrived) or simulated time
+    laps: list[tuple[float, list[float]]] = field(default_factory=list)  # (time, point)
+
+    @property
+    def cells(self) -> list[int]:
+        return [s.cell for s in self.segments]
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("arrived", "patrolling")
+
+
+def _face_rows(loop: CellLoop, n: int):
+    """Face functions as rows of ``f = Q w`` (w = (z, 1)): cell faces, then velocity rows."""
+    s = loop.spec
+    rows, names = [], []
+    for i, (a, bi) in enumerate(zip(s.A, s.b, strict=True)):
+        q = np.zeros(n + 1)
+        q[:2] = -a
+        q[n] = bi
+        rows.append(q)
+        names.append(("face", i))
+    if loop.order == 2:
+        for j, (a, bj) in enumerate(zip(loop.vel_A, loop.vel_b, strict=True)):
+            q = np.zeros(n + 1)
+            q[2:4] = -a
+            q[n] = bj
+            rows.append(q)
+            names.append(("velocity", j))
+    return np.array(rows), names
+
+
+def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=None,
+             arrival_tol: float, time_limit: float, scale: float,
+             lap_cell: int | None = None, laps_wanted: int = 0) -> Trajectory:
+    """Follow the switched closed loop from ``z0`` in ``start_cell``."""
+    order = loops[0].order
+    n = 2 * order
+    traj = Trajectory(list(map(float, z0[:2])), None if order == 1 else list(map(float, z0[2:])),
+                      "failed", "")
+    z = np.asarray(z0, dtype=float)
+    cell, t = start_cell, 0.0
+    entry_face = None
+    switch_times: list[float] = []
+    face_tol = FACE_TOL * scale
+    for _ in range(MAX_SWITCHES):
+        loop = loops[cell]
+        spec = loop.spec
+        prop = Propagator(loop, z)
+        horizon = time_limit - t
+        # arrival in a goal cell
+        t_arr = None
+        if spec.mode == "goal" and goal is not None:
+            t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
+        Q, names = _face_rows(loop, n)
+        level = np.full(len(Q), -face_tol)
+        if spec.mode == "exit":
+            level[spec.exit_face] = 0.0  # the exit face is crossed at exactly h = 0
+        search = horizon if t_arr is None else t_arr
+        if order == 1:
+            hit = first_crossing_first_order(prop, spec.A, spec.b, level[:len(spec.b)], search)
+        else:
+            hit = first_crossing_linear(prop, Q, level, search, scale_t=max(search, 1.0))
+        if t_arr is not None and (hit is None or t_arr <= hit[0]):
+            z1 = prop.z(t_arr)
+            traj.segments.append(Segment(cell, t, t + t_arr, z, z1, "arrived"))
+            traj.status, traj.time = "arrived", t + t_arr
+            traj.message = f"arrived at t = {t + t_arr:.6g}"
+            return traj
+        if hit is None:
+            z1 = prop.z(horizon)
+            traj.segments.append(Segment(cell, t, time_limit, z, z1, "time"))
+            traj.time = time_limit
+            if lap_cell is not None and len(traj.laps) >= max(laps_wanted, 1):
+                traj.status = "patrolling"
+                traj.message = f"{len(traj.laps)} laps by t = {time_limit:.6g}"
+            else:
+                traj.message = (f"did not arrive by the time limit t = {time_limit:.6g} "
+                                f"(in cell {cell} at {fmt_point(z1[:2])})")
+            return traj
+        dt, idx = hit
+        z1 = prop.z(dt)
+        kind, i = names[idx]
+        t1 = t + dt
+        if kind == "velocity":
+            traj.segments.append(Segment(cell, t, t1, z, z1, "velocity"))
+            traj.message = (f"start {fmt_point(traj.start)}: the velocity leaves the velocity "
+                            f"set (row {i}) in cell {cell} at t = {t1:.6g}, "
+                            f"{fmt_point(z1[:2])}")
+            return traj
+        if spec.mode == "exit" and i == spec.exit_face:
+            traj.segments.append(Segment(cell, t, t1, z, z1, "exit"))
+            if lap_cell is not None and cell == lap_cell:
+                traj.laps.append((t1, z1[:2].tolist()))
+                if laps_wanted and len(traj.laps) > laps_wanted:
+                    traj.status, traj.time = "patrolling", t1
+                    traj.message = f"{len(traj.laps)} laps by t = {t1:.6g}"
+                    return traj
+            switch_times.append(t1)
+            if len(switch_times) >= ZENO_SWITCHES and \
+                    switch_times[-1] - switch_times[-ZENO_SWITCHES] <= ZENO_WINDOW * time_limit:
+                traj.message = (f"start {fmt_point(traj.start)}: Zeno behaviour: "
+                                f"{ZENO_SWITCHES} cell changes within "
+                                f"{switch_times[-1] - switch_times[-ZENO_SWITCHES]:.3g} time units "
+                                f"near {fmt_point(z1[:2])} (t = {t1:.6g})")
+                return traj
+            nxt = spec.next_cell
+            entry_face = _shared_face(loops[nxt].spec, spec, i)
+            cell, t, z = nxt, t1, z1
+            continue
+        traj.segments.append(Segment(cell, t, t1, z, z1, "barrier"))
+        what = ("turns back through the face it entered by (chattering)"
+                if i == entry_face else f"crosses barrier face {i}")
+        traj.message = (f"start {fmt_point(traj.start)}: in cell {cell} the trajectory {what} "
+                        f"at t = {t1:.6g}, {fmt_point(z1[:2])}")
+        return traj
+    traj.message = f"start {fmt_point(traj.start)}: more than {MAX_SWITCHES} cell changes"
+    return traj
+
+
+def _shared_face(spec: CellSpec, prev: CellSpec, prev_face: int) -> int | None:
+    a = prev.vertices[prev_face]
+    b = prev.vertices[(prev_face + 1) % len(prev.vertices)]
+    d = len(spec.vertices)
+    for f in range(d):
+        p, q = spec.vertices[f], spec.vertices[(f + 1) % d]
+        if np.allclose(p, b) and np.allclose(q, a):
+            return f
+    return None
+
+
+def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float | None:
+    """First time the position is within ``tol`` of the goal."""
+    g = np.asarray(goal, dtype=float)
+    x0 = prop.z0[:2]
+    if np.hypot(*(x0 - g)) <= tol:
+        return 0.0
+    if prop.loop.order == 1:
+        if prop.xstar is None or prop.s <= 0:
+            return None
+        d0 = np.hypot(*(x0 - prop.xstar))
+        if np.hypot(*(prop.xstar - g)) > 0.5 * tol or d0 == 0:
+            return None
+        t = log(d0 / (tol - np.hypot(*(prop.xstar - g)))) / prop.s
+        return t if t <= horizon else None
+    # second order: sample densely relative to the slowest and fastest modes, then refine
+    lam = np.linalg.eigvals(prop.loop.M)
+    fast = float(np.max(np.abs(lam))) or 1.0
+    n = int(min(200_000, max(200, 40 * fast * horizon)))
+    ts = np.linspace(0.0, horizon, n)
+    E = expm(prop.Ma * (ts[1] - ts[0]))
+    w = prop.w0.copy()
+    prev_t, prev_d = 0.0, np.hypot(*(w[:2] - g)) - tol
+    for tk in ts[1:]:
+        w = E @ w
+        d = np.hypot(*(w[:2] - g)) - tol
+        if d <= 0:
+            return brentq(lambda s: np.hypot(*(prop.z(s)[:2] - g)) - tol, prev_t, tk,
+                          xtol=1e-13 * max(1.0, tk))
+        prev_t, prev_d = tk, d
+    del prev_d
+    return None
+
+
+def sample(traj: Trajectory, loops: list[CellLoop], dt: float):
+    """Points along the trajectory every ``dt`` (plus each segment's ends), for plots and
+    metrics: ``(t, z, cell)`` arrays."""
+    ts, zs, cs = [], [], []
+    for seg in traj.segments:
+        prop = Propagator(loops[seg.cell], seg.z0)
+        n = max(2, int(np.ceil((seg.t1 - seg.t0) / dt)) + 1)
+        for tau in np.linspace(0.0, seg.t1 - seg.t0, n):
+            ts.append(seg.t0 + tau)
+            zs.append(prop.z(tau))
+            cs.append(seg.cell)
+    return np.array(ts), np.array(zs).reshape(len(ts), -1), np.array(cs, dtype=int)
