@@ -173,3 +173,63 @@ def check_from_json(data: dict):
              for c in data["cells"]]
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
                        [c["status"] for c in data["cells"]])
+
+
+# ------------------------------------------------------------------ simulate/
+
+
+def _metrics_json(m) -> dict:
+    return {"reached": m.reached, "time": m.time, "path_length": m.path_length,
+            "cells": m.cells, "follows_plan": m.follows_plan, "min_barrier": m.min_barrier,
+            "max_input": m.max_input, "max_speed": m.max_speed, "laps": m.laps,
+            "lap_period": m.lap_period, "lap_distances": m.lap_distances}
+
+
+def simulation_to_json(sim) -> dict:
+    return {
+        "map": sim.map, "order": sim.order, "objective": sim.objective, "goal": sim.goal,
+        "input_bound": sim.input_bound, "velocity_bound": sim.velocity_bound,
+        "time_limit": sim.time_limit, "arrival_tol": sim.arrival_tol, "lap_cell": sim.lap_cell,
+        "all_ok": not sim.failed,
+        "trajectories": [{
+            "id": i, "start": r.trajectory.start, "start_velocity": r.trajectory.start_velocity,
+            "status": r.trajectory.status, "message": r.trajectory.message,
+            **_metrics_json(r.metrics),
+            "events": [{"cell": s.cell, "t0": s.t0, "t1": s.t1, "end": s.end,
+                        "z1": np.asarray(s.z1).tolist()} for s in r.trajectory.segments],
+            "lap_times": [lp[0] for lp in r.trajectory.laps],
+            "lap_points": [lp[1] for lp in r.trajectory.laps],
+        } for i, r in enumerate(sim.runs)],
+    }
+
+
+def trajectories_npz(sim) -> bytes:
+    """``t<i>`` (N,), ``z<i>`` (N, 2 or 4: x, y[, vx, vy]), ``cell<i>`` (N,) per trajectory i,
+    and ``starts`` (n, 2)."""
+    import io
+
+    arrays = {"starts": np.array([r.trajectory.start for r in sim.runs]).reshape(-1, 2)}
+    for i, r in enumerate(sim.runs):
+        arrays[f"t{i}"], arrays[f"z{i}"], arrays[f"cell{i}"] = r.t, r.z, r.cell
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def simulation_from(data: dict, npz) -> object:
+    from .simulate import Segment, Trajectory
+    from .trajectories import Metrics, Run, Simulation
+
+    runs = []
+    for i, tr in enumerate(data["trajectories"]):
+        segs = [Segment(e["cell"], e["t0"], e["t1"], np.array([]), np.array(e["z1"]), e["end"])
+                for e in tr["events"]]
+        traj = Trajectory(tr["start"], tr["start_velocity"], tr["status"], tr["message"], segs,
+                          tr["time"], list(zip(tr["lap_times"], tr["lap_points"], strict=True)))
+        m = Metrics(tr["reached"], tr["time"], tr["path_length"], tr["cells"], tr["follows_plan"],
+                    tr["min_barrier"], tr["max_input"], tr["max_speed"], tr["laps"],
+                    tr["lap_period"], tr["lap_distances"])
+        runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"]))
+    return Simulation(data["map"], data["order"], data["objective"], data["goal"],
+                      data["input_bound"], data["velocity_bound"], data["time_limit"],
+                      data["arrival_tol"], data["lap_cell"], runs)

@@ -74,6 +74,12 @@ def _count(x: Any) -> int:
     return v
 
 
+def _bool(x: Any) -> bool:
+    if not isinstance(x, bool):
+        raise ValueError(f"expected true or false, got {x!r}")
+    return x
+
+
 def _list(x: Any) -> list:
     if not isinstance(x, list):
         raise ValueError(f"expected a list, got {x!r}")
@@ -214,6 +220,18 @@ class SimulationSpec(_Strict):
     starts: Points = []
     random_starts: Count = 0
     seed: Int = 0
+    start_velocity: Point = (0.0, 0.0)
+    random_velocity: Annotated[bool, BeforeValidator(_bool)] = False
+    time_limit: Positive | None = None
+    arrival_tol: Positive | None = None
+    laps: Count = 5
+    samples: Annotated[int, BeforeValidator(_count)] = 2000
+
+    @model_validator(mode="after")
+    def _samples(self) -> SimulationSpec:
+        if self.samples < 10:
+            raise ValueError("'samples' must be at least 10")
+        return self
 
 
 class WeightsSpec(_Strict):
@@ -270,6 +288,14 @@ class MapSpec(_Strict):
             elif len(value) != n:
                 raise _PathError(("gains", key),
                                  f"order {order} needs {n} value(s), got {len(value)}")
+        sim = self.simulation
+        if order == 1 and (sim.random_velocity or any(sim.start_velocity)):
+            raise _PathError(("simulation",), "'start_velocity' and 'random_velocity' are only "
+                             "used with dynamics.order 2")
+        if order == 2 and max(abs(v) for v in sim.start_velocity) > self.dynamics.velocity_bound:
+            raise _PathError(("simulation", "start_velocity"),
+                             f"{list(sim.start_velocity)} is outside the velocity set "
+                             f"|v_i| <= {self.dynamics.velocity_bound}")
         if self.name is not None and not _NAME.match(self.name):
             raise _PathError(("name",), "must be letters, digits, '_', '.' or '-' "
                              f"(it names the artifact folder), got {self.name!r}")

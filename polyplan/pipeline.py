@@ -25,6 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__, artifacts, plots, summaries
+from .report import report_md
+from .simulate import cell_loop
+from .trajectories import run_simulations
 from .certify import check_controllers
 from .config import MapConfig, _first_error, _Strict, read_yaml
 from .errors import ConfigError, DesignError, PipelineError
@@ -66,6 +69,7 @@ class Stage:
     help: str = ""
     verdict: Callable[[MapConfig, Any, RunContext], None] | None = None
     summary: Callable[[MapConfig, Any], str] | None = None
+    publish: Callable[[MapConfig, Any, dict[str, Any]], dict[str, bytes]] | None = None
 
 
 STAGES: dict[str, Stage] = {}
@@ -189,6 +193,70 @@ register(Stage(
     help="certify every cell at the vertices (independent of the LP) and report poles",
     verdict=_check_verdict,
     summary=lambda cfg, rep: summaries.check_summary(cfg.name, rep),
+))
+
+
+def _sim_verdict(cfg: MapConfig, sim, ctx: RunContext) -> None:
+    bad = sim.failed
+    if bad:
+        raise DesignError(f"{len(bad)} of {len(sim.runs)} trajectories fail (see "
+                          f"simulate/summary.md); first: {bad[0].trajectory.message}",
+                          where=cfg.name)
+
+
+def _sim_files(cfg: MapConfig, sim, up) -> dict[str, bytes]:
+    dec, plan, ctrl = up["decompose"], up["plan"], up["synthesize"]
+    loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+    return {
+        "summary.json": _json_bytes(artifacts.simulation_to_json(sim)),
+        "summary.md": summaries.simulation_summary(sim).encode(),
+        "trajectories.npz": artifacts.trajectories_npz(sim),
+        "trajectories.png": plots.to_png(plots.trajectories_figure(cfg.environment, dec, plan,
+                                                                   sim, cfg.name)),
+        "vector_field.png": plots.to_png(plots.vector_field_figure(cfg.environment, dec, ctrl,
+                                                                   loops)),
+        "states.png": plots.to_png(plots.states_figure(sim)),
+    }
+
+
+def _load_sim(d: Path):
+    import numpy as np
+
+    with np.load(d / "trajectories.npz") as npz:
+        return artifacts.simulation_from(_read_json(d / "summary.json"), dict(npz))
+
+
+register(Stage(
+    name="simulate",
+    requires=("decompose", "plan", "synthesize"),
+    sections=lambda cfg: cfg.section_json("simulation"),
+    compute=lambda cfg, up, ctx: run_simulations(cfg.name, up["decompose"], up["plan"],
+                                                 up["synthesize"], cfg.spec,
+                                                 cfg.environment.scale, ctx.progress),
+    files=_sim_files,
+    load=_load_sim,
+    counts=lambda sim: {"trajectories": len(sim.runs), "ok": len(sim.runs) - len(sim.failed)},
+    help="simulate the switched closed loop exactly from every start; metrics and figures",
+    verdict=_sim_verdict,
+    summary=lambda cfg, sim: summaries.simulation_summary(sim),
+))
+
+
+def _report(cfg: MapConfig, up: dict, prefix: str) -> bytes:
+    return report_md(cfg, up["decompose"], up["plan"], up["synthesize"], up["check"],
+                     up["simulate"], prefix).encode()
+
+
+register(Stage(
+    name="report",
+    requires=("decompose", "plan", "synthesize", "check", "simulate"),
+    sections=lambda cfg: "",
+    compute=lambda cfg, up, ctx: _report(cfg, up, ""),
+    files=lambda cfg, value, up: {"report.md": _report(cfg, up, "../")},
+    load=lambda d: (d.parent / "report.md").read_bytes(),
+    counts=lambda value: {"bytes": len(value)},
+    help="write OUT/<map>/report.md: every table and figure of the run in one file",
+    publish=lambda cfg, value, up: {"report.md": value},
 ))
 
 
@@ -352,6 +420,12 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             }
             files["manifest.json"] = _json_bytes(manifest)
+            if stage.publish is not None:  # files at the top of the map's folder
+                for fname, data in stage.publish(cfg, value, up).items():
+                    tmp = root / f".{fname}.tmp-{os.getpid()}"
+                    root.mkdir(parents=True, exist_ok=True)
+                    tmp.write_bytes(data)
+                    tmp.replace(root / fname)
             write_atomic(folder, files)
             values[name] = value
             rep = StageReport(name, "ran", folder, seconds, counts)

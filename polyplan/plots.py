@@ -107,3 +107,76 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
     _goal(ax, dec)
     ax.autoscale_view()
     return fig
+
+
+_TRAJ_COLORS = plt.get_cmap("tab10").colors
+
+
+def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str) -> Figure:
+    """Trajectories over the cells (the paper's Fig. 3, 5, 7a)."""
+    fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories (order {sim.order})")
+    cycle = set(plan.cycle or ())
+    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
+              for p in plan.cells]
+    _cells(ax, dec, colors)
+    for i, r in enumerate(sim.runs):
+        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+        ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.3, zorder=7)
+        ax.plot(*r.trajectory.start, marker="o", ms=5, color=col, mec="black", zorder=8)
+        if not r.trajectory.ok:
+            ax.plot(*r.z[-1, :2], marker="x", ms=10, color="red", mew=2, zorder=9)
+    _goal(ax, dec)
+    ax.autoscale_view()
+    return fig
+
+
+def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Figure:
+    """The closed-loop field of every cell, clipped to the cell (second order: the
+    acceleration at zero velocity)."""
+    what = "velocity u(x)" if ctrl.order == 1 else "acceleration u(x, v = 0)"
+    fig, ax = _axes(env, f"{ctrl.map}: closed-loop {what} per cell")
+    _cells(ax, dec, [_CELL] * len(dec.cells), labels=len(dec.cells) <= 60)
+    span = float(np.max(np.ptp(env.boundary, axis=0)))
+    step = span / 40.0
+    from matplotlib.path import Path as MPath
+
+    for c, loop in enumerate(loops):
+        P = dec.cell_vertices(c)
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        gx, gy = np.meshgrid(np.arange(lo[0] + step / 2, hi[0], step),
+                             np.arange(lo[1] + step / 2, hi[1], step))
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        if not len(pts):
+            pts = P.mean(axis=0, keepdims=True)
+        inside = MPath(P).contains_points(pts, radius=-1e-9 * span)
+        pts = pts[inside] if inside.any() else P.mean(axis=0, keepdims=True)
+        if ctrl.order == 1:
+            U = pts @ loop.M.T + loop.c
+        else:
+            Z = np.hstack([pts, np.zeros_like(pts)])
+            U = (Z @ loop.M.T + loop.c)[:, 2:]
+        norm = np.hypot(U[:, 0], U[:, 1])
+        scale = np.where(norm > 0, 1.0 / np.maximum(norm, 1e-300), 0.0)
+        ax.quiver(pts[:, 0], pts[:, 1], U[:, 0] * scale, U[:, 1] * scale, norm, cmap="viridis",
+                  angles="xy", scale_units="xy", scale=1.0 / (0.8 * step), width=0.002,
+                  zorder=6)
+    _goal(ax, dec)
+    ax.autoscale_view()
+    return fig
+
+
+def states_figure(sim) -> Figure:
+    """States against time (the paper's Fig. 7b)."""
+    rows = 2 if sim.order == 1 else 4
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 1.8 * rows + 0.6), sharex=True)
+    labels = ["x", "y", "v_x", "v_y"]
+    for i, r in enumerate(sim.runs):
+        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+        for k in range(rows):
+            axes[k].plot(r.t, r.z[:, k], color=col, lw=1.0)
+    for k in range(rows):
+        axes[k].set_ylabel(labels[k])
+        axes[k].grid(alpha=0.3)
+    axes[-1].set_xlabel("t")
+    axes[0].set_title(f"{sim.map}: states against time")
+    return fig

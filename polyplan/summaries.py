@@ -80,3 +80,37 @@ def check_summary(name: str, rep: CheckReport) -> str:
     lines += ["", "Margins are the worst value of each constraint over the vertices with its "
               "slack set to zero, negated: positive means the constraint holds with room."]
     return "\n".join(lines) + "\n"
+
+
+def simulation_summary(sim) -> str:
+    n = len(sim.runs)
+    bad = sim.failed
+    vb = sim.velocity_bound
+    lines = [
+        f"# Simulation: {sim.map} (order {sim.order}, {sim.objective})",
+        "",
+        f"{n - len(bad)} of {n} trajectories "
+        f"{'arrive' if sim.objective == 'stabilize' else 'patrol'} safely. Time limit "
+        f"{sim.time_limit:.6g}, arrival tolerance {sim.arrival_tol:.3g}. Input bound "
+        f"{_f(sim.input_bound)}" + (f", velocity bound {_f(vb)}" if vb else "") + ".",
+        "",
+        "| # | start | status | time | path length | cells | min barrier | max input | "
+        "max speed | laps | lap period | last lap-to-lap distance |",
+        "|---:|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, r in enumerate(sim.runs):
+        m = r.metrics
+        s = r.trajectory.start
+        cells = " ".join(map(str, m.cells[:12])) + (" …" if len(m.cells) > 12 else "")
+        last = m.lap_distances[-1] if m.lap_distances else None
+        lines.append(
+            f"| {i} | ({s[0]:.4g}, {s[1]:.4g}) | {r.trajectory.status} | {_f(m.time, 6)} | "
+            f"{_f(m.path_length)} | {cells} | {_f(m.min_barrier, 3)} | {_f(m.max_input, 3)} | "
+            f"{_f(m.max_speed, 3)} | {m.laps if sim.objective == 'patrol' else '—'} | "
+            f"{_f(m.lap_period)} | {_f(last, 3)} |")
+    if bad:
+        lines += ["", "## Failures", ""] + [f"* {r.trajectory.message}" for r in bad]
+    lines += ["", "min barrier: the smallest h_i = b_i - a_i.x over the barrier faces of the "
+              "current cell along the trajectory (>= 0: never outside). Patrol: lap-to-lap "
+              "distance is between consecutive crossings of the lap cell's exit face."]
+    return "\n".join(lines) + "\n"

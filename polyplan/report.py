@@ -1,0 +1,66 @@
+"""The run report: one Markdown file with the map, every stage's table and every figure."""
+
+from __future__ import annotations
+
+from . import summaries
+from .certify import fmt_poles
+
+
+def _demote(md: str) -> str:
+    """Stage summaries start with '# '; inside the report they become sections."""
+    return "\n".join(("#" + line) if line.startswith("#") else line for line in md.splitlines())
+
+
+def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "") -> str:
+    """``prefix`` is where the stage folders are, relative to the report file."""
+    env = cfg.environment
+    obj = cfg.objective
+    if obj.kind == "stabilize":
+        what = f"stabilize at ({obj.goal[0]:g}, {obj.goal[1]:g})"
+    elif obj.around is not None:
+        what = f"patrol {obj.patrol_direction} around '{obj.around}'"
+    else:
+        what = f"patrol through {len(obj.waypoints)} waypoints"
+    certified = len(check.certificates) - len(check.failed)
+    ok = len(sim.runs) - len(sim.failed)
+    lines = [
+        f"# polyplan report: {cfg.name}",
+        "",
+        f"Map file `{cfg.path}`: boundary of {len(env.boundary)} vertices, {len(env.holes)} "
+        f"hole(s), free area {env.area:.6g}; objective: {what}; order {cfg.spec.dynamics.order}.",
+        "",
+        "| stage | result |",
+        "|---|---|",
+        f"| decompose | {len(dec.cells)} strictly convex cells ({dec.method}), "
+        f"{len(dec.adjacency)} shared faces |",
+        f"| plan | {sum(p.mode == 'goal' for p in plan.cells)} goal cells"
+        + (f", cycle of {len(plan.cycle)} cells" if plan.cycle else "") + " |",
+        f"| synthesize | {len(ctrl.cells) - len(ctrl.infeasible)} of {len(ctrl.cells)} cells "
+        "optimal |",
+        f"| check | {certified} of {len(check.certificates)} cells certified; transversal poles "
+        + "; ".join(f"{k} {fmt_poles(p)}" for k, p in check.gain_poles.items()) + " |",
+        f"| simulate | {ok} of {len(sim.runs)} trajectories safe and "
+        f"{'arriving' if sim.objective == 'stabilize' else 'patrolling'} |",
+        "",
+        "## Decomposition",
+        "",
+        f"![cells]({prefix}decompose/cells.png)",
+        "",
+        "## Plan",
+        "",
+        f"![plan]({prefix}plan/plan.png)",
+        "",
+        _demote(summaries.synthesis_summary(ctrl)),
+        "",
+        _demote(summaries.check_summary(cfg.name, check)),
+        "",
+        _demote(summaries.simulation_summary(sim)),
+        "",
+        f"![trajectories]({prefix}simulate/trajectories.png)",
+        "",
+        f"![vector field]({prefix}simulate/vector_field.png)",
+        "",
+        f"![states]({prefix}simulate/states.png)",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,141 @@
+"""The simulate stage (pure): starts, one exact trajectory each, metrics (FORMULATION 7).
+
+Starts are the map's ``simulation.starts`` plus ``random_starts`` points drawn uniformly
+in the free space (seeded; second order: with a random velocity in the velocity set when
+``random_velocity``). Each trajectory follows the switched closed loop exactly
+(:mod:`polyplan.simulate`); the metrics say whether it is safe and arrives (or patrols).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry.decompose import Decomposition
+from .planning import Plan, locate_cell
+from .simulate import CellLoop, Trajectory, cell_loop, sample, simulate
+
+
+@dataclass
+class Metrics:
+    reached: bool
+    time: float
+    path_length: float
+    cells: list[int]
+    follows_plan: bool  # every cell change went through that cell's exit face, as planned
+    min_barrier: float  # smallest barrier value h_i seen (>= -tol: safe)
+    max_input: float  # largest |u_i|
+    max_speed: float  # largest |v_i| (first order: = max_input)
+    laps: int = 0
+    lap_period: float | None = None
+    lap_distances: list[float] = field(default_factory=list)  # |p_k - p_{k-1}| on the lap face
+
+
+@dataclass
+class Run:
+    trajectory: Trajectory
+    metrics: Metrics
+    t: np.ndarray  # samples for plots
+    z: np.ndarray
+    cell: np.ndarray
+
+
+@dataclass
+class Simulation:
+    map: str
+    order: int
+    objective: str
+    goal: list[float] | None
+    input_bound: float | None
+    velocity_bound: float | None
+    time_limit: float
+    arrival_tol: float
+    lap_cell: int | None
+    runs: list[Run]
+
+    @property
+    def failed(self) -> list[Run]:
+        return [r for r in self.runs if not r.trajectory.ok]
+
+
+def random_points(dec: Decomposition, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points uniformly distributed in the union of the cells."""
+    tris = []
+    for c in range(len(dec.cells)):
+        p = dec.cell_vertices(c)
+        for k in range(1, len(p) - 1):
+            tris.append((p[0], p[k], p[k + 1]))
+    tris = np.array(tris)
+    area = 0.5 * np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]))
+    pick = rng.choice(len(tris), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    flip = r1 + r2 > 1
+    r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+    t = tris[pick]
+    return t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
+
+
+def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -> Metrics:
+    order = loops[0].order
+    # barrier values: exact at the segment ends (first order: monotone), plus the samples
+    hmin = np.inf
+    umax = vmax = 0.0
+    for k in range(len(t)):
+        spec = loops[cells[k]].spec
+        h = spec.b - spec.A @ z[k, :2]
+        bf = list(spec.barrier_faces)
+        hmin = min(hmin, float(h[bf].min()))
+        u = loops[cells[k]].field(z[k])[-2:]
+        umax = max(umax, float(np.abs(u).max()))
+        vmax = max(vmax, float(np.abs(z[k, 2:]).max()) if order == 2 else float(np.abs(u).max()))
+    length = float(np.sum(np.hypot(*np.diff(z[:, :2], axis=0).T))) if len(t) > 1 else 0.0
+    seq = traj.cells
+    follows = all(plan.cells[a].next_cell == b for a, b in zip(seq, seq[1:], strict=False)) \
+        and all(s.end in ("exit", "arrived", "time") for s in traj.segments)
+    laps = traj.laps
+    period = None
+    dists = []
+    if len(laps) >= 2:
+        times = [lp[0] for lp in laps]
+        period = float(np.mean(np.diff(times[-3:]))) if len(times) >= 2 else None
+        dists = [float(np.hypot(*(np.subtract(laps[i][1], laps[i - 1][1]))))
+                 for i in range(1, len(laps))]
+    return Metrics(traj.status == "arrived", traj.time, length, seq, follows, hmin, umax, vmax,
+                   max(len(laps) - 1, 0), period, dists)
+
+
+def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale: float,
+                    progress=lambda it, n, label: it) -> Simulation:
+    sim, dyn = spec.simulation, spec.dynamics
+    loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
+    time_limit = sim.time_limit or 50.0 * scale / vchar
+    arrival_tol = sim.arrival_tol or 1e-3 * scale
+    rng = np.random.default_rng(sim.seed)
+    starts = [np.array(s, dtype=float) for s in sim.starts]
+    vels = [np.array(sim.start_velocity, dtype=float)] * len(starts)
+    if sim.random_starts:
+        pts = random_points(dec, sim.random_starts, rng)
+        starts += list(pts)
+        if sim.random_velocity:
+            vb = dyn.velocity_bound
+            vels += list(rng.uniform(-vb, vb, size=(sim.random_starts, 2)))
+        else:
+            vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
+    lap_cell = plan.cycle[0] if plan.cycle else None
+    runs = []
+    tol = 1e-9 * scale
+    for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate"):
+        c0 = locate_cell(dec, x0, tol)
+        z0 = x0 if dyn.order == 1 else np.concatenate([x0, v0])
+        traj = simulate(loops, c0, z0, goal=goal, arrival_tol=arrival_tol,
+                        time_limit=time_limit, scale=scale, lap_cell=lap_cell,
+                        laps_wanted=sim.laps if lap_cell is not None else 0)
+        dt = max(traj.time, 1e-12) / sim.samples
+        t, z, cells = sample(traj, loops, dt)
+        runs.append(Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells))
+    return Simulation(name, dyn.order, plan.objective,
+                      None if goal is None else goal.tolist(), dyn.input_bound,
+                      dyn.velocity_bound, time_limit, arrival_tol, lap_cell, runs)
