@@ -25,15 +25,15 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__, artifacts, plots, summaries
-from .report import report_md
-from .simulate import cell_loop
-from .trajectories import run_simulations
 from .certify import check_controllers
 from .config import MapConfig, _first_error, _Strict, read_yaml
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan
+from .report import report_md
+from .simulate import cell_loop
 from .synthesis.design import design
+from .trajectories import run_simulations
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
 ARTIFACT_SCHEMA = 1

@@ -118,9 +118,20 @@ def _first_root_quadratic(a: float, b: float, c: float) -> float | None:
     if disc < 0:
         return None
     r = sqrt(disc)
-    roots = sorted([(-b - r) / c, (-b + r) / c])
-    pos = [x for x in roots if x > 0]
-    return pos[0] if pos else None
+    r1, r2 = (-b - r) / c, (-b + r) / c
+    if r1 > r2:
+        r1, r2 = r2, r1
+    return r1 if r1 > 0 else (r2 if r2 > 0 else None)
+
+
+def _first_roots(a, b, c) -> np.ndarray:
+    """Row-wise smallest positive root of ``a + b t + c t^2 / 2`` (inf where none); plain
+    floats, since numpy is slower than Python on arrays this small."""
+    out = []
+    for ai, bi, ci in zip(a.tolist(), b.tolist(), c.tolist(), strict=True):
+        r = _first_root_quadratic(ai, bi, ci)
+        out.append(np.inf if r is None else r)
+    return np.array(out)
 
 
 def first_crossing_linear(prop: Propagator, Q: np.ndarray, level: np.ndarray, horizon: float,
@@ -159,23 +170,15 @@ def first_crossing_linear(prop: Propagator, Q: np.ndarray, level: np.ndarray, ho
         span = min(cap, horizon - t, max(4.0 * span, xtol))
         for _retry in range(4):
             C = nQzM2 * nz * np.exp(mu * span) * span
-            lows = np.full(len(f), np.inf)
-            highs = np.full(len(f), np.inf)
-            for i in range(len(f)):
-                if f[i] <= 0.0 and f1[i] < 0:
-                    lows[i] = highs[i] = 0.0  # on the level and leaving now
-                    continue
-                lo = _first_root_quadratic(f[i], f1[i], f2[i] - C[i])
-                hi = _first_root_quadratic(f[i], f1[i], f2[i] + C[i])
-                lows[i] = np.inf if lo is None else lo
-                highs[i] = np.inf if hi is None else hi
+            leaving = (f <= 0.0) & (f1 < 0)  # on the level and leaving now
+            lows = np.where(leaving, 0.0, _first_roots(f, f1, f2 - C))
+            highs = np.where(leaving, 0.0, _first_roots(f, f1, f2 + C))
             smallest = float(lows.min())
             if smallest >= span / 8 or span <= xtol:
                 break
             span = max(2.0 * smallest, xtol)  # a shorter span gives a tighter remainder
         i_high = int(np.argmin(highs))
-        others = np.delete(lows, i_high)
-        first_other = float(others.min()) if len(others) else np.inf
+        first_other = float(np.min(lows, initial=np.inf, where=np.arange(len(lows)) != i_high))
         if (highs[i_high] <= span and highs[i_high] - lows[i_high] <= xtol
                 and highs[i_high] <= first_other + xtol):
             return _refine(prop, Q[i_high], level[i_high], t + lows[i_high], t + highs[i_high]), i_high
@@ -320,6 +323,7 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
         z1 = prop.z(dt)
         kind, i = names[idx]
         t1 = t + dt
+        traj.time = t1
         if kind == "velocity":
             traj.segments.append(Segment(cell, t, t1, z, z1, "velocity"))
             traj.message = (f"start {fmt_point(traj.start)}: the velocity leaves the velocity "
@@ -381,22 +385,25 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
             return None
         t = log(d0 / (tol - np.hypot(*(prop.xstar - g)))) / prop.s
         return t if t <= horizon else None
-    # second order: sample densely relative to the slowest and fastest modes, then refine
-    lam = np.linalg.eigvals(prop.loop.M)
-    fast = float(np.max(np.abs(lam))) or 1.0
-    n = int(min(200_000, max(200, 40 * fast * horizon)))
-    ts = np.linspace(0.0, horizon, n)
-    E = expm(prop.Ma * (ts[1] - ts[0]))
-    w = prop.w0.copy()
-    prev_t, prev_d = 0.0, np.hypot(*(w[:2] - g)) - tol
-    for tk in ts[1:]:
-        w = E @ w
-        d = np.hypot(*(w[:2] - g)) - tol
-        if d <= 0:
-            return brentq(lambda s: np.hypot(*(prop.z(s)[:2] - g)) - tol, prev_t, tk,
-                          xtol=1e-13 * max(1.0, tk))
-        prev_t, prev_d = tk, d
-    del prev_d
+    # second order: zdot = (v, a) obeys zdot' = M zdot, so over a span S the speed is at
+    # most |zdot(t)| e^{mu S}: from distance d the goal ball cannot be reached sooner than
+    # (d - tol) / (|zdot(t)| e^{mu S}). Stepping by that never steps over the arrival.
+    M = prop.loop.M
+    mu = max(_lognorm(M), 0.0)
+    cap = (log(2.0) / mu) if mu > 0 else horizon
+    eps = 1e-6 * tol
+    t = 0.0
+    for _ in range(MAX_STEPS):
+        z = prop.z(t)
+        d = float(np.hypot(*(z[:2] - g))) - tol
+        if d <= eps:
+            return t
+        speed = float(np.linalg.norm(M @ z + prop.loop.c)) * np.exp(mu * cap)
+        if speed == 0.0:
+            return None
+        t += min(d / speed, cap)
+        if t > horizon:
+            return None
     return None
 
 
@@ -404,6 +411,8 @@ def sample(traj: Trajectory, loops: list[CellLoop], dt: float):
     """Points along the trajectory every ``dt`` (plus each segment's ends), for plots and
     metrics: ``(t, z, cell)`` arrays."""
     ts, zs, cs = [], [], []
+    total = traj.segments[-1].t1 if traj.segments else 0.0
+    dt = max(dt, total / 1e6, 1e-300)
     for seg in traj.segments:
         prop = Propagator(loops[seg.cell], seg.z0)
         n = max(2, int(np.ceil((seg.t1 - seg.t0) / dt)) + 1)

@@ -67,7 +67,8 @@ def random_points(dec: Decomposition, n: int, rng: np.random.Generator) -> np.nd
         for k in range(1, len(p) - 1):
             tris.append((p[0], p[k], p[k + 1]))
     tris = np.array(tris)
-    area = 0.5 * np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]))
+    e1, e2 = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     pick = rng.choice(len(tris), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
     flip = r1 + r2 > 1
@@ -133,7 +134,8 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
         traj = simulate(loops, c0, z0, goal=goal, arrival_tol=arrival_tol,
                         time_limit=time_limit, scale=scale, lap_cell=lap_cell,
                         laps_wanted=sim.laps if lap_cell is not None else 0)
-        dt = max(traj.time, 1e-12) / sim.samples
+        end = traj.segments[-1].t1 if traj.segments else 0.0
+        dt = max(end, 1e-12) / sim.samples
         t, z, cells = sample(traj, loops, dt)
         runs.append(Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells))
     return Simulation(name, dyn.order, plan.objective,

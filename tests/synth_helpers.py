@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
 from shapely.geometry import MultiPoint
 
 from polyplan.cellspec import cell_spec
@@ -74,3 +76,16 @@ def controllers_for(cell, res, order=1, K_h=None, K_V=None, K_vel=(1.0,), u_max=
     cc = ControllerCell(cell, res.status, cg, {}, res.objective)
     ctrl.cells.append(cc)
     return ctrl, cc
+
+
+@st.composite
+def random_cell(draw):
+    pts = draw(st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20)), min_size=3,
+                        max_size=8))
+    ring = convex_cell(pts)
+    assume(ring is not None)
+    d = np.ptp(ring, axis=0)
+    assume(d.min() > 1.0)
+    mode = draw(st.sampled_from(["exit", "goal"]))
+    face = draw(st.integers(0, len(ring) - 1))
+    return spec(ring + draw(st.sampled_from([0.0, 100.0])), mode, face)

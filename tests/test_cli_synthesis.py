@@ -88,8 +88,11 @@ def test_infeasible_map_exits_1_with_diagnostics_unless_allowed(tmp_path):
     assert r.exit_code == 1 and "[synthesize] skipped" in r.stdout
     r = _run("synthesize", TOO_FAST, "--out", tmp_path, "--allow-infeasible")
     assert r.exit_code == 0
-    r = _run("run", TOO_FAST, "--out", tmp_path, "--allow-infeasible")
+    r = _run("run", TOO_FAST, "--out", tmp_path, "--allow-infeasible", "--until", "check")
     assert r.exit_code == 0 and "no (infeasible)" in r.stdout
+    # simulating the uncertified design shows that it is unsafe: that still fails
+    r = _run("run", TOO_FAST, "--out", tmp_path, "--allow-infeasible")
+    assert r.exit_code == 1 and "trajectories fail" in r.stderr
 
 
 def test_uncertified_cell_fails_the_check_stage(tmp_path):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
-from synth_helpers import controllers_for, convex_cell, problem, solve, spec
+from synth_helpers import controllers_for, problem, random_cell, solve, spec
 
 from polyplan.certify import certify_cell
 
@@ -52,19 +52,6 @@ def test_first_order_goal_cell_has_its_equilibrium_at_the_goal():
         np.testing.assert_allclose(tri.T @ k / k.sum(), tri[g], atol=1e-6)
         ctrl, cc = controllers_for(cell, res)
         assert certify_cell(ctrl, cc).certified
-
-
-@st.composite
-def random_cell(draw):
-    pts = draw(st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20)), min_size=3,
-                        max_size=8))
-    ring = convex_cell(pts)
-    assume(ring is not None)
-    d = np.ptp(ring, axis=0)
-    assume(d.min() > 1.0)
-    mode = draw(st.sampled_from(["exit", "goal"]))
-    face = draw(st.integers(0, len(ring) - 1))
-    return spec(ring + draw(st.sampled_from([0.0, 100.0])), mode, face)
 
 
 @given(random_cell(), st.sampled_from([1, 2]))
