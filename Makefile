@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline test lint bench-decompose bench-synthesize regen-gains validate-maps clean help
+.PHONY: pipeline test lint bench-decompose bench-synthesize bench-simulate regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -16,6 +16,7 @@ help:
 	@echo "make validate-maps                                    validate every map in maps/"
 	@echo "make bench-decompose                                  decomposition benchmark table"
 	@echo "make bench-synthesize                                 synthesis benchmark table (installs cvxpy)"
+	@echo "make bench-simulate                                   simulation benchmark table"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -45,6 +46,9 @@ bench-decompose: $(STAMP)
 bench-synthesize: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python benchmarks/synthesize.py
+
+bench-simulate: $(STAMP)
+	$(BIN)/python benchmarks/simulate.py
 
 # Only when a change is meant to change the stored gains; say why in the commit.
 regen-gains: $(STAMP)

@@ -5,6 +5,8 @@
     polyplan plan MAP              one exit face per cell   -> artifacts/<map>/plan/
     polyplan synthesize MAP        robust LP per cell       -> artifacts/<map>/synthesize/
     polyplan check MAP             certificates and poles   -> artifacts/<map>/check/
+    polyplan simulate MAP          exact trajectories       -> artifacts/<map>/simulate/
+    polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
 """
 
@@ -152,6 +154,35 @@ def check(map_file: Path, out: Path, force: bool, solver: str | None, formulatio
     check/summary.md. Exits 1 if a cell is not certified.
     """
     _run(map_file, out, force, "check", solver=solver, formulation=formulation,
+         allow_infeasible=allow_infeasible)
+
+
+@main.command()
+@_map
+@_out
+@_force
+@_synthesis_options
+def simulate(map_file: Path, out: Path, force: bool, solver: str | None,
+             formulation: str | None, allow_infeasible: bool) -> None:
+    """Simulate the switched closed loop of MAP exactly from every start.
+
+    Writes simulate/summary.json and summary.md (metrics per trajectory),
+    trajectories.npz and the figures trajectories.png, vector_field.png, states.png. Exits 1
+    if a trajectory crosses a barrier, leaves the velocity set or does not arrive.
+    """
+    _run(map_file, out, force, "simulate", solver=solver, formulation=formulation,
+         allow_infeasible=allow_infeasible)
+
+
+@main.command()
+@_map
+@_out
+@_force
+@_synthesis_options
+def report(map_file: Path, out: Path, force: bool, solver: str | None, formulation: str | None,
+           allow_infeasible: bool) -> None:
+    """Run every stage of MAP and write OUT/<map>/report.md, one file with all results."""
+    _run(map_file, out, force, "report", solver=solver, formulation=formulation,
          allow_infeasible=allow_infeasible)
 
 

@@ -134,3 +134,23 @@ def test_make_pipeline_twice_skips_every_stage(tmp_path):
     lines = [ln for ln in second.stdout.splitlines() if ln.startswith("[")]
     stages = pipeline.load_pipeline(ROOT / "pipelines" / "default.yaml")
     assert len(lines) == len(stages) and all("skipped" in ln for ln in lines), second.stdout
+
+
+TOP_MAPS = sorted((ROOT / "maps").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", TOP_MAPS, ids=[p.stem for p in TOP_MAPS])
+def test_every_map_runs_the_whole_default_pipeline(tmp_path, path):
+    """`make pipeline MAP=...` on every map: all cells certified, every trajectory safe and
+    arriving (or patrolling), figures and the report written."""
+    cfg = load_map(path)
+    stages = pipeline.load_pipeline(ROOT / "pipelines" / "default.yaml")
+    reports = pipeline.run(cfg, out=tmp_path, stages=stages)
+    assert [r.stage for r in reports] == stages
+    d = tmp_path / cfg.name
+    for f in ("trajectories.png", "vector_field.png", "states.png", "trajectories.npz"):
+        assert (d / "simulate" / f).stat().st_size > 0
+    text = (d / "report.md").read_text()
+    assert "cells certified" in text and "![trajectories](simulate/trajectories.png)" in text
+    summary = json.loads((d / "simulate" / "summary.json").read_text())
+    assert summary["all_ok"] and summary["trajectories"]
