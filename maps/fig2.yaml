@@ -15,3 +15,7 @@ simulation:
   starts: [[10, 45], [12, 65], [30, 40]]
   random_starts: 10
   seed: 0
+deformations:   # the paper's Fig. 4: the stored controllers on deformed corridors
+  - {name: squeeze-top, move: [{from: [50, 88], to: [50, 78]}, {from: [30, 84], to: [32, 76]}]}
+  - {name: shear, affine: [[1.0, 0.15], [0.0, 1.0]], offset: [0, 0]}
+  - {name: jitter, jitter: 2.0, seed: 3, samples: 50}

@@ -17,3 +17,6 @@ simulation:
   starts: [[10, 40]]
   random_starts: 5
   seed: 0
+deformations:   # the paper's Fig. 8: obstacle enlarged, and rotated
+  - {name: obstacle-larger, hole: obstacle, scale: 1.3}
+  - {name: obstacle-rotated, hole: obstacle, rotate_deg: 30}

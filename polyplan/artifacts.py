@@ -144,6 +144,10 @@ def _poles_from(data) -> np.ndarray:
     return np.array([complex(re, im) for re, im in data], dtype=complex)
 
 
+def _finite(x: float):
+    return None if not np.isfinite(x) else float(x)
+
+
 def check_to_json(name: str, rep) -> dict:
     fams = ("progress", "clf", "barrier", "input", "velocity")
     return {
@@ -156,8 +160,11 @@ def check_to_json(name: str, rep) -> dict:
             "id": c.cell, "mode": c.mode, "status": st, "certified": c.certified,
             "failures": c.failures,
             "worst": {f: c.worst(f) for f in fams if c.worst(f) is not None},
+            "measurement_margin": _finite(c.measurement_margin),
             "margins": [{"family": m.family, "index": m.index, "margin": m.margin,
-                         "vertex": m.vertex, "tol": m.tol} for m in c.margins],
+                         "vertex": m.vertex, "tol": m.tol, "sensitivity": m.sensitivity,
+                         "measurement_margin": _finite(m.measurement_margin)}
+                        for m in c.margins],
             "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
         } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
     }
@@ -167,8 +174,8 @@ def check_from_json(data: dict):
     from .certify import Certificate, CheckReport, Margin
 
     certs = [Certificate(c["id"], c["mode"],
-                         [Margin(m["family"], m["index"], m["margin"], m["vertex"], m["tol"])
-                          for m in c["margins"]],
+                         [Margin(m["family"], m["index"], m["margin"], m["vertex"], m["tol"],
+                                 m.get("sensitivity", 0.0)) for m in c["margins"]],
                          _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]))
              for c in data["cells"]]
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
@@ -233,3 +240,29 @@ def simulation_from(data: dict, npz) -> object:
     return Simulation(data["map"], data["order"], data["objective"], data["goal"],
                       data["input_bound"], data["velocity_bound"], data["time_limit"],
                       data["arrival_tol"], data["lap_cell"], runs)
+
+
+# ---------------------------------------------------------------------- deform/
+
+
+def deform_to_json(rep) -> dict:
+    out = []
+    for d in rep.results:
+        out.append({
+            "name": d.name, "kind": d.kind, "limit": d.limit,
+            "jitter_curve": [{"radius": r, "fraction_certified": f} for r, f in d.jitter_curve],
+            "variants": [{
+                "label": v.label, "magnitude": v.magnitude, "all_certified": v.all_certified,
+                "certified_cells": len(v.certified), "cells": v.total,
+                "invalid": {str(c): r for c, r in v.invalid.items()},
+                "worst_margin": v.worst, "failures": v.failures,
+                "simulation": None if v.simulation is None else {
+                    "trajectories": len(v.simulation.runs),
+                    "ok": len(v.simulation.runs) - len(v.simulation.failed),
+                    "skipped_starts": v.skipped_starts,
+                    "failures": [r.trajectory.message for r in v.simulation.failed],
+                },
+            } for v in d.variants if d.kind != "jitter"],
+            "jitter_samples": sum(1 for _ in d.variants) if d.kind == "jitter" else 0,
+        })
+    return {"map": rep.map, "deformations": out}

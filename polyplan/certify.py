@@ -79,10 +79,20 @@ class Margin:
     margin: float  # -(max over vertices of the constraint value), slack = 0
     vertex: list[float]  # where the worst value is reached (x, or x then v)
     tol: float
+    sensitivity: float = 0.0  # growth of the constraint per unit landmark error (inf-norm)
 
     @property
     def holds(self) -> bool:
         return self.margin >= -self.tol
+
+    @property
+    def measurement_margin(self) -> float:
+        """Largest r such that the constraint still holds for every landmark measurement
+        error |delta y_j|_inf <= r: the margin divided by the dual norm of its dependence
+        on the landmarks (the constraint is affine in them)."""
+        if self.margin <= 0:
+            return 0.0
+        return self.margin / self.sensitivity if self.sensitivity > 0 else float("inf")
 
     @property
     def name(self) -> str:
@@ -106,11 +116,17 @@ class Certificate:
         ms = [m.margin for m in self.margins if m.family == family]
         return min(ms) if ms else None
 
+    @property
+    def measurement_margin(self) -> float:
+        """The smallest landmark error that can break one of this cell's constraints."""
+        return min(m.measurement_margin for m in self.margins)
 
-def _margin(family, index, values, mags, points) -> Margin:
+
+def _margin(family, index, values, mags, points, sensitivity=0.0) -> Margin:
     j = int(np.argmax(values))
     tol = CERT_TOL * (1.0 + float(np.max(mags)))
-    return Margin(family, index, float(-values[j]), np.asarray(points[j]).tolist(), tol)
+    return Margin(family, index, float(-values[j]), np.asarray(points[j]).tolist(), tol,
+                  float(sensitivity))
 
 
 def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificate:
@@ -150,14 +166,21 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certif
     V = P @ cell.n + cell.v0
     margins = []
     nu = U @ cell.n
-    margins.append(_margin("progress", None, nu, Umag.sum(1), P))
-    margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P))
+    k1 = float(np.abs(k).sum())
+
+    def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j k_j delta_j
+        return k1 * float(np.abs(w).sum())
+
+    margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n)))
+    margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P,
+                           sens(cell.n)))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - P @ a
-        margins.append(_margin("barrier", i, U @ a - c_h * h, Umag.sum(1) + c_h * np.abs(h), P))
+        margins.append(_margin("barrier", i, U @ a - c_h * h, Umag.sum(1) + c_h * np.abs(h), P,
+                               sens(a)))
     for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P))
+        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P, sens(a)))
     A_cl = -sk * np.eye(2)
     eq = (Yk / sk).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
@@ -186,19 +209,25 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     um = Umag.sum(1)
     n = cell.n
     Vf = Xv @ n + cell.v0
+    blocks = [K1[:, 2 * j:2 * j + 2] for j in range(m)]
+
+    def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j K1_j delta_j
+        return float(sum(np.abs(B.T @ w).sum() for B in blocks))
+
     margins = [_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
-                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts)]
+                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n))]
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
         margins.append(_margin("barrier", i, U @ a + k1 * (Vv @ a) - k0 * h,
-                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts))
+                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a)))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
-        margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts))
+        margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
+                               sens(a)))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts))
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a)))
     A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     eq = None
     if cell.mode == "goal":

@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError, GeometryError, PolyplanError
 from .geometry.polygon import Environment, RingInput, build_environment, fmt_point
@@ -264,6 +264,75 @@ class SynthesisSpec(_Strict):
         return self
 
 
+class MoveSpec(_Strict):
+    from_: Point = Field(alias="from")
+    to: Point
+
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            raise ValueError(f"expected {{from: [x, y], to: [x, y]}}, got {data!r}")
+        for key in data:
+            if key not in ("from", "from_", "to"):
+                raise ValueError(f"unknown key '{key}' (allowed: from, to)")
+        return data
+
+
+_DEFORM_KINDS = ("move", "hole", "stretch", "affine", "jitter")
+
+
+class DeformationSpec(_Strict):
+    """One named deformation (FORMULATION 8); exactly one of the kinds below."""
+
+    name: Str
+    move: Annotated[list[MoveSpec], BeforeValidator(_list)] | None = None
+    hole: Str | None = None
+    scale: Positive | None = None
+    rotate_deg: Number | None = None
+    translate: Point | None = None
+    stretch: Point | None = None
+    affine: Annotated[tuple[Point, Point], BeforeValidator(_list)] | None = None
+    offset: Point | None = None
+    jitter: Positive | None = None
+    seed: Int = 0
+    samples: Count = 100
+    steps: Count = 1
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> DeformationSpec:
+        kinds = [k for k in _DEFORM_KINDS if getattr(self, k) is not None]
+        if len(kinds) != 1:
+            raise ValueError(f"give exactly one of {', '.join(_DEFORM_KINDS)} "
+                             f"(got {', '.join(kinds) or 'none'})")
+        kind = kinds[0]
+        if not _NAME.match(self.name):
+            raise ValueError(f"name '{self.name}' must be letters, digits, '_', '.' or '-'")
+        if kind == "hole":
+            ops = [k for k in ("scale", "rotate_deg", "translate") if getattr(self, k) is not None]
+            if len(ops) != 1:
+                raise ValueError("'hole' needs exactly one of scale, rotate_deg, translate")
+        else:
+            for k in ("scale", "rotate_deg", "translate"):
+                if getattr(self, k) is not None:
+                    raise ValueError(f"'{k}' is only used with 'hole'")
+        if self.offset is not None and kind != "affine":
+            raise ValueError("'offset' is only used with 'affine'")
+        if kind == "affine" and abs(np.linalg.det(np.array(self.affine))) < 1e-12:
+            raise ValueError("the affine matrix is singular")
+        if self.steps < 1:
+            raise ValueError("'steps' must be at least 1")
+        if kind == "jitter" and self.steps != 1:
+            raise ValueError("'steps' does not apply to 'jitter' (it already sweeps the radius)")
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in _DEFORM_KINDS if getattr(self, k) is not None)
+
+
 class MapSpec(_Strict):
     name: Str | None = None
     environment: EnvironmentSpec
@@ -273,6 +342,7 @@ class MapSpec(_Strict):
     decomposition: DecompositionSpec = DecompositionSpec()
     synthesis: SynthesisSpec = SynthesisSpec()
     simulation: SimulationSpec = SimulationSpec()
+    deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)] = []
 
     @model_validator(mode="after")
     def _gain_lengths(self) -> MapSpec:
@@ -296,6 +366,11 @@ class MapSpec(_Strict):
             raise _PathError(("simulation", "start_velocity"),
                              f"{list(sim.start_velocity)} is outside the velocity set "
                              f"|v_i| <= {self.dynamics.velocity_bound}")
+        names = [d.name for d in self.deformations]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise _PathError(("deformations",), f"deformation names must be unique; repeated: "
+                             f"{', '.join(dup)}")
         if self.name is not None and not _NAME.match(self.name):
             raise _PathError(("name",), "must be letters, digits, '_', '.' or '-' "
                              f"(it names the artifact folder), got {self.name!r}")
@@ -484,6 +559,11 @@ def _check_objective(spec: MapSpec, env: Environment) -> None:
             reason = env.locate(w)
             if reason:
                 raise GeometryError(reason, where=f"objective.waypoints[{i}]")
+    for i, d in enumerate(spec.deformations):
+        if d.hole is not None and env.hole(d.hole) is None:
+            names = ", ".join(h.name for h in env.holes) or "none: the map has no holes"
+            raise GeometryError(f"no hole named '{d.hole}' (holes: {names})",
+                                where=f"deformations[{i}] ({d.name}).hole")
     for i, s in enumerate(spec.simulation.starts):
         reason = env.locate(s)
         if reason:

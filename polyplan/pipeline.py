@@ -27,6 +27,7 @@ from typing import Any
 from . import __version__, artifacts, plots, summaries
 from .certify import check_controllers
 from .config import MapConfig, _first_error, _Strict, read_yaml
+from .deformation import run_deformations
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan
@@ -242,14 +243,46 @@ register(Stage(
 ))
 
 
+def _deform_files(cfg: MapConfig, rep, up) -> dict[str, bytes]:
+    dec, plan, sim = up["decompose"], up["plan"], up["simulate"]
+    files = {"deform.json": _json_bytes(artifacts.deform_to_json(rep)),
+             "summary.md": summaries.deform_summary(rep).encode()}
+    for d in rep.results:
+        if d.kind == "jitter":
+            files[f"{d.name}.png"] = plots.to_png(plots.jitter_figure(d, cfg.name))
+            continue
+        last = d.variants[-1]
+        files[f"{d.name}.png"] = plots.to_png(plots.deformation_figure(
+            cfg.environment, dec, plan, sim, last, f"{cfg.name}: {last.label}"))
+        if len(d.variants) > 1:
+            files[f"{d.name}-sweep.png"] = plots.to_png(plots.sweep_figure(d, cfg.name))
+    return files
+
+
+register(Stage(
+    name="deform",
+    requires=("decompose", "plan", "synthesize", "simulate"),
+    sections=lambda cfg: cfg.section_json("deformations", "simulation"),
+    compute=lambda cfg, up, ctx: run_deformations(cfg, up["decompose"], up["plan"],
+                                                  up["synthesize"], ctx.progress),
+    files=_deform_files,
+    load=lambda d: _read_json(d / "deform.json"),
+    counts=lambda rep: {"deformations": len(rep.results) if hasattr(rep, "results")
+                        else len(rep["deformations"])},
+    help="reuse the stored gains on the map's deformations: certificates and simulations",
+    summary=lambda cfg, rep: summaries.deform_summary(rep),
+))
+
+
 def _report(cfg: MapConfig, up: dict, prefix: str) -> bytes:
+    deform = up.get("deform")
     return report_md(cfg, up["decompose"], up["plan"], up["synthesize"], up["check"],
-                     up["simulate"], prefix).encode()
+                     up["simulate"], prefix, deform).encode()
 
 
 register(Stage(
     name="report",
-    requires=("decompose", "plan", "synthesize", "check", "simulate"),
+    requires=("decompose", "plan", "synthesize", "check", "simulate", "deform"),
     sections=lambda cfg: "",
     compute=lambda cfg, up, ctx: _report(cfg, up, ""),
     files=lambda cfg, value, up: {"report.md": _report(cfg, up, "../")},

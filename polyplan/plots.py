@@ -180,3 +180,58 @@ def states_figure(sim) -> Figure:
     axes[-1].set_xlabel("t")
     axes[0].set_title(f"{sim.map}: states against time")
     return fig
+
+
+def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, variant,
+                       title: str) -> Figure:
+    """Original and deformed map side by side, with trajectories (Fig. 4, 6, 8)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    deformed = Decomposition(variant.vertices, dec.cells, dec.method, dec.goal_vertex)
+    for ax, d, s, name in ((axes[0], dec, sim, "original"),
+                           (axes[1], deformed, variant.simulation, variant.label)):
+        ax.set_aspect("equal")
+        bad = set(getattr(variant, "invalid", {})) if d is deformed else set()
+        colors = ["#f4b6b6" if c in bad else (_GOAL if p.mode == "goal" else _CELL)
+                  for c, p in enumerate(plan.cells)]
+        if d is deformed:
+            ok = set(variant.certified)
+            colors = [col if c in ok or c in bad else "#f7d08a" for c, col in enumerate(colors)]
+        _cells(ax, d, colors, labels=len(d.cells) <= 60)
+        if s is not None:
+            for i, r in enumerate(s.runs):
+                col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+                ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.2, zorder=7)
+                ax.plot(*r.trajectory.start, marker="o", ms=4, color=col, mec="black", zorder=8)
+                if not r.trajectory.ok:
+                    ax.plot(*r.z[-1, :2], marker="x", ms=9, color="red", mew=2, zorder=9)
+        _goal(ax, d)
+        ax.set_title(name)
+        ax.autoscale_view()
+    fig.suptitle(title + "  (orange: not certified, red: invalid deformation)")
+    return fig
+
+
+def jitter_figure(result, name: str) -> Figure:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    r = [p[0] for p in result.jitter_curve]
+    f = [100 * p[1] for p in result.jitter_curve]
+    ax.plot(r, f, "o-")
+    ax.set_xlabel("jitter radius")
+    ax.set_ylabel("samples with every cell certified [%]")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{name}: {result.name}")
+    return fig
+
+
+def sweep_figure(result, name: str) -> Figure:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    m = [v.magnitude for v in result.variants]
+    ax.plot(m, [len(v.certified) for v in result.variants], "o-", label="certified cells")
+    ax.axhline(result.variants[0].total, color="gray", ls=":", label="all cells")
+    ax.set_xlabel("fraction of the deformation")
+    ax.set_ylabel("cells")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{name}: {result.name}")
+    return fig

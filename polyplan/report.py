@@ -11,7 +11,7 @@ def _demote(md: str) -> str:
     return "\n".join(("#" + line) if line.startswith("#") else line for line in md.splitlines())
 
 
-def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "") -> str:
+def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -> str:
     """``prefix`` is where the stage folders are, relative to the report file."""
     env = cfg.environment
     obj = cfg.objective
@@ -63,4 +63,18 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "") -> str:
         f"![states]({prefix}simulate/states.png)",
         "",
     ]
+    if isinstance(deform, dict):  # read back from deform.json (the stage was skipped)
+        names = [(d["name"], d["kind"], len(d["variants"]) > 1) for d in deform["deformations"]]
+        text = None
+    elif deform is not None:
+        names = [(d.name, d.kind, len(d.variants) > 1) for d in deform.results]
+        text = _demote(summaries.deform_summary(deform))
+    else:
+        names, text = [], None
+    if names:
+        lines += [text or "## Deformations\n\nSee `deform/summary.md`.", ""]
+        for name, _kind, sweep in names:
+            lines += [f"![{name}]({prefix}deform/{name}.png)", ""]
+            if sweep:
+                lines += [f"![{name} sweep]({prefix}deform/{name}-sweep.png)", ""]
     return "\n".join(lines)

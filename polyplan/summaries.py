@@ -65,20 +65,23 @@ def check_summary(name: str, rep: CheckReport) -> str:
         "",
         f"{ok} of {n} cells certified.",
         "",
-        "| cell | mode | certified | progress | clf | barrier | input | velocity | closed-loop poles |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---|",
+        "| cell | mode | certified | progress | clf | barrier | input | velocity | "
+        "landmark error margin | closed-loop poles |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c, status in zip(rep.certificates, rep.statuses, strict=True):
         cert = "yes" if c.certified else ("no (infeasible)" if status != "optimal" else "**no**")
         lines.append(
             f"| {c.cell} | {c.mode} | {cert} | {_f(c.worst('progress'))} | {_f(c.worst('clf'))} | "
             f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "
-            f"{fmt_poles(c.poles)} |")
+            f"{_f(c.measurement_margin, 3)} | {fmt_poles(c.poles)} |")
     fails = [(c, f) for c in rep.certificates for f in c.failures]
     if fails:
         lines += ["", "## Failures", ""] + [f"* cell {c.cell}: {f}" for c, f in fails]
     lines += ["", "Margins are the worst value of each constraint over the vertices with its "
-              "slack set to zero, negated: positive means the constraint holds with room."]
+              "slack set to zero, negated: positive means the constraint holds with room. "
+              "The landmark error margin is the largest error |delta y_j|_inf of the landmark "
+              "measurements for which every constraint of the cell still holds."]
     return "\n".join(lines) + "\n"
 
 
@@ -113,4 +116,38 @@ def simulation_summary(sim) -> str:
     lines += ["", "min barrier: the smallest h_i = b_i - a_i.x over the barrier faces of the "
               "current cell along the trajectory (>= 0: never outside). Patrol: lap-to-lap "
               "distance is between consecutive crossings of the lap cell's exit face."]
+    return "\n".join(lines) + "\n"
+
+
+def deform_summary(rep) -> str:
+    lines = [f"# Deformations: {rep.map}", ""]
+    if not rep.results:
+        return "\n".join(lines + ["The map lists no deformations."]) + "\n"
+    lines += ["Stored gains reused on the deformed cells (landmarks move with the vertices); "
+              "certificate of FORMULATION 5 re-evaluated, deformed map simulated.", "",
+              "| deformation | certified cells | invalid cells | worst clf | worst barrier | "
+              "worst input | simulation |",
+              "|---|---:|---:|---:|---:|---:|---|"]
+    for d in rep.results:
+        if d.kind == "jitter":
+            curve = ", ".join(f"r = {r:.3g}: {100 * f:.0f}%" for r, f in d.jitter_curve)
+            lines.append(f"| {d.name} (jitter) | fraction of samples with every cell certified: "
+                         f"{curve} | | | | | — |")
+            continue
+        for v in d.variants:
+            sim = "—" if v.simulation is None else (
+                f"{len(v.simulation.runs) - len(v.simulation.failed)} of {len(v.simulation.runs)}"
+                " safe" + (f" ({v.skipped_starts} starts outside)" if v.skipped_starts else ""))
+            lines.append(f"| {v.label} | {len(v.certified)} of {v.total} | {len(v.invalid)} | "
+                         f"{_f(v.worst.get('clf'), 3)} | {_f(v.worst.get('barrier'), 3)} | "
+                         f"{_f(v.worst.get('input'), 3)} | {sim} |")
+        if len(d.variants) > 1:
+            lim = d.limit
+            lines.append(f"| {d.name}: certified up to | "
+                         f"{'none of the steps' if lim is None else f'{100 * lim:.0f}% of the move'}"
+                         " | | | | | |")
+    fails = [(d.name, v.label, f) for d in rep.results if d.kind != "jitter" for v in d.variants
+             for f in v.failures[:3]]
+    if fails:
+        lines += ["", "## Where it stops working", ""] + [f"* {lab}: {f}" for _, lab, f in fails]
     return "\n".join(lines) + "\n"

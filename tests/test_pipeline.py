@@ -47,7 +47,7 @@ def test_run_writes_artifacts_and_second_run_skips(tmp_path):
     assert "[decompose] ran" in r3.stdout and "[plan] ran" in r3.stdout
     # no temporary folders are left behind
     assert sorted(p.name for p in d.iterdir()) == [
-        "check", "decompose", "plan", "report", "report.md", "simulate", "synthesize"]
+        "check", "decompose", "deform", "plan", "report", "report.md", "simulate", "synthesize"]
 
 
 def test_changing_the_objective_reruns_only_plan(tmp_path):

@@ -1,0 +1,144 @@
+"""The deform stage (pure): reuse the stored gains on deformed maps (FORMULATION 8).
+
+For every deformation of the map (and every step of a sweep, every sample of a jitter),
+the cells keep their vertex-id lists, the landmarks move with the vertices, each cell's
+H-representation and Lyapunov direction are recomputed, and the certificate of
+FORMULATION 5 is evaluated with the *stored* gains. Deformations that are not sweeps or
+jitter are then simulated. A cell that the deformation breaks (non-convex, flipped,
+overlapping) is reported as an invalid deformation with the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cellspec import cell_spec
+from .certify import certify_cell
+from .geometry.decompose import Decomposition
+from .geometry.deform import Variant, invalid_cells, variants
+from .planning import Plan, locate_cell
+from .synthesis.design import ControllerCell, Controllers
+from .trajectories import Simulation, run_simulations
+
+FAMILIES = ("progress", "clf", "barrier", "input", "velocity")
+
+
+@dataclass
+class VariantResult:
+    label: str
+    magnitude: float
+    vertices: np.ndarray
+    invalid: dict[int, str]
+    certified: list[int]  # ids of certified cells
+    total: int
+    worst: dict[str, float]  # smallest margin per family over the valid cells
+    failures: list[str]  # "cell i: reason"
+    simulation: Simulation | None = None
+    skipped_starts: int = 0
+
+    @property
+    def all_certified(self) -> bool:
+        return not self.invalid and len(self.certified) == self.total
+
+
+@dataclass
+class DeformationResult:
+    name: str
+    kind: str
+    variants: list[VariantResult]
+    jitter_curve: list[tuple[float, float]] = field(default_factory=list)  # (radius, fraction)
+
+    @property
+    def limit(self) -> float | None:
+        """Sweeps: the largest magnitude up to which every step certifies (None: even the
+        first step fails)."""
+        last = None
+        for v in self.variants:
+            if not v.all_certified:
+                break
+            last = v.magnitude
+        return last
+
+
+@dataclass
+class DeformReport:
+    map: str
+    results: list[DeformationResult]
+
+
+def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
+                         vertices: np.ndarray) -> Controllers:
+    """The stored gains on the deformed cells (landmarks = the moved vertices)."""
+    cells = []
+    for c, p in zip(ctrl.cells, plan.cells, strict=True):
+        spec = cell_spec(p.cell, vertices[list(dec.cells[p.cell])], p.mode, p.exit_face,
+                         p.goal_vertex, p.next_cell)
+        cells.append(ControllerCell(spec, c.status, c.gains, c.slacks, c.objective))
+    return Controllers(ctrl.map, ctrl.order, ctrl.gains, ctrl.input_set, ctrl.velocity_set,
+                       cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation)
+
+
+def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controllers]:
+    bad = invalid_cells(dec, v.vertices, tol)
+    dctrl = deformed_controllers(ctrl, dec, plan, v.vertices)
+    certified, failures = [], [f"cell {c}: invalid deformation: {r}" for c, r in sorted(bad.items())]
+    worst = {}
+    for cell in dctrl.cells:
+        cid = cell.spec.id
+        if cid in bad:
+            continue
+        if cell.status != "optimal":
+            failures.append(f"cell {cid}: no controller (infeasible at synthesis)")
+            continue
+        cert = certify_cell(dctrl, cell)
+        for f in FAMILIES:
+            w = cert.worst(f)
+            if w is not None:
+                worst[f] = min(worst.get(f, np.inf), w)
+        if cert.certified:
+            certified.append(cid)
+        else:
+            failures.append(f"cell {cid}: {cert.failures[0]}")
+    return VariantResult(v.label, v.magnitude, v.vertices, bad, certified, len(dec.cells),
+                         worst, failures), dctrl
+
+
+def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
+                     progress=lambda it, n, label: it) -> DeformReport:
+    env = cfg.environment
+    tol = env.tol
+    results = []
+    for i, d in enumerate(progress(cfg.spec.deformations, len(cfg.spec.deformations), "deform")):
+        where = f"deformations[{i}] ({d.name})"
+        vs = variants(d, env, dec, where)
+        out = []
+        for v in vs:
+            res, dctrl = _evaluate(v, dec, plan, ctrl, tol)
+            simulate_it = d.kind != "jitter" and (d.steps == 1 or v is vs[-1])
+            if simulate_it and not res.invalid:
+                res.simulation, res.skipped_starts = _simulate(cfg, dec, plan, dctrl, v)
+            out.append(res)
+        curve = []
+        if d.kind == "jitter":
+            radii = sorted({v.magnitude for v in out})
+            for r in radii:
+                group = [v for v in out if v.magnitude == r]
+                curve.append((r, sum(v.all_certified for v in group) / len(group)))
+        results.append(DeformationResult(d.name, d.kind, out, curve))
+    return DeformReport(cfg.name, results)
+
+
+def _simulate(cfg, dec: Decomposition, plan: Plan, dctrl: Controllers, v: Variant):
+    ddec = Decomposition(v.vertices, dec.cells, dec.method, dec.goal_vertex)
+    starts = [np.asarray(s, dtype=float) for s in cfg.spec.simulation.starts]
+    if v.affine is not None:
+        A, b = v.affine
+        starts = [A @ s + b for s in starts]
+    tol = cfg.environment.tol
+    kept = [tuple(s) for s in starts if locate_cell(ddec, s, tol) is not None]
+    sim_spec = cfg.spec.simulation.model_copy(update={"starts": kept})
+    spec = cfg.spec.model_copy(update={"simulation": sim_spec})
+    scale = float(np.hypot(*np.ptp(v.vertices, axis=0)))
+    return run_simulations(cfg.name, ddec, plan, dctrl, spec, scale), len(starts) - len(kept)
