@@ -7,10 +7,11 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline test lint bench-decompose bench-synthesize bench-simulate regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
+	@echo "make paper [OUT=artifacts]                            the paper's experiments -> OUT/paper/report.md"
 	@echo "make test                                             run the test suite"
 	@echo "make lint                                             ruff"
 	@echo "make validate-maps                                    validate every map in maps/"
@@ -28,6 +29,9 @@ $(STAMP): pyproject.toml
 
 pipeline: $(STAMP)
 	$(BIN)/polyplan run $(MAP) --pipeline $(PIPELINE) --out $(OUT)
+
+paper: $(STAMP)
+	$(BIN)/polyplan paper pipelines/paper.yaml --out $(OUT)
 
 # pytest exits 5 when it collected no test: that is a failure, never a pass.
 test: $(STAMP)

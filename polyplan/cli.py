@@ -204,6 +204,23 @@ def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
 
 
 @main.command()
+@click.argument("pipeline_file", metavar="PIPELINE", type=click.Path(path_type=Path),
+                default=Path("pipelines/paper.yaml"))
+@_out
+@_force
+def paper(pipeline_file: Path, out: Path, force: bool) -> None:
+    """Run the paper's experiments (pipelines/paper.yaml) and write OUT/paper/report.md."""
+    from .paper import run_paper
+    from .pipeline import RunContext
+
+    try:
+        run_paper(pipeline_file, out=out, force=force, echo=click.echo,
+                  ctx=RunContext(progress=_progress))
+    except PolyplanError as err:
+        _fail(err)
+
+
+@main.command()
 def stages() -> None:
     """List the stages, in the order they run."""
     from .pipeline import STAGES

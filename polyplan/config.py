@@ -559,7 +559,17 @@ def _check_objective(spec: MapSpec, env: Environment) -> None:
             reason = env.locate(w)
             if reason:
                 raise GeometryError(reason, where=f"objective.waypoints[{i}]")
+    known = np.concatenate([env.boundary, *(h.vertices for h in env.holes)])
+    if obj.kind == "stabilize":
+        known = np.vstack([known, np.asarray(obj.goal, dtype=float)])
     for i, d in enumerate(spec.deformations):
+        for j, mv in enumerate(d.move or []):
+            dist = np.hypot(*(known - np.asarray(mv.from_)).T)
+            if dist.min() > 1e-6 * env.scale:
+                near = known[int(np.argmin(dist))]
+                raise GeometryError(f"no vertex at {fmt_point(mv.from_)} (nearest: "
+                                    f"{fmt_point(near)}, {dist.min():.3g} away)",
+                                    where=f"deformations[{i}] ({d.name}).move[{j}].from")
         if d.hole is not None and env.hole(d.hole) is None:
             names = ", ".join(h.name for h in env.holes) or "none: the map has no holes"
             raise GeometryError(f"no hole named '{d.hole}' (holes: {names})",

@@ -321,6 +321,13 @@ def load_pipeline(path: str | Path) -> list[str]:
     return spec.stages
 
 
+def load_stage_names(names: list[str]) -> list[str]:
+    for s in names:
+        if s not in STAGES:
+            raise PipelineError(f"unknown stage '{s}' (known: {', '.join(STAGES)})")
+    return list(names)
+
+
 def stage_order(selected: list[str] | None, until: str | None) -> list[str]:
     """The selected stages plus everything they need, in registry order, cut at ``until``."""
     names = list(STAGES)

@@ -122,6 +122,24 @@ CASES = {
         GOOD.replace("[[40, 20], [60, 20], [60, 40], [40, 40]]",
                      "[[40, 0], [60, 30], [40, 60], [30, 30]]"),
         "environment: the holes cut the free space into separate pieces"),
+    "deformation of an unknown vertex": (
+        GOOD + "deformations: [{name: m, move: [{from: [55, 1], to: [56, 2]}]}]\n",
+        "deformations[0] (m).move[0].from: no vertex at (55, 1) (nearest: (60, 20), 19.6 away)"),
+    "deformation of an unknown hole": (
+        GOOD + "deformations: [{name: h, hole: desk, scale: 2}]\n",
+        "deformations[0] (h).hole: no hole named 'desk' (holes: pillar)"),
+    "deformation with two kinds": (
+        GOOD + "deformations: [{name: x, stretch: [1, 2], jitter: 0.5}]\n",
+        "deformations[0]: give exactly one of move, hole, stretch, affine, jitter (got stretch, jitter)"),
+    "deformation hole without an operation": (
+        GOOD + "deformations: [{name: x, hole: pillar}]\n",
+        "deformations[0]: 'hole' needs exactly one of scale, rotate_deg, translate"),
+    "singular affine deformation": (
+        GOOD + "deformations: [{name: x, affine: [[1, 2], [2, 4]]}]\n",
+        "deformations[0]: the affine matrix is singular"),
+    "duplicate deformation names": (
+        GOOD + "deformations: [{name: x, stretch: [1, 2]}, {name: x, stretch: [2, 1]}]\n",
+        "deformations: deformation names must be unique; repeated: x"),
     "method cells without cells": (
         GOOD + "decomposition: {method: cells}\n",
         "decomposition: method 'cells' needs 'cells: [[[x, y], ...], ...]'"),

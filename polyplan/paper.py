@@ -1,0 +1,130 @@
+"""`polyplan paper`: the paper's experiments as one pipeline file and one report.
+
+Part of the pipeline layer (it reads pipeline files and writes artifacts): every
+experiment is a normal run of the default stages on its map, with the experiment's
+deformations in place of the map's own, under ``OUT/paper/<experiment>/``; then
+``OUT/paper/report.md`` states, per experiment, whether the stored controller is still
+certified and still arrives, and where it stops working.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BeforeValidator, ValidationError
+
+from .config import (
+    DeformationSpec,
+    MapConfig,
+    MapSpec,
+    Str,
+    _check_objective,
+    _first_error,
+    _list,
+    _Strict,
+    load_map,
+    read_yaml,
+)
+from .errors import ConfigError, PolyplanError
+from .pipeline import RunContext, load_stage_names, run
+
+PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "simulate", "deform", "report"]
+
+
+class ExperimentSpec(_Strict):
+    name: Str
+    title: Str
+    map: Str
+    deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)]
+
+
+class PaperSpec(_Strict):
+    description: Str | None = None
+    experiments: Annotated[list[ExperimentSpec], BeforeValidator(_list)]
+
+
+def load_paper(path: Path) -> PaperSpec:
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError("the file must be a YAML mapping with 'experiments'", where=str(path))
+    try:
+        return PaperSpec.model_validate(data)
+    except ValidationError as err:
+        raise _first_error(err).located(str(path)) from None
+
+
+def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
+    where = f"{path}: experiments[{i}] ({exp.name})"
+    try:
+        cfg = load_map((path.parent / exp.map).resolve())
+    except PolyplanError as err:
+        raise err.located(where) from None
+    data = cfg.spec.model_dump(mode="json", by_alias=True)
+    data["deformations"] = [d.model_dump(mode="json", by_alias=True, exclude_none=True)
+                            for d in exp.deformations]
+    try:
+        spec = MapSpec.model_validate(data)
+        _check_objective(spec, cfg.environment)
+    except ValidationError as err:
+        raise _first_error(err).located(where) from None
+    except PolyplanError as err:
+        raise err.located(where) from None
+    return MapConfig(cfg.path, cfg.name, spec, cfg.environment)
+
+
+def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = False,
+              echo=print, ctx: RunContext | None = None) -> Path:
+    path = Path(path)
+    spec = load_paper(path)
+    cfgs = [_experiment_config(path, i, e) for i, e in enumerate(spec.experiments)]
+    root = Path(out) / "paper"
+    sections = []
+    for exp, cfg in zip(spec.experiments, cfgs, strict=True):
+        echo(f"== experiment {exp.name}: {exp.title}")
+        run(cfg, out=root / exp.name, stages=load_stage_names(PAPER_STAGES), force=force,
+            echo=echo, ctx=ctx)
+        sections.append(_section(exp, cfg, root / exp.name / cfg.name))
+    text = "\n".join([f"# The paper's experiments ({path.name})", "",
+                      spec.description or "", "", *sections])
+    tmp = root / f".report.md.tmp-{os.getpid()}"
+    tmp.write_text(text)
+    tmp.replace(root / "report.md")
+    echo(f"[paper] report -> {root / 'report.md'}")
+    return root / "report.md"
+
+
+def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
+    rel = f"{exp.name}/{cfg.name}"
+    deform = json.loads((d / "deform" / "deform.json").read_text())
+    check = json.loads((d / "check" / "check.json").read_text())
+    sim = json.loads((d / "simulate" / "summary.json").read_text())
+    ok = sum(t["status"] != "failed" for t in sim["trajectories"])
+    lines = [f"## {exp.title}", "",
+             f"Map `{cfg.path.name}` (order {cfg.spec.dynamics.order}): undeformed, "
+             f"{check['certified_cells']} of {check['cells_total']} cells certified and "
+             f"{ok} of {len(sim['trajectories'])} trajectories safe "
+             f"(full run: [report]({rel}/report.md)).", ""]
+    for dd in deform["deformations"]:
+        vs = dd["variants"]
+        for v in vs if len(vs) == 1 else vs[-1:]:
+            s = v["simulation"]
+            arrive = ("not simulated (invalid deformation)" if s is None else
+                      f"{s['ok']} of {s['trajectories']} trajectories still safe and "
+                      f"{'arriving' if sim['objective'] == 'stabilize' else 'patrolling'}")
+            verdict = "still certified" if v["all_certified"] else (
+                f"not certified ({v['certified_cells']} of {v['cells']} cells)")
+            lines.append(f"* **{v['label']}**: {verdict}; {arrive}.")
+            lines += [f"  * {f}" for f in v["failures"][:3]]
+        if len(vs) > 1:
+            lim = dd["limit"]
+            steps = ", ".join(f"{100 * v['magnitude']:.0f}%: {v['certified_cells']}/{v['cells']}"
+                              for v in vs)
+            lines.append(f"* **{dd['name']}** sweep (certified cells per step: {steps}): "
+                         + ("fails from the first step" if lim is None else
+                            f"certified up to {100 * lim:.0f}% of the move"))
+            lines += ["", f"![{dd['name']} sweep]({rel}/deform/{dd['name']}-sweep.png)"]
+        lines += ["", f"![{dd['name']}]({rel}/deform/{dd['name']}.png)", ""]
+    return "\n".join(lines)
