@@ -6,6 +6,7 @@
     polyplan synthesize MAP        robust LP per cell       -> artifacts/<map>/synthesize/
     polyplan check MAP             certificates and poles   -> artifacts/<map>/check/
     polyplan simulate MAP          exact trajectories       -> artifacts/<map>/simulate/
+    polyplan deform MAP            stored gains, moved map  -> artifacts/<map>/deform/
     polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
 """
@@ -123,67 +124,42 @@ def plan(map_file: Path, out: Path, force: bool) -> None:
     _run(map_file, out, force, "plan")
 
 
-@main.command()
-@_map
-@_out
-@_force
-@_synthesis_options
-def synthesize(map_file: Path, out: Path, force: bool, solver: str | None,
-               formulation: str | None, allow_infeasible: bool) -> None:
-    """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
+def _stage_command(stage: str, doc: str) -> None:
+    """A subcommand that runs the stages up to ``stage`` (with the synthesis options)."""
+
+    def command(map_file: Path, out: Path, force: bool, solver: str | None,
+                formulation: str | None, allow_infeasible: bool) -> None:
+        _run(map_file, out, force, stage, solver=solver, formulation=formulation,
+             allow_infeasible=allow_infeasible)
+
+    command.__doc__ = doc
+    main.command(stage)(_map(_out(_force(_synthesis_options(command)))))
+
+
+_stage_command("synthesize", """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
 
     Checks first that the gains stabilize their transversal dynamics. Writes
     synthesize/controllers.json (FORMULATION 9) and synthesize/summary.md. Exits 1 if a
     cell is infeasible (the summary says which constraint fails where, and what to change),
     unless --allow-infeasible.
-    """
-    _run(map_file, out, force, "synthesize", solver=solver, formulation=formulation,
-         allow_infeasible=allow_infeasible)
+    """)
+_stage_command("check", """Certify every cell's controller of MAP at the vertices, independently of the LP.
 
-
-@main.command()
-@_map
-@_out
-@_force
-@_synthesis_options
-def check(map_file: Path, out: Path, force: bool, solver: str | None, formulation: str | None,
-          allow_infeasible: bool) -> None:
-    """Certify every cell's controller of MAP at the vertices, independently of the LP.
-
-    Writes check/check.json (the margin of every constraint, closed-loop poles) and
-    check/summary.md. Exits 1 if a cell is not certified.
-    """
-    _run(map_file, out, force, "check", solver=solver, formulation=formulation,
-         allow_infeasible=allow_infeasible)
-
-
-@main.command()
-@_map
-@_out
-@_force
-@_synthesis_options
-def simulate(map_file: Path, out: Path, force: bool, solver: str | None,
-             formulation: str | None, allow_infeasible: bool) -> None:
-    """Simulate the switched closed loop of MAP exactly from every start.
+    Writes check/check.json (the margin of every constraint, the landmark measurement-error
+    margins, closed-loop poles) and check/summary.md. Exits 1 if a cell is not certified.
+    """)
+_stage_command("simulate", """Simulate the switched closed loop of MAP exactly from every start.
 
     Writes simulate/summary.json and summary.md (metrics per trajectory),
     trajectories.npz and the figures trajectories.png, vector_field.png, states.png. Exits 1
     if a trajectory crosses a barrier, leaves the velocity set or does not arrive.
-    """
-    _run(map_file, out, force, "simulate", solver=solver, formulation=formulation,
-         allow_infeasible=allow_infeasible)
+    """)
+_stage_command("deform", """Reuse the stored gains on MAP's deformations (its `deformations:` list).
 
-
-@main.command()
-@_map
-@_out
-@_force
-@_synthesis_options
-def report(map_file: Path, out: Path, force: bool, solver: str | None, formulation: str | None,
-           allow_infeasible: bool) -> None:
-    """Run every stage of MAP and write OUT/<map>/report.md, one file with all results."""
-    _run(map_file, out, force, "report", solver=solver, formulation=formulation,
-         allow_infeasible=allow_infeasible)
+    Writes deform/deform.json, summary.md and a figure per deformation (original and
+    deformed side by side, jitter statistics, sweeps).
+    """)
+_stage_command("report", """Run every stage of MAP and write OUT/<map>/report.md (all results, one file).""")
 
 
 @main.command("run")

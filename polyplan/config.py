@@ -600,15 +600,18 @@ def load_map(path: str | Path) -> MapConfig:
     return MapConfig(path=path, name=spec.name or path.stem, spec=spec, environment=env)
 
 
+def describe_objective(obj: ObjectiveSpec) -> str:
+    if obj.kind == "stabilize":
+        return f"stabilize at {fmt_point(obj.goal)}"
+    if obj.around is not None:
+        return f"patrol {obj.patrol_direction} around '{obj.around}'"
+    return f"patrol through {len(obj.waypoints)} waypoints"
+
+
 def describe(cfg: MapConfig) -> str:
     """One line that says what the map is, for ``polyplan validate``."""
-    env, obj = cfg.environment, cfg.objective
-    if obj.kind == "stabilize":
-        what = f"stabilize at {fmt_point(obj.goal)}"
-    elif obj.around is not None:
-        what = f"patrol {obj.patrol_direction} around '{obj.around}'"
-    else:
-        what = f"patrol through {len(obj.waypoints)} waypoints"
+    env = cfg.environment
+    what = describe_objective(cfg.objective)
     return (f"{cfg.path}: ok — map '{cfg.name}', boundary of {len(env.boundary)} vertices, "
             f"{len(env.holes)} hole(s), free area {env.area:.6g}, {what}, "
             f"order {cfg.spec.dynamics.order}")

@@ -112,6 +112,16 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
 _TRAJ_COLORS = plt.get_cmap("tab10").colors
 
 
+def _trajectories(ax, sim) -> None:
+    """Paths with start markers; a red cross where a trajectory failed."""
+    for i, r in enumerate(sim.runs):
+        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
+        ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.3, zorder=7)
+        ax.plot(*r.trajectory.start, marker="o", ms=5, color=col, mec="black", zorder=8)
+        if not r.trajectory.ok:
+            ax.plot(*r.z[-1, :2], marker="x", ms=10, color="red", mew=2, zorder=9)
+
+
 def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str) -> Figure:
     """Trajectories over the cells (the paper's Fig. 3, 5, 7a)."""
     fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories (order {sim.order})")
@@ -119,12 +129,7 @@ def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, n
     colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
               for p in plan.cells]
     _cells(ax, dec, colors)
-    for i, r in enumerate(sim.runs):
-        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
-        ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.3, zorder=7)
-        ax.plot(*r.trajectory.start, marker="o", ms=5, color=col, mec="black", zorder=8)
-        if not r.trajectory.ok:
-            ax.plot(*r.z[-1, :2], marker="x", ms=10, color="red", mew=2, zorder=9)
+    _trajectories(ax, sim)
     _goal(ax, dec)
     ax.autoscale_view()
     return fig
@@ -198,12 +203,7 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
             colors = [col if c in ok or c in bad else "#f7d08a" for c, col in enumerate(colors)]
         _cells(ax, d, colors, labels=len(d.cells) <= 60)
         if s is not None:
-            for i, r in enumerate(s.runs):
-                col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
-                ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.2, zorder=7)
-                ax.plot(*r.trajectory.start, marker="o", ms=4, color=col, mec="black", zorder=8)
-                if not r.trajectory.ok:
-                    ax.plot(*r.z[-1, :2], marker="x", ms=9, color="red", mew=2, zorder=9)
+            _trajectories(ax, s)
         _goal(ax, d)
         ax.set_title(name)
         ax.autoscale_view()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from . import summaries
 from .certify import fmt_poles
+from .config import describe_objective
 
 
 def _demote(md: str) -> str:
@@ -14,13 +15,7 @@ def _demote(md: str) -> str:
 def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -> str:
     """``prefix`` is where the stage folders are, relative to the report file."""
     env = cfg.environment
-    obj = cfg.objective
-    if obj.kind == "stabilize":
-        what = f"stabilize at ({obj.goal[0]:g}, {obj.goal[1]:g})"
-    elif obj.around is not None:
-        what = f"patrol {obj.patrol_direction} around '{obj.around}'"
-    else:
-        what = f"patrol through {len(obj.waypoints)} waypoints"
+    what = describe_objective(cfg.objective)
     certified = len(check.certificates) - len(check.failed)
     ok = len(sim.runs) - len(sim.failed)
     lines = [
