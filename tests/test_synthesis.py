@@ -65,6 +65,10 @@ def test_dual_and_vertex_formulations_agree(cell, order):
         bad = dual if dual.status == "infeasible" else vert
         assert bad.lp_objective <= 1e-7, (dual.status, dual.lp_objective, vert.lp_objective)
         return
+    if dual.lp_objective != pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9):
+        # HiGHS's absolute feasibility tolerance can mislead it on an ill-conditioned
+        # vertex LP (seen once in 600 random cells); an independent solver decides
+        vert = solve(prob, formulation="vertex", solver="clp")
     assert dual.lp_objective == pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9)
     if dual.status == "optimal":
         # a synthesized, optimal cell satisfies its certificate up to its strictness rule
