@@ -89,6 +89,13 @@ class Propagator:
             ok = xs is not None and np.all(np.isfinite(xs)) and \
                 np.linalg.norm(xs) < 1e9 * (1.0 + np.linalg.norm(self.z0))
             self.xstar = xs if ok else None
+        else:
+            # modal form w(t) = V e^{Lambda t} V^{-1} w0 when the eigenvectors are well
+            # conditioned (a few microseconds per evaluation); expm otherwise
+            self.modal = None
+            lam, V = np.linalg.eig(Ma)
+            if np.isfinite(lam).all() and np.linalg.cond(V) < 1e6:
+                self.modal = (lam, V, np.linalg.solve(V, self.w0.astype(complex)))
 
     def phi(self, t: float) -> float:
         """``(1 - e^{-s t}) / s``, stable for ``s -> 0`` (then ``t``)."""
@@ -99,6 +106,9 @@ class Propagator:
     def z(self, t: float) -> np.ndarray:
         if self.loop.order == 1:
             return self.z0 + self.u0 * self.phi(t)  # = x* + (x0 - x*) e^{-s t}
+        if self.modal is not None:
+            lam, V, a = self.modal
+            return (V @ (a * np.exp(lam * t))).real[:-1]
         return (expm(self.Ma * t) @ self.w0)[:-1]
 
     def w(self, t: float) -> np.ndarray:
