@@ -118,15 +118,30 @@ class Certificate:
 
     @property
     def measurement_margin(self) -> float:
-        """The smallest landmark error that can break one of this cell's constraints."""
-        return min(m.measurement_margin for m in self.margins)
+        """The smallest landmark error that can break one of this cell's constraints. In a
+        goal cell the progress and CLF margins are zero at the goal by construction (the
+        field vanishes there whatever the errors), so they are left out."""
+        ms = [m for m in self.margins
+              if not (self.mode == "goal" and m.family in ("progress", "clf"))]
+        return min(m.measurement_margin for m in ms) if ms else float("inf")
 
 
-def _margin(family, index, values, mags, points, sensitivity=0.0) -> Margin:
+def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None) -> Margin:
+    """The margin of one constraint; ``points`` are cell-local, ``offset`` moves the reported
+    vertex back to map coordinates."""
     j = int(np.argmax(values))
     tol = CERT_TOL * (1.0 + float(np.max(mags)))
-    return Margin(family, index, float(-values[j]), np.asarray(points[j]).tolist(), tol,
-                  float(sensitivity))
+    where = np.array(points[j], dtype=float)
+    if offset is not None:
+        where[:2] += offset
+    return Margin(family, index, float(-values[j]), where.tolist(), tol, float(sensitivity))
+
+
+def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
+    """The cell in coordinates centred on its vertices: the constraint values do not
+    depend on the origin, so neither may the round-off tolerance built from their terms."""
+    o = cell.vertices.mean(axis=0)
+    return cell.translated(o), o
 
 
 def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificate:
@@ -158,6 +173,8 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certif
     """FORMULATION 5 for ``xdot = u``, ``u(x) = Y k - (1^T k) x``, at the cell's vertices."""
     k = np.asarray(k, dtype=float)
     (c_h,), (c_V,) = K_h, K_V
+    glob = cell
+    cell, off = _local(cell)
     P = cell.vertices  # (d, 2)
     Yk = cell.landmarks.T @ k
     sk = float(k.sum())
@@ -171,21 +188,21 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certif
     def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j k_j delta_j
         return k1 * float(np.abs(w).sum())
 
-    margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n)))
+    margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n), off))
     margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P,
-                           sens(cell.n)))
+                           sens(cell.n), off))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - P @ a
         margins.append(_margin("barrier", i, U @ a - c_h * h, Umag.sum(1) + c_h * np.abs(h), P,
-                               sens(a)))
+                               sens(a), off))
     for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P, sens(a)))
+        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P, sens(a), off))
     A_cl = -sk * np.eye(2)
-    eq = (Yk / sk).tolist() if abs(sk) > 1e-300 else None
+    eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
                        eq if cell.mode == "goal" else None)
-    return _finish(cert, cell, "progress")
+    return _finish(cert, glob, "progress")
 
 
 def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input_b,
@@ -197,6 +214,8 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     k0, k1 = K_h
     c0, c1 = K_V
     (c_w,) = K_vel
+    glob = cell
+    cell, off = _local(cell)
     m = len(cell.landmarks)
     Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
     const = K1 @ cell.landmarks.ravel()
@@ -215,28 +234,28 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
         return float(sum(np.abs(B.T @ w).sum() for B in blocks))
 
     margins = [_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
-                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n))]
+                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), off)]
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
         margins.append(_margin("barrier", i, U @ a + k1 * (Vv @ a) - k0 * h,
-                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a)))
+                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), off))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
         margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
-                               sens(a)))
+                               sens(a), off))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a)))
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
     A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     eq = None
     if cell.mode == "goal":
         try:
-            eq = np.linalg.solve(Kbar, const).tolist()
+            eq = (np.linalg.solve(Kbar, const) + off).tolist()
         except np.linalg.LinAlgError:
             eq = None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq)
-    return _finish(cert, cell, "clf")
+    return _finish(cert, glob, "clf")
 
 
 # ------------------------------------------------------------------- whole designs

@@ -15,7 +15,7 @@ output sampling is only for plots.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from math import log, sqrt
+from math import copysign, log, sqrt
 
 import numpy as np
 from scipy.linalg import expm
@@ -121,17 +121,22 @@ def _lognorm(A: np.ndarray) -> float:
 
 
 def _first_root_quadratic(a: float, b: float, c: float) -> float | None:
-    """Smallest positive root of ``a + b t + c t^2 / 2`` (or None)."""
+    """Smallest positive root of ``a + b t + c t^2 / 2`` (or None). The roots are formed
+    without cancellation (``q = -(b + sign(b) sqrt(disc)) / 2``; roots ``a / q`` and
+    ``2 q / c``): the small root matters most, as the time to a nearby crossing."""
     if c == 0.0:
         return -a / b if b < 0 else None
     disc = b * b - 2.0 * c * a
     if disc < 0:
         return None
-    r = sqrt(disc)
-    r1, r2 = (-b - r) / c, (-b + r) / c
-    if r1 > r2:
-        r1, r2 = r2, r1
-    return r1 if r1 > 0 else (r2 if r2 > 0 else None)
+    q = -0.5 * (b + copysign(sqrt(disc), b))
+    roots = []
+    if q != 0.0:
+        roots += [a / q, 2.0 * q / c]
+    else:  # b = 0 and disc = 0: a = 0, double root at 0
+        roots += [0.0]
+    pos = [r for r in roots if r > 0]
+    return min(pos) if pos else None
 
 
 def _first_roots(a, b, c) -> np.ndarray:
@@ -305,6 +310,8 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
             t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
         Q, names = _face_rows(loop, n)
         level = np.full(len(Q), -face_tol)
+        if order == 2:  # velocity rows: a tolerance in velocity units
+            level[len(spec.b):] = -FACE_TOL * float(np.max(loop.vel_b))
         if spec.mode == "exit":
             level[spec.exit_face] = 0.0  # the exit face is crossed at exactly h = 0
         search = horizon if t_arr is None else t_arr
@@ -322,9 +329,9 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
             z1 = prop.z(horizon)
             traj.segments.append(Segment(cell, t, time_limit, z, z1, "time"))
             traj.time = time_limit
-            if lap_cell is not None and len(traj.laps) >= max(laps_wanted, 1):
+            if lap_cell is not None and len(traj.laps) > max(laps_wanted, 1):
                 traj.status = "patrolling"
-                traj.message = f"{len(traj.laps)} laps by t = {time_limit:.6g}"
+                traj.message = f"{len(traj.laps) - 1} laps by t = {time_limit:.6g}"
             else:
                 traj.message = (f"did not arrive by the time limit t = {time_limit:.6g} "
                                 f"(in cell {cell} at {fmt_point(z1[:2])})")
@@ -346,7 +353,7 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
                 traj.laps.append((t1, z1[:2].tolist()))
                 if laps_wanted and len(traj.laps) > laps_wanted:
                     traj.status, traj.time = "patrolling", t1
-                    traj.message = f"{len(traj.laps)} laps by t = {t1:.6g}"
+                    traj.message = f"{len(traj.laps) - 1} laps by t = {t1:.6g}"
                     return traj
             switch_times.append(t1)
             if len(switch_times) >= ZENO_SWITCHES and \
@@ -388,12 +395,20 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
     if np.hypot(*(x0 - g)) <= tol:
         return 0.0
     if prop.loop.order == 1:
+        # x(t) = x* + d E with d = x0 - x*, E = e^{-s t} falling from 1: the distance to g is
+        # tol where |e + d E|^2 = tol^2 (e = x* - g), a quadratic in E; the first entry is
+        # at its larger root
         if prop.xstar is None or prop.s <= 0:
             return None
-        d0 = np.hypot(*(x0 - prop.xstar))
-        if np.hypot(*(prop.xstar - g)) > 0.5 * tol or d0 == 0:
+        d, e = x0 - prop.xstar, prop.xstar - g
+        A2, B2, C2 = d @ d, 2.0 * (e @ d), e @ e - tol * tol
+        disc = B2 * B2 - 4.0 * A2 * C2
+        if A2 == 0.0 or disc < 0:
             return None
-        t = log(d0 / (tol - np.hypot(*(prop.xstar - g)))) / prop.s
+        E = (-B2 + sqrt(disc)) / (2.0 * A2)
+        if not 0.0 < E <= 1.0:
+            return None
+        t = -log(E) / prop.s
         return t if t <= horizon else None
     # second order: zdot = (v, a) obeys zdot' = M zdot, so over a span S the speed is at
     # most |zdot(t)| e^{mu S}: from distance d the goal ball cannot be reached sooner than

@@ -208,3 +208,46 @@ def test_random_starts_are_uniform_reproducible_and_inside():
     share = dec.areas / dec.areas.sum()
     frac = np.bincount(cells, minlength=len(share)) / len(a)
     assert np.all(np.abs(frac - share) < 0.05)
+
+
+def test_small_root_is_found_without_cancellation():
+    from polyplan.simulate import _first_root_quadratic
+
+    for c in (1e-8, -1e-8, 0.0):
+        assert _first_root_quadratic(1e-9, -1.0, c) == pytest.approx(1e-9, rel=1e-9)
+    assert _first_root_quadratic(1.0, 1.0, 1.0) is None  # increasing and convex: never
+
+
+@pytest.mark.parametrize("eps", [1e-9, 1e-12, 1e-14])
+def test_nearly_constant_velocity_crossing_is_exact(eps):
+    """Second order with almost no damping: x(t) = x0 + v0 (1 - e^{-eps t}) / eps."""
+    from polyplan.cellspec import cell_spec
+    from polyplan.simulate import CellLoop
+
+    sq = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
+    spec = cell_spec(0, sq, "exit", 1, None, 1)
+    M = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), -eps * np.eye(2)]])
+    box = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=float)
+    loop = CellLoop(spec, M, np.zeros(4), 2, box, np.full(4, 2.0))
+    z0 = np.array([5.0, 5.0, 1.0, 0.0])
+    t, face = _exit_time(loop, z0, 1e3)
+    exact = -np.log1p(-eps * 5.0) / eps
+    assert face == 1 and t == pytest.approx(exact, rel=1e-9)
+    assert Propagator(loop, z0).z(t)[0] == pytest.approx(10.0, abs=1e-8)
+
+
+def test_certificate_does_not_depend_on_the_origin():
+    """An input violation of 2e-5 is caught wherever the cell is."""
+    from synth_helpers import spec
+
+    from polyplan.synthesis.design import ControllerCell, Controllers
+    from polyplan.synthesis.models import BoxSet
+
+    t = (1 + 2e-5) / 10
+    for shift in (0.0, 1e6):
+        sq = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float) + shift
+        cell = spec(sq, "exit", 1)
+        k = np.array([-t, t, 0.0, 0.0])  # u = (1 + 2e-5, 0) everywhere
+        ctrl = Controllers("t", 1, {"K_h": [1.0], "K_V": [0.02]}, BoxSet.box(1.0), None, [])
+        cert = certify_cell(ctrl, ControllerCell(cell, "optimal", {"k": k}, {}, 0.0))
+        assert not cert.certified and any("input[0]" in f for f in cert.failures), shift
