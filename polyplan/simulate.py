@@ -29,6 +29,8 @@ TIME_RTOL = 1e-11
 #: A face function must drop below ``-FACE_TOL * scale`` to count as crossed (grazing a
 #: face within round-off, e.g. leaving through a vertex, is not a crossing).
 FACE_TOL = 1e-9
+#: The velocity leaves its box when ``b_w - a_w . v`` drops below ``-VELOCITY_TOL * v_max``.
+VELOCITY_TOL = 1e-7
 #: Zeno guard: this many cell changes within ``ZENO_WINDOW * time_limit`` is a failure.
 ZENO_SWITCHES = 50
 ZENO_WINDOW = 1e-9
@@ -311,7 +313,7 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
         Q, names = _face_rows(loop, n)
         level = np.full(len(Q), -face_tol)
         if order == 2:  # velocity rows: a tolerance in velocity units
-            level[len(spec.b):] = -FACE_TOL * float(np.max(loop.vel_b))
+            level[len(spec.b):] = -VELOCITY_TOL * float(np.max(loop.vel_b))
         if spec.mode == "exit":
             level[spec.exit_face] = 0.0  # the exit face is crossed at exactly h = 0
         search = horizon if t_arr is None else t_arr
