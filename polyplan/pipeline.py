@@ -350,6 +350,16 @@ def stage_order(selected: list[str] | None, until: str | None) -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
+def compute(cfg: MapConfig, until: str, ctx: RunContext | None = None) -> dict[str, Any]:
+    """The values of the stages up to ``until``, computed in memory (no files, no cache)."""
+    ctx = ctx or RunContext()
+    values: dict[str, Any] = {}
+    for name in stage_order(None, until):
+        stage = STAGES[name]
+        values[name] = stage.compute(cfg, {r: values[r] for r in stage.requires}, ctx)
+    return values
+
+
 @dataclass
 class StageReport:
     stage: str

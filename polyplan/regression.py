@@ -20,9 +20,7 @@ import numpy as np
 from . import artifacts
 from .certify import certify_cell
 from .config import MapConfig, load_map
-from .geometry.decompose import decompose
-from .planning import make_plan
-from .synthesis.design import ControllerCell, Controllers, design
+from .synthesis.design import ControllerCell, Controllers
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN_DIR = ROOT / "tests" / "regression"
@@ -37,13 +35,11 @@ def map_files() -> list[Path]:
 
 
 def synthesize_map(cfg: MapConfig):
-    """decompose -> plan -> synthesize, in memory."""
-    cells = cfg.spec.decomposition.cells
-    user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
-    goal = cfg.objective.goal if cfg.objective.kind == "stabilize" else None
-    dec = decompose(cfg.environment, cfg.spec.decomposition.method, goal, user)
-    plan = make_plan(dec, cfg.environment, cfg.objective)
-    return dec, plan, design(cfg.name, dec, plan, cfg.spec)
+    """decompose -> plan -> synthesize, in memory, exactly as the pipeline computes them."""
+    from .pipeline import compute
+
+    v = compute(cfg, "synthesize")
+    return v["decompose"], v["plan"], v["synthesize"]
 
 
 def golden_json(ctrl: Controllers) -> dict:
