@@ -258,11 +258,12 @@ def _check_ring(r: RingInput, ring: np.ndarray, tol: float) -> None:
                         where=r.where)
 
 
-def _shared_segment(a: Polygon, b: Polygon, tol: float):
+def _shared_span(a: Polygon, b: Polygon, tol: float) -> str | None:
+    """``"from (x, y) to (x, y)"`` where the two boundaries share a segment, else None."""
     inter = a.boundary.intersection(b.boundary)
     for g in getattr(inter, "geoms", [inter]):
         if isinstance(g, LineString) and g.length > tol:
-            return g
+            return f"from {fmt_point(g.coords[0])} to {fmt_point(g.coords[-1])}"
     return None
 
 
@@ -317,13 +318,11 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
             raise GeometryError(
                 f"hole {_hole_label(h)} crosses the boundary: part of it lies outside, "
                 f"e.g. at {fmt_point((at.x, at.y))}", where=h.where)
-        seg = _shared_segment(outer, hp, tol)
-        if seg is not None:
-            (x0, y0), (x1, y1) = seg.coords[0], seg.coords[-1]
+        span = _shared_span(outer, hp, tol)
+        if span is not None:
             raise GeometryError(
-                f"hole {_hole_label(h)} runs along the boundary from {fmt_point((x0, y0))} to "
-                f"{fmt_point((x1, y1))}; carve it into the boundary instead (holes may touch "
-                "the boundary only at points)", where=h.where)
+                f"hole {_hole_label(h)} runs along the boundary {span}; carve it into the "
+                "boundary instead (holes may touch the boundary only at points)", where=h.where)
     if hole_polys:
         tree = shapely.STRtree(hole_polys)
         left, right = tree.query(hole_polys, predicate="intersects")
@@ -343,13 +342,12 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
                     f"hole {_hole_label(hj)} overlaps hole {_hole_label(hi)} "
                     f"(overlap area {fmt_num(inter.area)} around {fmt_point((at.x, at.y))})",
                     where=hj.where)
-            seg = _shared_segment(a, b, tol)
-            if seg is not None:
-                (x0, y0), (x1, y1) = seg.coords[0], seg.coords[-1]
+            span = _shared_span(a, b, tol)
+            if span is not None:
                 raise GeometryError(
-                    f"hole {_hole_label(hj)} shares an edge with hole {_hole_label(hi)} from "
-                    f"{fmt_point((x0, y0))} to {fmt_point((x1, y1))}; merge them into one hole "
-                    "(holes may touch each other only at points)", where=hj.where)
+                    f"hole {_hole_label(hj)} shares an edge with hole {_hole_label(hi)} {span}; "
+                    "merge them into one hole (holes may touch each other only at points)",
+                    where=hj.where)
     env = Environment(
         boundary=rings[0],
         holes=tuple(Hole(name=h.name or f"hole{i}", vertices=r, where=h.where)
