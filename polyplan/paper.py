@@ -10,7 +10,6 @@ certified and still arrives, and where it stops working.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -29,7 +28,7 @@ from .config import (
     read_yaml,
 )
 from .errors import ConfigError, PolyplanError
-from .pipeline import RunContext, load_stage_names, run
+from .pipeline import RunContext, run, write_file_atomic
 
 PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "simulate", "deform", "report"]
 
@@ -84,14 +83,12 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
     sections = []
     for exp, cfg in zip(spec.experiments, cfgs, strict=True):
         echo(f"== experiment {exp.name}: {exp.title}")
-        run(cfg, out=root / exp.name, stages=load_stage_names(PAPER_STAGES), force=force,
+        run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
             echo=echo, ctx=ctx)
         sections.append(_section(exp, cfg, root / exp.name / cfg.name))
     text = "\n".join([f"# The paper's experiments ({path.name})", "",
                       spec.description or "", "", *sections])
-    tmp = root / f".report.md.tmp-{os.getpid()}"
-    tmp.write_text(text)
-    tmp.replace(root / "report.md")
+    write_file_atomic(root / "report.md", text.encode())
     echo(f"[paper] report -> {root / 'report.md'}")
     return root / "report.md"
 

@@ -321,13 +321,6 @@ def load_pipeline(path: str | Path) -> list[str]:
     return spec.stages
 
 
-def load_stage_names(names: list[str]) -> list[str]:
-    for s in names:
-        if s not in STAGES:
-            raise PipelineError(f"unknown stage '{s}' (known: {', '.join(STAGES)})")
-    return list(names)
-
-
 def stage_order(selected: list[str] | None, until: str | None) -> list[str]:
     """The selected stages plus everything they need, in registry order, cut at ``until``."""
     names = list(STAGES)
@@ -413,6 +406,14 @@ def _cached(folder: Path, digest: str) -> bool:
             and all((folder / f).is_file() for f in data.get("files", [])))
 
 
+def write_file_atomic(path: Path, data: bytes) -> None:
+    """Write one file under a temporary name, then rename it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
 def write_atomic(folder: Path, files: dict[str, bytes]) -> None:
     """Write ``files`` into ``folder`` as one unit: a temporary sibling is filled, then
     renamed into place (the manifest, written last, is what marks it complete)."""
@@ -472,10 +473,7 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
             files["manifest.json"] = _json_bytes(manifest)
             if stage.publish is not None:  # files at the top of the map's folder
                 for fname, data in stage.publish(cfg, value, up).items():
-                    tmp = root / f".{fname}.tmp-{os.getpid()}"
-                    root.mkdir(parents=True, exist_ok=True)
-                    tmp.write_bytes(data)
-                    tmp.replace(root / fname)
+                    write_file_atomic(root / fname, data)
             write_atomic(folder, files)
             values[name] = value
             rep = StageReport(name, "ran", folder, seconds, counts)

@@ -39,9 +39,6 @@ class Plan:
     direction: str | None = None  # patrol: "ccw" | "cw" (around a hole), None for waypoints
     around: str | None = None  # patrol: hole name
 
-    def successor(self, c: int) -> int | None:
-        return self.cells[c].next_cell
-
 
 def adjacency_graph(dec: Decomposition) -> nx.Graph:
     g = nx.Graph()

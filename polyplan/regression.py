@@ -105,14 +105,13 @@ def recertify(golden: dict, today: Controllers) -> list[str]:
 
 
 def regenerate(paths: list[Path]) -> None:
+    from .pipeline import write_file_atomic
+
     for p in paths:
         cfg = load_map(p)
         _, _, ctrl = synthesize_map(cfg)
         dest = golden_path(cfg.name)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.with_suffix(".tmp")
-        tmp.write_text(json.dumps(golden_json(ctrl), indent=1) + "\n")
-        tmp.replace(dest)
+        write_file_atomic(dest, (json.dumps(golden_json(ctrl), indent=1) + "\n").encode())
         bad = len(ctrl.infeasible)
         print(f"{dest.relative_to(ROOT)}: {len(ctrl.cells)} cells"
               + (f", {bad} infeasible" if bad else ""))

@@ -203,16 +203,6 @@ def is_collinear_run(u: np.ndarray, v: np.ndarray, w: np.ndarray, tol: float) ->
     return dist <= tol and np.dot(v - u, d) > 0 and np.dot(w - v, d) > 0
 
 
-def turn_distance(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> float:
-    """Signed distance of ``v`` to the line ``u -> w``, positive when ``u, v, w`` turns left
-    (``v`` is then a strictly convex vertex of a CCW polygon if the value exceeds the tolerance)."""
-    d = w - u
-    length = np.hypot(*d)
-    if length == 0.0:
-        return 0.0
-    return float(-(d[0] * (v[1] - u[1]) - d[1] * (v[0] - u[0])) / length)
-
-
 def signed_area(ring: np.ndarray) -> float:
     x, y = ring[:, 0], ring[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))

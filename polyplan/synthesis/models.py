@@ -81,6 +81,13 @@ class CellProblem:
         return m
 
 
+def _with_slack(D: np.ndarray, lay: Layout, name: str, i: int = 0) -> np.ndarray:
+    """``D`` with the constraint's own slack variable entering as ``- S``."""
+    D = D.copy()
+    D[lay.index(name, i)] = -1.0
+    return D
+
+
 def _bounds(layout: Layout, slack_blocks) -> tuple[np.ndarray, np.ndarray]:
     lb = np.full(layout.size, -np.inf)
     ub = np.full(layout.size, np.inf)
@@ -149,18 +156,13 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
         D[kb] = Y.T @ w
         return C, D
 
-    def slack(D, name, i=0):
-        D = D.copy()
-        D[lay.index(name, i)] = -1.0
-        return D
-
     C, D = u_dot(cell.n)
-    rows.add("progress", None, C, np.zeros(2), slack(D, "beta"), 0.0)
-    rows.add("clf", None, C, c_V * cell.n, slack(D, "S_l"), c_V * cell.v0)
+    rows.add("progress", None, C, np.zeros(2), _with_slack(D, lay, "beta"), 0.0)
+    rows.add("clf", None, C, c_V * cell.n, _with_slack(D, lay, "S_l"), c_V * cell.v0)
     for j, i in enumerate(cell.barrier_faces):
         a = cell.A[i]
         C, D = u_dot(a)
-        rows.add("barrier", i, C, c_h * a, slack(D, "S_b", j), -c_h * cell.b[i])
+        rows.add("barrier", i, C, c_h * a, _with_slack(D, lay, "S_b", j), -c_h * cell.b[i])
     for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
         C, D = u_dot(a)
         rows.add("input", r, C, np.zeros(2), D, -bu)
@@ -208,23 +210,18 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
         C[2:4, k2s] = K2c.reshape(2, -1)
         return C, D
 
-    def slack(D, name, i=0):
-        D = D.copy()
-        D[lay.index(name, i)] = -1.0
-        return D
-
     z2 = np.zeros(2)
     C, D = u_dot(cell.n)
-    rows.add("clf", None, C, np.concatenate([c0 * cell.n, c1 * cell.n]), slack(D, "S_l"),
+    rows.add("clf", None, C, np.concatenate([c0 * cell.n, c1 * cell.n]), _with_slack(D, lay, "S_l"),
              c0 * cell.v0)
     for j, i in enumerate(cell.barrier_faces):
         a = cell.A[i]
         C, D = u_dot(a)
-        rows.add("barrier", i, C, np.concatenate([k0 * a, k1 * a]), slack(D, "S_b", j),
+        rows.add("barrier", i, C, np.concatenate([k0 * a, k1 * a]), _with_slack(D, lay, "S_b", j),
                  -k0 * cell.b[i])
     for j, (a, bw) in enumerate(zip(velocity_set.A, velocity_set.b, strict=True)):
         C, D = u_dot(a)
-        rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), slack(D, "S_w", j), -c_w * bw)
+        rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), _with_slack(D, lay, "S_w", j), -c_w * bw)
     if input_set is not None:
         for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
             C, D = u_dot(a)
