@@ -65,7 +65,13 @@ def test_exact_simulation_agrees_with_solve_ivp(cell, order, s, t):
                     dense_output=True, method="DOP853")
     assert sol.t_events[0].size == 1
     t_ivp = sol.t_events[0][0]
-    assert t_exact == pytest.approx(t_ivp, rel=1e-7)
+    # the crossing time is as well defined as the face is crossed transversally: where the
+    # trajectory creeps onto it (equilibrium near the face), h ~ 1e-11 spans many seconds
+    a = cell.A[cell.exit_face]
+    rate = abs(a @ loop.field(Propagator(loop, z0).z(t_exact))[:2] if order == 1
+               else a @ Propagator(loop, z0).z(t_exact)[2:])
+    slack = 1e-9 * float(np.abs(cell.b).max() + 1.0) / max(rate, 1e-300)
+    assert abs(t_exact - t_ivp) <= 1e-7 * t_ivp + slack
     prop = Propagator(loop, z0)
     for tau in np.linspace(0, t_exact, 7):
         np.testing.assert_allclose(prop.z(tau), sol.sol(tau), rtol=1e-7, atol=1e-7 * cell.b.max())
