@@ -9,7 +9,7 @@ objective:
   kind: stabilize
   goal: [85, 45]
 dynamics: {order: 2, input_bound: 1.0, velocity_bound: 1.0}   # |a_i| <= 1, |v_i| <= 1
-gains: {K_h: [0.1, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
+gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
 decomposition: {method: auto}
 simulation:
   starts: [[10, 45], [12, 65], [30, 40]]

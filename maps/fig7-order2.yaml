@@ -11,7 +11,7 @@ objective:
   around: obstacle
   direction: ccw
 dynamics: {order: 2, input_bound: 1.0, velocity_bound: 1.0}   # |a_i| <= 1, |v_i| <= 1
-gains: {K_h: [0.1, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
+gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
 simulation:
   starts: [[10, 40]]
   random_starts: 5

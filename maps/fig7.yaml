@@ -12,7 +12,6 @@ objective:
   direction: ccw
 dynamics: {order: 1, input_bound: 1.0}
 gains: {K_h: [1.0], K_V: [0.02]}
-synthesis: {weights: {beta: 5}}   # weigh progress more: with 1, cell 2 trades it for barrier slack
 simulation:
   starts: [[10, 40]]
   random_starts: 5

@@ -99,12 +99,19 @@ def controllers_to_json(ctrl) -> dict:
         cell["solver_time_s"] = c.solver_time
         cell["tiebreak_time_s"] = c.tiebreak_time
         cell["violations"] = c.violations
+        cell["design"] = c.design
+        cell["rho_max"] = c.rho_max
+        cell["rho_design"] = c.rho_design
+        cell["delta_max"] = c.delta_max
+        cell["delta_design"] = c.delta_design
+        cell["goal_offset_per_error"] = c.goal_offset_per_error
         cells.append(cell)
     return {
         "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
         "input_set": _box_json(ctrl.input_set), "velocity_set": _box_json(ctrl.velocity_set),
         "solver": ctrl.solver, "tiebreak_solver": ctrl.tiebreak_solver,
-        "formulation": ctrl.formulation, "stats": ctrl.stats, "cells": cells,
+        "formulation": ctrl.formulation, "design": ctrl.design, "stats": ctrl.stats,
+        "cells": cells,
     }
 
 
@@ -126,11 +133,14 @@ def controllers_from_json(data: dict):
         cells.append(ControllerCell(spec, c["status"], gains, c["slacks"], c["objective"],
                                     c.get("lp_objective"), c.get("solve_time_s", 0.0),
                                     c.get("solver_time_s", 0.0), c.get("tiebreak_time_s", 0.0),
-                                    c.get("violations", [])))
+                                    c.get("violations", []), c.get("design", "paper"),
+                                    c.get("rho_max"), c.get("rho_design", 0.0),
+                                    c.get("delta_max"), c.get("delta_design", 0.0),
+                                    c.get("goal_offset_per_error")))
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),
-                       data.get("stats", {}))
+                       data.get("stats", {}), data.get("design", "paper"))
 
 
 # ------------------------------------------------------------------- check/check.json
@@ -251,9 +261,12 @@ def deform_to_json(rep) -> dict:
         out.append({
             "name": d.name, "kind": d.kind, "limit": d.limit,
             "jitter_curve": [{"radius": r, "fraction_certified": f} for r, f in d.jitter_curve],
+            "goal_curve": [{"radius": r, "fraction_practical": f} for r, f in d.goal_curve],
             "variants": [{
                 "label": v.label, "magnitude": v.magnitude, "all_certified": v.all_certified,
                 "certified_cells": len(v.certified), "cells": v.total,
+                "exit_cells": v.exit_cells, "exit_certified": v.exit_certified,
+                "goal_cells": v.goal_cells, "goal_practical": v.goal_practical,
                 "invalid": {str(c): r for c, r in v.invalid.items()},
                 "worst_margin": v.worst, "failures": v.failures,
                 "simulation": None if v.simulation is None else {

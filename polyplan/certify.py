@@ -52,14 +52,35 @@ def fmt_poles(poles) -> str:
     return "[" + ", ".join(one(p) for p in poles) + "]"
 
 
+#: Relative imaginary part below which a pole counts as real (a double root computes as a
+#: pair with an imaginary part of about sqrt(machine epsilon)).
+REAL_POLE_TOL = 1e-6
+
+
+def real_pole_alternative(K) -> list[float]:
+    """Gains ``[k0, k1]`` with the same ``k1`` (sum of the poles) and real poles
+    ``-0.6 k1, -0.4 k1``: ``k0 = 0.24 k1^2`` (so ``[0.1, 0.5]`` becomes ``[0.06, 0.5]``)."""
+    k1 = float(K[1])
+    return [float(f"{0.24 * k1 * k1:.6g}"), k1]
+
+
 def check_gains(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
-    """Raise if a gain does not stabilize its transversal dynamics (before any LP)."""
+    """Raise if a gain does not stabilize its transversal dynamics, or (relative degree 2)
+    has complex poles, for which the ECBF/ECLF argument proves nothing (FORMULATION 5b, 6).
+    Runs before any LP."""
     poles = gain_poles(gains)
     for name, p in poles.items():
         if np.any(p.real >= 0):
             raise ConfigError(
                 f"the transversal dynamics of {name} = {list(gains[name])} are not stable: "
                 f"poles {fmt_poles(p)} (every real part must be negative)", where=f"gains.{name}")
+        if len(p) == 2 and np.any(np.abs(p.imag) > REAL_POLE_TOL * np.abs(p).max()):
+            alt = real_pole_alternative(gains[name])
+            raise ConfigError(
+                f"{name} = {list(gains[name])} has complex poles {fmt_poles(p)}: the "
+                "second-order barrier and Lyapunov arguments need real poles "
+                f"(k0 <= k1^2 / 4), e.g. {name}: {alt} (poles "
+                f"{fmt_poles(transversal_poles(alt))})", where=f"gains.{name}")
     return poles
 
 
@@ -80,6 +101,12 @@ class Margin:
     vertex: list[float]  # where the worst value is reached (x, or x then v)
     tol: float
     sensitivity: float = 0.0  # growth of the constraint per unit landmark error (inf-norm)
+    velocity_sensitivity: float = 0.0  # growth per unit velocity error (inf-norm): ||w||_1
+
+    def robust_margin(self, rho: float, delta: float) -> float:
+        """The margin under the worst landmark errors of radius ``rho`` and velocity error of
+        radius ``delta`` (FORMULATION 4d): the constraint is affine in both errors."""
+        return self.margin - rho * self.sensitivity - delta * self.velocity_sensitivity
 
     @property
     def holds(self) -> bool:
@@ -107,6 +134,16 @@ class Certificate:
     poles: np.ndarray  # closed loop of the cell (FORMULATION 6)
     equilibrium: list[float] | None  # closed-loop equilibrium position (goal cells)
     failures: list[str] = field(default_factory=list)
+    rho: float = 0.0  # the design's landmark-error radius the certificate also covers (4d)
+    delta: float = 0.0  # the design's velocity-error radius
+
+    @property
+    def robust_margin(self) -> float | None:
+        """The smallest margin under the worst errors at the design radii (None if the
+        certificate covers no errors)."""
+        if self.rho == 0 and self.delta == 0:
+            return None
+        return min(m.robust_margin(self.rho, self.delta) for m in self.margins)
 
     @property
     def certified(self) -> bool:
@@ -126,7 +163,8 @@ class Certificate:
         return min(m.measurement_margin for m in ms) if ms else float("inf")
 
 
-def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None) -> Margin:
+def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
+            velocity_sensitivity=0.0) -> Margin:
     """The margin of one constraint; ``points`` are cell-local, ``offset`` moves the reported
     vertex back to map coordinates."""
     j = int(np.argmax(values))
@@ -134,7 +172,8 @@ def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None) -
     where = np.array(points[j], dtype=float)
     if offset is not None:
         where[:2] += offset
-    return Margin(family, index, float(-values[j]), where.tolist(), tol, float(sensitivity))
+    return Margin(family, index, float(-values[j]), where.tolist(), tol, float(sensitivity),
+                  float(velocity_sensitivity))
 
 
 def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
@@ -144,11 +183,19 @@ def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
     return cell.translated(o), o
 
 
-def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificate:
+def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
+            practical: bool = False) -> Certificate:
     for m in cert.margins:
         if not m.holds:
             cert.failures.append(
                 f"{m.name} is violated by {-m.margin:.3g} at {fmt_point(m.vertex[:2])}")
+    if cert.rho > 0 or cert.delta > 0:
+        for m in cert.margins:
+            r = m.robust_margin(cert.rho, cert.delta)
+            if m.holds and r < -m.tol:
+                cert.failures.append(
+                    f"{m.name} is violated by {-r:.3g} at {fmt_point(m.vertex[:2])} under the "
+                    f"design's errors (landmark {cert.rho:.3g}, velocity {cert.delta:.3g})")
     if cell.mode == "exit":
         m = min((m for m in cert.margins if m.family == strict_family), key=lambda m: m.margin)
         if m.holds and m.margin <= m.tol:
@@ -159,6 +206,8 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificat
     else:
         if np.any(cert.poles.real >= 0):
             cert.failures.append(f"the closed loop is not Hurwitz: poles {fmt_poles(cert.poles)}")
+        if practical:  # the caller judges where the equilibrium is
+            return cert
         g = cell.goal
         diam = float(np.max(np.ptp(cell.vertices, axis=0)))
         if cert.equilibrium is None or not np.all(np.isfinite(cert.equilibrium)):
@@ -169,8 +218,26 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str) -> Certificat
     return cert
 
 
-def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certificate:
-    """FORMULATION 5 for ``xdot = u``, ``u(x) = Y k - (1^T k) x``, at the cell's vertices."""
+def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool) -> np.ndarray | None:
+    """Rows of the evaluation points that sit at the goal vertex (practical goal check)."""
+    if not practical or cell.mode != "goal":
+        return None
+    return np.all(X == cell.vertices[cell.goal_vertex], axis=1)
+
+
+def _mask(values: np.ndarray, drop: np.ndarray | None) -> np.ndarray:
+    return values if drop is None else np.where(drop, -np.inf, values)
+
+
+def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: float = 0.0,
+                        delta: float = 0.0, practical: bool = False) -> Certificate:
+    """FORMULATION 5 for ``xdot = u``, ``u(x) = Y k - (1^T k) x``, at the cell's vertices;
+    with ``rho``/``delta`` > 0 also under the worst landmark/velocity errors of those radii
+    (4d: a row with direction ``w`` grows by ``||w||_1 (rho ||k||_1 + delta)``).
+
+    ``practical`` (deformed goal cells, whose equilibrium cannot stay exactly at a moved
+    goal): the barrier and input rows at every vertex but the goal, and a Hurwitz closed
+    loop; the caller judges where the equilibrium went."""
     k = np.asarray(k, dtype=float)
     (c_h,), (c_V,) = K_h, K_V
     glob = cell
@@ -188,27 +255,34 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b) -> Certif
     def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j k_j delta_j
         return k1 * float(np.abs(w).sum())
 
-    margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n), off))
-    margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P,
-                           sens(cell.n), off))
+    def l1(w):
+        return float(np.abs(w).sum())
+
+    drop = _drop_goal(cell, P, practical)
+    if drop is None:
+        margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n), off,
+                               l1(cell.n)))
+        margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P,
+                               sens(cell.n), off, l1(cell.n)))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - P @ a
-        margins.append(_margin("barrier", i, U @ a - c_h * h, Umag.sum(1) + c_h * np.abs(h), P,
-                               sens(a), off))
+        margins.append(_margin("barrier", i, _mask(U @ a - c_h * h, drop),
+                               Umag.sum(1) + c_h * np.abs(h), P, sens(a), off, l1(a)))
     for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P, sens(a), off))
+        margins.append(_margin("input", r, _mask(U @ a - bu, drop), Umag.sum(1) + abs(bu), P,
+                               sens(a), off, l1(a)))
     A_cl = -sk * np.eye(2)
     eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
-                       eq if cell.mode == "goal" else None)
-    return _finish(cert, glob, "progress")
+                       eq if cell.mode == "goal" else None, rho=float(rho), delta=float(delta))
+    return _finish(cert, glob, "progress", drop is not None)
 
 
 def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input_b,
-                         vel_A, vel_b, vel_vertices) -> Certificate:
+                         vel_A, vel_b, vel_vertices, practical: bool = False) -> Certificate:
     """FORMULATION 5 for ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``, at the vertices
-    of cell x velocity set."""
+    of cell x velocity set (``practical``: as in :func:`certify_first_order`)."""
     K1 = np.asarray(K1, dtype=float)
     K2 = np.asarray(K2, dtype=float)
     k0, k1 = K_h
@@ -233,20 +307,24 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j K1_j delta_j
         return float(sum(np.abs(B.T @ w).sum() for B in blocks))
 
-    margins = [_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
-                       um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), off)]
+    drop = _drop_goal(cell, Xv, practical)
+    margins = []
+    if drop is None:
+        margins.append(_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
+                               um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), off))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
-        margins.append(_margin("barrier", i, U @ a + k1 * (Vv @ a) - k0 * h,
+        margins.append(_margin("barrier", i, _mask(U @ a + k1 * (Vv @ a) - k0 * h, drop),
                                um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), off))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
-        margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
-                               sens(a), off))
+        margins.append(_margin("velocity", j, _mask(U @ a - c_w * hw, drop),
+                               um + c_w * np.abs(hw), pts, sens(a), off))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
+            margins.append(_margin("input", r, _mask(U @ a - bu, drop), um + abs(bu), pts,
+                                   sens(a), off))
     A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     eq = None
     if cell.mode == "goal":
@@ -255,7 +333,7 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
         except np.linalg.LinAlgError:
             eq = None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq)
-    return _finish(cert, glob, "clf")
+    return _finish(cert, glob, "clf", drop is not None)
 
 
 # ------------------------------------------------------------------- whole designs
@@ -272,16 +350,20 @@ class CheckReport:
         return [c for c in self.certificates if not c.certified]
 
 
-def certify_cell(ctrl, cell) -> Certificate:
-    """The certificate of one stored controller (``ctrl``: a Controllers value)."""
+def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
+    """The certificate of one stored controller (``ctrl``: a Controllers value), covering
+    the design's error radii (FORMULATION 4d). ``practical``: see
+    :func:`certify_first_order` (goal cells of deformed maps)."""
     g = ctrl.gains
     inp = ctrl.input_set
     if ctrl.order == 1:
-        return certify_first_order(cell.spec, cell.gains["k"], g["K_h"], g["K_V"], inp.A, inp.b)
+        return certify_first_order(cell.spec, cell.gains["k"], g["K_h"], g["K_V"], inp.A, inp.b,
+                                   cell.rho_design, cell.delta_design, practical)
     vel = ctrl.velocity_set
     return certify_second_order(cell.spec, cell.gains["K1"], cell.gains["K2"], g["K_h"],
                                 g["K_V"], g["K_vel"], None if inp is None else inp.A,
-                                None if inp is None else inp.b, vel.A, vel.b, vel.vertices)
+                                None if inp is None else inp.b, vel.A, vel.b, vel.vertices,
+                                practical)
 
 
 def check_controllers(ctrl) -> CheckReport:

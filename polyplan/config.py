@@ -245,11 +245,47 @@ _CONIC = ("highs", "clp", "cbc", "qpoases", "osqp", "proxqp", "qrqp", "gurobi", 
           "mosek", "superscs", "ooqp", "sqic", "hpipm", "daqp", "clarabel")
 
 
+def _radius(x: Any) -> float | str:
+    if x == "auto":
+        return "auto"
+    if isinstance(x, str):
+        raise ValueError(f"expected 'auto' or a number >= 0, got {x!r}")
+    v = _number(x)
+    if v < 0:
+        raise ValueError(f"must be 'auto' or >= 0, got {x!r}")
+    return v
+
+
+def _fraction(x: Any) -> float:
+    v = _number(x)
+    if not 0 < v <= 1:
+        raise ValueError(f"must be in (0, 1], got {x!r}")
+    return v
+
+
+Radius = Annotated[float | str, BeforeValidator(_radius)]
+Fraction = Annotated[float, BeforeValidator(_fraction)]
+
+DESIGNS = ("margin", "paper", "handoff")
+
+
 class SynthesisSpec(_Strict):
     solver: Str = "highs"
     tiebreak_solver: Str = "qpoases"
     formulation: Literal["dual", "vertex"] = "dual"
     weights: WeightsSpec = WeightsSpec()
+    #: FORMULATION 4d: ``margin`` (robust to landmark and velocity errors; the default for
+    #: order 1) or ``paper`` (4a/4b as in the paper; the default for order 2).
+    design: Literal["margin", "paper", "handoff"] | None = None
+    #: The design radius as a fraction of each cell's largest radius ``rho*``.
+    margin_fraction: Fraction = 0.5
+    #: ``auto`` (``margin_fraction * rho*`` per cell) or an absolute radius in map units.
+    landmark_error: Radius = "auto"
+    #: ``auto`` (``margin_fraction * delta*`` per cell) or an absolute speed; default 0.
+    velocity_error: Radius = 0.0
+
+    def design_for(self, order: int) -> str:
+        return self.design or ("margin" if order == 1 else "paper")
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
@@ -366,6 +402,20 @@ class MapSpec(_Strict):
             raise _PathError(("simulation", "start_velocity"),
                              f"{list(sim.start_velocity)} is outside the velocity set "
                              f"|v_i| <= {self.dynamics.velocity_bound}")
+        syn = self.synthesis
+        design = syn.design_for(order)
+        if design == "handoff":
+            raise _PathError(("synthesis", "design"), "the handoff design of FORMULATION 5b is "
+                             "not available yet; use 'paper' (order 2 is then checked for the "
+                             "handoff) or 'margin' (order 1)")
+        if design == "margin" and order == 2:
+            raise _PathError(("synthesis", "design"), "the margin design is for dynamics.order 1; "
+                             "order 2 uses 'paper', whose handoff the check verifies")
+        if design == "paper":
+            given = [k for k in ("landmark_error", "velocity_error", "margin_fraction")
+                     if getattr(syn, k) != SynthesisSpec.model_fields[k].default]
+            if given:
+                raise _PathError(("synthesis", given[0]), "is only used with design 'margin'")
         names = [d.name for d in self.deformations]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

@@ -6,6 +6,13 @@ H-representation and Lyapunov direction are recomputed, and the certificate of
 FORMULATION 5 is evaluated with the *stored* gains. Deformations that are not sweeps or
 jitter are then simulated. A cell that the deformation breaks (non-convex, flipped,
 overlapping) is reported as an invalid deformation with the reason.
+
+Goal cells cannot keep their equilibrium exactly at a moved goal, so they are judged by a
+practical criterion and counted separately: their barrier and input rows hold at every
+vertex but the goal, the closed loop is Hurwitz, and the equilibrium stays inside the
+(deformed) goal cells' union. A variant counts as certified when it has no invalid cell
+and every exit cell is certified; how many goal cells meet the practical criterion is
+reported beside it.
 """
 
 from __future__ import annotations
@@ -31,16 +38,25 @@ class VariantResult:
     magnitude: float
     vertices: np.ndarray
     invalid: dict[int, str]
-    certified: list[int]  # ids of certified cells
+    certified: list[int]  # exit cells certified, and goal cells certified exactly
     total: int
     worst: dict[str, float]  # smallest margin per family over the valid cells
     failures: list[str]  # "cell i: reason"
     simulation: Simulation | None = None
     skipped_starts: int = 0
+    exit_cells: int = 0  # how many of the cells are exit cells
+    exit_certified: int = 0
+    goal_cells: int = 0
+    goal_practical: int = 0  # goal cells that meet the practical criterion
 
     @property
     def all_certified(self) -> bool:
-        return not self.invalid and len(self.certified) == self.total
+        """No invalid cell, and every exit cell certified (goal cells: see goals_ok)."""
+        return not self.invalid and self.exit_certified == self.exit_cells
+
+    @property
+    def goals_ok(self) -> bool:
+        return not self.invalid and self.goal_practical == self.goal_cells
 
 
 @dataclass
@@ -49,6 +65,7 @@ class DeformationResult:
     kind: str
     variants: list[VariantResult]
     jitter_curve: list[tuple[float, float]] = field(default_factory=list)  # (radius, fraction)
+    goal_curve: list[tuple[float, float]] = field(default_factory=list)  # goal cells' fraction
 
     @property
     def limit(self) -> float | None:
@@ -80,11 +97,36 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
                        cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation)
 
 
+def _goal_region(dctrl: Controllers):
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
+    polys = [Polygon(c.spec.vertices) for c in dctrl.cells if c.spec.mode == "goal"]
+    return unary_union(polys) if polys else None
+
+
+def _goal_practical(dctrl: Controllers, cell: ControllerCell, region, tol: float) -> str | None:
+    """Why a deformed goal cell fails the practical criterion, or None."""
+    from shapely.geometry import Point
+
+    cert = certify_cell(dctrl, cell, practical=True)
+    if cert.failures:
+        return cert.failures[0]
+    eq = cert.equilibrium
+    if eq is None or not np.all(np.isfinite(eq)):
+        return "the closed loop has no unique equilibrium"
+    if region is None or region.distance(Point(eq)) > tol:
+        return f"the equilibrium ({eq[0]:.6g}, {eq[1]:.6g}) left the goal cells"
+    return None
+
+
 def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controllers]:
     bad = invalid_cells(dec, v.vertices, tol)
     dctrl = deformed_controllers(ctrl, dec, plan, v.vertices)
     certified, failures = [], [f"cell {c}: invalid deformation: {r}" for c, r in sorted(bad.items())]
     worst = {}
+    exit_ok = goal_ok = 0
+    region = _goal_region(dctrl) if not bad else None
     for cell in dctrl.cells:
         cid = cell.spec.id
         if cid in bad:
@@ -99,10 +141,22 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
                 worst[f] = min(worst.get(f, np.inf), w)
         if cert.certified:
             certified.append(cid)
+        if cell.spec.mode == "exit":
+            exit_ok += cert.certified
+            if not cert.certified:
+                failures.append(f"cell {cid}: {cert.failures[0]}")
+        elif cert.certified:
+            goal_ok += 1
         else:
-            failures.append(f"cell {cid}: {cert.failures[0]}")
+            why = _goal_practical(dctrl, cell, region, tol)
+            if why is None:
+                goal_ok += 1
+            else:
+                failures.append(f"goal cell {cid} (practical criterion): {why}")
+    n_goal = sum(c.spec.mode == "goal" for c in dctrl.cells)
     return VariantResult(v.label, v.magnitude, v.vertices, bad, certified, len(dec.cells),
-                         worst, failures), dctrl
+                         worst, failures, exit_cells=len(dctrl.cells) - n_goal,
+                         exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok), dctrl
 
 
 def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
@@ -120,13 +174,14 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
             if simulate_it and not res.invalid:
                 res.simulation, res.skipped_starts = _simulate(cfg, dec, plan, dctrl, v)
             out.append(res)
-        curve = []
+        curve, goal_curve = [], []
         if d.kind == "jitter":
             radii = sorted({v.magnitude for v in out})
             for r in radii:
                 group = [v for v in out if v.magnitude == r]
                 curve.append((r, sum(v.all_certified for v in group) / len(group)))
-        results.append(DeformationResult(d.name, d.kind, out, curve))
+                goal_curve.append((r, sum(v.goals_ok for v in group) / len(group)))
+        results.append(DeformationResult(d.name, d.kind, out, curve, goal_curve))
     return DeformReport(cfg.name, results)
 
 

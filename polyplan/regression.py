@@ -11,6 +11,7 @@ map against them.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -20,13 +21,15 @@ import numpy as np
 from . import artifacts
 from .certify import certify_cell
 from .config import MapConfig, load_map
-from .synthesis.design import ControllerCell, Controllers
+from .synthesis.design import Controllers
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN_DIR = ROOT / "tests" / "regression"
 OBJECTIVE_RTOL = 1e-7
 OBJECTIVE_ATOL = 1e-9
 GAIN_ATOL = 1e-6
+#: Radii (FORMULATION 4d) come from their own LPs: relative 1e-6.
+RADIUS_RTOL = 1e-6
 _TIMINGS = ("stats", "solve_time_s", "solver_time_s", "tiebreak_time_s")
 
 
@@ -72,6 +75,11 @@ def compare(golden: dict, current: dict) -> list[str]:
             out.append(f"cell {cid}: status {g['status']} -> {c['status']}")
         if not np.isclose(c["objective"], g["objective"], rtol=OBJECTIVE_RTOL, atol=OBJECTIVE_ATOL):
             out.append(f"cell {cid}: objective {g['objective']!r} -> {c['objective']!r}")
+        for key in ("rho_max", "rho_design", "delta_max", "delta_design"):
+            a, b = g.get(key), c.get(key)
+            if (a is None) != (b is None) or (a is not None and not np.isclose(
+                    b, a, rtol=RADIUS_RTOL, atol=OBJECTIVE_ATOL)):
+                out.append(f"cell {cid}: {key} {a!r} -> {b!r}")
         for key in keys:
             a, b = np.asarray(g[key], dtype=float), np.asarray(c[key], dtype=float)
             if a.shape != b.shape:
@@ -95,7 +103,7 @@ def recertify(golden: dict, today: Controllers) -> list[str]:
     for g, t in zip(gold.cells, today.cells, strict=True):
         if g.status != "optimal":
             continue
-        cell = ControllerCell(t.spec, g.status, g.gains, g.slacks, g.objective)
+        cell = dataclasses.replace(g, spec=t.spec)  # golden gains and radii, today's cell
         if len(t.spec.landmarks) != len(g.spec.landmarks):
             out.append(f"cell {g.spec.id}: the number of landmarks changed")
             continue

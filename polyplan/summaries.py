@@ -131,14 +131,19 @@ def deform_summary(rep) -> str:
     for d in rep.results:
         if d.kind == "jitter":
             curve = ", ".join(f"r = {r:.3g}: {100 * f:.0f}%" for r, f in d.jitter_curve)
-            lines.append(f"| {d.name} (jitter) | fraction of samples with every cell certified: "
-                         f"{curve} | | | | | — |")
+            curve += " (exit cells); goal cells, practical criterion: " + ", ".join(
+                f"{100 * f:.0f}%" for _, f in d.goal_curve)
+            lines.append(f"| {d.name} (jitter) | fraction of samples with every exit cell "
+                         f"certified: {curve} | | | | | — |")
             continue
         for v in d.variants:
             sim = "—" if v.simulation is None else (
                 f"{len(v.simulation.runs) - len(v.simulation.failed)} of {len(v.simulation.runs)}"
                 " safe" + (f" ({v.skipped_starts} starts outside)" if v.skipped_starts else ""))
-            lines.append(f"| {v.label} | {len(v.certified)} of {v.total} | {len(v.invalid)} | "
+            goals = f"; goal cells {v.goal_practical} of {v.goal_cells} (practical)" \
+                if v.goal_cells else ""
+            lines.append(f"| {v.label} | exit cells {v.exit_certified} of {v.exit_cells}{goals} | "
+                         f"{len(v.invalid)} | "
                          f"{_f(v.worst.get('clf'), 3)} | {_f(v.worst.get('barrier'), 3)} | "
                          f"{_f(v.worst.get('input'), 3)} | {sim} |")
         if len(d.variants) > 1:

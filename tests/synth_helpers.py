@@ -54,7 +54,7 @@ def problem(cell, order=1, K_h=None, K_V=None, K_vel=(1.0,), u_max=1.0, v_max=1.
     local = cell.translated(offset)
     if order == 1:
         return first_order(local, offset, K_h or [1.0], K_V or [0.02], BoxSet.box(u_max), weights)
-    return second_order(local, offset, K_h or [0.1, 0.5], K_V or [0.01, 0.5], list(K_vel),
+    return second_order(local, offset, K_h or [0.06, 0.5], K_V or [0.01, 0.5], list(K_vel),
                         None if u_max is None else BoxSet.box(u_max), BoxSet.box(v_max), weights)
 
 
@@ -69,7 +69,7 @@ def controllers_for(cell, res, order=1, K_h=None, K_V=None, K_vel=(1.0,), u_max=
         cg = {"k": res.block("k")}
         vel = None
     else:
-        gains = {"K_h": K_h or [0.1, 0.5], "K_V": K_V or [0.01, 0.5], "K_vel": list(K_vel)}
+        gains = {"K_h": K_h or [0.06, 0.5], "K_V": K_V or [0.01, 0.5], "K_vel": list(K_vel)}
         cg = {"K1": res.block("K1").reshape(2, -1), "K2": res.block("K2").reshape(2, 2)}
         vel = BoxSet.box(v_max)
     ctrl = Controllers("t", order, gains, None if u_max is None else BoxSet.box(u_max), vel, [])

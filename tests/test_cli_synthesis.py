@@ -96,8 +96,9 @@ def test_infeasible_map_exits_1_with_diagnostics_unless_allowed(tmp_path):
 
 
 def test_uncertified_cell_fails_the_check_stage(tmp_path):
-    # fig7 with equal weights: one cycle cell trades its progress for barrier slack
-    text = (ROOT / "maps" / "fig7.yaml").read_text().replace("weights: {beta: 5}", "weights: {beta: 1}")
+    # fig7 with the paper's design (equal weights): one cycle cell trades all of its progress
+    # for barrier slack; the margin design (the default) does not (tests/test_margins.py)
+    text = (ROOT / "maps" / "fig7.yaml").read_text() + "synthesis: {design: paper}\n"
     p = tmp_path / "fig7.yaml"
     p.write_text(text)
     r = _run("run", p, "--out", tmp_path / "a")

@@ -130,12 +130,12 @@ def test_scaling_by_1000_is_the_same_as_scaling_the_position_gains():
 def test_second_order_scaling():
     # second order: positions scale, velocities do not: k0 and c0 scale, the rest stays
     s = 1000.0
-    big = _map_objectives(scale=s, order=2, gains={"K_h": [0.1 / s, 0.5], "K_V": [0.01 / s, 0.5]})
+    big = _map_objectives(scale=s, order=2, gains={"K_h": [0.06 / s, 0.5], "K_V": [0.01 / s, 0.5]})
     ref = _map_objectives(order=2)
     assert big.objective == pytest.approx(ref.objective, rel=1e-7)
 
 
-SECOND = {"K_vel": (1.0,), "K_h": [0.1, 0.5], "u_max": None}
+SECOND = {"K_vel": (1.0,), "K_h": [0.06, 0.5], "u_max": None}  # real poles -0.2, -0.3
 
 
 @pytest.mark.parametrize("side", [10.0, 30.0])

@@ -1,7 +1,11 @@
 """The synthesize stage (pure): decomposition + plan + map options -> :class:`Controllers`.
 
 Gains are checked for stable transversal dynamics before any LP is built (FORMULATION
-6). Each cell is solved in coordinates centred on its centroid (the controllers depend
+6). The first-order default is the margin design of FORMULATION 4d: every exit cell is
+solved robustly to the landmark and velocity errors at its design radii (a fraction of the
+largest radii ``rho*``/``delta*`` the cell admits, or absolute radii from the map); goal
+cells keep the nominal design and report how far their equilibrium moves per unit error.
+Each cell is solved in coordinates centred on its centroid (the controllers depend
 only on relative displacements, so the gains are the same and the LP is better
 conditioned); everything stored is in map coordinates.
 """
@@ -18,8 +22,13 @@ from ..cellspec import CellSpec, cell_specs
 from ..certify import check_gains
 from ..geometry.decompose import Decomposition
 from ..planning import Plan
+from .margins import delta_max, rho_max
 from .models import BoxSet, first_order, second_order
-from .solve import ConicCache, solve_cell
+from .solve import CellResult, ConicCache, solve_cell
+
+#: Relative excess of an absolute design radius over the cell's largest radius that is
+#: still read as equal (round-off of the Charnes-Cooper LP).
+RADIUS_TOL = 1e-9
 
 
 @dataclass
@@ -33,6 +42,24 @@ class ControllerCell:
     solve_time: float = 0.0
     solver_time: float = 0.0  # inside the LP solver
     tiebreak_time: float = 0.0  # inside the tie-break QP solver
+    violations: list[dict] = field(default_factory=list)
+    design: str = "paper"  # "margin" | "paper" (FORMULATION 4d)
+    rho_max: float | None = None  # largest landmark-error radius of the cell (order 1)
+    rho_design: float = 0.0  # the radius the rows are robust to
+    delta_max: float | None = None  # largest velocity-error radius at rho_design (order 1)
+    delta_design: float = 0.0
+    goal_offset_per_error: float | None = None  # goal cells: equilibrium shift per unit error
+
+
+@dataclass
+class Margins:
+    """The radii of one cell (FORMULATION 4d)."""
+
+    rho_max: float | None = None
+    rho_design: float = 0.0
+    delta_max: float | None = None
+    delta_design: float = 0.0
+    goal_offset_per_error: float | None = None
     violations: list[dict] = field(default_factory=list)
 
 
@@ -48,6 +75,7 @@ class Controllers:
     tiebreak_solver: str = "qpoases"
     formulation: str = "dual"
     stats: dict = field(default_factory=dict)
+    design: str = "paper"
 
     @property
     def infeasible(self) -> list[ControllerCell]:
@@ -58,15 +86,69 @@ def _identity(it: Iterable, length: int, label: str) -> Iterable:
     return it
 
 
+def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str) -> dict:
+    what = "landmark-error" if key == "landmark_error" else "velocity-error"
+    msg = (f"cell {cell_id}: synthesis.{key} {asked:.4g} exceeds the largest {what} radius this "
+           f"cell admits ({best:.4g} {at}): lower synthesis.{key}, use 'auto', or split the cell")
+    return {"family": key, "index": None, "amount": asked - best, "vertex": None,
+            "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
+
+
+def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str,
+                      cache: ConicCache) -> tuple[CellResult, Margins]:
+    """FORMULATION 4a (``paper``) or 4d (``margin``) for one cell, in local coordinates."""
+    K_h, K_V = gains["K_h"], gains["K_V"]
+
+    def build(rho=0.0, delta=0.0):
+        return first_order(local, offset, K_h, K_V, input_set, weights, rho, delta)
+
+    def solve(prob):
+        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+
+    nominal = build()
+    if local.mode == "goal":
+        # rho* = 0 exactly: at g the two barriers through g and the CLF force u(g) = 0
+        res = solve(nominal)
+        k = res.block("k")
+        off = float(np.abs(k).sum() / k.sum()) if k.sum() > 0 else None
+        return res, Margins(0.0, 0.0, 0.0, 0.0, off)
+    if design == "paper":
+        return solve(nominal), Margins(rho_max(nominal, 0.0, cache, syn.solver), 0.0,
+                                       delta_max(nominal, 0.0, cache, syn.solver), 0.0)
+    f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
+    if ve == "auto":
+        rho_d = f * rho_max(nominal, 0.0, cache, syn.solver) if le == "auto" else float(le)
+        d_star = delta_max(nominal, rho_d, cache, syn.solver)
+        delta_d = f * d_star
+        r_star = rho_max(nominal, delta_d, cache, syn.solver)
+    else:
+        delta_d = float(ve)
+        r_star = rho_max(nominal, delta_d, cache, syn.solver)
+        rho_d = f * r_star if le == "auto" else float(le)
+        d_star = delta_max(nominal, rho_d, cache, syn.solver)
+    bad = []
+    if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
+        bad.append(_radius_violation(local.id, "landmark_error", rho_d, r_star,
+                                     f"at velocity_error {delta_d:.4g}"))
+    elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
+        bad.append(_radius_violation(local.id, "velocity_error", delta_d, d_star,
+                                     f"at landmark_error {rho_d:.4g}"))
+    res = solve(build(rho_d, delta_d))
+    if bad:
+        res.status = "infeasible"
+    return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
+
+
 def design(name: str, dec: Decomposition, plan: Plan, spec,
            progress: Callable[[Iterable, int, str], Iterable] = _identity,
            cache: ConicCache | None = None) -> Controllers:
-    """Synthesize every cell's controller (FORMULATION 4) with the map's options."""
+    """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options."""
     dyn, g, syn = spec.dynamics, spec.gains, spec.synthesis
     gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
     if dyn.order == 2:
         gains["K_vel"] = list(g.K_vel)
     check_gains(gains)
+    kind = syn.design_for(dyn.order)
     input_set = None if dyn.input_bound is None else BoxSet.box(dyn.input_bound)
     velocity_set = BoxSet.box(dyn.velocity_bound) if dyn.order == 2 else None
     weights = syn.weights.model_dump()
@@ -77,28 +159,32 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     for cell in progress(specs, len(specs), "synthesize"):
         offset = dec.centroids[cell.id]
         local = cell.translated(offset)
+        t_cell, s_cell = time.perf_counter(), cache.seconds
         if dyn.order == 1:
-            prob = first_order(local, offset, gains["K_h"], gains["K_V"], input_set, weights)
-        else:
-            prob = second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
-                                input_set, velocity_set, weights)
-        res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
-        if dyn.order == 1:
+            res, mg = _first_order_cell(local, offset, gains, input_set, weights, syn, kind, cache)
             cg = {"k": res.block("k")}
             slacks = {"beta": float(res.block("beta")[0]), "S_l": float(res.block("S_l")[0]),
                       "S_b": res.block("S_b").tolist(), "S_w": []}
         else:
+            prob = second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
+                                input_set, velocity_set, weights)
+            res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+            mg = Margins()
             cg = {"K1": res.block("K1").reshape(2, -1), "K2": res.block("K2").reshape(2, 2)}
             slacks = {"beta": None, "S_l": float(res.block("S_l")[0]),
                       "S_b": res.block("S_b").tolist(), "S_w": res.block("S_w").tolist()}
+        violations = mg.violations + [
+            {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
+             "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
+        # every LP of the cell (radii, design, elastic) counts as solver time
+        solver_time = cache.seconds - s_cell - res.tiebreak_time
         cells.append(ControllerCell(
-            cell, res.status, cg, slacks, res.objective, res.lp_objective, res.solve_time,
-            res.solver_time, res.tiebreak_time,
-            [{"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
-              "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]))
+            cell, res.status, cg, slacks, res.objective, res.lp_objective,
+            time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
+            mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
              "solver_builds": cache.builds, "solver_calls": cache.calls}
     return Controllers(name, dyn.order, gains, input_set, velocity_set, cells, syn.solver,
-                       syn.tiebreak_solver, syn.formulation, stats)
+                       syn.tiebreak_solver, syn.formulation, stats, kind)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cellspec import CellSpec
-from .robust import Polytope, RobustSet
+from .robust import ErrorFactor, Polytope, RobustSet
 
 BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
@@ -72,6 +72,9 @@ class CellProblem:
     gain_blocks: tuple[str, ...]  # minimized in the tie-break
     slack_blocks: tuple[str, ...]
     gains: dict[str, list[float]]  # K_h, K_V (, K_vel): for diagnostics
+    u_dirs: np.ndarray | None = None  # (K, 2): row k's term in u is u_dirs[k] . u
+    rho: float = 0.0  # landmark measurement-error radius the rows are robust to (4d)
+    delta: float = 0.0  # velocity-error radius the rows are robust to (4d)
 
     @property
     def gain_mask(self) -> np.ndarray:
@@ -113,9 +116,11 @@ class _Rows:
         self.n, self.ds = n_theta, ds
         self.C_struct, self.D_struct = C_struct, D_struct
         self.C, self.c0, self.D, self.d0, self.family, self.index = [], [], [], [], [], []
-        self.Dm = []
+        self.Dm, self.w = [], []
 
-    def add(self, family, index, C, c0, D, d0):
+    def add(self, family, index, C, c0, D, d0, w=None):
+        """One row; ``w`` is the direction of its ``w . u`` term (for the error factors)."""
+        self.w.append(np.zeros(2) if w is None else np.asarray(w, dtype=float))
         self.C.append(C)
         self.c0.append(c0)
         self.D.append(D)
@@ -124,17 +129,48 @@ class _Rows:
         self.index.append(index)
         self.Dm.append(self.D_struct | (D != 0))
 
-    def build(self, Q: Polytope) -> RobustSet:
+    def build(self, Q: Polytope, errors: tuple[ErrorFactor, ...] = ()) -> RobustSet:
         K = len(self.d0)
         return RobustSet(Q, np.array(self.C).reshape(-1, self.ds, self.n), np.array(self.c0),
                          np.array(self.D), np.array(self.d0, dtype=float), self.family, self.index,
                          np.broadcast_to(self.C_struct, (K, self.ds, self.n)).copy(),
-                         np.array(self.Dm))
+                         np.array(self.Dm), errors)
+
+    @property
+    def u_dirs(self) -> np.ndarray:
+        return np.array(self.w).reshape(-1, 2)
+
+
+def _error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: float,
+                   delta: float) -> tuple[ErrorFactor, ...]:
+    """FORMULATION 4d: landmark j's measurement error ``delta_j`` (``|delta_j|_inf <= rho``)
+    enters every row as ``w . K_j delta_j``, the velocity error ``d`` (``|d|_inf <= delta``)
+    as ``w . d``. ``landmark_cols[j][r, c]`` is the index in theta of ``(K_j)_{rc}`` (first
+    order: ``K_j = k_j I``, so both diagonal entries name ``k_j`` and the others are -1)."""
+    K = len(W)
+    out = []
+    if rho > 0:
+        box = BoxSet.box(rho).polytope()
+        for j, cols in enumerate(landmark_cols):
+            C = np.zeros((K, 2, n))
+            mask = np.zeros((K, 2, n), dtype=bool)
+            for r in range(2):
+                for c in range(2):
+                    if cols[r, c] >= 0:
+                        # w . K_j delta_j = sum_{r,c} w_r (K_j)_{rc} (delta_j)_c
+                        C[:, c, cols[r, c]] += W[:, r]
+                        mask[:, c, cols[r, c]] = True
+            out.append(ErrorFactor(f"landmark {j}", box, C, np.zeros((K, 2)), mask))
+    if delta > 0:
+        out.append(ErrorFactor("velocity", BoxSet.box(delta).polytope(), np.zeros((K, 2, n)),
+                               W.copy()))
+    return tuple(out)
 
 
 def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
-                weights: dict[str, float]) -> CellProblem:
-    """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell."""
+                weights: dict[str, float], rho: float = 0.0, delta: float = 0.0) -> CellProblem:
+    """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell; with
+    ``rho``/``delta`` > 0 every row is robust to those measurement/velocity errors (4d)."""
     (c_h,), (c_V,) = K_h, K_V
     Y = cell.landmarks.T  # (2, m)
     m = Y.shape[1]
@@ -157,20 +193,22 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
         return C, D
 
     C, D = u_dot(cell.n)
-    rows.add("progress", None, C, np.zeros(2), _with_slack(D, lay, "beta"), 0.0)
-    rows.add("clf", None, C, c_V * cell.n, _with_slack(D, lay, "S_l"), c_V * cell.v0)
+    rows.add("progress", None, C, np.zeros(2), _with_slack(D, lay, "beta"), 0.0, cell.n)
+    rows.add("clf", None, C, c_V * cell.n, _with_slack(D, lay, "S_l"), c_V * cell.v0, cell.n)
     for j, i in enumerate(cell.barrier_faces):
         a = cell.A[i]
         C, D = u_dot(a)
-        rows.add("barrier", i, C, c_h * a, _with_slack(D, lay, "S_b", j), -c_h * cell.b[i])
+        rows.add("barrier", i, C, c_h * a, _with_slack(D, lay, "S_b", j), -c_h * cell.b[i], a)
     for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
         C, D = u_dot(a)
-        rows.add("input", r, C, np.zeros(2), D, -bu)
+        rows.add("input", r, C, np.zeros(2), D, -bu, a)
     Q = Polytope(cell.A, cell.b, cell.vertices)
     lb, ub = _bounds(lay, ("beta", "S_l", "S_b"))
+    cols = [np.array([[kb.start + j, -1], [-1, kb.start + j]]) for j in range(m)]
+    errors = _error_factors(rows.u_dirs, n, cols, rho, delta)
     return CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, _cost(lay, weights),
-                       [rows.build(Q)], ("k",), ("beta", "S_l", "S_b"),
-                       {"K_h": list(K_h), "K_V": list(K_V)})
+                       [rows.build(Q, errors)], ("k",), ("beta", "S_l", "S_b"),
+                       {"K_h": list(K_h), "K_V": list(K_V)}, rows.u_dirs, rho, delta)
 
 
 def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | None,
@@ -213,21 +251,22 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
     z2 = np.zeros(2)
     C, D = u_dot(cell.n)
     rows.add("clf", None, C, np.concatenate([c0 * cell.n, c1 * cell.n]), _with_slack(D, lay, "S_l"),
-             c0 * cell.v0)
+             c0 * cell.v0, cell.n)
     for j, i in enumerate(cell.barrier_faces):
         a = cell.A[i]
         C, D = u_dot(a)
         rows.add("barrier", i, C, np.concatenate([k0 * a, k1 * a]), _with_slack(D, lay, "S_b", j),
-                 -k0 * cell.b[i])
+                 -k0 * cell.b[i], a)
     for j, (a, bw) in enumerate(zip(velocity_set.A, velocity_set.b, strict=True)):
         C, D = u_dot(a)
-        rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), _with_slack(D, lay, "S_w", j), -c_w * bw)
+        rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), _with_slack(D, lay, "S_w", j),
+                 -c_w * bw, a)
     if input_set is not None:
         for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
             C, D = u_dot(a)
-            rows.add("input", r, C, np.zeros(4), D, -bu)
+            rows.add("input", r, C, np.zeros(4), D, -bu, a)
     Q = Polytope(cell.A, cell.b, cell.vertices).product(velocity_set.polytope())
     lb, ub = _bounds(lay, ("S_l", "S_b", "S_w"))
     return CellProblem(cell, np.asarray(offset, float), 2, lay, lb, ub, _cost(lay, weights),
                        [rows.build(Q)], ("K1", "K2"), ("S_l", "S_b", "S_w"),
-                       {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)})
+                       {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)}, rows.u_dirs)

@@ -30,6 +30,9 @@ from .robust import LinearProgram, dual_program, vertex_program, worst_values
 
 #: Relative slack on the optimal objective allowed in the tie-break QP.
 TIEBREAK_TOL = 1e-10
+#: Level of the tie-break's retry when the first QP is infeasible (an LP solver such as CLP
+#: whose optimum is below the exact one by up to its feasibility tolerance).
+TIEBREAK_RETRY_TOL = 1e-8
 #: A slack above this (relative to the problem's magnitudes) means a constraint fails.
 SLACK_TOL = 1e-9
 
@@ -99,6 +102,7 @@ class ConicCache:
         self._solvers: dict[tuple, tuple] = {}
         self.builds = 0
         self.calls = 0
+        self.seconds = 0.0  # total time inside the solvers
 
     def solve(self, plugin: str, lp: LinearProgram, hess_diag: np.ndarray | None = None,
               extra_row: tuple[np.ndarray, float] | None = None) -> SolveOutcome:
@@ -142,8 +146,10 @@ class ConicCache:
                                     0.0)
         st = solver.stats()
         x = np.array(res["x"]).ravel()
+        seconds = float(st.get("t_wall_solver", 0.0))
+        self.seconds += seconds
         return SolveOutcome(x, bool(st.get("success")), str(st.get("return_status")),
-                            float(res["cost"]), float(st.get("t_wall_solver", 0.0)))
+                            float(res["cost"]), seconds)
 
 
 @dataclass
@@ -273,14 +279,23 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     j_star = float(lp.cost @ out.x)
     # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
     # constraints on theta are the same in both formulations; the vertex form has no
-    # lambdas, so its QP is several times smaller and faster.
+    # lambdas, so its QP is several times smaller and faster. The level is one that the
+    # LP's gains reach with their tight slacks: a solver whose J* sits a little below the
+    # exact optimum (within its feasibility tolerance) must not make the QP infeasible, or
+    # the gains would depend on the solver.
+    level = j_star
+    if status == "optimal":
+        level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
     tlp = vertex_lp
     hess = np.zeros(len(tlp.cost))
     hess[:tlp.n_theta][prob.gain_mask] = 2.0
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
     qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
                        tlp.n_theta, tlp.pattern)
-    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(tlp.cost, j_star + tol))
+    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(tlp.cost, level + tol))
+    if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
+        tb = cache.solve(tiebreak_solver, qp, hess_diag=hess,
+                         extra_row=(tlp.cost, level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))))
     x = tb.x if tb.ok else out.x
     theta, worst = _tight(prob, x[:prob.layout.size])
     objective = float(prob.cost @ theta)

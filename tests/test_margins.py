@@ -1,0 +1,249 @@
+"""The margin design (FORMULATION 4d): the largest radii rho*/delta*, robust rows, the check
+under the design's errors, goal cells, deformation, configuration."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from synth_helpers import CACHE, W1, controllers_for, random_cell, solve, spec
+
+from polyplan.certify import certify_cell, certify_first_order
+from polyplan.config import DeformationSpec, load_map
+from polyplan.deformation import run_deformations
+from polyplan.pipeline import compute
+from polyplan.synthesis import BoxSet, first_order
+from polyplan.synthesis.margins import delta_max, rho_max
+from polyplan.synthesis.robust import dual_program
+
+SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
+BOX = BoxSet.box(1.0)
+
+
+def _problem(cell, rho=0.0, delta=0.0, K_V=0.02):
+    off = cell.vertices.mean(axis=0)
+    return first_order(cell.translated(off), off, [1.0], [K_V], BOX, W1, rho, delta)
+
+
+def _feasible(cell, rho, delta):
+    """Feasibility of the dualized design LP (slacks <= 0) at the given radii: an
+    independent computation from the Charnes-Cooper LP on the vertex form."""
+    p = _problem(cell, rho, delta)
+    return CACHE.solve("highs", dual_program(p.sets, p.lb, p.ub, p.cost)).ok
+
+
+def _bisect(ok, hi):
+    lo = 0.0
+    while ok(hi):
+        hi *= 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+@given(random_cell(), st.sampled_from([0.0, 0.01, 0.05]))
+@settings(max_examples=25, deadline=None)
+def test_rho_max_agrees_with_bisection_on_lp_feasibility(cell, delta):
+    assume(cell.mode == "exit")
+    nominal = _problem(cell)
+    r = rho_max(nominal, delta, CACHE)
+    assume(r > 1e-6)
+    b = _bisect(lambda rho: _feasible(cell, rho, delta), r * 1.5 + 1e-3)
+    assert r == pytest.approx(b, rel=1e-6)
+
+
+@given(random_cell())
+@settings(max_examples=20, deadline=None)
+def test_delta_max_agrees_with_bisection_on_lp_feasibility(cell):
+    assume(cell.mode == "exit")
+    nominal = _problem(cell)
+    rho = 0.5 * rho_max(nominal, 0.0, CACHE)
+    d = delta_max(nominal, rho, CACHE)
+    assume(d > 1e-6)
+    b = _bisect(lambda delta: _feasible(cell, rho, delta), d * 1.5 + 1e-3)
+    assert d == pytest.approx(b, rel=1e-6)
+
+
+def test_closed_form_radii_of_the_square():
+    # the 10 x 10 square of FORMULATION 4c: rho* = 2.5 (at delta 0), delta* = 0.25 (at rho 0)
+    cell = spec(SQUARE, "exit", 1)
+    nominal = _problem(cell)
+    assert rho_max(nominal, 0.0, CACHE) == pytest.approx(2.5, rel=1e-9)
+    assert delta_max(nominal, 0.0, CACHE) == pytest.approx(0.25, rel=1e-9)
+
+
+def _perturbed(cell, deltas):
+    """The cell with its landmark measurements off by ``deltas``: the controller
+    ``sum_j k_j (y_j + delta_j - x)`` is the nominal one on moved landmarks."""
+    return dataclasses.replace(cell, landmarks=cell.landmarks + deltas)
+
+
+def _designed(cell, fraction=0.5):
+    nominal = _problem(cell)
+    r_star = rho_max(nominal, 0.0, CACHE)
+    rho_d = fraction * r_star
+    res = solve(_problem(cell, rho_d))
+    return res, r_star, rho_d
+
+
+@given(random_cell())
+@settings(max_examples=15, deadline=None)
+def test_no_landmark_error_within_the_design_radius_breaks_the_certificate(cell):
+    assume(cell.mode == "exit")
+    res, r_star, rho_d = _designed(cell)
+    assume(res.status == "optimal" and r_star > 1e-6)
+    k = res.block("k")
+    m = len(k)
+    rng = np.random.default_rng(0)
+    for d in rng.uniform(-rho_d, rho_d, size=(1000, m, 2)):
+        cert = certify_first_order(_perturbed(cell, d), k, [1.0], [0.02], BOX.A, BOX.b)
+        assert cert.certified, cert.failures
+    # the worst error of every row, delta_j = rho sign(k_j) sign(w) (w the row's direction):
+    # at rho_d every row still holds (a tight robust row may leave progress exactly 0 there),
+    # and strictly inside the radius the certificate holds with strict progress
+    for w in [cell.n, *cell.A, *BOX.A]:
+        d = rho_d * np.sign(k)[:, None] * np.sign(w)[None, :]
+        cert = certify_first_order(_perturbed(cell, d), k, [1.0], [0.02], BOX.A, BOX.b)
+        assert all(mg.holds for mg in cert.margins), cert.failures
+        cert = certify_first_order(_perturbed(cell, 0.999 * d), k, [1.0], [0.02], BOX.A, BOX.b)
+        assert cert.certified, cert.failures
+    # the check under the design's errors agrees
+    ctrl, cc = controllers_for(cell, res)
+    cc.rho_design = rho_d
+    cert = certify_cell(ctrl, cc)
+    assert cert.certified and cert.measurement_margin >= rho_d * (1 - 1e-6)
+
+
+@given(random_cell())
+@settings(max_examples=15, deadline=None)
+def test_just_above_rho_max_the_worst_error_breaks_the_certificate(cell):
+    assume(cell.mode == "exit")
+    res, r_star, _ = _designed(cell)
+    assume(res.status == "optimal" and r_star > 1e-6)
+    k = res.block("k")
+    ctrl, cc = controllers_for(cell, res)
+    cert = certify_cell(ctrl, cc)
+    # no gains tolerate more than rho*: the binding row's worst error at 1.001 rho* breaks it
+    worst = min(cert.margins, key=lambda mg: mg.measurement_margin)
+    assert worst.measurement_margin <= r_star * (1 + 1e-6)
+    rho = 1.001 * r_star
+    w = {"progress": cell.n, "clf": cell.n}.get(worst.family)
+    if w is None:
+        w = cell.A[worst.index] if worst.family == "barrier" else BOX.A[worst.index]
+    d = rho * np.sign(k)[:, None] * np.sign(w)[None, :]
+    broken = certify_first_order(_perturbed(cell, d), k, [1.0], [0.02], BOX.A, BOX.b)
+    assert not broken.certified
+
+
+def test_check_refuses_a_controller_that_does_not_cover_its_design_radius():
+    cell = spec(SQUARE, "exit", 1)
+    res, r_star, rho_d = _designed(cell)
+    ctrl, cc = controllers_for(cell, res)
+    cc.rho_design = 1.5 * r_star  # claims more room than any gains can have
+    cert = certify_cell(ctrl, cc)
+    assert not cert.certified
+    assert any("under the design's errors" in f for f in cert.failures)
+
+
+def test_goal_cell_offset_per_error_is_the_closed_form():
+    tri = np.array([(0, 0), (12, 2), (5, 9), (-1, 6)], dtype=float)
+    cfg = load_map("maps/fig2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    goal = [c for c in ctrl.cells if c.spec.mode == "goal"]
+    assert goal
+    for c in goal:
+        k = c.gains["k"]
+        assert c.rho_max == 0.0 and c.rho_design == 0.0
+        assert c.goal_offset_per_error == pytest.approx(np.abs(k).sum() / k.sum())
+        # the worst equilibrium shift under errors of radius r is exactly r times it
+        r = 0.1
+        d = r * np.sign(k)[:, None] * np.array([1.0, 0.0])[None, :]
+        shift = (d.T @ k) / k.sum()
+        assert abs(shift[0]) == pytest.approx(r * c.goal_offset_per_error)
+    del tri
+
+
+@pytest.mark.parametrize("path", ["maps/fig2.yaml", "maps/fig7.yaml", "maps/office.yaml"])
+def test_every_exit_cell_has_strict_progress_and_room(path):
+    cfg = load_map(path)
+    values = compute(cfg, "check")
+    ctrl, rep = values["synthesize"], values["check"]
+    for c, cert in zip(ctrl.cells, rep.certificates, strict=True):
+        assert cert.certified, (c.spec.id, cert.failures)
+        if c.spec.mode == "exit":
+            assert c.design == "margin" and c.rho_design > 0
+            assert c.rho_design == pytest.approx(0.5 * c.rho_max)
+            assert cert.worst("progress") > 0  # strictly positive progress
+            assert cert.measurement_margin >= c.rho_design * (1 - 1e-6)
+
+
+def _fig2(design=None):
+    cfg = load_map("maps/fig2.yaml")
+    if design is not None:
+        cfg = cfg.with_synthesis(design=design)
+    v = compute(cfg, "synthesize")
+    return cfg, v["decompose"], v["plan"], v["synthesize"]
+
+
+def _jitter_fraction(cfg, dec, plan, ctrl, radius, samples=25):
+    spec_ = DeformationSpec(name="j", jitter=radius, seed=3, samples=samples)
+    cfg2 = cfg.__class__(cfg.path, cfg.name, cfg.spec.model_copy(update={"deformations": [spec_]}),
+                         cfg.environment)
+    (res,) = run_deformations(cfg2, dec, plan, ctrl).results
+    return np.mean([v.all_certified for v in res.variants]), res
+
+
+def test_jitter_within_half_the_design_radius_certifies_the_margin_design():
+    cfg, dec, plan, ctrl = _fig2()
+    radius = 0.5 * min(c.rho_design for c in ctrl.cells if c.spec.mode == "exit")
+    frac, res = _jitter_fraction(cfg, dec, plan, ctrl, radius)
+    assert frac >= 0.95, [v.failures[:1] for v in res.variants if not v.all_certified][:3]
+    # the paper's design (zero room) certifies none of the same samples
+    cfgp, decp, planp, ctrlp = _fig2("paper")
+    frac_paper, _ = _jitter_fraction(cfgp, decp, planp, ctrlp, radius)
+    assert frac_paper < frac and frac_paper <= 0.05
+
+
+def test_configuration_of_the_margin_design(tmp_path):
+    from click.testing import CliRunner
+
+    from polyplan.cli import main
+
+    base = open("maps/fig2.yaml").read()
+    cases = [
+        ("synthesis: {margin_fraction: 0}", "synthesis.margin_fraction: must be in (0, 1]"),
+        ("synthesis: {margin_fraction: 1.5}", "synthesis.margin_fraction: must be in (0, 1]"),
+        ("synthesis: {landmark_error: -1}", "synthesis.landmark_error: must be 'auto' or >= 0"),
+        ("synthesis: {velocity_error: fast}", "synthesis.velocity_error: expected 'auto' or a number"),
+        ("synthesis: {design: nope}", "synthesis.design: must be 'margin', 'paper' or 'handoff'"),
+        ("synthesis: {design: handoff}", "synthesis.design: the handoff design"),
+        ("synthesis: {design: paper, landmark_error: 0.1}",
+         "synthesis.landmark_error: is only used with design 'margin'"),
+    ]
+    for i, (extra, message) in enumerate(cases):
+        p = tmp_path / f"m{i}.yaml"
+        p.write_text(base + extra + "\n")
+        r = CliRunner().invoke(main, ["validate", str(p)])
+        assert r.exit_code == 2, (extra, r.output)
+        assert message in r.output, (extra, r.output)
+        assert "Traceback" not in r.output
+
+
+def test_an_absolute_radius_above_rho_max_fails_naming_the_cell(tmp_path):
+    from click.testing import CliRunner
+
+    from polyplan.cli import main
+
+    p = tmp_path / "fig2.yaml"
+    p.write_text(open("maps/fig2.yaml").read() + "synthesis: {landmark_error: 3.2}\n")
+    r = CliRunner().invoke(main, ["synthesize", str(p), "--out", str(tmp_path / "a")])
+    assert r.exit_code == 1, r.output
+    assert "synthesis.landmark_error 3.2 exceeds the largest landmark-error radius" in r.output
+    data = json.loads((tmp_path / "a" / "fig2" / "synthesize" / "controllers.json").read_text())
+    bad = [c for c in data["cells"] if c["status"] == "infeasible"]
+    assert bad and all(c["rho_max"] < 3.2 for c in bad)
+    ok = [c for c in data["cells"] if c["status"] == "optimal" and c["mode"] == "exit"]
+    assert all(c["rho_max"] >= 3.2 and c["rho_design"] == 3.2 for c in ok)
