@@ -344,6 +344,7 @@ class CheckReport:
     gain_poles: dict[str, np.ndarray]
     certificates: list[Certificate]
     statuses: list[str]  # synthesis status per cell
+    handoffs: dict = field(default_factory=dict)  # order 2: cell -> [Handoff] (5b)
 
     @property
     def failed(self) -> list[Certificate]:
@@ -367,6 +368,15 @@ def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
 
 
 def check_controllers(ctrl) -> CheckReport:
-    """The check stage (pure): gain poles, and the certificate of every cell."""
-    return CheckReport(gain_poles(ctrl.gains), [certify_cell(ctrl, c) for c in ctrl.cells],
-                       [c.status for c in ctrl.cells])
+    """The check stage (pure): gain poles, the certificate of every cell and, for order 2,
+    the handoff of every exit cell to its next cell (FORMULATION 5b): a cell whose leaving
+    states may enter the next cell outside its certified set is not certified."""
+    from .handoff import check_handoffs
+
+    certs = [certify_cell(ctrl, c) for c in ctrl.cells]
+    handoffs = check_handoffs(ctrl)
+    for cert in certs:
+        bad = [h for h in handoffs.get(cert.cell, []) if not h.holds]
+        if bad:
+            cert.failures.append(min(bad, key=lambda h: h.value).line())
+    return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs)

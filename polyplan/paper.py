@@ -9,6 +9,7 @@ certified and still arrives, and where it stops working.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -78,9 +79,12 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
               echo=print, ctx: RunContext | None = None) -> Path:
     path = Path(path)
     spec = load_paper(path)
-    cfgs = [_experiment_config(path, i, e) for i, e in enumerate(spec.experiments)]
+    # the paper's figures use the paper's design (FORMULATION 4a/4b, no margins)
+    cfgs = [_experiment_config(path, i, e).with_synthesis(design="paper")
+            for i, e in enumerate(spec.experiments)]
     root = Path(out) / "paper"
     sections = []
+    ctx = dataclasses.replace(ctx or RunContext(), keep_going=True)  # report every experiment
     for exp, cfg in zip(spec.experiments, cfgs, strict=True):
         echo(f"== experiment {exp.name}: {exp.title}")
         run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
@@ -100,7 +104,8 @@ def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
     sim = json.loads((d / "simulate" / "summary.json").read_text())
     ok = sum(t["status"] != "failed" for t in sim["trajectories"])
     lines = [f"## {exp.title}", "",
-             f"Map `{cfg.path.name}` (order {cfg.spec.dynamics.order}): undeformed, "
+             f"Map `{cfg.path.name}` (order {cfg.spec.dynamics.order}, the paper's design "
+             "without margins): undeformed, "
              f"{check['certified_cells']} of {check['cells_total']} cells certified and "
              f"{ok} of {len(sim['trajectories'])} trajectories safe "
              f"(full run: [report]({rel}/report.md)).", ""]

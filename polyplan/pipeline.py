@@ -50,6 +50,7 @@ class RunContext:
 
     progress: Callable[[Any, int, str], Any] = lambda it, n, label: it
     allow_infeasible: bool = False
+    keep_going: bool = False  # a failed verdict is reported but does not stop the run
 
 
 @dataclass(frozen=True)
@@ -483,5 +484,11 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
             if rep.status == "ran" and stage.summary is not None:
                 echo(stage.summary(cfg, values[name]))
         if stage.verdict is not None:
-            stage.verdict(cfg, values[name], ctx)
+            try:
+                stage.verdict(cfg, values[name], ctx)
+            except DesignError as err:
+                if not ctx.keep_going:
+                    raise
+                if echo is not None:
+                    echo(f"[{name}] {err} (continuing)")
     return reports

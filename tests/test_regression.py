@@ -33,18 +33,46 @@ def test_map_matches_its_golden_controllers(path):
 
 
 def test_every_map_in_maps_certifies_every_cell():
-    """Every map at the top of maps/ (both orders) certifies; maps/infeasible/ does not."""
+    """Every map at the top of maps/ certifies; maps/infeasible/ and maps/uncertified/ do not."""
     from polyplan.certify import check_controllers
     from polyplan.regression import ROOT
 
     paths = sorted((ROOT / "maps").glob("*.yaml"))
-    assert len(paths) >= 5
+    assert len(paths) >= 3
     for path in paths:
         cfg = load_map(path)
         _, _, ctrl = synthesize_map(cfg)
         rep = check_controllers(ctrl)
         assert not ctrl.infeasible, (path, [c.spec.id for c in ctrl.infeasible])
         assert not rep.failed, (path, [(c.cell, c.failures) for c in rep.failed])
+
+
+def test_uncertified_second_order_maps_fail_their_handoff_and_really_crash():
+    """maps/uncertified/: the paper's second-order design meets every row of FORMULATION 4b,
+    but some states that leave a cell enter the next outside its certified set (5b). The
+    check says so, and an exact simulation from the reported state crosses the barrier."""
+    import numpy as np
+
+    from polyplan.certify import check_controllers
+    from polyplan.regression import ROOT
+    from polyplan.simulate import cell_loop, simulate
+
+    for path in sorted((ROOT / "maps" / "uncertified").glob("*.yaml")):
+        cfg = load_map(path)
+        _, _, ctrl = synthesize_map(cfg)
+        rep = check_controllers(ctrl)
+        assert rep.failed, path
+        lines = [f for c in rep.failed for f in c.failures]
+        assert all("handoff to cell" in f for f in lines), lines
+        # the worst handoff is a real crash: start just inside the next cell from there
+        worst = min((h for hs in rep.handoffs.values() for h in hs), key=lambda h: h.value)
+        loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+        nxt = ctrl.cells[worst.next_cell].spec
+        x = np.asarray(worst.x) + 1e-6 * (nxt.vertices.mean(axis=0) - worst.x)
+        goal = cfg.objective.goal if cfg.objective.kind == "stabilize" else None
+        tr = simulate(loops, worst.next_cell, np.r_[x, worst.v], goal=goal, arrival_tol=1e-3,
+                      time_limit=1e4, scale=cfg.environment.scale)
+        assert tr.status == "failed" and "crosses barrier face" in tr.message, tr.message
 
 
 def test_compare_reports_cell_gain_old_and_new():
