@@ -173,23 +173,34 @@ def check_to_json(name: str, rep) -> dict:
             "measurement_margin": _finite(c.measurement_margin),
             "margins": [{"family": m.family, "index": m.index, "margin": m.margin,
                          "vertex": m.vertex, "tol": m.tol, "sensitivity": m.sensitivity,
+                         "velocity_sensitivity": m.velocity_sensitivity,
                          "measurement_margin": _finite(m.measurement_margin)}
                         for m in c.margins],
             "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
+            "rho_design": c.rho, "delta_design": c.delta, "robust_margin": c.robust_margin,
+            "handoffs": [{"next_cell": h.next_cell, "face": h.face, "value": h.value,
+                          "x": h.x, "v": h.v, "tol": h.tol, "holds": h.holds}
+                         for h in rep.handoffs.get(c.cell, [])],
         } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
     }
 
 
 def check_from_json(data: dict):
     from .certify import Certificate, CheckReport, Margin
+    from .handoff import Handoff
 
     certs = [Certificate(c["id"], c["mode"],
                          [Margin(m["family"], m["index"], m["margin"], m["vertex"], m["tol"],
-                                 m.get("sensitivity", 0.0)) for m in c["margins"]],
-                         _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]))
+                                 m.get("sensitivity", 0.0), m.get("velocity_sensitivity", 0.0))
+                          for m in c["margins"]],
+                         _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]),
+                         c.get("rho_design", 0.0), c.get("delta_design", 0.0))
              for c in data["cells"]]
+    handoffs = {c["id"]: [Handoff(c["id"], h["next_cell"], h["face"], h["value"], h["x"], h["v"],
+                                  h["tol"]) for h in c["handoffs"]]
+                for c in data["cells"] if c.get("handoffs")}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
-                       [c["status"] for c in data["cells"]])
+                       [c["status"] for c in data["cells"]], handoffs)
 
 
 # ------------------------------------------------------------------ simulate/
@@ -207,13 +218,15 @@ def simulation_to_json(sim) -> dict:
         "map": sim.map, "order": sim.order, "objective": sim.objective, "goal": sim.goal,
         "input_bound": sim.input_bound, "velocity_bound": sim.velocity_bound,
         "time_limit": sim.time_limit, "arrival_tol": sim.arrival_tol, "lap_cell": sim.lap_cell,
-        "all_ok": not sim.failed,
+        "all_ok": not sim.failed, "outside_certified_set": len(sim.outside),
         "trajectories": [{
             "id": i, "start": r.trajectory.start, "start_velocity": r.trajectory.start_velocity,
             "status": r.trajectory.status, "message": r.trajectory.message,
+            "certified_start": r.trajectory.certified_start,
             **_metrics_json(r.metrics),
             "events": [{"cell": s.cell, "t0": s.t0, "t1": s.t1, "end": s.end,
-                        "z1": np.asarray(s.z1).tolist()} for s in r.trajectory.segments],
+                        "z0": np.asarray(s.z0).tolist(), "z1": np.asarray(s.z1).tolist()}
+                       for s in r.trajectory.segments],
             "lap_times": [lp[0] for lp in r.trajectory.laps],
             "lap_points": [lp[1] for lp in r.trajectory.laps],
         } for i, r in enumerate(sim.runs)],
@@ -239,10 +252,11 @@ def simulation_from(data: dict, npz) -> object:
 
     runs = []
     for i, tr in enumerate(data["trajectories"]):
-        segs = [Segment(e["cell"], e["t0"], e["t1"], np.array([]), np.array(e["z1"]), e["end"])
-                for e in tr["events"]]
+        segs = [Segment(e["cell"], e["t0"], e["t1"], np.array(e.get("z0", [])), np.array(e["z1"]),
+                        e["end"]) for e in tr["events"]]
         traj = Trajectory(tr["start"], tr["start_velocity"], tr["status"], tr["message"], segs,
-                          tr["time"], list(zip(tr["lap_times"], tr["lap_points"], strict=True)))
+                          tr["time"], list(zip(tr["lap_times"], tr["lap_points"], strict=True)),
+                          tr.get("certified_start", True))
         m = Metrics(tr["reached"], tr["time"], tr["path_length"], tr["cells"], tr["follows_plan"],
                     tr["min_barrier"], tr["max_input"], tr["max_speed"], tr["laps"],
                     tr["lap_period"], tr["lap_distances"])

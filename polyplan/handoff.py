@@ -34,7 +34,7 @@ def psi_rate(K_h) -> float:
     """``p1``: the larger magnitude of the real roots of ``s^2 + k1 s + k0``."""
     k0, k1 = (float(v) for v in K_h)
     disc = k1 * k1 - 4.0 * k0
-    return 0.5 * (k1 + np.sqrt(max(disc, 0.0)))
+    return float(0.5 * (k1 + np.sqrt(max(disc, 0.0))))
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
         nxt = by_id[s.next_cell]
         p, q, A_ub, b_ub, bounds = entry_states(s, vel.A, vel.b, p1)
         diam = float(np.max(np.ptp(s.vertices, axis=0)))
-        tol = HANDOFF_TOL * (1.0 + vmax + p1 * diam)
+        tol = float(HANDOFF_TOL * (1.0 + vmax + p1 * diam))
         res = []
         for i in nxt.barrier_faces:
             a, b = nxt.A[i], nxt.b[i]
@@ -114,3 +114,27 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
                                sv[1:].tolist(), tol))
         out[s.id] = res
     return out
+
+
+def entry_margin(spec, x, v, p1: float) -> tuple[float, int | None]:
+    """``min_i psi_i(x, v)`` over the cell's barrier faces and the face reaching it: the
+    state ``(x, v)`` (x in the cell) is in the certified set ``E`` iff it is ``>= 0``."""
+    x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
+    faces = list(spec.barrier_faces)
+    psi = [-(spec.A[i] @ v) + p1 * (spec.b[i] - spec.A[i] @ x) for i in faces]
+    j = int(np.argmin(psi))
+    return float(psi[j]), faces[j]
+
+
+def into_entry_set(spec, x, v, p1: float) -> np.ndarray:
+    """``v`` scaled by the largest ``s`` in [0, 1] with ``(x, s v)`` in ``E`` (``psi`` is
+    affine in ``v`` and ``psi(x, 0) = p1 h(x) >= 0``, so ``s = 0`` always qualifies)."""
+    v = np.asarray(v, dtype=float)
+    s = 1.0
+    for i in spec.barrier_faces:
+        a = spec.A[i]
+        h = float(spec.b[i] - a @ x)
+        av = float(a @ v)
+        if av > 0:
+            s = min(s, max(p1 * h, 0.0) / av)
+    return s * v

@@ -258,6 +258,7 @@ class Trajectory:
     segments: list[Segment] = field(default_factory=list)
     time: float = 0.0  # time to the goal (arrived) or simulated time
     laps: list[tuple[float, list[float]]] = field(default_factory=list)  # (time, point)
+    certified_start: bool = True  # order 2: the start is in its cell's certified set (5b)
 
     @property
     def cells(self) -> list[int]:

@@ -24,6 +24,37 @@ def _slacks(c) -> str:
     return ", ".join(parts)
 
 
+def margin_stats(ctrl) -> dict | None:
+    """FORMULATION 4d per map: min, median and max of rho_design over the exit cells, and
+    the cell that limits it (None without exit cells)."""
+    import numpy as np
+
+    cells = [c for c in ctrl.cells if c.spec.mode == "exit" and c.status == "optimal"]
+    if not cells:
+        return None
+    r = np.array([c.rho_design for c in cells])
+    low = cells[int(np.argmin(r))]
+    return {"min": float(r.min()), "median": float(np.median(r)), "max": float(r.max()),
+            "limiting_cell": low.spec.id}
+
+
+def margin_line(ctrl) -> str:
+    """One sentence on the design and its radii."""
+    design = getattr(ctrl, "design", "paper")
+    st = margin_stats(ctrl)
+    if design != "margin":
+        return (f"Design `{design}` (FORMULATION 4a/4b, no room for errors"
+                + (", second order: the check verifies the handoff" if ctrl.order == 2 else "")
+                + ").")
+    if st is None:
+        return "Design `margin`: no exit cells."
+    return (f"Design `margin` (FORMULATION 4d): exit cells are robust to landmark measurement "
+            f"errors of radius rho design, min {_f(st['min'])}, median {_f(st['median'])}, "
+            f"max {_f(st['max'])} (limited by cell {st['limiting_cell']}); goal cells keep the "
+            "nominal design (their equilibrium moves by at most the goal offset per error times "
+            "the error).")
+
+
 def synthesis_summary(ctrl) -> str:
     st = ctrl.stats
     n = len(ctrl.cells)
@@ -39,13 +70,17 @@ def synthesis_summary(ctrl) -> str:
         f"{st.get('tiebreak_time_s', 0):.3f} s inside the tie-break solver, "
         f"{st.get('solver_builds', 0)} solver structures built.",
         "",
-        "| cell | mode | status | objective | slacks | solve ms |",
-        "|---:|---|---|---:|---|---:|",
+        margin_line(ctrl),
+        "",
+        "| cell | mode | status | objective | slacks | rho* | rho design | delta* | "
+        "goal offset per error | solve ms |",
+        "|---:|---|---|---:|---|---:|---:|---:|---:|---:|",
     ]
     for c in ctrl.cells:
         mode = c.spec.mode if c.spec.mode == "goal" else f"exit f{c.spec.exit_face}→{c.spec.next_cell}"
         lines.append(f"| {c.spec.id} | {mode} | {c.status} | {_f(c.objective, 6)} | {_slacks(c)} "
-                     f"| {1e3 * c.solve_time:.2f} |")
+                     f"| {_f(c.rho_max)} | {_f(c.rho_design)} | {_f(c.delta_max)} | "
+                     f"{_f(c.goal_offset_per_error)} | {1e3 * c.solve_time:.2f} |")
     if bad:
         lines += ["", "## Infeasible cells", ""]
         for c in bad:
@@ -66,22 +101,37 @@ def check_summary(name: str, rep: CheckReport) -> str:
         f"{ok} of {n} cells certified.",
         "",
         "| cell | mode | certified | progress | clf | barrier | input | velocity | "
-        "landmark error margin | closed-loop poles |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|---|",
+        "landmark error margin | design radius | worst margin at it | closed-loop poles |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c, status in zip(rep.certificates, rep.statuses, strict=True):
         cert = "yes" if c.certified else ("no (infeasible)" if status != "optimal" else "**no**")
         lines.append(
             f"| {c.cell} | {c.mode} | {cert} | {_f(c.worst('progress'))} | {_f(c.worst('clf'))} | "
             f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "
-            f"{_f(c.measurement_margin, 3)} | {fmt_poles(c.poles)} |")
+            f"{_f(c.measurement_margin, 3)} | {_f(c.rho, 3)} | {_f(c.robust_margin, 3)} | "
+            f"{fmt_poles(c.poles)} |")
+    if rep.handoffs:
+        lines += ["", "## Handoffs (FORMULATION 5b)", "",
+                  "Every state that can leave a cell through its exit face must enter the next "
+                  "cell inside its certified set: the smallest psi = hdot + p1 h of each of the "
+                  "next cell's barrier faces over those states (>= 0 holds).", "",
+                  "| cell | next | face | min psi | at | velocity | holds |",
+                  "|---:|---:|---:|---:|---|---|---|"]
+        for hs in rep.handoffs.values():
+            for h in hs:
+                lines.append(f"| {h.cell} | {h.next_cell} | {h.face} | {_f(h.value, 3)} | "
+                             f"({h.x[0]:.4g}, {h.x[1]:.4g}) | ({h.v[0]:.3g}, {h.v[1]:.3g}) | "
+                             f"{'yes' if h.holds else '**no**'} |")
     fails = [(c, f) for c in rep.certificates for f in c.failures]
     if fails:
         lines += ["", "## Failures", ""] + [f"* cell {c.cell}: {f}" for c, f in fails]
     lines += ["", "Margins are the worst value of each constraint over the vertices with its "
               "slack set to zero, negated: positive means the constraint holds with room. "
               "The landmark error margin is the largest error |delta y_j|_inf of the landmark "
-              "measurements for which every constraint of the cell still holds."]
+              "measurements for which every constraint of the cell still holds; the worst "
+              "margin at the design radius is the smallest margin under the worst errors the "
+              "design is robust to (FORMULATION 4d; it must not be negative)."]
     return "\n".join(lines) + "\n"
 
 
@@ -93,7 +143,10 @@ def simulation_summary(sim) -> str:
         f"# Simulation: {sim.map} (order {sim.order}, {sim.objective})",
         "",
         f"{n - len(bad)} of {n} trajectories "
-        f"{'arrive' if sim.objective == 'stabilize' else 'patrol'} safely. Time limit "
+        f"{'arrive' if sim.objective == 'stabilize' else 'patrol'} safely"
+        + (f" ({len(sim.outside)} start outside the certified set, FORMULATION 5b: their "
+           "outcome is shown but is no design failure)" if sim.outside else "")
+        + ". Time limit "
         f"{sim.time_limit:.6g}, arrival tolerance {sim.arrival_tol:.3g}. Input bound "
         f"{_f(sim.input_bound)}" + (f", velocity bound {_f(vb)}" if vb else "") + ".",
         "",
@@ -107,12 +160,17 @@ def simulation_summary(sim) -> str:
         cells = " ".join(map(str, m.cells[:12])) + (" …" if len(m.cells) > 12 else "")
         last = m.lap_distances[-1] if m.lap_distances else None
         lines.append(
-            f"| {i} | ({s[0]:.4g}, {s[1]:.4g}) | {r.trajectory.status} | {_f(m.time, 6)} | "
+            f"| {i} | ({s[0]:.4g}, {s[1]:.4g}) | {r.trajectory.status}"
+            f"{'' if r.trajectory.certified_start else ' (outside the certified set)'} | "
+            f"{_f(m.time, 6)} | "
             f"{_f(m.path_length)} | {cells} | {_f(m.min_barrier, 3)} | {_f(m.max_input, 3)} | "
             f"{_f(m.max_speed, 3)} | {m.laps if sim.objective == 'patrol' else '—'} | "
             f"{_f(m.lap_period)} | {_f(last, 3)} |")
     if bad:
         lines += ["", "## Failures", ""] + [f"* {r.trajectory.message}" for r in bad]
+    if sim.outside:
+        lines += ["", "## Starts outside the certified set", ""] + [
+            f"* {r.trajectory.message}" for r in sim.outside]
     lines += ["", "min barrier: the smallest h_i = b_i - a_i.x over the barrier faces of the "
               "current cell along the trajectory (>= 0: never outside). Patrol: lap-to-lap "
               "distance is between consecutive crossings of the lap cell's exit face."]

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry.decompose import Decomposition
+from .handoff import entry_margin, into_entry_set, psi_rate
 from .planning import Plan, locate_cell
 from .simulate import CellLoop, Trajectory, cell_loop, sample, simulate
 
@@ -56,7 +57,13 @@ class Simulation:
 
     @property
     def failed(self) -> list[Run]:
-        return [r for r in self.runs if not r.trajectory.ok]
+        """Design failures: runs from certified starts that do not arrive (or patrol)."""
+        return [r for r in self.runs if not r.trajectory.ok and r.trajectory.certified_start]
+
+    @property
+    def outside(self) -> list[Run]:
+        """Order 2: runs whose start is outside its cell's certified set (FORMULATION 5b)."""
+        return [r for r in self.runs if not r.trajectory.certified_start]
 
 
 def random_points(dec: Decomposition, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -115,14 +122,19 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
     time_limit = sim.time_limit or 50.0 * scale / vchar
     arrival_tol = sim.arrival_tol or 1e-3 * scale
     rng = np.random.default_rng(sim.seed)
+    p1 = psi_rate(ctrl.gains["K_h"]) if dyn.order == 2 else 0.0
     starts = [np.array(s, dtype=float) for s in sim.starts]
     vels = [np.array(sim.start_velocity, dtype=float)] * len(starts)
     if sim.random_starts:
         pts = random_points(dec, sim.random_starts, rng)
         starts += list(pts)
         if sim.random_velocity:
+            # uniform in the velocity box, then scaled into the start cell's certified set
             vb = dyn.velocity_bound
-            vels += list(rng.uniform(-vb, vb, size=(sim.random_starts, 2)))
+            raw = rng.uniform(-vb, vb, size=(sim.random_starts, 2))
+            for x, v in zip(pts, raw, strict=True):
+                cell = ctrl.cells[locate_cell(dec, x, 1e-9 * scale)].spec
+                vels.append(into_entry_set(cell, x, v, p1))
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
     lap_cell = plan.cycle[0] if plan.cycle else None
@@ -134,6 +146,14 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
         traj = simulate(loops, c0, z0, goal=goal, arrival_tol=arrival_tol,
                         time_limit=time_limit, scale=scale, lap_cell=lap_cell,
                         laps_wanted=sim.laps if lap_cell is not None else 0)
+        if dyn.order == 2:
+            psi, face = entry_margin(ctrl.cells[c0].spec, x0, v0, p1)
+            if psi < -1e-9 * (1.0 + p1 * scale + dyn.velocity_bound):
+                traj.certified_start = False
+                traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({v0[0]:.3g}, "
+                                f"{v0[1]:.3g}) is outside the certified set of cell {c0} (psi of "
+                                f"face {face} = {psi:.3g} < 0): not a design failure; "
+                                + (traj.message or traj.status))
         end = traj.segments[-1].t1 if traj.segments else 0.0
         dt = max(end, 1e-12) / sim.samples
         t, z, cells = sample(traj, loops, dt)
