@@ -105,6 +105,7 @@ def controllers_to_json(ctrl) -> dict:
         cell["delta_max"] = c.delta_max
         cell["delta_design"] = c.delta_design
         cell["goal_offset_per_error"] = c.goal_offset_per_error
+        cell["goal_offset_per_velocity_error"] = c.goal_offset_per_velocity_error
         cells.append(cell)
     return {
         "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
@@ -136,7 +137,8 @@ def controllers_from_json(data: dict):
                                     c.get("violations", []), c.get("design", "paper"),
                                     c.get("rho_max"), c.get("rho_design", 0.0),
                                     c.get("delta_max"), c.get("delta_design", 0.0),
-                                    c.get("goal_offset_per_error")))
+                                    c.get("goal_offset_per_error"),
+                                    c.get("goal_offset_per_velocity_error")))
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),

@@ -8,6 +8,7 @@ it is what says "certified", for synthesized, stored or deformed controllers ali
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import control
@@ -136,6 +137,13 @@ class Certificate:
     failures: list[str] = field(default_factory=list)
     rho: float = 0.0  # the design's landmark-error radius the certificate also covers (4d)
     delta: float = 0.0  # the design's velocity-error radius
+    handoff_failure: str | None = None  # order 2: the worst failed handoff (also in failures)
+
+    @property
+    def rows_certified(self) -> bool:
+        """The cell's own rows hold (order 2: for states that enter it in its set E),
+        whatever its handoff to the next cell."""
+        return all(f != self.handoff_failure for f in self.failures)
 
     @property
     def robust_margin(self) -> float | None:
@@ -160,7 +168,13 @@ class Certificate:
         field vanishes there whatever the errors), so they are left out."""
         ms = [m for m in self.margins
               if not (self.mode == "goal" and m.family in ("progress", "clf"))]
-        return min(m.measurement_margin for m in ms) if ms else float("inf")
+        if not ms:
+            return float("inf")
+        if self.delta == 0:
+            return min(m.measurement_margin for m in ms)
+        # at the design's velocity error: (margin - delta ||w||_1) / sensitivity
+        return min(dataclasses.replace(m, margin=m.margin - self.delta * m.velocity_sensitivity)
+                   .measurement_margin for m in ms)
 
 
 def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
@@ -197,12 +211,18 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
                     f"{m.name} is violated by {-r:.3g} at {fmt_point(m.vertex[:2])} under the "
                     f"design's errors (landmark {cert.rho:.3g}, velocity {cert.delta:.3g})")
     if cell.mode == "exit":
+        what = "progress towards the exit" if strict_family == "progress" else "the CLF decrease"
         m = min((m for m in cert.margins if m.family == strict_family), key=lambda m: m.margin)
+        robust = m.robust_margin(cert.rho, cert.delta)
         if m.holds and m.margin <= m.tol:
-            what = "progress towards the exit" if strict_family == "progress" else "the CLF decrease"
             cert.failures.append(
                 f"{what} has no strict margin (margin {m.margin:.3g} at {fmt_point(m.vertex[:2])}): "
                 "the exit face may never be reached")
+        elif (cert.rho > 0 or cert.delta > 0) and robust >= -m.tol and robust <= m.tol:
+            cert.failures.append(
+                f"{what} has no strict margin under the design's errors (margin {robust:.3g} at "
+                f"{fmt_point(m.vertex[:2])}): with the worst errors of the design radii the exit "
+                "face may never be reached; use a margin_fraction below 1")
     else:
         if np.any(cert.poles.real >= 0):
             cert.failures.append(f"the closed loop is not Hurwitz: poles {fmt_poles(cert.poles)}")
@@ -225,8 +245,19 @@ def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool) -> np.ndarray | N
     return np.all(X == cell.vertices[cell.goal_vertex], axis=1)
 
 
-def _mask(values: np.ndarray, drop: np.ndarray | None) -> np.ndarray:
-    return values if drop is None else np.where(drop, -np.inf, values)
+def _through_goal(cell: CellSpec) -> tuple[int, int]:
+    """The two faces through the goal vertex: their barriers are tight at g by construction."""
+    g = cell.goal_vertex
+    return ((g - 1) % len(cell.vertices), g)
+
+
+def _mask(values: np.ndarray, drop: np.ndarray | None, cell: CellSpec | None = None,
+          face: int | None = None) -> np.ndarray:
+    """``values`` without the points in ``drop``, for the barrier rows of the two faces
+    through the goal only (every other row must still hold at the goal)."""
+    if drop is None or cell is None or face not in _through_goal(cell):
+        return values
+    return np.where(drop, -np.inf, values)
 
 
 def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: float = 0.0,
@@ -267,10 +298,10 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - P @ a
-        margins.append(_margin("barrier", i, _mask(U @ a - c_h * h, drop),
+        margins.append(_margin("barrier", i, _mask(U @ a - c_h * h, drop, cell, i),
                                Umag.sum(1) + c_h * np.abs(h), P, sens(a), off, l1(a)))
     for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-        margins.append(_margin("input", r, _mask(U @ a - bu, drop), Umag.sum(1) + abs(bu), P,
+        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P,
                                sens(a), off, l1(a)))
     A_cl = -sk * np.eye(2)
     eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
@@ -315,16 +346,15 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
-        margins.append(_margin("barrier", i, _mask(U @ a + k1 * (Vv @ a) - k0 * h, drop),
+        margins.append(_margin("barrier", i, _mask(U @ a + k1 * (Vv @ a) - k0 * h, drop, cell, i),
                                um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), off))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
-        margins.append(_margin("velocity", j, _mask(U @ a - c_w * hw, drop),
-                               um + c_w * np.abs(hw), pts, sens(a), off))
+        margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
+                               sens(a), off))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, _mask(U @ a - bu, drop), um + abs(bu), pts,
-                                   sens(a), off))
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
     A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     eq = None
     if cell.mode == "goal":
@@ -374,9 +404,20 @@ def check_controllers(ctrl) -> CheckReport:
     from .handoff import check_handoffs
 
     certs = [certify_cell(ctrl, c) for c in ctrl.cells]
+    try:  # the stored gains, too, must have stable (order 2: real) transversal poles
+        check_gains(ctrl.gains)
+    except ConfigError as err:
+        for cert in certs:
+            cert.failures.append(f"{err.where}: {err.detail}")
+    for cert, c in zip(certs, ctrl.cells, strict=True):
+        if c.design == "margin" and c.spec.mode == "exit" and c.rho_design == 0 \
+                and c.delta_design == 0:
+            cert.failures.append("the margin design left this exit cell no room for errors "
+                                 f"(largest landmark-error radius {c.rho_max})")
     handoffs = check_handoffs(ctrl)
     for cert in certs:
         bad = [h for h in handoffs.get(cert.cell, []) if not h.holds]
         if bad:
-            cert.failures.append(min(bad, key=lambda h: h.value).line())
+            cert.handoff_failure = min(bad, key=lambda h: h.value).line()
+            cert.failures.append(cert.handoff_failure)
     return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs)

@@ -22,9 +22,10 @@ SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
 BOX = BoxSet.box(1.0)
 
 
-def _problem(cell, rho=0.0, delta=0.0, K_V=0.02):
+def _problem(cell, rho=0.0, delta=0.0, K_V=0.02, progress_rho=None):
     off = cell.vertices.mean(axis=0)
-    return first_order(cell.translated(off), off, [1.0], [K_V], BOX, W1, rho, delta)
+    return first_order(cell.translated(off), off, [1.0], [K_V], BOX, W1, rho, delta,
+                       progress_rho)
 
 
 def _feasible(cell, rho, delta):
@@ -82,10 +83,11 @@ def _perturbed(cell, deltas):
 
 
 def _designed(cell, fraction=0.5):
+    """As the margin design does it: every row at rho_d, progress half-way to rho*."""
     nominal = _problem(cell)
     r_star = rho_max(nominal, 0.0, CACHE)
     rho_d = fraction * r_star
-    res = solve(_problem(cell, rho_d))
+    res = solve(_problem(cell, rho_d, progress_rho=0.5 * (rho_d + r_star)))
     return res, r_star, rho_d
 
 
@@ -102,13 +104,10 @@ def test_no_landmark_error_within_the_design_radius_breaks_the_certificate(cell)
         cert = certify_first_order(_perturbed(cell, d), k, [1.0], [0.02], BOX.A, BOX.b)
         assert cert.certified, cert.failures
     # the worst error of every row, delta_j = rho sign(k_j) sign(w) (w the row's direction):
-    # at rho_d every row still holds (a tight robust row may leave progress exactly 0 there),
-    # and strictly inside the radius the certificate holds with strict progress
+    # every row holds and progress stays strict (the progress row has extra room)
     for w in [cell.n, *cell.A, *BOX.A]:
         d = rho_d * np.sign(k)[:, None] * np.sign(w)[None, :]
         cert = certify_first_order(_perturbed(cell, d), k, [1.0], [0.02], BOX.A, BOX.b)
-        assert all(mg.holds for mg in cert.margins), cert.failures
-        cert = certify_first_order(_perturbed(cell, 0.999 * d), k, [1.0], [0.02], BOX.A, BOX.b)
         assert cert.certified, cert.failures
     # the check under the design's errors agrees
     ctrl, cc = controllers_for(cell, res)
@@ -247,3 +246,50 @@ def test_an_absolute_radius_above_rho_max_fails_naming_the_cell(tmp_path):
     assert bad and all(c["rho_max"] < 3.2 for c in bad)
     ok = [c for c in data["cells"] if c["status"] == "optimal" and c["mode"] == "exit"]
     assert all(c["rho_max"] >= 3.2 and c["rho_design"] == 3.2 for c in ok)
+
+
+def test_at_the_largest_radius_the_check_refuses_a_stalling_exit():
+    # review finding: at rho_d = rho* the worst constant error puts the equilibrium on the
+    # exit face of the square (the robot never leaves); the check must not certify it
+    cell = spec(SQUARE, "exit", 1)
+    res, r_star, _ = _designed(cell, fraction=1.0)
+    ctrl, cc = controllers_for(cell, res)
+    cc.rho_design = r_star
+    cert = certify_cell(ctrl, cc)
+    assert not cert.certified
+    assert any("no strict margin under the design's errors" in f for f in cert.failures)
+
+
+def test_the_check_applies_the_pole_rules_to_stored_gains():
+    from polyplan.certify import check_controllers
+
+    cfg = load_map("maps/uncertified/fig2-order2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    ctrl.gains["K_h"] = [0.1, 0.5]  # complex poles: a tampered artifact
+    rep = check_controllers(ctrl)
+    assert all(any("complex poles" in f for f in c.failures) for c in rep.certificates)
+
+
+def test_a_margin_design_cell_without_room_is_not_certified():
+    from polyplan.certify import check_controllers
+
+    cfg = load_map("maps/fig2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    victim = next(c for c in ctrl.cells if c.spec.mode == "exit")
+    victim.rho_design = 0.0
+    rep = check_controllers(ctrl)
+    cert = rep.certificates[victim.spec.id]
+    assert not cert.certified and "no room for errors" in cert.failures[-1]
+
+
+def test_margin_at_the_design_velocity_error():
+    # landmark and velocity errors both 'auto': the landmark margin is reported at the
+    # design's velocity error, and it covers the landmark design radius
+    cfg = load_map("maps/fig2.yaml").with_synthesis(landmark_error="auto", velocity_error="auto")
+    values = compute(cfg, "check")
+    for c, cert in zip(values["synthesize"].cells, values["check"].certificates, strict=True):
+        assert cert.certified, cert.failures
+        if c.spec.mode == "exit":
+            assert c.delta_design > 0 and c.rho_design > 0
+            assert cert.measurement_margin >= c.rho_design * (1 - 1e-6)
+            assert c.delta_design == pytest.approx(0.5 * c.delta_max, rel=1e-9)

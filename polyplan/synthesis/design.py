@@ -49,6 +49,7 @@ class ControllerCell:
     delta_max: float | None = None  # largest velocity-error radius at rho_design (order 1)
     delta_design: float = 0.0
     goal_offset_per_error: float | None = None  # goal cells: equilibrium shift per unit error
+    goal_offset_per_velocity_error: float | None = None  # ... per unit velocity error
 
 
 @dataclass
@@ -61,6 +62,7 @@ class Margins:
     delta_design: float = 0.0
     goal_offset_per_error: float | None = None
     violations: list[dict] = field(default_factory=list)
+    goal_offset_per_velocity_error: float | None = None
 
 
 @dataclass
@@ -99,8 +101,8 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
     """FORMULATION 4a (``paper``) or 4d (``margin``) for one cell, in local coordinates."""
     K_h, K_V = gains["K_h"], gains["K_V"]
 
-    def build(rho=0.0, delta=0.0):
-        return first_order(local, offset, K_h, K_V, input_set, weights, rho, delta)
+    def build(rho=0.0, delta=0.0, progress_rho=None):
+        return first_order(local, offset, K_h, K_V, input_set, weights, rho, delta, progress_rho)
 
     def solve(prob):
         return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
@@ -111,7 +113,8 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
         res = solve(nominal)
         k = res.block("k")
         off = float(np.abs(k).sum() / k.sum()) if k.sum() > 0 else None
-        return res, Margins(0.0, 0.0, 0.0, 0.0, off)
+        voff = float(1.0 / k.sum()) if k.sum() > 0 else None
+        return res, Margins(0.0, 0.0, 0.0, 0.0, off, goal_offset_per_velocity_error=voff)
     if design == "paper":
         return solve(nominal), Margins(rho_max(nominal, 0.0, cache, syn.solver), 0.0,
                                        delta_max(nominal, 0.0, cache, syn.solver), 0.0)
@@ -133,7 +136,9 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
     elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
         bad.append(_radius_violation(local.id, "velocity_error", delta_d, d_star,
                                      f"at landmark_error {rho_d:.4g}"))
-    res = solve(build(rho_d, delta_d))
+    # progress gets room beyond the design radius (half-way to rho*), so that it stays
+    # strictly positive under every error of the design radii, the worst one included
+    res = solve(build(rho_d, delta_d, max(rho_d, 0.5 * (rho_d + r_star))))
     if bad:
         res.status = "infeasible"
     return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
@@ -181,7 +186,8 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
         cells.append(ControllerCell(
             cell, res.status, cg, slacks, res.objective, res.lp_objective,
             time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
-            mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error))
+            mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
+            mg.goal_offset_per_velocity_error))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),

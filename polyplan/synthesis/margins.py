@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import DesignError
 from .models import CellProblem
 from .robust import LinearProgram
 from .solve import ConicCache
@@ -63,7 +64,8 @@ def _pattern(A: np.ndarray, n_rows: int, n_cols: int) -> np.ndarray:
 def rho_max(prob: CellProblem, delta: float, cache: ConicCache, solver: str = "highs") -> float:
     """``rho*``: the largest landmark-error radius for which the cell's rows are feasible at
     the velocity-error radius ``delta`` (one LP, Charnes-Cooper). 0 when even ``rho = 0`` is
-    infeasible or has no room."""
+    infeasible or has no room. The LP is always feasible (the zero point), so a solver
+    failure raises :class:`DesignError`."""
     G, g0, w1 = _rows(prob)
     m = G.shape[1]
     # columns: k' (m), sigma, z, t (m)
@@ -80,8 +82,9 @@ def rho_max(prob: CellProblem, delta: float, cache: ConicCache, solver: str = "h
     cost[m + 1] = -1.0
     out = cache.solve(solver, LinearProgram(A, np.full(len(uba), -np.inf), uba, lbx, ubx, cost, n,
                                             _pattern(A, len(g0), m + 2)))
-    if not out.ok:
-        return 0.0
+    if not out.ok:  # the zero point is feasible and the input rows bound it: a solver failure
+        raise DesignError(f"the LP of the largest landmark-error radius failed ({out.status})",
+                          where=f"cell {prob.cell.id}")
     return max(float(out.x[m + 1]), 0.0) + 0.0  # + 0.0: no -0
 
 

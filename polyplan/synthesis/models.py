@@ -141,16 +141,20 @@ class _Rows:
         return np.array(self.w).reshape(-1, 2)
 
 
-def _error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: float,
+def _error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: np.ndarray,
                    delta: float) -> tuple[ErrorFactor, ...]:
     """FORMULATION 4d: landmark j's measurement error ``delta_j`` (``|delta_j|_inf <= rho``)
     enters every row as ``w . K_j delta_j``, the velocity error ``d`` (``|d|_inf <= delta``)
     as ``w . d``. ``landmark_cols[j][r, c]`` is the index in theta of ``(K_j)_{rc}`` (first
-    order: ``K_j = k_j I``, so both diagonal entries name ``k_j`` and the others are -1)."""
+    order: ``K_j = k_j I``, so both diagonal entries name ``k_j`` and the others are -1).
+    ``rho`` is per row (the progress row may be asked for more room than the others): the
+    box has the largest radius and each row's coefficients are scaled to its own."""
     K = len(W)
     out = []
-    if rho > 0:
-        box = BoxSet.box(rho).polytope()
+    R = float(np.max(rho)) if len(rho) else 0.0
+    if R > 0:
+        box = BoxSet.box(R).polytope()
+        scale = (np.asarray(rho, dtype=float) / R)[:, None]
         for j, cols in enumerate(landmark_cols):
             C = np.zeros((K, 2, n))
             mask = np.zeros((K, 2, n), dtype=bool)
@@ -158,7 +162,7 @@ def _error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: 
                 for c in range(2):
                     if cols[r, c] >= 0:
                         # w . K_j delta_j = sum_{r,c} w_r (K_j)_{rc} (delta_j)_c
-                        C[:, c, cols[r, c]] += W[:, r]
+                        C[:, c, cols[r, c]] += scale[:, 0] * W[:, r]
                         mask[:, c, cols[r, c]] = True
             out.append(ErrorFactor(f"landmark {j}", box, C, np.zeros((K, 2)), mask))
     if delta > 0:
@@ -168,9 +172,13 @@ def _error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: 
 
 
 def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
-                weights: dict[str, float], rho: float = 0.0, delta: float = 0.0) -> CellProblem:
+                weights: dict[str, float], rho: float = 0.0, delta: float = 0.0,
+                progress_rho: float | None = None) -> CellProblem:
     """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell; with
-    ``rho``/``delta`` > 0 every row is robust to those measurement/velocity errors (4d)."""
+    ``rho``/``delta`` > 0 every row is robust to those measurement/velocity errors (4d).
+    ``progress_rho`` (default ``rho``): the landmark-error radius of the progress row alone;
+    a value above ``rho`` keeps progress strictly positive under every error of radius
+    ``rho``, the boundary included."""
     (c_h,), (c_V,) = K_h, K_V
     Y = cell.landmarks.T  # (2, m)
     m = Y.shape[1]
@@ -205,7 +213,9 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
     Q = Polytope(cell.A, cell.b, cell.vertices)
     lb, ub = _bounds(lay, ("beta", "S_l", "S_b"))
     cols = [np.array([[kb.start + j, -1], [-1, kb.start + j]]) for j in range(m)]
-    errors = _error_factors(rows.u_dirs, n, cols, rho, delta)
+    row_rho = np.full(len(rows.d0), float(rho))
+    row_rho[0] = rho if progress_rho is None else float(progress_rho)  # row 0: progress
+    errors = _error_factors(rows.u_dirs, n, cols, row_rho, delta)
     return CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, _cost(lay, weights),
                        [rows.build(Q, errors)], ("k",), ("beta", "S_l", "S_b"),
                        {"K_h": list(K_h), "K_V": list(K_V)}, rows.u_dirs, rho, delta)

@@ -1,0 +1,88 @@
+"""Falsification: an exact simulation as a witness against the certificates.
+
+For a designed map, random admissible starts (order 2: with random velocities in the start
+cell's certified set, FORMULATION 5b) are simulated exactly. The certificates promise:
+
+* a trajectory that starts in a cell's certified set, in a cell whose certificate holds,
+  never crosses a barrier of that cell;
+* it enters the next cell inside that cell's certified set when the handoff holds (which the
+  certificate of the cell it leaves includes).
+
+So a barrier crossing in cell ``c_i`` of a trajectory ``c_0, ..., c_i`` is a
+**counterexample** when ``c_0 .. c_{i-1}`` are certified (their rows and handoffs) and the rows
+of ``c_i`` hold. There must never be one. The counts also say how much of each trajectory the
+certificates covered (its ``guaranteed`` segments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .certify import check_controllers
+from .handoff import into_entry_set, psi_rate
+from .planning import locate_cell
+from .simulate import cell_loop, simulate
+from .trajectories import random_points
+
+
+@dataclass
+class Falsification:
+    cells: int
+    certified: int  # cells certified (rows and handoff)
+    trajectories: int
+    crashes: int  # trajectories that cross a barrier, anywhere
+    guaranteed_crashes: int  # of which where the certificates promised safety: must be 0
+    guaranteed_segments: int  # segments covered by the certificates
+    segments: int
+    counterexamples: list[str] = field(default_factory=list)
+
+    @property
+    def map_certified(self) -> bool:
+        return self.certified == self.cells
+
+
+def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float,
+            velocity_bound: float | None = None, time_limit: float | None = None) -> Falsification:
+    """Simulate ``starts`` random admissible starts exactly and count counterexamples."""
+    rep = check_controllers(ctrl)
+    certs = {c.cell: c for c in rep.certificates}
+    loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    lap_cell = plan.cycle[0] if plan.cycle else None
+    order = ctrl.order
+    p1 = psi_rate(ctrl.gains["K_h"]) if order == 2 else 0.0
+    vchar = velocity_bound if order == 2 else float(ctrl.input_set.b[0])
+    horizon = time_limit or 50.0 * scale / vchar
+    out = Falsification(len(ctrl.cells), sum(c.certified for c in rep.certificates), 0, 0, 0,
+                        0, 0)
+    for x0 in random_points(dec, starts, rng):
+        c0 = locate_cell(dec, x0, 1e-9 * scale)
+        if c0 is None or ctrl.cells[c0].status != "optimal":
+            continue
+        if order == 2:
+            v = rng.uniform(-velocity_bound, velocity_bound, 2)
+            z0 = np.concatenate([x0, into_entry_set(ctrl.cells[c0].spec, x0, v, p1)])
+        else:
+            z0 = x0
+        tr = simulate(loops, c0, z0, goal=goal, arrival_tol=1e-3 * scale, time_limit=horizon,
+                      scale=scale, lap_cell=lap_cell, laps_wanted=1 if lap_cell is not None else 0)
+        out.trajectories += 1
+        segs = tr.segments
+        out.segments += len(segs)
+        covered = 0
+        for i, s in enumerate(segs):
+            if not all(certs[p.cell].certified for p in segs[:i]):
+                break
+            if not certs[s.cell].rows_certified:
+                break
+            covered = i + 1
+        out.guaranteed_segments += covered
+        crashed = bool(segs) and segs[-1].end in ("barrier", "velocity")
+        if crashed:
+            out.crashes += 1
+            if covered == len(segs):
+                out.guaranteed_crashes += 1
+                out.counterexamples.append(tr.message)
+    return out
