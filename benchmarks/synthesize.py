@@ -1,7 +1,7 @@
 """Synthesis benchmark: wall time per cell against the time inside the solvers, and the
 same LPs solved through cvxpy, for generated maps of about 10, 100, 1,000 and 10,000 cells.
 
-    .venv/bin/python benchmarks/synthesize.py [--quick] [--order 1|2] [--cvxpy-sample N]
+    .venv/bin/python benchmarks/synthesize.py [--quick] [--order 1|2] [--design D] [--cvxpy-sample N]
 
 Maps: a rectangular hall with a jittered grid of square pillars (first order, the default
 gains of maps/fig2.yaml). Columns: cells; wall ms per cell (whole synthesize stage:
@@ -9,6 +9,9 @@ building the LP, HiGHS, tie-break, tight slacks); ms per cell inside HiGHS (the 
 inside the tie-break QP solver; wall / (HiGHS + QP); cvxpy: the same dual LPs (without
 tie-break) solved with cvxpy + HiGHS on a sample of cells, wall ms per cell and ms inside
 its solver. Aim: <= 1 ms per first-order cell and within 2x of the time inside the solvers.
+First order runs both designs (FORMULATION 4d): ``paper`` (one LP and the tie-break) and
+``margin`` (the radius LPs rho* and delta*, the robust LP and its tie-break); the margin
+design's aim is the paper design's cost plus at most 50 %. "HiGHS ms" counts every LP.
 """
 
 from __future__ import annotations
@@ -40,14 +43,16 @@ def pillar_hall(k: int, seed: int = 0):
     return env, (side - 4.0, side - 4.0)
 
 
-def spec(order: int) -> MapSpec:
+def spec(order: int, design: str | None = None) -> MapSpec:
     data = {"environment": {"boundary": [[0, 0], [1, 0], [1, 1]]},
             "objective": {"kind": "stabilize", "goal": [0.5, 0.2]}}
     if order == 1:
         data["gains"] = {"K_h": [1.0], "K_V": [0.02]}
     else:
         data["dynamics"] = {"order": 2, "input_bound": 1.0, "velocity_bound": 1.0}
-        data["gains"] = {"K_h": [0.1, 0.5], "K_V": [0.01, 0.5], "K_vel": [1.0]}
+        data["gains"] = {"K_h": [0.06, 0.5], "K_V": [0.01, 0.5], "K_vel": [1.0]}
+    if design is not None:
+        data["synthesis"] = {"design": design}
     return MapSpec.model_validate(data)
 
 
@@ -89,13 +94,16 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="only the ~10 and ~100 cell maps")
     ap.add_argument("--order", type=int, default=1, choices=[1, 2])
     ap.add_argument("--cvxpy-sample", type=int, default=200)
+    ap.add_argument("--design", choices=["margin", "paper", "both"], default="both",
+                    help="first order: which design(s) to time (order 2: paper)")
     args = ap.parse_args()
     ks = [2, 7, 21, 68]  # about 10, 100, 1,000 and 10,000 cells
     if args.quick:
         ks = ks[:2]
-    sp = spec(args.order)
-    head = (f"{'cells':>6} {'wall ms/cell':>12} {'HiGHS ms':>9} {'QP ms':>7} {'wall/solvers':>12} "
-            f"{'builds':>6} {'cvxpy ms/cell':>13} {'cvxpy solver ms':>15}")
+    designs = ["paper"] if args.order == 2 else (
+        ["paper", "margin"] if args.design == "both" else [args.design])
+    head = (f"{'design':>6} {'cells':>6} {'wall ms/cell':>12} {'HiGHS ms':>9} {'QP ms':>7} "
+            f"{'wall/solvers':>12} {'builds':>6} {'cvxpy ms/cell':>13} {'cvxpy solver ms':>15}")
     print(f"order {args.order}")
     print(head)
     print("-" * len(head))
@@ -103,17 +111,20 @@ def main() -> None:
         env, goal = pillar_hall(k)
         dec = decompose(env, "auto", goal)
         plan = plan_stabilize(dec)
-        t0 = time.perf_counter()
-        ctrl = design("bench", dec, plan, sp)
-        wall = time.perf_counter() - t0
-        n = len(ctrl.cells)
-        lp = sum(c.solver_time for c in ctrl.cells) / n
-        qp = sum(c.tiebreak_time for c in ctrl.cells) / n
-        cv = cvxpy_times(dec, plan, sp, min(args.cvxpy_sample, n))
-        cv_txt = "not installed" if cv is None else f"{1e3 * cv[0]:>13.2f} {1e3 * cv[1]:>15.3f}"
-        bad = f"  ({len(ctrl.infeasible)} infeasible)" if ctrl.infeasible else ""
-        print(f"{n:>6} {1e3 * wall / n:>12.3f} {1e3 * lp:>9.3f} {1e3 * qp:>7.3f} "
-              f"{wall / n / (lp + qp):>12.2f} {ctrl.stats['solver_builds']:>6} {cv_txt}{bad}")
+        for d in designs:
+            sp = spec(args.order, d)
+            t0 = time.perf_counter()
+            ctrl = design("bench", dec, plan, sp)
+            wall = time.perf_counter() - t0
+            n = len(ctrl.cells)
+            lp = sum(c.solver_time for c in ctrl.cells) / n
+            qp = sum(c.tiebreak_time for c in ctrl.cells) / n
+            cv = cvxpy_times(dec, plan, sp, min(args.cvxpy_sample, n)) if d == "paper" else None
+            cv_txt = ("not installed" if d == "paper" else "—") if cv is None else \
+                f"{1e3 * cv[0]:>13.2f} {1e3 * cv[1]:>15.3f}"
+            bad = f"  ({len(ctrl.infeasible)} infeasible)" if ctrl.infeasible else ""
+            print(f"{d:>6} {n:>6} {1e3 * wall / n:>12.3f} {1e3 * lp:>9.3f} {1e3 * qp:>7.3f} "
+                  f"{wall / n / (lp + qp):>12.2f} {ctrl.stats['solver_builds']:>6} {cv_txt}{bad}")
 
 
 if __name__ == "__main__":
