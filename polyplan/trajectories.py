@@ -106,14 +106,52 @@ def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -
                    max(len(laps) - 1, 0), period, dists)
 
 
+@dataclass(frozen=True)
+class SimSettings:
+    """What every trajectory of a map shares: the goal, the time limit, the arrival
+    tolerance, the lap cell and how many laps a patrol must complete."""
+
+    goal: np.ndarray | None
+    time_limit: float
+    arrival_tol: float
+    scale: float
+    lap_cell: int | None
+    laps: int
+    samples: int
+
+
+def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float) -> SimSettings:
+    """The map's simulation settings (``simulation`` section, with its defaults)."""
+    sim, dyn = spec.simulation, spec.dynamics
+    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
+    lap_cell = plan.cycle[0] if plan.cycle else None
+    return SimSettings(goal, sim.time_limit or 50.0 * scale / vchar,
+                       sim.arrival_tol or 1e-3 * scale, scale, lap_cell,
+                       sim.laps if lap_cell is not None else 0, sim.samples)
+
+
+def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: SimSettings,
+                   x0, v0=None, start_cell: int | None = None) -> Run:
+    """One exact trajectory from ``x0`` (second order: with velocity ``v0``), sampled, with
+    its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``."""
+    x0 = np.asarray(x0, dtype=float)
+    c0 = locate_cell(dec, x0, 1e-9 * st.scale) if start_cell is None else start_cell
+    z0 = x0 if loops[0].order == 1 else np.concatenate([x0, np.asarray(v0, dtype=float)])
+    traj = simulate(loops, c0, z0, goal=st.goal, arrival_tol=st.arrival_tol,
+                    time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
+                    laps_wanted=st.laps)
+    end = traj.segments[-1].t1 if traj.segments else 0.0
+    dt = max(end, 1e-12) / st.samples
+    t, z, cells = sample(traj, loops, dt)
+    return Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells)
+
+
 def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale: float,
                     progress=lambda it, n, label: it) -> Simulation:
     sim, dyn = spec.simulation, spec.dynamics
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
-    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
-    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
-    time_limit = sim.time_limit or 50.0 * scale / vchar
-    arrival_tol = sim.arrival_tol or 1e-3 * scale
+    st = sim_settings(dec, plan, spec, scale)
     rng = np.random.default_rng(sim.seed)
     starts = [np.array(s, dtype=float) for s in sim.starts]
     vels = [np.array(sim.start_velocity, dtype=float)] * len(starts)
@@ -125,19 +163,8 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
             vels += list(rng.uniform(-vb, vb, size=(sim.random_starts, 2)))
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
-    lap_cell = plan.cycle[0] if plan.cycle else None
-    runs = []
-    tol = 1e-9 * scale
-    for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate"):
-        c0 = locate_cell(dec, x0, tol)
-        z0 = x0 if dyn.order == 1 else np.concatenate([x0, v0])
-        traj = simulate(loops, c0, z0, goal=goal, arrival_tol=arrival_tol,
-                        time_limit=time_limit, scale=scale, lap_cell=lap_cell,
-                        laps_wanted=sim.laps if lap_cell is not None else 0)
-        end = traj.segments[-1].t1 if traj.segments else 0.0
-        dt = max(end, 1e-12) / sim.samples
-        t, z, cells = sample(traj, loops, dt)
-        runs.append(Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells))
+    runs = [simulate_start(dec, plan, loops, st, x0, v0)
+            for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate")]
     return Simulation(name, dyn.order, plan.objective,
-                      None if goal is None else goal.tolist(), dyn.input_bound,
-                      dyn.velocity_bound, time_limit, arrival_tol, lap_cell, runs)
+                      None if st.goal is None else st.goal.tolist(), dyn.input_bound,
+                      dyn.velocity_bound, st.time_limit, st.arrival_tol, st.lap_cell, runs)
