@@ -9,6 +9,7 @@
     polyplan deform MAP            stored gains, moved map  -> artifacts/<map>/deform/
     polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
+    polyplan export MAP --format c|casadi|json --out DIR   the switched law as code
 """
 
 from __future__ import annotations
@@ -192,6 +193,34 @@ def paper(pipeline_file: Path, out: Path, force: bool) -> None:
     try:
         run_paper(pipeline_file, out=out, force=force, echo=click.echo,
                   ctx=RunContext(progress=_progress))
+    except PolyplanError as err:
+        _fail(err)
+
+
+@main.command("export")
+@_map
+@click.option("--format", "fmt", type=click.Choice(["c", "casadi", "json"]), required=True,
+              help="c: C source, header and example main (CasADi code generation); casadi: "
+                   "a serialized casadi.Function; json: controllers.json and its JSON Schema.")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder to write the files into (created if needed).")
+@click.option("--name", "name", default="polyplan_controller", show_default=True,
+              help="Name of the function (and of the files): a C identifier.")
+@_synthesis_options
+def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | None,
+               formulation: str | None, allow_infeasible: bool) -> None:
+    """Synthesize and check MAP in memory, then write its switched law to OUT.
+
+    The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
+    cell (docs/api.md). Exits 1, writing nothing, if the design is not certified, unless
+    --allow-infeasible.
+    """
+    from .api import synthesize
+
+    try:
+        d = synthesize(map_file, solver=solver, formulation=formulation)
+        for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
+            click.echo(f"wrote {f}")
     except PolyplanError as err:
         _fail(err)
 

@@ -588,12 +588,21 @@ def load_map(path: str | Path) -> MapConfig:
     if not isinstance(data, dict):
         raise ConfigError("the file must be a YAML mapping (keys such as environment, "
                           "objective, gains)", where=str(path))
+    return map_from_data(data, path)
+
+
+def map_from_data(data: Any, path: Path, *, base: Path | None = None) -> MapConfig:
+    """Validate an already parsed map document; errors are located at ``path``, and
+    ``environment.geometry`` is relative to ``base`` (default: ``path``'s folder)."""
+    if not isinstance(data, dict):
+        raise ConfigError("a map is a mapping (keys such as environment, objective, gains)",
+                          where=str(path))
     try:
         spec = MapSpec.model_validate(data)
     except ValidationError as err:
         raise _first_error(err).located(str(path)) from None
     try:
-        env = _environment(spec, path.parent)
+        env = _environment(spec, path.parent if base is None else base)
         _check_objective(spec, env)
     except PolyplanError as err:
         raise err.located(str(path)) from None

@@ -44,3 +44,7 @@ class DesignError(PolyplanError):
     The stage's artifacts are written (they explain why); the exit code is 1, not 2."""
 
     exit_code = 1
+
+
+class GeometryWarning(UserWarning):
+    """Something in the input geometry was dropped on the way in (e.g. a z coordinate)."""

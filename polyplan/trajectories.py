@@ -40,6 +40,11 @@ class Run:
     z: np.ndarray
     cell: np.ndarray
 
+    def __repr__(self) -> str:
+        tr, m = self.trajectory, self.metrics
+        return (f"Run({tr.status}: {tr.message}; cells {m.cells}, path length "
+                f"{m.path_length:.6g}, min barrier {m.min_barrier:.3g}, {len(self.t)} samples)")
+
 
 @dataclass
 class Simulation:

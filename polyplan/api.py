@@ -1,0 +1,327 @@
+"""The public Python API: maps in, certified switched controllers out (``docs/api.md``).
+
+    import polyplan
+    m = polyplan.load_map("maps/fig2.yaml")
+    d = polyplan.synthesize(m)          # decompose -> plan -> synthesize -> check
+    d.certified, d.failures
+    d.controller([10.0, 45.0])          # u at a position (order 2: d.controller(x, v))
+    d.cell_of([10.0, 45.0])             # cell id, None outside the free space
+    d.simulate([10.0, 45.0])            # the exact trajectory, with the stage's metrics
+    d.to_casadi()                       # casadi.Function (x[, v]) -> (u, cell)
+    d.export("out/", format="c")        # C source + header (CasADi code generation)
+
+:func:`synthesize` runs the pipeline's own stage functions (:func:`polyplan.pipeline.compute`)
+in memory, so a design here is the one ``polyplan run`` writes. A design that fails (an
+infeasible cell, a cell whose certificate fails) is returned with ``certified`` false and
+its :class:`Failure` list; exporting it, or :meth:`Design.require_certified`, raises
+:class:`~polyplan.errors.DesignError` unless explicitly allowed. Input mistakes raise
+:class:`~polyplan.errors.ConfigError` / :class:`~polyplan.errors.GeometryError` with one
+line naming the place.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from . import artifacts
+from .config import MapConfig, map_from_data
+from .config import load_map as _load_config
+from .errors import ConfigError, DesignError, GeometryError, GeometryWarning
+from .export import OUTSIDE, SwitchedLaw, casadi_function, export_files
+from .geometry.polygon import fmt_point
+from .pipeline import RunContext, compute
+from .simulate import cell_loop
+from .trajectories import Run, sim_settings, simulate_start
+
+__all__ = ["Design", "Failure", "GeometryWarning", "Map", "load_map", "synthesize"]
+
+
+# ---------------------------------------------------------------------------- maps
+
+
+@dataclass(frozen=True, repr=False)
+class Map:
+    """A validated map: environment, objective, dynamics, gains and options.
+
+    Build one with :func:`load_map` (a YAML file), :meth:`from_dict` (the same keys as a
+    map file, ``docs/map-format.md``) or :meth:`from_shapely` (a shapely ``Polygon`` with
+    holes). ``config`` is the validated :class:`~polyplan.config.MapConfig` the pipeline
+    stages take."""
+
+    config: MapConfig
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Map:
+        """Read and validate a YAML map file (same as :func:`load_map`)."""
+        return cls(_load_config(path))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, base: str | Path = ".",
+                  where: str = "<dict>") -> Map:
+        """A map from a dictionary with the keys of a map file. ``environment.geometry``
+        is relative to ``base``; errors are located at ``where`` (e.g. ``<dict>:
+        objective.goal: point (120, 4) is outside the free space``)."""
+        data = _plain(data)
+        name = data.get("name") if isinstance(data, dict) else None
+        path = Path(where)
+        cfg = map_from_data(data, path, base=Path(base))
+        if name is None:  # the stem of '<dict>' is not a name
+            cfg = MapConfig(path=cfg.path, name="map", spec=cfg.spec,
+                            environment=cfg.environment)
+        return cls(cfg)
+
+    @classmethod
+    def from_shapely(cls, polygon, *, objective: Mapping[str, Any],
+                     gains: Mapping[str, Any], dynamics: Mapping[str, Any] | None = None,
+                     hole_names: Iterable[str] | None = None, name: str = "map",
+                     **sections: Any) -> Map:
+        """A map whose free space is a shapely ``Polygon`` (its interiors are the holes,
+        named ``hole_names`` or ``hole0``, ``hole1``, ...). ``objective``, ``gains``,
+        ``dynamics`` and ``sections`` (``decomposition``, ``synthesis``, ``simulation``,
+        ``deformations``) take the keys of a map file. A ``MultiPolygon`` of one part is
+        accepted; z coordinates are dropped with a :class:`GeometryWarning`."""
+        import shapely
+        from shapely.geometry import MultiPolygon, Polygon
+
+        if isinstance(polygon, MultiPolygon) and len(polygon.geoms) == 1:
+            polygon = polygon.geoms[0]
+        if not isinstance(polygon, Polygon):
+            raise GeometryError(f"expected a shapely Polygon, got {type(polygon).__name__}",
+                                where="from_shapely")
+        if polygon.is_empty:
+            raise GeometryError("the polygon is empty", where="from_shapely")
+        if polygon.has_z:
+            warnings.warn("from_shapely: z coordinates dropped (polyplan maps are planar)",
+                          GeometryWarning, stacklevel=2)
+            polygon = shapely.force_2d(polygon)
+        rings = list(polygon.interiors)
+        names = list(hole_names) if hole_names is not None else [f"hole{i}" for i in range(len(rings))]
+        if len(names) != len(rings):
+            raise ConfigError(f"{len(names)} hole name(s) for {len(rings)} hole(s)",
+                              where="from_shapely: hole_names")
+        data = {
+            "name": name,
+            "environment": {
+                "boundary": [list(p) for p in polygon.exterior.coords],
+                "holes": [{"name": n, "vertices": [list(p) for p in r.coords]}
+                          for n, r in zip(names, rings, strict=True)],
+            },
+            "objective": dict(objective), "gains": dict(gains),
+            **({"dynamics": dict(dynamics)} if dynamics is not None else {}),
+            **sections,
+        }
+        return cls.from_dict(data, where="from_shapely")
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def order(self) -> int:
+        return self.config.spec.dynamics.order
+
+    @property
+    def polygon(self):
+        """The cleaned free space as a shapely ``Polygon``."""
+        return self.config.environment.polygon
+
+    def __repr__(self) -> str:
+        env = self.config.environment
+        from .config import describe_objective
+
+        return (f"Map({self.name!r}: {len(env.boundary)} boundary vertices, "
+                f"{len(env.holes)} hole(s), order {self.order}, "
+                f"{describe_objective(self.config.objective)})")
+
+
+def _plain(data):
+    """Tuples and numpy values -> lists and floats (what a YAML file would give)."""
+    if isinstance(data, Mapping):
+        return {k: _plain(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_plain(v) for v in data]
+    if isinstance(data, np.ndarray):
+        return _plain(data.tolist())
+    if isinstance(data, np.integer):
+        return int(data)
+    if isinstance(data, np.floating):
+        return float(data)
+    return data
+
+
+def load_map(path: str | Path) -> Map:
+    """Read and validate a YAML map file (``docs/map-format.md``)."""
+    return Map.from_file(path)
+
+
+# -------------------------------------------------------------------------- designs
+
+
+@dataclass(frozen=True)
+class Failure:
+    """One thing that keeps a design from being certified: an infeasible cell (``kind
+    "infeasible"``: its LP has no solution) or a failed certificate (``kind
+    "certificate"``: the vertex check, independent of the LP, finds a violated
+    constraint). ``message`` is the line the pipeline prints."""
+
+    kind: Literal["infeasible", "certificate"]
+    cell: int
+    message: str
+
+    def __str__(self) -> str:
+        return self.message
+
+
+@dataclass(repr=False)
+class Design:
+    """A synthesized and checked design: the stage values, and the switched law.
+
+    ``decomposition``, ``plan``, ``controllers`` and ``check`` are the values of the
+    pipeline's decompose, plan, synthesize and check stages."""
+
+    map: Map
+    decomposition: Any
+    plan: Any
+    controllers: Any
+    check: Any
+    law: SwitchedLaw = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.law = SwitchedLaw.of(self.controllers, self.map.config.environment.tol)
+
+    # --------------------------------------------------------------- verdict
+
+    @property
+    def order(self) -> int:
+        return self.controllers.order
+
+    @property
+    def failures(self) -> list[Failure]:
+        """Everything that failed, infeasible cells first; empty when certified."""
+        out = []
+        for c in self.controllers.infeasible:
+            msg = c.violations[0]["message"] if c.violations else f"cell {c.spec.id}: infeasible"
+            out.append(Failure("infeasible", c.spec.id, msg))
+        bad = {f.cell for f in out}
+        for cert in self.check.failed:
+            if cert.cell not in bad:
+                out.append(Failure("certificate", cert.cell, f"cell {cert.cell}: {cert.failures[0]}"))
+        return out
+
+    @property
+    def certified(self) -> bool:
+        """Every cell's LP is solved and every cell's certificate holds."""
+        return not self.failures
+
+    def require_certified(self) -> Design:
+        """``self`` if certified, else :class:`DesignError` naming the first failure."""
+        f = self.failures
+        if f:
+            raise DesignError(f"{len(f)} of {len(self.controllers.cells)} cells fail; first: "
+                              f"{f[0].message}", where=self.map.name)
+        return self
+
+    def __repr__(self) -> str:
+        n = len(self.controllers.cells)
+        f = self.failures
+        what = "certified" if not f else f"NOT certified: {len(f)} failure(s), see .failures"
+        return f"Design({self.map.name!r}: order {self.order}, {n} cells, {what})"
+
+    # ------------------------------------------------------------- evaluation
+
+    def cell_of(self, x):
+        """The cell whose controller acts at position ``x``: an ``int``, or ``None``
+        outside the free space. For an (N, 2) array: an int array, ``-1`` outside.
+        On a shared face the exit-face rule decides (``docs/api.md``)."""
+        X = np.asarray(x, dtype=float)
+        cells = self.law.locate(X.reshape(-1, 2))
+        if X.ndim == 1:
+            c = int(cells[0])
+            return None if c == OUTSIDE else c
+        return cells
+
+    def controller(self, x, v=None) -> np.ndarray:
+        """The input ``u`` at position ``x`` (order 2: and velocity ``v``): shape (2,),
+        or (N, 2) for (N, 2) arrays. Outside the free space ``u = 0``."""
+        X = np.asarray(x, dtype=float)
+        if X.shape[-1:] != (2,) or X.ndim > 2:
+            raise ValueError(f"x must have shape (2,) or (N, 2), got {X.shape}")
+        if self.order == 2 and v is None:
+            raise ValueError("this design is second order: call controller(x, v)")
+        if self.order == 1 and v is not None:
+            raise ValueError("this design is first order: call controller(x) without v")
+        V = None if v is None else np.asarray(v, dtype=float).reshape(-1, 2)
+        U = self.law.input(X.reshape(-1, 2), V)
+        return U[0] if X.ndim == 1 else U
+
+    def simulate(self, x, v=None) -> Run:
+        """The exact closed-loop trajectory from ``x`` (order 2: with velocity ``v``,
+        default the map's ``simulation.start_velocity``), with the simulate stage's
+        metrics and time limit. Raises :class:`GeometryError` outside the free space."""
+        x = np.asarray(x, dtype=float)
+        c = self.cell_of(x)
+        if c is None:
+            raise GeometryError(f"point {fmt_point(x)} is outside the free space",
+                                where="simulate")
+        if self.order == 2 and v is None:
+            v = self.map.config.spec.simulation.start_velocity
+        loops = [cell_loop(self.controllers, cell) for cell in self.controllers.cells]
+        env = self.map.config.environment
+        st = sim_settings(self.decomposition, self.plan, self.map.config.spec, env.scale)
+        return simulate_start(self.decomposition, self.plan, loops, st, x,
+                              None if self.order == 1 else np.asarray(v, dtype=float), c)
+
+    # ----------------------------------------------------------------- export
+
+    def _guard(self, allow_uncertified: bool) -> None:
+        if not allow_uncertified:
+            try:
+                self.require_certified()
+            except DesignError as err:
+                raise DesignError(f"{err.detail} (allow_uncertified=True, or --allow-infeasible, "
+                                  "exports it anyway)", where=err.where) from None
+
+    def to_casadi(self, name: str = "polyplan_controller", *, allow_uncertified: bool = False):
+        """The whole switched law as a ``casadi.Function``: ``x`` -> ``(u, cell)`` (order 2:
+        ``(x, v)`` -> ``(u, cell)``); ``cell`` is -1 and ``u`` 0 outside every cell."""
+        self._guard(allow_uncertified)
+        return casadi_function(self.law, name)
+
+    def to_json(self) -> dict:
+        """``controllers.json`` (FORMULATION 9; ``schema/controllers.schema.json``)."""
+        return artifacts.controllers_to_json(self.controllers)
+
+    def export(self, out: str | Path, format: Literal["c", "casadi", "json"] = "c", *,
+               name: str = "polyplan_controller", allow_uncertified: bool = False) -> list[Path]:
+        """Write the law to folder ``out``: ``casadi`` (``NAME.casadi``, a serialized
+        Function), ``c`` (``NAME.c``, ``NAME.h`` and the example ``NAME_main.c``) or
+        ``json`` (``controllers.json`` and ``controllers.schema.json``). Returns the files."""
+        self._guard(allow_uncertified)
+        fn = casadi_function(self.law, name)
+        return export_files(fn, self.law, self.to_json() if format == "json" else None,
+                            Path(out), format)
+
+
+def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,
+               formulation: Literal["dual", "vertex"] | None = None,
+               progress: Callable[[Any, int, str], Any] | None = None) -> Design:
+    """Decompose, plan, synthesize and check ``m`` in memory (the pipeline's stage
+    functions, no files). ``solver``/``formulation`` override the map's ``synthesis``
+    options. Returns the :class:`Design`, certified or not (see ``Design.failures``)."""
+    if isinstance(m, str | Path):
+        m = load_map(m)
+    if isinstance(m, MapConfig):
+        m = Map(m)
+    cfg = m.config.with_synthesis(solver=solver, formulation=formulation)
+    ctx = RunContext(allow_infeasible=True)
+    if progress is not None:
+        ctx.progress = progress
+    values = compute(cfg, "check", ctx)
+    return Design(Map(cfg), values["decompose"], values["plan"], values["synthesize"],
+                  values["check"])

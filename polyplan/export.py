@@ -1,0 +1,293 @@
+"""The switched feedback law of a design, in numpy and as a CasADi Function, and its export.
+
+The law is a function of the state only (no memory): locate the cell, apply its gains.
+Cell ``i`` holds its H-representation ``A_i x <= b_i`` (outward unit normals), its
+landmarks ``l_ij`` and its gains; with ``r_f(x) = a_f . x - b_f``:
+
+* ``x`` is a **member** of cell ``i`` when ``r_f(x) <= tol`` for every barrier face ``f``
+  and, for an exit cell, ``r_e(x) < 0`` on its exit face ``e``. The exit face is *open*:
+  a point on it belongs to the next cell. This is the simulator's switching rule
+  (:func:`polyplan.simulate.simulate` leaves a cell when ``h_e = b_e - a_e . x`` reaches
+  0 and continues in ``next_cell``; barrier faces may be grazed within ``tol``).
+* **Tie rule**: the lowest-id member wins (a point on a barrier face shared by two cells,
+  or on a vertex). If no cell is a member (a point on an exit face that the next cell
+  only touches at a sharp corner), the lowest-id cell whose *closed* tolerance box
+  ``A_i x <= b_i + tol`` holds it wins.
+* **Outside every cell**: cell ``-1`` and ``u = 0``.
+
+``tol`` is ``GEOM_TOL * scale`` (:mod:`polyplan.tolerances`; the map's ``env.tol``), the
+tolerance the simulator uses for barrier faces. The input, with the differences to the
+landmarks written out in the same order in numpy and in the CasADi expression (so that
+generated C code reproduces it bit for bit when compiled without ``-ffast-math``):
+
+* order 1: ``u = sum_j k_j (l_j - x)``;
+* order 2: ``u = sum_j K1_j (l_j - x) + K2 v`` (``K1_j``: columns ``2j, 2j+1`` of ``K1``).
+
+:class:`SwitchedLaw` evaluates it in numpy (vectorized over points); :func:`casadi_function`
+builds the same expression as a ``casadi.Function`` ``(x[, v]) -> (u, cell)``;
+:func:`export` writes it as ``.casadi`` (serialized Function), C (CasADi code generation:
+``.c``, ``.h`` and an example ``main``) or JSON (``controllers.json`` and its schema).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+
+#: Output ``cell`` for a point outside every cell (the input is then 0).
+OUTSIDE = -1
+FORMATS = ("casadi", "c", "json")
+SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schema" / "controllers.schema.json"
+_C_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass(frozen=True)
+class LawCell:
+    """One cell of the law: faces, exit, landmarks and gains (map coordinates)."""
+
+    A: np.ndarray  # (d, 2)
+    b: np.ndarray  # (d,)
+    exit_face: int | None
+    landmarks: np.ndarray  # (m, 2)
+    gains: dict[str, np.ndarray]  # order 1: k (m,); order 2: K1 (2, 2m), K2 (2, 2)
+
+    @property
+    def barrier(self) -> list[int]:
+        return [f for f in range(len(self.b)) if f != self.exit_face]
+
+
+@dataclass(frozen=True)
+class SwitchedLaw:
+    """The state-feedback law of a whole design (see the module docstring for the rule)."""
+
+    order: int
+    cells: tuple[LawCell, ...]
+    tol: float
+
+    @staticmethod
+    def of(ctrl, tol: float) -> SwitchedLaw:
+        """The law of a :class:`~polyplan.synthesis.design.Controllers` value."""
+        cells = []
+        for c in ctrl.cells:
+            s = c.spec
+            gains = {k: np.asarray(v, dtype=float) for k, v in c.gains.items()}
+            cells.append(LawCell(np.asarray(s.A, dtype=float), np.asarray(s.b, dtype=float),
+                                 s.exit_face if s.mode == "exit" else None,
+                                 np.asarray(s.landmarks, dtype=float), gains))
+        return SwitchedLaw(ctrl.order, tuple(cells), float(tol))
+
+    # -------------------------------------------------------------------- numpy
+
+    @staticmethod
+    def _residuals(cell: LawCell, X: np.ndarray) -> np.ndarray:
+        """``r_f = a_f . x - b_f`` for every face, (N, d), summed in the C order."""
+        A, b = cell.A, cell.b
+        return X[:, 0:1] * A[:, 0] + X[:, 1:2] * A[:, 1] - b
+
+    def locate(self, X) -> np.ndarray:
+        """Cell id of every row of ``X`` (N, 2); ``-1`` outside every cell."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        out = np.full(len(X), OUTSIDE, dtype=int)
+        closed = np.full(len(X), OUTSIDE, dtype=int)
+        for i in reversed(range(len(self.cells))):
+            cell = self.cells[i]
+            r = self._residuals(cell, X)
+            in_closed = np.all(r <= self.tol, axis=1)
+            member = np.all(r[:, cell.barrier] <= self.tol, axis=1)
+            if cell.exit_face is not None:
+                member &= r[:, cell.exit_face] < 0
+            closed[in_closed] = i
+            out[member] = i
+        return np.where(out == OUTSIDE, closed, out)
+
+    def input(self, X, V=None, cells=None) -> np.ndarray:
+        """The input ``u`` (N, 2) at the rows of ``X`` (order 2: with velocities ``V``)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if self.order == 2:
+            if V is None:
+                raise ValueError("a second-order law needs the velocity v as well as x")
+            V = np.atleast_2d(np.asarray(V, dtype=float))
+            if V.shape != X.shape:
+                raise ValueError(f"x and v must have the same shape, got {X.shape} and {V.shape}")
+        cells = self.locate(X) if cells is None else np.asarray(cells)
+        U = np.zeros((len(X), 2))
+        for i, cell in enumerate(self.cells):
+            sel = cells == i
+            if not sel.any():
+                continue
+            x = X[sel]
+            if self.order == 1:
+                k = cell.gains["k"]
+                u = None
+                for j, lj in enumerate(cell.landmarks):
+                    t = k[j] * (lj - x)
+                    u = t if u is None else u + t
+            else:
+                K1, K2 = cell.gains["K1"], cell.gains["K2"]
+                v = V[sel]
+                u = None
+                for j, lj in enumerate(cell.landmarks):
+                    d0, d1 = lj[0] - x[:, 0], lj[1] - x[:, 1]
+                    t = np.stack([K1[0, 2 * j] * d0 + K1[0, 2 * j + 1] * d1,
+                                  K1[1, 2 * j] * d0 + K1[1, 2 * j + 1] * d1], axis=1)
+                    u = t if u is None else u + t
+                u = u + np.stack([K2[0, 0] * v[:, 0] + K2[0, 1] * v[:, 1],
+                                  K2[1, 0] * v[:, 0] + K2[1, 1] * v[:, 1]], axis=1)
+            U[sel] = u
+        return U
+
+
+# -------------------------------------------------------------------------- CasADi
+
+
+def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
+    """``casadi.Function`` ``name``: ``x`` (2) [, ``v`` (2)] -> ``u`` (2), ``cell`` (1).
+
+    The same expression as :class:`SwitchedLaw` (member test, tie rule, ``-1`` and
+    ``u = 0`` outside); ``cell`` is a double holding the integer cell id."""
+    import casadi as ca
+
+    if not _C_NAME.match(name):
+        raise ConfigError(f"'{name}' is not a C identifier (letters, digits, '_')",
+                          where="function name")
+    x = ca.SX.sym("x", 2)
+    v = ca.SX.sym("v", 2) if law.order == 2 else None
+    members, closeds, inputs = [], [], []
+    for cell in law.cells:
+        r = [cell.A[f, 0] * x[0] + cell.A[f, 1] * x[1] - cell.b[f] for f in range(len(cell.b))]
+        closed = _all([rf <= law.tol for rf in r])
+        member = _all([r[f] <= law.tol for f in cell.barrier])
+        if cell.exit_face is not None:
+            member = ca.logic_and(member, r[cell.exit_face] < 0)
+        members.append(member)
+        closeds.append(closed)
+        u = None
+        for j, lj in enumerate(cell.landmarks):
+            if law.order == 1:
+                t = ca.vertcat(cell.gains["k"][j] * (lj[0] - x[0]),
+                               cell.gains["k"][j] * (lj[1] - x[1]))
+            else:
+                K1 = cell.gains["K1"]
+                d0, d1 = lj[0] - x[0], lj[1] - x[1]
+                t = ca.vertcat(K1[0, 2 * j] * d0 + K1[0, 2 * j + 1] * d1,
+                               K1[1, 2 * j] * d0 + K1[1, 2 * j + 1] * d1)
+            u = t if u is None else u + t
+        if law.order == 2:
+            K2 = cell.gains["K2"]
+            u = u + ca.vertcat(K2[0, 0] * v[0] + K2[0, 1] * v[1], K2[1, 0] * v[0] + K2[1, 1] * v[1])
+        inputs.append(u)
+    cell_id = ca.SX(float(OUTSIDE))
+    for i in reversed(range(len(law.cells))):
+        cell_id = ca.if_else(closeds[i], float(i), cell_id)
+    for i in reversed(range(len(law.cells))):
+        cell_id = ca.if_else(members[i], float(i), cell_id)
+    u = ca.SX.zeros(2)
+    for i in reversed(range(len(law.cells))):
+        u = ca.if_else(cell_id == i, inputs[i], u)
+    args, names = ([x], ["x"]) if law.order == 1 else ([x, v], ["x", "v"])
+    return ca.Function(name, args, [u, cell_id], names, ["u", "cell"])
+
+
+def _all(conds):
+    import casadi as ca
+
+    out = conds[0]
+    for c in conds[1:]:
+        out = ca.logic_and(out, c)
+    return out
+
+
+# -------------------------------------------------------------------------- files
+
+
+_MAIN_C = """\
+/* Example: evaluate the polyplan controller at one state.
+ * Build:  cc -O2 -o {name}_main {name}_main.c {name}.c -lm
+ * Run:    ./{name}_main X Y{vargs}
+ * Prints the cell id (-1: outside every cell, then u = 0) and u.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include "{name}.h"
+
+int main(int argc, char** argv) {{
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  if (argc != {argc}) {{
+    fprintf(stderr, "usage: %s X Y{vargs}\\n", argv[0]);
+    return 2;
+  }}
+  casadi_real x[2], u[2], cell;
+  x[0] = atof(argv[1]);
+  x[1] = atof(argv[2]);
+{vset}  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  const casadi_real* arg[{n_in}];
+  casadi_real* res[2];
+  casadi_int* iw = (casadi_int*)malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+  casadi_real* w = (casadi_real*)malloc(sizeof(casadi_real) * (sz_w > 0 ? sz_w : 1));
+  arg[0] = x;
+{varg}  res[0] = u;
+  res[1] = &cell;
+  int mem = {name}_checkout();
+  int flag = {name}(arg, res, iw, w, mem);
+  {name}_release(mem);
+  free(iw);
+  free(w);
+  if (flag) return 1;
+  printf("cell %d u %.17g %.17g\\n", (int)cell, u[0], u[1]);
+  return 0;
+}}
+"""
+
+
+def main_c(name: str, order: int) -> str:
+    """Source of the example program that calls the generated function."""
+    if order == 1:
+        return _MAIN_C.format(name=name, vargs="", argc=3, vset="", n_in=1, varg="")
+    return _MAIN_C.format(
+        name=name, vargs=" VX VY", argc=5, n_in=2,
+        vset="  casadi_real v[2];\n  v[0] = atof(argv[3]);\n  v[1] = atof(argv[4]);\n",
+        varg="  arg[1] = v;\n")
+
+
+def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,
+                 fmt: str) -> list[Path]:
+    """Write the export of format ``fmt`` into ``out``; return the files written."""
+    out = Path(out)
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown format '{fmt}' (known: {', '.join(FORMATS)})",
+                          where="format")
+    out.mkdir(parents=True, exist_ok=True)
+    name = fn.name()
+    if fmt == "casadi":
+        path = out / f"{name}.casadi"
+        fn.save(str(path))
+        return [path]
+    if fmt == "c":
+        import casadi as ca
+
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
+                                             "casadi_int": "long long int"})
+        gen.add(fn)
+        gen.generate(str(out) + "/")
+        main = out / f"{name}_main.c"
+        main.write_text(main_c(name, law.order), encoding="utf-8")
+        return [out / f"{name}.c", out / f"{name}.h", main]
+    if controllers_json is None:
+        raise ConfigError("the json format needs the design's controllers", where="format")
+    path = out / "controllers.json"
+    path.write_text(json.dumps(controllers_json, indent=1) + "\n", encoding="utf-8")
+    schema = out / "controllers.schema.json"
+    shutil.copyfile(SCHEMA_PATH, schema)
+    return [path, schema]
+
+
+def load_schema() -> dict:
+    """The JSON Schema of ``controllers.json`` (``schema/controllers.schema.json``)."""
+    return json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
