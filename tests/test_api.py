@@ -1,0 +1,176 @@
+"""The public API: maps from files, dicts and shapely; designs, failures, evaluation and
+simulation through the pipeline's own stage functions."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from design_cache import ROOT, design
+from shapely.geometry import Polygon
+
+import polyplan
+from polyplan import pipeline
+from polyplan.config import load_map as load_config
+
+FIG2 = ROOT / "maps" / "fig2.yaml"
+TOO_FAST = ROOT / "maps" / "infeasible" / "fig2-too-fast.yaml"
+
+
+def test_public_names_are_reexported():
+    for name in ("load_map", "synthesize", "Map", "Design", "Failure", "ConfigError",
+                 "GeometryError", "DesignError", "GeometryWarning"):
+        assert hasattr(polyplan, name), name
+        assert name in dir(polyplan)
+    with pytest.raises(AttributeError):
+        polyplan.no_such_name  # noqa: B018
+    # importing polyplan alone stays cheap (the CLI imports it): no casadi, no matplotlib
+    code = "import sys, polyplan; print('casadi' in sys.modules, 'matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_design_of_a_map_file():
+    m = polyplan.load_map(FIG2)
+    assert repr(m) == ("Map('fig2': 22 boundary vertices, 0 hole(s), order 1, stabilize at "
+                       "(85, 45))")
+    d = polyplan.synthesize(m)
+    assert d.certified and d.failures == []
+    assert repr(d) == "Design('fig2': order 1, 7 cells, certified)"
+    assert d.require_certified() is d
+    x = [10.0, 45.0]
+    c = d.cell_of(x)
+    assert isinstance(c, int) and d.cell_of([-50.0, 0.0]) is None
+    u = d.controller(x)
+    assert u.shape == (2,)
+    k = d.controllers.cells[c].gains["k"]
+    lm = d.controllers.cells[c].spec.landmarks
+    assert np.allclose(u, (k[:, None] * (lm - x)).sum(axis=0), rtol=1e-14)
+    assert np.all(d.controller([-50.0, 0.0]) == 0)
+    U = d.controller(np.array([x, [30.0, 40.0]]))
+    assert U.shape == (2, 2) and np.array_equal(U[0], u)
+    assert list(d.cell_of(np.array([x, [-50.0, 0.0]]))) == [c, -1]
+    with pytest.raises(ValueError, match="first order"):
+        d.controller(x, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"shape \(2,\) or \(N, 2\)"):
+        d.controller([1.0, 2.0, 3.0])
+
+
+def test_api_runs_the_pipeline_stage_functions(monkeypatch):
+    """One code path: synthesize calls the registered stage compute functions and gets the
+    same values as pipeline.compute."""
+    calls = []
+    for name in ("decompose", "plan", "synthesize", "check"):
+        stage = pipeline.STAGES[name]
+
+        def wrapped(cfg, up, ctx, _f=stage.compute, _n=name):
+            calls.append(_n)
+            return _f(cfg, up, ctx)
+        monkeypatch.setitem(pipeline.STAGES, name, dataclasses.replace(stage, compute=wrapped))
+    d = polyplan.synthesize(FIG2)
+    assert calls == ["decompose", "plan", "synthesize", "check"]
+    ref = pipeline.compute(load_config(FIG2), "synthesize")["synthesize"]
+    for a, b in zip(d.controllers.cells, ref.cells, strict=True):
+        assert np.array_equal(a.gains["k"], b.gains["k"])
+
+
+def test_simulate_has_the_stage_metrics():
+    cfg = load_config(FIG2)
+    stage = pipeline.compute(cfg, "simulate")["simulate"]
+    d = design(str(FIG2))
+    for start, run in zip(cfg.spec.simulation.starts, stage.runs, strict=False):
+        mine = d.simulate(start)
+        assert mine.metrics == run.metrics
+        assert np.array_equal(mine.z, run.z)
+    r = d.simulate([10.0, 45.0])
+    assert r.trajectory.status == "arrived" and "\n" not in repr(r) and len(repr(r)) < 200
+    with pytest.raises(polyplan.GeometryError, match=r"simulate: point \(-50, 0\) is outside"):
+        d.simulate([-50.0, 0.0])
+
+
+def test_second_order_needs_the_velocity():
+    d = design(str(ROOT / "maps" / "fig2-order2.yaml"))
+    with pytest.raises(ValueError, match=r"controller\(x, v\)"):
+        d.controller([10.0, 45.0])
+    u0 = d.controller([10.0, 45.0], [0.0, 0.0])
+    u1 = d.controller([10.0, 45.0], [0.5, 0.0])
+    K2 = d.controllers.cells[d.cell_of([10.0, 45.0])].gains["K2"]
+    assert np.allclose(u1 - u0, K2 @ [0.5, 0.0], rtol=1e-12, atol=1e-15)
+    f = d.to_casadi()
+    assert f.name_in() == ["x", "v"] and f.name_out() == ["u", "cell"]
+    r = d.simulate([10.0, 45.0], [0.0, 0.0])
+    assert r.trajectory.status == "arrived"
+
+
+def test_failed_design_is_typed_and_never_silent(tmp_path):
+    d = polyplan.synthesize(TOO_FAST)
+    assert not d.certified
+    assert len(d.failures) == 7 and all(isinstance(f, polyplan.Failure) for f in d.failures)
+    assert {f.kind for f in d.failures} == {"infeasible"}
+    assert d.failures[0].cell == 0 and "CLF decrease fails" in str(d.failures[0])
+    assert repr(d) == "Design('fig2-too-fast': order 1, 7 cells, NOT certified: 7 failure(s), see .failures)"
+    with pytest.raises(polyplan.DesignError, match="7 of 7 cells fail; first: cell 0") as e:
+        d.require_certified()
+    assert e.value.exit_code == 1
+    with pytest.raises(polyplan.DesignError, match="allow_uncertified"):
+        d.to_casadi()
+    with pytest.raises(polyplan.DesignError):
+        d.export(tmp_path / "x", format="c")
+    assert not (tmp_path / "x").exists()
+    assert d.to_casadi(allow_uncertified=True).name() == "polyplan_controller"
+
+
+def test_failed_certificate_is_a_failure():
+    """Gains that pass the LP but fail the independent vertex check are reported with
+    kind 'certificate' (tampered gain of one cell)."""
+    d = design(str(FIG2))
+    ctrl = dataclasses.replace(d.controllers, cells=list(d.controllers.cells))
+    cell = ctrl.cells[2]
+    ctrl.cells[2] = dataclasses.replace(cell, gains={"k": cell.gains["k"] * 40.0})
+    from polyplan.certify import check_controllers
+
+    bad = polyplan.Design(d.map, d.decomposition, d.plan, ctrl, check_controllers(ctrl))
+    assert not bad.certified
+    assert [(f.kind, f.cell) for f in bad.failures] == [("certificate", 2)]
+
+
+def test_map_from_dict_and_errors():
+    data = {"environment": {"boundary": [[0, 0], [10, 0], [10, 10], [0, 10]],
+                            "holes": [{"name": "box", "vertices": [[4, 4], [6, 4], [6, 6], [4, 6]]}]},
+            "objective": {"kind": "stabilize", "goal": (9, 9)},
+            "gains": {"K_h": [1.0], "K_V": [0.02]}}
+    m = polyplan.Map.from_dict(data)
+    assert m.name == "map" and m.order == 1 and m.config.environment.holes[0].name == "box"
+    assert polyplan.synthesize(m).certified
+    bad = dict(data, objective={"kind": "stabilize", "goal": [5, 5]})
+    with pytest.raises(polyplan.GeometryError) as e:
+        polyplan.Map.from_dict(bad)
+    assert str(e.value) == "<dict>: objective.goal: point (5, 5) is inside hole 'box'"
+    with pytest.raises(polyplan.ConfigError, match=r"^<dict>: gains: unknown key 'K_x'"):
+        polyplan.Map.from_dict(dict(data, gains={"K_h": [1.0], "K_V": [0.02], "K_x": 1}))
+    with pytest.raises(polyplan.ConfigError, match="a map is a mapping"):
+        polyplan.Map.from_dict([1, 2])  # type: ignore[arg-type]
+
+
+def test_map_from_shapely():
+    room = Polygon([(0, 0), (10, 0), (10, 10), (0, 10)], [[(4, 4), (6, 4), (6, 6), (4, 6)]])
+    m = polyplan.Map.from_shapely(room, objective={"kind": "patrol", "around": "pillar"},
+                                  gains={"K_h": [1.0], "K_V": [0.02]}, hole_names=["pillar"],
+                                  name="square")
+    assert repr(m) == "Map('square': 4 boundary vertices, 1 hole(s), order 1, patrol ccw around 'pillar')"
+    assert m.polygon.equals(room)
+    d = polyplan.synthesize(m)
+    assert d.certified and d.plan.cycle is not None
+    room3 = Polygon([(0, 0, 1), (10, 0, 1), (10, 10, 2), (0, 10, 2)])
+    with pytest.warns(polyplan.GeometryWarning, match="z coordinates dropped"):
+        m3 = polyplan.Map.from_shapely(room3, objective={"kind": "stabilize", "goal": [9, 9]},
+                                       gains={"K_h": [1.0], "K_V": [0.02]})
+    assert m3.config.environment.boundary.shape[1] == 2
+    with pytest.raises(polyplan.ConfigError, match=r"hole_names: 2 hole name\(s\) for 1 hole\(s\)"):
+        polyplan.Map.from_shapely(room, objective={"kind": "stabilize", "goal": [9, 9]},
+                                  gains={"K_h": [1.0], "K_V": [0.02]}, hole_names=["a", "b"])
+    with pytest.raises(polyplan.GeometryError, match="expected a shapely Polygon"):
+        polyplan.Map.from_shapely(room.exterior, objective={}, gains={})
