@@ -57,20 +57,22 @@ class Map:
     config: MapConfig
 
     @classmethod
-    def from_file(cls, path: str | Path) -> Map:
+    def from_file(cls, path: str | Path, *, allow_geometry_outside: bool = False) -> Map:
         """Read and validate a YAML map file (same as :func:`load_map`)."""
-        return cls(_load_config(path))
+        return cls(_load_config(path, allow_geometry_outside=allow_geometry_outside))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, base: str | Path = ".",
-                  where: str = "<dict>") -> Map:
+                  where: str = "<dict>", allow_geometry_outside: bool = False) -> Map:
         """A map from a dictionary with the keys of a map file. ``environment.geometry``
-        is relative to ``base``; errors are located at ``where`` (e.g. ``<dict>:
-        objective.goal: point (120, 4) is outside the free space``)."""
+        is relative to ``base`` and must lie inside it unless ``allow_geometry_outside``;
+        errors are located at ``where`` (e.g. ``<dict>: objective.goal: point (120, 4) is
+        outside the free space``)."""
         data = _plain(data)
         name = data.get("name") if isinstance(data, dict) else None
         path = Path(where)
-        cfg = map_from_data(data, path, base=Path(base))
+        cfg = map_from_data(data, path, base=Path(base),
+                            allow_geometry_outside=allow_geometry_outside)
         if name is None:  # the stem of '<dict>' is not a name
             cfg = MapConfig(path=cfg.path, name="map", spec=cfg.spec,
                             environment=cfg.environment)
@@ -155,9 +157,11 @@ def _plain(data):
     return data
 
 
-def load_map(path: str | Path) -> Map:
-    """Read and validate a YAML map file (``docs/map-format.md``)."""
-    return Map.from_file(path)
+def load_map(path: str | Path, *, allow_geometry_outside: bool = False) -> Map:
+    """Read and validate a YAML map file (``docs/map-format.md``). Its
+    ``environment.geometry`` file must lie in the map file's folder (after resolving
+    symlinks) unless ``allow_geometry_outside``."""
+    return Map.from_file(path, allow_geometry_outside=allow_geometry_outside)
 
 
 # -------------------------------------------------------------------------- designs

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -45,9 +46,22 @@ _force = click.option("--force", is_flag=True,
 _map = click.argument("map_file", metavar="MAP", type=click.Path(path_type=Path))
 
 
+def _geometry_outside() -> bool:
+    """The group option --allow-geometry-outside (False outside a command line)."""
+    ctx = click.get_current_context(silent=True)
+    return bool(ctx and ctx.find_root().params.get("allow_geometry_outside"))
+
+
+def _warn_one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    click.echo(f"warning: {message}", err=True)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="polyplan")
-def main() -> None:
+@click.option("--allow-geometry-outside", is_flag=True,
+              help="Let environment.geometry name a file outside the map file's folder "
+                   "(an absolute path, '..', a symlink out).")
+def main(allow_geometry_outside: bool) -> None:
     """Safe, stabilizing landmark-feedback controllers for robots in polygonal maps.
 
     MAP is a YAML map file (see docs/map-format.md), for example maps/fig2.yaml.
@@ -57,6 +71,9 @@ def main() -> None:
         polyplan validate maps/fig2.yaml
         polyplan run maps/fig2.yaml
     """
+    previous = warnings.showwarning  # warnings (e.g. a dropped z coordinate): one line each
+    warnings.showwarning = _warn_one_line
+    click.get_current_context().call_on_close(lambda: setattr(warnings, "showwarning", previous))
 
 
 @main.command()
@@ -66,7 +83,7 @@ def validate(map_file: Path) -> None:
     from .config import describe, load_map
 
     try:
-        click.echo(describe(load_map(map_file)))
+        click.echo(describe(load_map(map_file, allow_geometry_outside=_geometry_outside())))
     except PolyplanError as err:
         _fail(err)
 
@@ -79,7 +96,8 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
 
     try:
         stages = load_pipeline(pipeline) if pipeline is not None else None
-        cfg = load_map(map_file).with_synthesis(solver=solver, formulation=formulation)
+        cfg = load_map(map_file, allow_geometry_outside=_geometry_outside()).with_synthesis(
+            solver=solver, formulation=formulation)
         ctx = RunContext(progress=_progress, allow_infeasible=allow_infeasible)
         run(cfg, out=out, stages=stages, until=until, force=force, echo=click.echo, ctx=ctx)
     except PolyplanError as err:
@@ -215,10 +233,11 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
     cell (docs/api.md). Exits 1, writing nothing, if the design is not certified, unless
     --allow-infeasible.
     """
-    from .api import synthesize
+    from .api import load_map, synthesize
 
     try:
-        d = synthesize(map_file, solver=solver, formulation=formulation)
+        m = load_map(map_file, allow_geometry_outside=_geometry_outside())
+        d = synthesize(m, solver=solver, formulation=formulation)
         for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
             click.echo(f"wrote {f}")
     except PolyplanError as err:

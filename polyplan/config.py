@@ -490,49 +490,20 @@ def _first_error(err: ValidationError) -> ConfigError:
     return ConfigError(msg, where=format_loc(loc))
 
 
-def _load_geometry_file(base: Path, rel: str) -> tuple[list, list]:
-    from shapely import wkt
-    from shapely.geometry import Polygon, shape
+def _load_geometry_file(base: Path, rel: str, allow_outside: bool = False):
+    """``environment.geometry`` (see :mod:`polyplan.geofile`)."""
+    from .geofile import load_geometry
 
-    where = "environment.geometry"
-    path = (base / rel).resolve()
-    if not path.is_file():
-        raise ConfigError(f"file '{rel}' not found (looked for {path})", where=where)
-    try:
-        text = path.read_text(encoding="utf-8")
-        if path.suffix.lower() == ".wkt":
-            geom = wkt.loads(text)
-        else:
-            data = json.loads(text)
-            if data.get("type") == "FeatureCollection":
-                feats = data.get("features") or []
-                if len(feats) != 1:
-                    raise ConfigError(f"'{rel}': a FeatureCollection must hold exactly one "
-                                      f"Polygon feature, found {len(feats)} features",
-                                      where=where)
-                data = feats[0]
-            if data.get("type") == "Feature":
-                data = data.get("geometry") or {}
-            geom = shape(data)
-    except ConfigError:
-        raise
-    except Exception as err:  # noqa: BLE001 - any parse failure is the user's file
-        raise ConfigError(f"cannot read '{rel}': {err}", where=where) from None
-    if geom.geom_type == "MultiPolygon" and len(geom.geoms) == 1:
-        geom = geom.geoms[0]
-    if not isinstance(geom, Polygon):
-        raise ConfigError(f"'{rel}' must hold one Polygon, found {geom.geom_type}", where=where)
-    return list(geom.exterior.coords), [list(r.coords) for r in geom.interiors]
+    return load_geometry(base, rel, allow_outside=allow_outside)
 
 
-def _environment(spec: MapSpec, base: Path) -> Environment:
+def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False) -> Environment:
     env_spec = spec.environment
     if env_spec.geometry is not None:
-        boundary, hole_rings = _load_geometry_file(base, env_spec.geometry)
+        geo = _load_geometry_file(base, env_spec.geometry, allow_geometry_outside)
         src = f"environment.geometry ({env_spec.geometry})"
-        b = RingInput(f"{src} exterior", np.array(boundary, dtype=float))
-        holes = [RingInput(f"{src} interior {i}", np.array(r, dtype=float), f"hole{i}")
-                 for i, r in enumerate(hole_rings)]
+        b = RingInput(f"{src} {geo.boundary.where}", geo.boundary.vertices)
+        holes = [RingInput(f"{src} {h.where} ({h.name})", h.vertices, h.name) for h in geo.holes]
     else:
         b = RingInput("environment.boundary", np.array(env_spec.boundary, dtype=float))
         holes = []
@@ -580,18 +551,20 @@ def _check_objective(spec: MapSpec, env: Environment) -> None:
             raise GeometryError(reason, where=f"simulation.starts[{i}]")
 
 
-def load_map(path: str | Path) -> MapConfig:
+def load_map(path: str | Path, *, allow_geometry_outside: bool = False) -> MapConfig:
     """Read, validate and clean a map file; raise :class:`ConfigError`/:class:`GeometryError`
-    (one line, file and YAML path in the message) on any problem."""
+    (one line, file and YAML path in the message) on any problem. ``environment.geometry``
+    must lie in the map file's folder unless ``allow_geometry_outside``."""
     path = Path(path)
     data = read_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError("the file must be a YAML mapping (keys such as environment, "
                           "objective, gains)", where=str(path))
-    return map_from_data(data, path)
+    return map_from_data(data, path, allow_geometry_outside=allow_geometry_outside)
 
 
-def map_from_data(data: Any, path: Path, *, base: Path | None = None) -> MapConfig:
+def map_from_data(data: Any, path: Path, *, base: Path | None = None,
+                  allow_geometry_outside: bool = False) -> MapConfig:
     """Validate an already parsed map document; errors are located at ``path``, and
     ``environment.geometry`` is relative to ``base`` (default: ``path``'s folder)."""
     if not isinstance(data, dict):
@@ -602,7 +575,7 @@ def map_from_data(data: Any, path: Path, *, base: Path | None = None) -> MapConf
     except ValidationError as err:
         raise _first_error(err).located(str(path)) from None
     try:
-        env = _environment(spec, path.parent if base is None else base)
+        env = _environment(spec, path.parent if base is None else base, allow_geometry_outside)
         _check_objective(spec, env)
     except PolyplanError as err:
         raise err.located(str(path)) from None
