@@ -174,3 +174,52 @@ def test_map_from_shapely():
                                   gains={"K_h": [1.0], "K_V": [0.02]}, hole_names=["a", "b"])
     with pytest.raises(polyplan.GeometryError, match="expected a shapely Polygon"):
         polyplan.Map.from_shapely(room.exterior, objective={}, gains={})
+
+
+def _doc_blocks(path):
+    import re
+
+    text = path.read_text(encoding="utf-8")
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def _checked(source: str) -> str:
+    """``print(E)  # X`` lines become checks that ``str(E)`` is ``X`` (``...`` in X matches
+    anything), so the outputs shown in the docs are the real ones."""
+    import re
+
+    out = []
+    for line in source.splitlines():
+        m = re.match(r"^(\s*)print\((.+)\)\s+# (.+)$", line)
+        out.append(f"{m.group(1)}_check({m.group(2)}, {m.group(3)!r})" if m else line)
+    return "\n".join(out)
+
+
+def _check(value, expected: str) -> None:
+    import re
+
+    pattern = ".*".join(re.escape(part) for part in expected.split("..."))
+    assert re.fullmatch(pattern, str(value), flags=re.S), (str(value), expected)
+
+
+def test_docs_api_examples(tmp_path, monkeypatch):
+    """Every python block of docs/api.md runs, in order, in one namespace, and every
+    output it shows in a comment is the real one."""
+    import shutil
+    import warnings
+
+    blocks = _doc_blocks(ROOT / "docs" / "api.md")
+    assert len(blocks) >= 8
+    shutil.copytree(ROOT / "maps", tmp_path / "maps")
+    monkeypatch.chdir(tmp_path)
+    ns = {"_check": _check}
+    checks = sum(_checked(b).count("_check(") for b in blocks)
+    assert checks >= 7  # the outputs the page shows are compared
+
+    for i, block in enumerate(blocks):
+        code = _checked(block)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the examples must not warn
+            exec(compile(code, f"docs/api.md block {i}", "exec"), ns)  # noqa: S102
+    assert (tmp_path / "out" / "polyplan_controller.c").is_file()
+    assert (tmp_path / "out" / "polyplan_controller.casadi").is_file()
