@@ -239,7 +239,7 @@ class Design:
 
     # ------------------------------------------------------------- evaluation
 
-    def cell_of(self, x):
+    def cell_of(self, x) -> int | None | np.ndarray:
         """The cell whose controller acts at position ``x``: an ``int``, or ``None``
         outside the free space. For an (N, 2) array: an int array, ``-1`` outside.
         On a shared face the exit-face rule decides (``docs/api.md``)."""
@@ -269,6 +269,10 @@ class Design:
         default the map's ``simulation.start_velocity``), with the simulate stage's
         metrics and time limit. Raises :class:`GeometryError` outside the free space."""
         x = np.asarray(x, dtype=float)
+        if x.shape != (2,):
+            raise ValueError(f"x must be one position [x, y], got shape {x.shape}")
+        if self.order == 1 and v is not None:
+            raise ValueError("this design is first order: call simulate(x) without v")
         c = self.cell_of(x)
         if c is None:
             raise GeometryError(f"point {fmt_point(x)} is outside the free space",

@@ -40,7 +40,10 @@ def _points(d: polyplan.Design, seed: int = 0):
     special = [dec.vertices]
     for c in range(len(dec.cells)):
         p = dec.cell_vertices(c)
-        special.append(0.5 * (p + np.roll(p, -1, axis=0)))
+        q = np.roll(p, -1, axis=0)
+        special.append(0.5 * (p + q))
+        for t in rng.random(4):  # points on the faces, where the tie rule decides
+            special.append(p + t * (q - p))
     lo, hi = dec.vertices.min(axis=0), dec.vertices.max(axis=0)
     box = rng.uniform(lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo), size=(500, 2))
     X = np.vstack([inside, *special, box])
@@ -144,6 +147,36 @@ def test_python_law_is_the_simulators_field(path):
         ref = loop.field(z)[-2:]
         terms = np.abs(loop.M[-2:]) @ np.abs(z) + np.abs(loop.c[-2:])
         assert np.abs(U[i] - ref).max() <= 1e-13 * terms.max()
+
+
+@pytest.mark.parametrize("path", MAPS, ids=MAP_IDS)
+def test_points_on_faces_follow_the_switching_rule(path):
+    """On every face: the acting cell holds the point (within tol); on an exit face the
+    cell being left acts only while the point is strictly inside its half-plane (the
+    simulator switches at h_e = 0), and otherwise the next cell acts unless a lower-id
+    cell holds the point too."""
+    d = design(str(path))
+    tol = d.map.config.environment.tol
+    law = d.law
+    rng = np.random.default_rng(3)
+    for i, cell in enumerate(law.cells):
+        d_faces = len(cell.b)
+        verts = d.decomposition.cell_vertices(i)
+        for f in range(d_faces):
+            p, q = verts[f], verts[(f + 1) % d_faces]
+            X = p + rng.random((50, 1)) * (q - p)
+            got = d.cell_of(X)
+            r_own = law._residuals(cell, X)  # the rule's arithmetic (as in the C code)
+            for k, (x, c) in enumerate(zip(X, got, strict=True)):
+                assert c >= 0
+                assert law._residuals(law.cells[c], x[None])[0].max() <= tol
+                if f == cell.exit_face:
+                    r_e = r_own[k, f]
+                    # on or past its exit face the cell being left no longer acts; strictly
+                    # inside, it is a member, so the acting cell is it or a lower id
+                    assert c != i if r_e >= 0 else c <= i
+                    if r_e >= 0 and c != d.plan.cells[i].next_cell:
+                        assert c < d.plan.cells[i].next_cell  # a lower-id member (a vertex)
 
 
 @pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
