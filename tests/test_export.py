@@ -234,7 +234,7 @@ def test_exported_function_drives_the_simulated_trajectory(tmp_path, mapname, st
                     atol=1e-12 * scale)
     assert sol.success
     err = np.abs(sol.y.T - z_ref).max()
-    assert err <= 1e-6 * scale, err
+    assert err <= 1e-7 * scale, err  # measured: 1e-9 to 2e-8 of the scale
     cells_ivp = [int(float(g(*([z[:2]] if d.order == 1 else [z[:2], z[2:]]))[1]))
                  for z in sol.y.T[sol.t < T]]  # at T it sits on an exit face
     want = [s.cell for s in segs if s.t0 < T]
@@ -288,6 +288,13 @@ def test_every_controllers_json_validates(tmp_path):
         assert [f.name for f in files] == ["controllers.json", "controllers.schema.json"]
         v.validate(json.loads(files[0].read_text()))
         assert json.loads(files[1].read_text()) == load_schema()
+    # the artifact the pipeline itself writes
+    from polyplan.config import load_map
+    from polyplan.pipeline import run
+
+    cfg = load_map(ROOT / "maps" / "fig7-order2.yaml")
+    run(cfg, out=tmp_path / "art", until="synthesize")
+    v.validate(json.loads((tmp_path / "art" / cfg.name / "synthesize" / "controllers.json").read_text()))
 
 
 def test_schema_rejects_broken_and_allows_extra_keys():
