@@ -16,12 +16,18 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from design_cache import MAP_IDS, MAPS, ROOT, design
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
+from strategies import environments
 
 import polyplan
+from polyplan.cellspec import cell_specs
 from polyplan.cli import main
-from polyplan.export import load_schema
-from polyplan.planning import locate_cell
+from polyplan.errors import GeometryError
+from polyplan.export import LawCell, SwitchedLaw, casadi_function, load_schema
+from polyplan.geometry import build_environment, decompose, triangulate
+from polyplan.planning import locate_cell, plan_stabilize
 from polyplan.simulate import cell_loop
 from polyplan.trajectories import random_points
 
@@ -266,6 +272,52 @@ def test_shared_face_tie_rule_in_python_and_c(tmp_path):
     if CC is not None:
         U, C = _compile_shared(tmp_path, d, "two")(X, None)
         assert list(C) == want and np.array_equal(U, d.controller(X))
+
+
+@settings(max_examples=30)
+@given(environments(max_holes=3), st.floats(0, 1), st.sampled_from([1, 2]),
+       st.integers(0, 2**32 - 1))
+def test_python_and_casadi_laws_agree_on_random_maps(data, s, order, seed):
+    """Random environments (holes touching each other and the boundary, collinear runs),
+    random gains: the numpy law and the CasADi Function give the same cell and the same
+    u, bit for bit, inside, on every face and vertex, and outside."""
+    try:
+        env = build_environment(*data)
+    except GeometryError as err:
+        assume("separate pieces" not in str(err))
+        raise
+    verts, tris = triangulate(env)
+    goal = verts[list(tris[int(s * (len(tris) - 1))])].mean(axis=0)
+    dec = decompose(env, "auto", goal=goal)
+    plan = plan_stabilize(dec)
+    rng = np.random.default_rng(seed)
+    cells = []
+    for spec in cell_specs(dec, plan):
+        m = len(spec.landmarks)
+        gains = ({"k": rng.normal(size=m)} if order == 1 else
+                 {"K1": rng.normal(size=(2, 2 * m)), "K2": rng.normal(size=(2, 2))})
+        cells.append(LawCell(spec.A, spec.b, spec.exit_face, spec.landmarks, gains))
+    law = SwitchedLaw(order, tuple(cells), env.tol)
+    pts = [random_points(dec, 300, rng), dec.vertices]
+    for c in range(len(dec.cells)):
+        p = dec.cell_vertices(c)
+        q = np.roll(p, -1, axis=0)
+        pts += [p + t * (q - p) for t in (0.5, *rng.random(2))]
+    lo, hi = dec.vertices.min(axis=0), dec.vertices.max(axis=0)
+    pts.append(rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(100, 2)))
+    X = np.vstack(pts)
+    V = rng.normal(size=X.shape) if order == 2 else None
+    C = law.locate(X)
+    U = law.input(X, V, C)
+    F = casadi_function(law).map(len(X))
+    out = F(X.T) if order == 1 else F(X.T, V.T)
+    assert np.array_equal(np.array(out[1]).ravel().astype(int), C)
+    assert np.array_equal(np.array(out[0]).T, U)
+    assert np.all(C[:300] >= 0)  # every point of the free space has a cell
+    tol = env.tol
+    for i in range(300):  # an interior point's cell holds it
+        c = C[i]
+        assert (cells[c].A @ X[i] - cells[c].b).max() <= tol * 1.01
 
 
 # ------------------------------------------------------------------------ JSON Schema
