@@ -30,13 +30,17 @@ from typing import Any, Literal
 import numpy as np
 
 from . import artifacts
+from .certify import CheckReport
 from .config import MapConfig, map_from_data
 from .config import load_map as _load_config
 from .errors import ConfigError, DesignError, GeometryError, GeometryWarning
 from .export import OUTSIDE, SwitchedLaw, casadi_function, export_files
+from .geometry.decompose import Decomposition
 from .geometry.polygon import fmt_point
 from .pipeline import RunContext, compute
+from .planning import Plan
 from .simulate import cell_loop
+from .synthesis.design import Controllers
 from .trajectories import Run, sim_settings, simulate_start
 
 __all__ = ["Design", "Failure", "GeometryWarning", "Map", "load_map", "synthesize"]
@@ -190,10 +194,10 @@ class Design:
     pipeline's decompose, plan, synthesize and check stages."""
 
     map: Map
-    decomposition: Any
-    plan: Any
-    controllers: Any
-    check: Any
+    decomposition: Decomposition
+    plan: Plan
+    controllers: Controllers
+    check: CheckReport
     law: SwitchedLaw = field(init=False)
 
     def __post_init__(self) -> None:
