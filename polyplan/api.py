@@ -247,7 +247,7 @@ class Design:
         """The cell whose controller acts at position ``x``: an ``int``, or ``None``
         outside the free space. For an (N, 2) array: an int array, ``-1`` outside.
         On a shared face the exit-face rule decides (``docs/api.md``)."""
-        X = np.asarray(x, dtype=float)
+        X = _positions(x)
         cells = self.law.locate(X.reshape(-1, 2))
         if X.ndim == 1:
             c = int(cells[0])
@@ -257,9 +257,7 @@ class Design:
     def controller(self, x, v=None) -> np.ndarray:
         """The input ``u`` at position ``x`` (order 2: and velocity ``v``): shape (2,),
         or (N, 2) for (N, 2) arrays. Outside the free space ``u = 0``."""
-        X = np.asarray(x, dtype=float)
-        if X.shape[-1:] != (2,) or X.ndim > 2:
-            raise ValueError(f"x must have shape (2,) or (N, 2), got {X.shape}")
+        X = _positions(x)
         if self.order == 2 and v is None:
             raise ValueError("this design is second order: call controller(x, v)")
         if self.order == 1 and v is not None:
@@ -318,6 +316,13 @@ class Design:
         fn = casadi_function(self.law, name)
         return export_files(fn, self.law, self.to_json() if format == "json" else None,
                             Path(out), format)
+
+
+def _positions(x) -> np.ndarray:
+    X = np.asarray(x, dtype=float)
+    if X.shape[-1:] != (2,) or X.ndim > 2:
+        raise ValueError(f"x must have shape (2,) or (N, 2), got {X.shape}")
+    return X
 
 
 def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,

@@ -57,6 +57,8 @@ def test_design_of_a_map_file():
         d.controller(x, [0.0, 0.0])
     with pytest.raises(ValueError, match=r"shape \(2,\) or \(N, 2\)"):
         d.controller([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match=r"shape \(2,\) or \(N, 2\)"):
+        d.cell_of([[1.0, 2.0, 3.0]])
 
 
 def test_api_runs_the_pipeline_stage_functions(monkeypatch):
