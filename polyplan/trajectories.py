@@ -41,6 +41,11 @@ class Run:
     z: np.ndarray
     cell: np.ndarray
 
+    def __repr__(self) -> str:
+        tr, m = self.trajectory, self.metrics
+        return (f"Run({tr.status}: {tr.message}; cells {m.cells}, path length "
+                f"{m.path_length:.6g}, min barrier {m.min_barrier:.3g}, {len(self.t)} samples)")
+
 
 @dataclass
 class Simulation:
@@ -113,16 +118,66 @@ def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -
                    max(len(laps) - 1, 0), period, dists)
 
 
+@dataclass(frozen=True)
+class SimSettings:
+    """What every trajectory of a map shares: the goal, the time limit, the arrival
+    tolerance, the lap cell and how many laps a patrol must complete."""
+
+    goal: np.ndarray | None
+    time_limit: float
+    arrival_tol: float
+    scale: float
+    lap_cell: int | None
+    laps: int
+    samples: int
+    p1: float = 0.0  # order 2: the rate of the certified set's psi = hdot + p1 h (5b)
+    velocity_bound: float = 0.0
+
+
+def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float) -> SimSettings:
+    """The map's simulation settings (``simulation`` section, with its defaults)."""
+    sim, dyn = spec.simulation, spec.dynamics
+    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
+    lap_cell = plan.cycle[0] if plan.cycle else None
+    return SimSettings(goal, sim.time_limit or 50.0 * scale / vchar,
+                       sim.arrival_tol or 1e-3 * scale, scale, lap_cell,
+                       sim.laps if lap_cell is not None else 0, sim.samples,
+                       psi_rate(spec.gains.K_h) if dyn.order == 2 else 0.0,
+                       dyn.velocity_bound or 0.0)
+
+
+def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: SimSettings,
+                   x0, v0=None, start_cell: int | None = None) -> Run:
+    """One exact trajectory from ``x0`` (second order: with velocity ``v0``), sampled, with
+    its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``."""
+    x0 = np.asarray(x0, dtype=float)
+    c0 = locate_cell(dec, x0, 1e-9 * st.scale) if start_cell is None else start_cell
+    z0 = x0 if loops[0].order == 1 else np.concatenate([x0, np.asarray(v0, dtype=float)])
+    traj = simulate(loops, c0, z0, goal=st.goal, arrival_tol=st.arrival_tol,
+                    time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
+                    laps_wanted=st.laps)
+    if loops[0].order == 2 and c0 is not None:  # FORMULATION 5b: is the start in E?
+        psi, face = entry_margin(loops[c0].spec, x0, z0[2:], st.p1)
+        if psi < -1e-9 * (1.0 + st.p1 * st.scale + st.velocity_bound):
+            traj.certified_start = False
+            traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({z0[2]:.3g}, "
+                            f"{z0[3]:.3g}) is outside the certified set of cell {c0} (psi of "
+                            f"face {face} = {psi:.3g} < 0): not a design failure; "
+                            + (traj.message or traj.status))
+    end = traj.segments[-1].t1 if traj.segments else 0.0
+    dt = max(end, 1e-12) / st.samples
+    t, z, cells = sample(traj, loops, dt)
+    return Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells)
+
+
 def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale: float,
                     progress=lambda it, n, label: it) -> Simulation:
     sim, dyn = spec.simulation, spec.dynamics
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
-    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
-    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
-    time_limit = sim.time_limit or 50.0 * scale / vchar
-    arrival_tol = sim.arrival_tol or 1e-3 * scale
+    st = sim_settings(dec, plan, spec, scale)
     rng = np.random.default_rng(sim.seed)
-    p1 = psi_rate(ctrl.gains["K_h"]) if dyn.order == 2 else 0.0
+    p1 = st.p1
     starts = [np.array(s, dtype=float) for s in sim.starts]
     vels = [np.array(sim.start_velocity, dtype=float)] * len(starts)
     if sim.random_starts:
@@ -137,27 +192,8 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
                 vels.append(into_entry_set(cell, x, v, p1))
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
-    lap_cell = plan.cycle[0] if plan.cycle else None
-    runs = []
-    tol = 1e-9 * scale
-    for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate"):
-        c0 = locate_cell(dec, x0, tol)
-        z0 = x0 if dyn.order == 1 else np.concatenate([x0, v0])
-        traj = simulate(loops, c0, z0, goal=goal, arrival_tol=arrival_tol,
-                        time_limit=time_limit, scale=scale, lap_cell=lap_cell,
-                        laps_wanted=sim.laps if lap_cell is not None else 0)
-        if dyn.order == 2:
-            psi, face = entry_margin(ctrl.cells[c0].spec, x0, v0, p1)
-            if psi < -1e-9 * (1.0 + p1 * scale + dyn.velocity_bound):
-                traj.certified_start = False
-                traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({v0[0]:.3g}, "
-                                f"{v0[1]:.3g}) is outside the certified set of cell {c0} (psi of "
-                                f"face {face} = {psi:.3g} < 0): not a design failure; "
-                                + (traj.message or traj.status))
-        end = traj.segments[-1].t1 if traj.segments else 0.0
-        dt = max(end, 1e-12) / sim.samples
-        t, z, cells = sample(traj, loops, dt)
-        runs.append(Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells))
+    runs = [simulate_start(dec, plan, loops, st, x0, v0)
+            for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate")]
     return Simulation(name, dyn.order, plan.objective,
-                      None if goal is None else goal.tolist(), dyn.input_bound,
-                      dyn.velocity_bound, time_limit, arrival_tol, lap_cell, runs)
+                      None if st.goal is None else st.goal.tolist(), dyn.input_bound,
+                      dyn.velocity_bound, st.time_limit, st.arrival_tol, st.lap_cell, runs)
