@@ -278,6 +278,7 @@ def deform_to_json(rep) -> dict:
             "name": d.name, "kind": d.kind, "limit": d.limit,
             "jitter_curve": [{"radius": r, "fraction_certified": f} for r, f in d.jitter_curve],
             "goal_curve": [{"radius": r, "fraction_practical": f} for r, f in d.goal_curve],
+            "paper_curve": [{"radius": r, "fraction_certified": f} for r, f in d.paper_curve],
             "variants": [{
                 "label": v.label, "magnitude": v.magnitude, "all_certified": v.all_certified,
                 "certified_cells": len(v.certified), "cells": v.total,

@@ -66,6 +66,7 @@ class DeformationResult:
     variants: list[VariantResult]
     jitter_curve: list[tuple[float, float]] = field(default_factory=list)  # (radius, fraction)
     goal_curve: list[tuple[float, float]] = field(default_factory=list)  # goal cells' fraction
+    paper_curve: list[tuple[float, float]] = field(default_factory=list)  # the paper's design
 
     @property
     def limit(self) -> float | None:
@@ -159,11 +160,29 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
                          exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok), dctrl
 
 
+def _paper_design(cfg, dec: Decomposition, plan: Plan) -> Controllers:
+    """The same map with the paper's design (FORMULATION 4a, no margins), for comparison."""
+    from .synthesis.design import design
+
+    syn = cfg.spec.synthesis.model_copy(update={"design": "paper", "landmark_error": "auto",
+                                                "velocity_error": 0.0, "margin_fraction": 0.5})
+    return design(cfg.name, dec, plan, cfg.spec.model_copy(update={"synthesis": syn}))
+
+
+def _curve(out: list[VariantResult], ok) -> list[tuple[float, float]]:
+    radii = sorted({v.magnitude for v in out})
+    return [(r, sum(ok(v) for v in out if v.magnitude == r)
+             / sum(1 for v in out if v.magnitude == r)) for r in radii]
+
+
 def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
                      progress=lambda it, n, label: it) -> DeformReport:
+    """Every deformation of the map; jitter of a margin design is also evaluated with the
+    paper's design on the same samples (the two curves side by side)."""
     env = cfg.environment
     tol = env.tol
     results = []
+    paper = None
     for i, d in enumerate(progress(cfg.spec.deformations, len(cfg.spec.deformations), "deform")):
         where = f"deformations[{i}] ({d.name})"
         vs = variants(d, env, dec, where)
@@ -174,14 +193,15 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
             if simulate_it and not res.invalid:
                 res.simulation, res.skipped_starts = _simulate(cfg, dec, plan, dctrl, v)
             out.append(res)
-        curve, goal_curve = [], []
+        curve, goal_curve, paper_curve = [], [], []
         if d.kind == "jitter":
-            radii = sorted({v.magnitude for v in out})
-            for r in radii:
-                group = [v for v in out if v.magnitude == r]
-                curve.append((r, sum(v.all_certified for v in group) / len(group)))
-                goal_curve.append((r, sum(v.goals_ok for v in group) / len(group)))
-        results.append(DeformationResult(d.name, d.kind, out, curve, goal_curve))
+            curve = _curve(out, lambda v: v.all_certified)
+            goal_curve = _curve(out, lambda v: v.goals_ok)
+            if ctrl.design == "margin" and ctrl.order == 1:
+                paper = paper or _paper_design(cfg, dec, plan)
+                paper_curve = _curve([_evaluate(v, dec, plan, paper, tol)[0] for v in vs],
+                                     lambda v: v.all_certified)
+        results.append(DeformationResult(d.name, d.kind, out, curve, goal_curve, paper_curve))
     return DeformReport(cfg.name, results)
 
 

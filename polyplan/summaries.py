@@ -191,6 +191,9 @@ def deform_summary(rep) -> str:
             curve = ", ".join(f"r = {r:.3g}: {100 * f:.0f}%" for r, f in d.jitter_curve)
             curve += " (exit cells); goal cells, practical criterion: " + ", ".join(
                 f"{100 * f:.0f}%" for _, f in d.goal_curve)
+            if d.paper_curve:
+                curve += "; the paper's design on the same samples: " + ", ".join(
+                    f"{100 * f:.0f}%" for _, f in d.paper_curve)
             lines.append(f"| {d.name} (jitter) | fraction of samples with every exit cell "
                          f"certified: {curve} | | | | | — |")
             continue

@@ -1,0 +1,124 @@
+"""Falsification benchmark: certified must imply safe, on many random maps.
+
+    .venv/bin/python benchmarks/falsify.py [--maps N] [--starts K] [--seed S]
+
+Random polygons with holes (a star-shaped outer ring with up to three star-shaped holes),
+each designed with both decompositions (auto, triangles), both objectives (stabilize at a
+random point, patrol around the first hole) and both orders, with the gains of maps/fig2.yaml
+and maps/uncertified/fig2-order2.yaml (bounds scaled with the map). From K random admissible
+starts per design (order 2: random velocities scaled into the start cell's certified set), the
+switched closed loop is simulated exactly (polyplan.falsify). Printed per order: designs, the
+fraction of cells and of whole maps certified, trajectories, crashes anywhere, and the
+**certified-but-unsafe** count (a crash where the certificates promise safety), which must be 0.
+The test suite runs the same harness at a tenth of the size (tests/test_falsify.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from polyplan.config import load_map
+from polyplan.errors import PolyplanError
+from polyplan.falsify import falsify
+from polyplan.geometry import RingInput, build_environment, decompose, triangulate
+from polyplan.planning import plan_patrol_around, plan_stabilize
+from polyplan.synthesis.design import design
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def star(rng, center, radius, n):
+    ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+    rad = radius * rng.uniform(0.6, 1.0, n)
+    return np.column_stack([center[0] + rad * np.cos(ang), center[1] + rad * np.sin(ang)])
+
+
+def random_environment(rng):
+    scale = rng.choice([1.0, 10.0, 100.0])
+    outer = star(rng, (0.0, 0.0), 10 * scale, rng.integers(5, 12))
+    poly = Polygon(outer)
+    holes = []
+    for _ in range(rng.integers(0, 4)):
+        h = star(rng, rng.uniform(-4, 4, 2) * scale, rng.uniform(0.8, 2.0) * scale,
+                 rng.integers(3, 7))
+        hp = Polygon(h)
+        if not hp.is_valid or not poly.buffer(-0.3 * scale).contains(hp):
+            continue
+        if any(hp.distance(Polygon(o)) < 0.3 * scale for o in holes):
+            continue
+        holes.append(h)
+    return build_environment(RingInput("b", outer),
+                             [RingInput(f"h{i}", h, f"h{i}") for i, h in enumerate(holes)])
+
+
+def designs(rng, specs):
+    env = random_environment(rng)
+    verts, tris = triangulate(env)
+    goal = verts[list(tris[rng.integers(len(tris))])].mean(axis=0)
+    s = env.scale / 100.0
+    for method in ("auto", "triangles"):
+        for objective in ("stabilize", "patrol"):
+            if objective == "patrol" and not env.holes:
+                continue
+            try:
+                dec = decompose(env, method, goal=goal if objective == "stabilize" else None)
+                plan = (plan_stabilize(dec) if objective == "stabilize"
+                        else plan_patrol_around(dec, env, env.holes[0].name, "ccw"))
+            except PolyplanError:
+                continue
+            for order, spec in specs.items():
+                dyn = spec.dynamics
+                dyn = dyn.model_copy(update={
+                    "input_bound": dyn.input_bound * s,
+                    "velocity_bound": None if dyn.velocity_bound is None else dyn.velocity_bound * s})
+                sp = spec.model_copy(update={"dynamics": dyn})
+                yield order, env, dec, plan, design("bench", dec, plan, sp), sp
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--maps", type=int, default=200, help="random environments (default 200)")
+    ap.add_argument("--starts", type=int, default=10, help="starts per design (default 10)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    specs = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
+             2: load_map(ROOT / "maps" / "uncertified" / "fig2-order2.yaml").spec}
+    rng = np.random.default_rng(args.seed)
+    rows = {o: dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
+                    crashes=0, unsafe=0, seconds=0.0) for o in specs}
+    examples = []
+    for _ in range(args.maps):
+        for order, env, dec, plan, ctrl, sp in designs(rng, specs):
+            t0 = time.perf_counter()
+            res = falsify(dec, plan, ctrl, args.starts, rng, env.scale, sp.dynamics.velocity_bound,
+                          time_limit=20.0 * env.scale / (sp.dynamics.velocity_bound
+                                                         or sp.dynamics.input_bound))
+            r = rows[order]
+            r["designs"] += 1
+            r["cells"] += res.cells
+            r["certified"] += res.certified
+            r["maps_certified"] += res.map_certified
+            r["trajectories"] += res.trajectories
+            r["crashes"] += res.crashes
+            r["unsafe"] += res.guaranteed_crashes
+            r["seconds"] += time.perf_counter() - t0
+            examples += res.counterexamples
+    head = (f"{'order':>5} {'designs':>7} {'cells certified':>15} {'maps certified':>14} "
+            f"{'trajectories':>12} {'crashes':>7} {'certified-but-unsafe':>20} {'s':>7}")
+    print(head)
+    print("-" * len(head))
+    for order, r in rows.items():
+        print(f"{order:>5} {r['designs']:>7} {r['certified'] / max(r['cells'], 1):>14.1%} "
+              f"{r['maps_certified'] / max(r['designs'], 1):>14.1%} {r['trajectories']:>12} "
+              f"{r['crashes']:>7} {r['unsafe']:>20} {r['seconds']:>7.1f}")
+    for e in examples[:5]:
+        print("counterexample:", e)
+
+
+if __name__ == "__main__":
+    main()
