@@ -112,7 +112,14 @@ def check_summary(name: str, rep: CheckReport) -> str:
             f"{_f(c.measurement_margin, 3)} | {_f(c.rho, 3)} | {_f(c.robust_margin, 3)} | "
             f"{fmt_poles(c.poles)} |")
     if rep.handoffs:
-        lines += ["", "## Handoffs (FORMULATION 5b)", "",
+        kh = rep.gain_poles.get("K_h")
+        p1 = float(max(abs(kh.real))) if kh is not None and len(kh) else None  # larger root
+        lines += ["", "## Certified start set and handoffs (FORMULATION 5b)", "",
+                  "A second-order cell is safe for states in its set E: towards every barrier "
+                  "face i the robot may move at most at speed p1 h_i (a_i.v <= p1 h_i, h_i its "
+                  "distance to the face" + (f", p1 = {p1:.4g}" if p1 else "") + "): at "
+                  "distance d from a wall or corner it must approach it slower than p1 d. "
+                  "Simulations start inside E.", "",
                   "Every state that can leave a cell through its exit face must enter the next "
                   "cell inside its certified set: the smallest psi = hdot + p1 h of each of the "
                   "next cell's barrier faces over those states (>= 0 holds).", "",
