@@ -1,4 +1,5 @@
 # Second-order (double integrator) variant of fig2.yaml: the same corridor, goal and starts.
+# Not certified: one handoff fails (FORMULATION 5b; docs/synthesis.md).
 # the robot starts on the left (x ~ 10) and must stabilize at a goal on the right (x ~ 85).
 name: fig2-order2
 environment:
@@ -9,7 +10,7 @@ objective:
   kind: stabilize
   goal: [85, 45]
 dynamics: {order: 2, input_bound: 1.0, velocity_bound: 1.0}   # |a_i| <= 1, |v_i| <= 1
-gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
+gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # real poles; every row holds, handoffs fail
 decomposition: {method: auto}
 simulation:
   starts: [[10, 45], [12, 65], [30, 40]]

@@ -1,4 +1,5 @@
 # Second-order (double integrator) variant of fig7.yaml: the same obstacle and patrol.
+# Not certified: every handoff around the obstacle fails (FORMULATION 5b).
 # Fig. 7: the robot starts at (10, 40) and patrols counter-clockwise around the obstacle.
 name: fig7-order2
 environment:
@@ -11,7 +12,7 @@ objective:
   around: obstacle
   direction: ccw
 dynamics: {order: 2, input_bound: 1.0, velocity_bound: 1.0}   # |a_i| <= 1, |v_i| <= 1
-gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # certify every cell (docs/synthesis.md)
+gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # real poles; every row holds, handoffs fail
 simulation:
   starts: [[10, 40]]
   random_starts: 5
