@@ -89,12 +89,42 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
         echo(f"== experiment {exp.name}: {exp.title}")
         run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
             echo=echo, ctx=ctx)
-        sections.append(_section(exp, cfg, root / exp.name / cfg.name))
+        text = _section(exp, cfg, root / exp.name / cfg.name)
+        if cfg.spec.dynamics.order == 1:  # and with polyplan's default, the margin design
+            echo(f"== experiment {exp.name}, margin design")
+            mcfg = cfg.with_synthesis(design="margin")
+            mout = root / f"{exp.name}-margin"
+            run(mcfg, out=mout, stages=PAPER_STAGES, force=force, echo=echo, ctx=ctx)
+            text += "\n" + _margin_lines(exp, mcfg, mout / cfg.name)
+        sections.append(text)
     text = "\n".join([f"# The paper's experiments ({path.name})", "",
                       spec.description or "", "", *sections])
     write_file_atomic(root / "report.md", text.encode())
     echo(f"[paper] report -> {root / 'report.md'}")
     return root / "report.md"
+
+
+def _margin_lines(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
+    """The same experiment with the margin design (FORMULATION 4d): verdicts only."""
+    deform = json.loads((d / "deform" / "deform.json").read_text())
+    check = json.loads((d / "check" / "check.json").read_text())
+    rel = f"{exp.name}-margin/{cfg.name}"
+    lines = [f"With polyplan's default, the **margin design**: undeformed, "
+             f"{check['certified_cells']} of {check['cells_total']} cells certified "
+             f"(full run: [report]({rel}/report.md)).", ""]
+    for dd in deform["deformations"]:
+        vs = dd["variants"]
+        for v in vs if len(vs) == 1 else vs[-1:]:
+            verdict = "still certified" if v["all_certified"] else (
+                f"not certified ({v['exit_certified']} of {v['exit_cells']} exit cells)")
+            lines.append(f"* **{v['label']}** (margin design): {verdict}.")
+            lines += [f"  * {f}" for f in v["failures"][:2]]
+        if len(vs) > 1:
+            lim = dd["limit"]
+            lines.append(f"* **{dd['name']}** sweep (margin design): "
+                         + ("fails from the first step" if lim is None else
+                            f"certified up to {100 * lim:.0f}% of the move"))
+    return "\n".join(lines) + "\n"
 
 
 def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
