@@ -30,59 +30,72 @@ from .geometry.polygon import Environment, RingInput, build_environment, fmt_poi
 
 def _number(x: Any) -> float:
     if isinstance(x, bool) or not isinstance(x, int | float):
-        raise ValueError(f"expected a number, got {x!r}")
+        raise ValueError(f"expected a number, got {_clip(x)}")
     if not math.isfinite(x):
-        raise ValueError(f"expected a finite number, got {x!r}")
+        raise ValueError(f"expected a finite number, got {_clip(x)}")
     return float(x)
 
 
 def _point(x: Any) -> tuple[float, float]:
     if not isinstance(x, list | tuple) or len(x) != 2:
-        raise ValueError(f"a point is [x, y], got {x!r}")
+        raise ValueError(f"a point is [x, y], got {_clip(x)}")
     return (_number(x[0]), _number(x[1]))
 
 
 def _positive(x: Any) -> float:
     v = _number(x)
     if v <= 0:
-        raise ValueError(f"must be positive, got {x!r}")
+        raise ValueError(f"must be positive, got {_clip(x)}")
     return v
 
 
 def _numbers(x: Any) -> tuple[float, ...]:
     if not isinstance(x, list | tuple):
-        raise ValueError(f"expected a list of numbers, got {x!r}")
+        raise ValueError(f"expected a list of numbers, got {_clip(x)}")
     return tuple(_number(v) for v in x)
 
 
 def _string(x: Any) -> str:
     if not isinstance(x, str):
-        raise ValueError(f"expected a string, got {x!r}")
+        raise ValueError(f"expected a string, got {_clip(x)}")
     return x
 
 
 def _int(x: Any) -> int:
     if isinstance(x, bool) or not isinstance(x, int):
-        raise ValueError(f"expected an integer, got {x!r}")
+        raise ValueError(f"expected an integer, got {_clip(x)}")
     return x
 
 
 def _count(x: Any) -> int:
     v = _int(x)
     if v < 0:
-        raise ValueError(f"must be 0 or more, got {x!r}")
+        raise ValueError(f"must be 0 or more, got {_clip(x)}")
     return v
 
 
 def _bool(x: Any) -> bool:
     if not isinstance(x, bool):
-        raise ValueError(f"expected true or false, got {x!r}")
+        raise ValueError(f"expected true or false, got {_clip(x)}")
     return x
+
+
+#: Longest echo of a user's value in a message (a huge value must not become a huge line).
+ECHO_LIMIT = 60
+
+
+def _clip(x: Any) -> str:
+    """``repr(x)``, shortened to :data:`ECHO_LIMIT` characters, on one line."""
+    try:
+        text = repr(x)
+    except Exception:  # noqa: BLE001 - e.g. an int too long to print
+        text = f"<{type(x).__name__}>"
+    return text if len(text) <= ECHO_LIMIT else text[:ECHO_LIMIT - 3] + "..."
 
 
 def _list(x: Any) -> list:
     if not isinstance(x, list):
-        raise ValueError(f"expected a list, got {x!r}")
+        raise ValueError(f"expected a list, got {_clip(x)}")
     return x
 
 
@@ -107,13 +120,13 @@ class _Strict(BaseModel):
     @classmethod
     def _known_keys(cls, data: Any) -> Any:
         if not isinstance(data, dict):
-            raise ValueError(f"expected a mapping of keys to values, got {data!r}")
+            raise ValueError(f"expected a mapping of keys to values, got {_clip(data)}")
         allowed = list(cls.model_fields)
         for key in data:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
-                raise ValueError(f"unknown key '{key}' (allowed: {', '.join(allowed)}){hint}")
+                raise ValueError(f"unknown key {_clip(key)} (allowed: {', '.join(allowed)}){hint}")
         return data
 
 
@@ -241,8 +254,13 @@ class WeightsSpec(_Strict):
     S_w: Number = 1.0
 
 
-_CONIC = ("highs", "clp", "cbc", "qpoases", "osqp", "proxqp", "qrqp", "gurobi", "cplex",
-          "mosek", "superscs", "ooqp", "sqic", "hpipm", "daqp", "clarabel")
+#: The CasADi conic plugins polyplan supports, per use. A plugin name makes CasADi load a
+#: shared library (``libcasadi_conic_<name>.so``, searched for in the current directory,
+#: too), so a name is checked against this list before anything touches CasADi, and
+#: validation never loads a plugin.
+LP_SOLVERS = ("highs", "clp")
+TIEBREAK_SOLVERS = ("qpoases", "highs")
+_SOLVERS = {"solver": LP_SOLVERS, "tiebreak_solver": TIEBREAK_SOLVERS}
 
 
 class SynthesisSpec(_Strict):
@@ -253,14 +271,11 @@ class SynthesisSpec(_Strict):
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
-        import casadi
-
-        for key in ("solver", "tiebreak_solver"):
+        for key, allowed in _SOLVERS.items():
             name = getattr(self, key)
-            if not casadi.has_conic(name):
-                have = ", ".join(p for p in _CONIC if casadi.has_conic(p))
-                raise _PathError(("synthesis", key), f"CasADi has no conic plugin '{name}' "
-                                 f"(available here: {have})")
+            if name not in allowed:
+                raise _PathError(("synthesis", key), f"unsupported solver {_clip(name)} "
+                                 f"(polyplan supports: {', '.join(allowed)})")
         return self
 
 
@@ -274,10 +289,10 @@ class MoveSpec(_Strict):
     @classmethod
     def _known_keys(cls, data: Any) -> Any:
         if not isinstance(data, dict):
-            raise ValueError(f"expected {{from: [x, y], to: [x, y]}}, got {data!r}")
+            raise ValueError(f"expected {{from: [x, y], to: [x, y]}}, got {_clip(data)}")
         for key in data:
             if key not in ("from", "from_", "to"):
-                raise ValueError(f"unknown key '{key}' (allowed: from, to)")
+                raise ValueError(f"unknown key {_clip(key)} (allowed: from, to)")
         return data
 
 
@@ -484,7 +499,7 @@ def _first_error(err: ValidationError) -> ConfigError:
     if e["type"] == "missing":
         msg = "missing required key"
     elif e["type"] == "literal_error":
-        msg = f"{e['msg'].replace('Input should be', 'must be')} (got {e['input']!r})"
+        msg = f"{e['msg'].replace('Input should be', 'must be')} (got {_clip(e['input'])})"
     elif e["type"] == "extra_forbidden":
         msg = "unknown key"
     return ConfigError(msg, where=format_loc(loc))

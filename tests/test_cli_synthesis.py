@@ -127,6 +127,6 @@ def test_solver_and_formulation_options_give_the_same_gains(tmp_path):
 def test_unknown_solver_is_a_one_line_error(tmp_path):
     r = _run("synthesize", FIG2, "--out", tmp_path, "--solver", "nosuchsolver")
     assert r.exit_code == 2
-    assert "synthesis.solver: CasADi has no conic plugin 'nosuchsolver' (available here: highs" \
+    assert "synthesis.solver: unsupported solver 'nosuchsolver' (polyplan supports: highs, clp)" \
         in r.stderr
     assert not (tmp_path / "fig2").exists()  # rejected before any stage ran
