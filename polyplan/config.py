@@ -14,6 +14,7 @@ import difflib
 import json
 import math
 import re
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -28,12 +29,24 @@ from .geometry.polygon import Environment, RingInput, build_environment, fmt_poi
 # ----------------------------------------------------------------------- value types
 
 
+#: Largest magnitude of any number in a map file: beyond it the LPs and the geometry lose
+#: every digit of precision (and no physical map needs it).
+MAX_MAGNITUDE = 1e9
+
+
 def _number(x: Any) -> float:
     if isinstance(x, bool) or not isinstance(x, int | float):
         raise ValueError(f"expected a number, got {_clip(x)}")
-    if not math.isfinite(x):
+    try:
+        v = float(x)
+    except OverflowError:
+        raise ValueError(f"the number {_clip(x)} is too large") from None
+    if not math.isfinite(v):
         raise ValueError(f"expected a finite number, got {_clip(x)}")
-    return float(x)
+    if abs(v) > MAX_MAGNITUDE:
+        raise ValueError(f"{_clip(x)} is too large: numbers must lie within "
+                         f"+-{MAX_MAGNITUDE:g}")
+    return v
 
 
 def _point(x: Any) -> tuple[float, float]:
@@ -74,6 +87,25 @@ def _count(x: Any) -> int:
     return v
 
 
+def _bounded(limit: int):
+    """A count of at most ``limit`` (a huge count is a run that never ends)."""
+
+    def check(x: Any) -> int:
+        v = _count(x)
+        if v > limit:
+            raise ValueError(f"must be at most {limit:,}, got {_clip(x)}")
+        return v
+
+    return check
+
+
+def _order(x: Any) -> int:
+    v = _int(x)  # true is not 1
+    if v not in (1, 2):
+        raise ValueError(f"must be 1 or 2, got {_clip(x)}")
+    return v
+
+
 def _bool(x: Any) -> bool:
     if not isinstance(x, bool):
         raise ValueError(f"expected true or false, got {_clip(x)}")
@@ -106,9 +138,23 @@ Numbers = Annotated[tuple[float, ...], BeforeValidator(_numbers)]
 Str = Annotated[str, BeforeValidator(_string)]
 Int = Annotated[int, BeforeValidator(_int)]
 Count = Annotated[int, BeforeValidator(_count)]
+Seed = Annotated[int, BeforeValidator(_bounded(2**63 - 1))]
 Points = Annotated[list[Point], BeforeValidator(_list)]
 
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+#: Names that become file or folder names (map, hole, deformation, experiment): a safe slug.
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
+NAME_RULE = "1 to 100 letters, digits, '_', '.' or '-', not starting with '.'"
+
+
+def is_name(x: Any) -> bool:
+    return isinstance(x, str) and _NAME.fullmatch(x) is not None
+
+
+def slugify(text: str) -> str:
+    """A safe name from any text (a file stem): other characters become '-', leading dots
+    go, at most 100 characters; ``map`` if nothing is left."""
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "-", text).lstrip(".")[:100]
+    return slug if is_name(slug) else "map"
 
 
 class _Strict(BaseModel):
@@ -151,8 +197,8 @@ class EnvironmentSpec(_Strict):
             raise ValueError("'holes' cannot be combined with 'geometry' (the file holds them)")
         names = [h.name for h in self.holes if h.name is not None]
         for n in names:
-            if not _NAME.match(n):
-                raise ValueError(f"hole name '{n}' must be letters, digits, '_', '.' or '-'")
+            if not is_name(n):
+                raise ValueError(f"hole name {_clip(n)} must be {NAME_RULE}")
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"hole names must be unique; repeated: {', '.join(sorted(dup))}")
@@ -194,7 +240,7 @@ class ObjectiveSpec(_Strict):
 
 
 class DynamicsSpec(_Strict):
-    order: Literal[1, 2] = 1
+    order: Annotated[int, BeforeValidator(_order)] = 1
     input_bound: Positive | None = 1.0
     velocity_bound: Positive | None = None
 
@@ -231,14 +277,14 @@ class DecompositionSpec(_Strict):
 
 class SimulationSpec(_Strict):
     starts: Points = []
-    random_starts: Count = 0
-    seed: Int = 0
+    random_starts: Annotated[int, BeforeValidator(_bounded(10_000))] = 0
+    seed: Seed = 0
     start_velocity: Point = (0.0, 0.0)
     random_velocity: Annotated[bool, BeforeValidator(_bool)] = False
     time_limit: Positive | None = None
     arrival_tol: Positive | None = None
-    laps: Count = 5
-    samples: Annotated[int, BeforeValidator(_count)] = 2000
+    laps: Annotated[int, BeforeValidator(_bounded(1_000))] = 5
+    samples: Annotated[int, BeforeValidator(_bounded(1_000_000))] = 2000
 
     @model_validator(mode="after")
     def _samples(self) -> SimulationSpec:
@@ -312,9 +358,9 @@ class DeformationSpec(_Strict):
     affine: Annotated[tuple[Point, Point], BeforeValidator(_list)] | None = None
     offset: Point | None = None
     jitter: Positive | None = None
-    seed: Int = 0
-    samples: Count = 100
-    steps: Count = 1
+    seed: Seed = 0
+    samples: Annotated[int, BeforeValidator(_bounded(10_000))] = 100
+    steps: Annotated[int, BeforeValidator(_bounded(1_000))] = 1
 
     @model_validator(mode="after")
     def _one_kind(self) -> DeformationSpec:
@@ -323,8 +369,8 @@ class DeformationSpec(_Strict):
             raise ValueError(f"give exactly one of {', '.join(_DEFORM_KINDS)} "
                              f"(got {', '.join(kinds) or 'none'})")
         kind = kinds[0]
-        if not _NAME.match(self.name):
-            raise ValueError(f"name '{self.name}' must be letters, digits, '_', '.' or '-'")
+        if not is_name(self.name):
+            raise ValueError(f"name {_clip(self.name)} must be {NAME_RULE}")
         if kind == "hole":
             ops = [k for k in ("scale", "rotate_deg", "translate") if getattr(self, k) is not None]
             if len(ops) != 1:
@@ -386,9 +432,9 @@ class MapSpec(_Strict):
         if dup:
             raise _PathError(("deformations",), f"deformation names must be unique; repeated: "
                              f"{', '.join(dup)}")
-        if self.name is not None and not _NAME.match(self.name):
-            raise _PathError(("name",), "must be letters, digits, '_', '.' or '-' "
-                             f"(it names the artifact folder), got {self.name!r}")
+        if self.name is not None and not is_name(self.name):
+            raise _PathError(("name",), f"must be {NAME_RULE} (it names the artifact folder), "
+                             f"got {_clip(self.name)}")
         return self
 
 
@@ -411,6 +457,8 @@ class MapConfig:
     name: str
     spec: MapSpec
     environment: Environment
+    #: set when the map has no ``name:`` and its file stem was not a safe name
+    name_note: str | None = None
 
     @property
     def objective(self) -> ObjectiveSpec:
@@ -428,7 +476,8 @@ class MapConfig:
             spec = MapSpec.model_validate(data)
         except ValidationError as err:
             raise _first_error(err).located("command line") from None
-        return MapConfig(path=self.path, name=self.name, spec=spec, environment=self.environment)
+        return MapConfig(path=self.path, name=self.name, spec=spec, environment=self.environment,
+                         name_note=self.name_note)
 
     def section_json(self, *keys: str) -> str:
         """Canonical JSON of some top-level sections (for input hashes)."""
@@ -446,36 +495,178 @@ class MapConfig:
 # --------------------------------------------------------------------------- loading
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """PyYAML silently keeps the last of two equal keys; we reject them."""
+#: Resource limits of a YAML file (map, pipeline, paper): bytes, nesting depth, and the
+#: number of values after expanding aliases (a "billion laughs" file is a few hundred
+#: bytes). Generous for real maps (a 10,000-vertex map is ~40,000 values).
+MAX_FILE_BYTES = 8 * 1024 * 1024
+MAX_DEPTH = 40
+MAX_VALUES = 1_000_000
+#: Longest integer literal (digits) and string value (characters) read.
+MAX_INT_DIGITS = 30
+MAX_STRING = 10_000
 
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                mark = key_node.start_mark
-                raise ConfigError(f"line {mark.line + 1}: key '{key}' appears twice")
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A SafeLoader with limits: nesting depth (checked while composing, so a deeply nested
+    file cannot exhaust the stack), alias expansion, key types, repeated keys (PyYAML
+    silently keeps the last of two equal keys) and merge keys (refused), each reported
+    with its YAML path; and ``1e308`` read as a number (YAML 1.2; PyYAML needs a dot)."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise ConfigError(f"line {mark.line + 1}: nesting deeper than {MAX_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_document(self, node):
+        _check_nodes(node)
+        return super().construct_document(node)
+
+    def construct_yaml_int(self, node):
+        digits = sum(ch.isdigit() for ch in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise ConfigError(f"line {node.start_mark.line + 1}: an integer of {digits} digits "
+                              f"is too long (at most {MAX_INT_DIGITS})")
+        return super().construct_yaml_int(node)
+
+    def construct_yaml_str(self, node):
+        value = super().construct_yaml_str(node)
+        if len(value) > MAX_STRING:
+            raise ConfigError(f"line {node.start_mark.line + 1}: a string of {len(value)} "
+                              f"characters is too long (at most {MAX_STRING})")
+        return value
+
+
+_UniqueKeyLoader.add_constructor("tag:yaml.org,2002:int", _UniqueKeyLoader.construct_yaml_int)
+_UniqueKeyLoader.add_constructor("tag:yaml.org,2002:str", _UniqueKeyLoader.construct_yaml_str)
+# YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
+_UniqueKeyLoader.add_implicit_resolver(
+    _FLOAT_TAG, re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def _check_nodes(root) -> None:
+    """Walk the composed document once: keys are scalars, no key is repeated, no merge
+    keys, no recursive alias, and aliases do not expand beyond :data:`MAX_VALUES`."""
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+    checked: set[int] = set()
+
+    def size(node, loc: tuple) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in active:
+            raise ConfigError("a YAML alias refers to the value that contains it",
+                              where=format_loc(loc))
+        active.add(key)
+        n = 1
+        if isinstance(node, yaml.MappingNode):
+            if key not in checked:
+                checked.add(key)
+                _check_keys(node, loc)
+            for k, v in node.value:
+                n += size(v, (*loc, str(k.value)))
+        elif isinstance(node, yaml.SequenceNode):
+            for i, v in enumerate(node.value):
+                n += size(v, (*loc, i))
+        active.discard(key)
+        if n > MAX_VALUES:
+            raise ConfigError(f"the document expands to more than {MAX_VALUES:,} values "
+                              "(aliases expand too much)", where=format_loc(loc))
+        sizes[key] = n
+        return n
+
+    size(root, ())
+
+
+def _check_keys(node, loc: tuple) -> None:
+    seen: set[str] = set()
+    for k, _ in node.value:
+        if k.tag == _MERGE_TAG:
+            raise ConfigError(f"line {k.start_mark.line + 1}: YAML merge keys ('<<') are not "
+                              "supported: write the keys out", where=format_loc(loc))
+        if not isinstance(k, yaml.ScalarNode):
+            raise ConfigError(f"line {k.start_mark.line + 1}: a key must be a plain name, not a "
+                              f"{'list' if isinstance(k, yaml.SequenceNode) else 'mapping'}",
+                              where=format_loc(loc))
+        name = str(k.value)
+        if name in seen:
+            raise ConfigError(f"line {k.start_mark.line + 1}: key {_clip(name)} appears twice",
+                              where=format_loc((*loc, name)))
+        seen.add(name)
+
+
+def _file_kind(mode: int) -> str | None:
+    """What a non-regular file is, for a message (None: a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a pipe (FIFO)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
 
 
 def read_yaml(path: Path) -> Any:
-    if not path.is_file():
-        raise ConfigError("file not found", where=str(path))
+    """Parse a YAML file within the limits above; every problem is one ConfigError line."""
+    where = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read the file: {err}", where=str(path)) from None
+        st = path.stat()
+    except FileNotFoundError:
+        raise ConfigError("file not found", where=where) from None
+    except OSError as err:
+        raise ConfigError(f"cannot read the file: {err.strerror or err}", where=where) from None
+    kind = _file_kind(st.st_mode)
+    if kind is not None:
+        raise ConfigError(f"is {kind}, not a map file (give a .yaml file)"
+                          if kind != "not a regular file" else "is not a regular file",
+                          where=where)
+    if st.st_size > MAX_FILE_BYTES:
+        raise ConfigError(f"the file has {st.st_size:,} bytes; at most {MAX_FILE_BYTES:,} are "
+                          "read", where=where)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"cannot read the file: not UTF-8 text (byte {err.start})",
+                          where=where) from None
+    except OSError as err:
+        raise ConfigError(f"cannot read the file: {err.strerror or err}", where=where) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(f"the file has more than {MAX_FILE_BYTES:,} bytes", where=where)
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader subclass
     except ConfigError as err:
-        raise err.located(str(path)) from None
+        raise err.located(where) from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise ConfigError(f"{at}YAML syntax error: {problem}", where=str(path)) from None
+        raise ConfigError(f"{at}YAML syntax error: {_shorten(problem)}", where=where) from None
+    except (ValueError, OverflowError, RecursionError, MemoryError) as err:
+        raise ConfigError(f"cannot read the YAML: {_shorten(str(err))}", where=where) from None
+
+
+def _shorten(text: str, limit: int = 200) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def format_loc(loc) -> str:
@@ -595,6 +786,41 @@ def _check_objective(spec: MapSpec, env: Environment) -> None:
             raise GeometryError(reason, where=f"simulation.starts[{i}]")
 
 
+#: Largest distance of the map from the origin, relative to its size: beyond it the
+#: coordinates keep too few digits for the cell-local tolerances.
+MAX_OFFSET_RATIO = 1e5
+
+
+def _check_extent(env: Environment) -> None:
+    far = float(np.abs(env.boundary).max())
+    if far > MAX_OFFSET_RATIO * env.scale:
+        raise GeometryError(f"the map lies {far:.3g} from the origin but is only "
+                            f"{env.scale:.3g} across; move it nearer the origin (at most "
+                            f"{MAX_OFFSET_RATIO:g} times its size)", where="environment.boundary")
+
+
+def check_design(spec: MapSpec, env: Environment) -> None:
+    """What ``run`` would otherwise find only after writing files: the gains stabilize
+    their transversal dynamics (FORMULATION 6), the user's cells are a valid partition,
+    and a plan exists for the objective (a patrol cycle, a path to the goal from every
+    cell). It runs the decompose and plan computations themselves (milliseconds), so it
+    checks exactly what those stages check; it says nothing about LP feasibility."""
+    from .certify import check_gains
+    from .geometry.decompose import decompose
+    from .planning import make_plan
+
+    g = spec.gains
+    gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
+    if spec.dynamics.order == 2:
+        gains["K_vel"] = list(g.K_vel)
+    check_gains(gains)
+    cells = spec.decomposition.cells
+    user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
+    goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
+    dec = decompose(env, spec.decomposition.method, goal, user)
+    make_plan(dec, env, spec.objective)
+
+
 def load_map(path: str | Path) -> MapConfig:
     """Read, validate and clean a map file; raise :class:`ConfigError`/:class:`GeometryError`
     (one line, file and YAML path in the message) on any problem."""
@@ -609,10 +835,18 @@ def load_map(path: str | Path) -> MapConfig:
         raise _first_error(err).located(str(path)) from None
     try:
         env = _environment(spec, path.parent)
+        _check_extent(env)
         _check_objective(spec, env)
+        check_design(spec, env)
     except PolyplanError as err:
         raise err.located(str(path)) from None
-    return MapConfig(path=path, name=spec.name or path.stem, spec=spec, environment=env)
+    name, note = spec.name, None
+    if name is None:
+        name = slugify(path.stem)
+        if name != path.stem:
+            note = (f"the map has no 'name:'; its artifact folder is '{name}' (the file name "
+                    f"{_clip(path.stem)} made safe)")
+    return MapConfig(path=path, name=name, spec=spec, environment=env, name_note=note)
 
 
 def describe_objective(obj: ObjectiveSpec) -> str:
@@ -629,4 +863,5 @@ def describe(cfg: MapConfig) -> str:
     what = describe_objective(cfg.objective)
     return (f"{cfg.path}: ok — map '{cfg.name}', boundary of {len(env.boundary)} vertices, "
             f"{len(env.holes)} hole(s), free area {env.area:.6g}, {what}, "
-            f"order {cfg.spec.dynamics.order}")
+            f"order {cfg.spec.dynamics.order}"
+            + (f" (note: {cfg.name_note})" if cfg.name_note else ""))

@@ -113,11 +113,11 @@ CASES = {
         GOOD + "simulation: {starts: [[50, 30]]}\n",
         "simulation.starts[0]: point (50, 30) is inside hole 'pillar'"),
     "duplicate key": (
-        GOOD + "name: u\n", "line 9: key 'name' appears twice"),
+        GOOD + "name: u\n", "name: line 9: key 'name' appears twice"),
     "yaml syntax": (
         GOOD.replace("gains: {K_h: [1.0], K_V: [0.02]}", "gains: {K_h: [1.0], K_V: [0.02]"),
         "YAML syntax error"),
-    "bad name": (GOOD.replace("name: t", "name: a/b"), "name: must be letters, digits"),
+    "bad name": (GOOD.replace("name: t", "name: a/b"), "name: must be 1 to 100 letters, digits"),
     "free space cut in two": (
         GOOD.replace("[[40, 20], [60, 20], [60, 40], [40, 40]]",
                      "[[40, 0], [60, 30], [40, 60], [30, 30]]"),
