@@ -13,22 +13,25 @@ import json
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import BeforeValidator, ValidationError
+from pydantic import BeforeValidator, ValidationError, model_validator
 
 from .config import (
+    NAME_RULE,
     DeformationSpec,
     MapConfig,
     MapSpec,
     Str,
     _check_objective,
+    _clip,
     _first_error,
     _list,
     _Strict,
+    is_name,
     load_map,
     read_yaml,
 )
 from .errors import ConfigError, PolyplanError
-from .pipeline import RunContext, run, write_file_atomic
+from .pipeline import RunContext, _inside, _os_error, locked, run, write_file_atomic
 
 PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "simulate", "deform", "report"]
 
@@ -39,10 +42,25 @@ class ExperimentSpec(_Strict):
     map: Str
     deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)]
 
+    @model_validator(mode="after")
+    def _safe_name(self) -> ExperimentSpec:
+        if not is_name(self.name):  # it names the folder OUT/paper/<name>/
+            raise ValueError(f"name {_clip(self.name)} must be {NAME_RULE} (it names the "
+                             "folder OUT/paper/<name>/)")
+        return self
+
 
 class PaperSpec(_Strict):
     description: Str | None = None
     experiments: Annotated[list[ExperimentSpec], BeforeValidator(_list)]
+
+    @model_validator(mode="after")
+    def _unique(self) -> PaperSpec:
+        names = [e.name for e in self.experiments]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"experiment names must be unique; repeated: {', '.join(dup)}")
+        return self
 
 
 def load_paper(path: Path) -> PaperSpec:
@@ -71,7 +89,7 @@ def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
         raise _first_error(err).located(where) from None
     except PolyplanError as err:
         raise err.located(where) from None
-    return MapConfig(cfg.path, cfg.name, spec, cfg.environment)
+    return MapConfig(cfg.path, cfg.name, spec, cfg.environment, cfg.name_note)
 
 
 def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = False,
@@ -79,16 +97,23 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
     path = Path(path)
     spec = load_paper(path)
     cfgs = [_experiment_config(path, i, e) for i, e in enumerate(spec.experiments)]
-    root = Path(out) / "paper"
+    out = Path(out)
+    root = out / "paper"
+    for exp in spec.experiments:
+        _inside(out, root / exp.name)
     sections = []
-    for exp, cfg in zip(spec.experiments, cfgs, strict=True):
-        echo(f"== experiment {exp.name}: {exp.title}")
-        run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
-            echo=echo, ctx=ctx)
-        sections.append(_section(exp, cfg, root / exp.name / cfg.name))
-    text = "\n".join([f"# The paper's experiments ({path.name})", "",
-                      spec.description or "", "", *sections])
-    write_file_atomic(root / "report.md", text.encode())
+    with locked(root, echo):
+        for exp, cfg in zip(spec.experiments, cfgs, strict=True):
+            echo(f"== experiment {exp.name}: {exp.title}")
+            run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
+                echo=echo, ctx=ctx)
+            sections.append(_section(exp, cfg, root / exp.name / cfg.name))
+        text = "\n".join([f"# The paper's experiments ({path.name})", "",
+                          spec.description or "", "", *sections])
+        try:
+            write_file_atomic(root / "report.md", text.encode())
+        except OSError as err:
+            raise _os_error(err, str(root)) from None
     echo(f"[paper] report -> {root / 'report.md'}")
     return root / "report.md"
 

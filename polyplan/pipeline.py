@@ -11,11 +11,15 @@ leaves a half-written result behind.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
 import platform
+import re
 import shutil
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -144,18 +148,27 @@ register(Stage(
 def _synth_verdict(cfg: MapConfig, ctrl, ctx: RunContext) -> None:
     bad = ctrl.infeasible
     if bad and not ctx.allow_infeasible:
-        first = bad[0].violations[0]["message"] if bad[0].violations else f"cell {bad[0].spec.id}"
+        first = bad[0].violations[0]["message"] if bad[0].violations else (
+            f"cell {bad[0].spec.id}: the solver finds the LP infeasible, but no constraint "
+            "fails measurably at the cell's vertices (numerically ill-posed: gains, bounds "
+            "and map size of very different magnitudes)")
         raise DesignError(f"{len(bad)} of {len(ctrl.cells)} cells are infeasible (see "
                           f"synthesize/summary.md); first: {first}; --allow-infeasible "
                           "continues anyway", where=cfg.name)
+
+
+def _design(cfg: MapConfig, up: dict, ctx: RunContext):
+    try:
+        return design(cfg.name, up["decompose"], up["plan"], cfg.spec, progress=ctx.progress)
+    except DesignError as err:  # a solver failure: name the map
+        raise err.located(cfg.name) from None
 
 
 register(Stage(
     name="synthesize",
     requires=("decompose", "plan"),
     sections=lambda cfg: cfg.section_json("dynamics", "gains", "synthesis"),
-    compute=lambda cfg, up, ctx: design(cfg.name, up["decompose"], up["plan"], cfg.spec,
-                                        progress=ctx.progress),
+    compute=lambda cfg, up, ctx: _design(cfg, up, ctx),
     files=lambda cfg, ctrl, up: {
         "controllers.json": _json_bytes(artifacts.controllers_to_json(ctrl)),
         "summary.md": summaries.synthesis_summary(ctrl).encode(),
@@ -394,87 +407,229 @@ def input_hash(cfg: MapConfig, stage: Stage, upstream_hashes: dict[str, str]) ->
     return h.hexdigest()
 
 
-def _cached(folder: Path, digest: str) -> bool:
+#: Temporary and replaced names of this module's writes: ``.<name>.tmp-<pid>-<random>`` and
+#: ``.<name>.old-<pid>-<random>``. Under the output folder's lock any such entry is left
+#: over from a run that was killed, and is removed.
+_SCRATCH = re.compile(r"\.(.+)\.(tmp|old)-\d+(-.*)?")
+LOCK_NAME = ".lock"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _cache_problem(folder: Path, digest: str) -> tuple[bool, str | None]:
+    """(usable, why not): the manifest records ``digest`` and every file, including the
+    files the stage published at the top of the map's folder, still has the SHA-256 the
+    manifest records. ``why`` is None when there is nothing to say (no manifest yet, or
+    the inputs changed)."""
     manifest = folder / "manifest.json"
     if not manifest.is_file():
-        return False
+        return False, None
     try:
         data = _read_json(manifest)
+        if not isinstance(data, dict):
+            raise ValueError("not an object")
     except (OSError, ValueError):
-        return False
-    return (data.get("input_hash") == digest
-            and all((folder / f).is_file() for f in data.get("files", [])))
+        return False, "manifest.json is damaged"
+    if data.get("input_hash") != digest:
+        return False, None
+    hashes = data.get("sha256")
+    if not isinstance(hashes, dict) or sorted(hashes) != sorted(data.get("files", [])):
+        return False, "the manifest records no file hashes"
+    published = data.get("published", {})
+    if not isinstance(published, dict):
+        return False, "manifest.json is damaged"
+    for base, table in ((folder, hashes), (folder.parent, published)):
+        for fname, want in table.items():
+            path = base / str(fname)
+            if Path(str(fname)).name != fname or not path.is_file() or path.is_symlink():
+                return False, f"{path.name} is missing"
+            try:
+                if _sha256(path) != want:
+                    return False, f"{path.name} does not match its manifest (edited or damaged)"
+            except OSError as err:
+                return False, f"cannot read {path.name} ({err.strerror})"
+    return True, None
+
+
+def _inside(base: Path, path: Path) -> Path:
+    """``path``, resolved, after checking that it lies under ``base`` (resolved): a name
+    or a planted symlink must never send a write elsewhere."""
+    b, p = base.resolve(), path.resolve()
+    if p != b and b not in p.parents:
+        raise PipelineError(f"refusing to write to {path}: it resolves to {p}, outside {b}",
+                            where=str(base))
+    return p
+
+
+def _os_error(err: OSError, what: str) -> PipelineError:
+    where = err.filename if err.filename is not None else what
+    return PipelineError(f"cannot write the artifacts: {err.strerror or err}", where=str(where))
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_file_atomic(path: Path, data: bytes) -> None:
-    """Write one file under a temporary name, then rename it into place."""
+    """Write one file under a fresh temporary name (created exclusively: a planted file or
+    symlink is never followed), then rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    tmp.write_bytes(data)
-    tmp.replace(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-{os.getpid()}-")
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_atomic(folder: Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` into ``folder`` as one unit: a temporary sibling is filled, then
-    renamed into place (the manifest, written last, is what marks it complete)."""
+    """Write ``files`` into ``folder`` as one unit: a fresh temporary sibling (created
+    exclusively) is filled, then renamed into place; the folder it replaces is renamed
+    away first and removed after."""
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.parent / f".{folder.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    for name, data in files.items():
-        (tmp / name).write_bytes(data)
-    if folder.exists():
-        old = folder.parent / f".{folder.name}.old-{os.getpid()}"
-        if old.exists():
-            shutil.rmtree(old)
-        folder.rename(old)
-        tmp.rename(folder)
-        shutil.rmtree(old)
-    else:
-        tmp.rename(folder)
+    pid = os.getpid()
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.tmp-{pid}-"))
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())
+        for name, data in files.items():
+            with open(tmp / name, "xb") as f:
+                f.write(data)
+        if folder.is_symlink() or folder.exists():
+            old = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.old-{pid}-"))
+            os.rename(folder, old)  # replaces the empty placeholder
+            os.rename(tmp, folder)
+            if old.is_symlink():
+                old.unlink()
+            else:
+                shutil.rmtree(old)
+        else:
+            os.rename(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def remove_scratch(root: Path) -> list[str]:
+    """Remove temporary and replaced entries left by killed runs (call under the lock)."""
+    removed = []
+    with contextlib.suppress(OSError):
+        for entry in root.iterdir():
+            if _SCRATCH.fullmatch(entry.name):
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry, ignore_errors=True)
+                else:
+                    with contextlib.suppress(OSError):
+                        entry.unlink()
+                removed.append(entry.name)
+    return removed
+
+
+@contextlib.contextmanager
+def locked(root: Path, echo: Callable[[str], None] | None = None):
+    """Hold ``root/.lock`` (fcntl.flock, exclusive) while writing under ``root``: a second
+    run on the same output folder waits for the first. Leftovers of killed runs are
+    removed once the lock is held."""
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
+                     0o644)
+    except OSError as err:
+        raise _os_error(err, str(root)) from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if echo is not None:
+                echo(f"waiting: another polyplan run is writing {root}/")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        remove_scratch(root)
+        yield
+    finally:
+        os.close(fd)
 
 
 def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None = None,
         until: str | None = None, force: bool = False,
         echo: Callable[[str], None] | None = None,
         ctx: RunContext | None = None) -> list[StageReport]:
-    """Run the stages for one validated map, skipping those whose inputs did not change.
+    """Run the stages for one validated map, skipping those whose inputs did not change
+    and whose files still match their manifest (else they are recomputed, saying why).
 
-    A stage whose verdict fails (e.g. infeasible cells) has written its artifacts; the
+    Every write lands under ``out``; the map's folder is locked for the run. A stage
+    whose verdict fails (e.g. infeasible cells) has written its artifacts; the
     :class:`DesignError` is raised after them and the later stages do not run."""
     ctx = ctx or RunContext()
-    root = Path(out) / cfg.name
+    out = Path(out)
+    root = out / cfg.name
+    order = stage_order(stages, until)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise _os_error(err, str(out)) from None
+    _inside(out, root)
+    if echo is not None and cfg.name_note:
+        echo(f"note: {cfg.name_note}")
+    with locked(root, echo):
+        return _run_locked(cfg, out, root, order, force, echo, ctx)
+
+
+def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo, ctx):
     values: dict[str, Any] = {}
     hashes: dict[str, str] = {}
     reports = []
-    for name in stage_order(stages, until):
+    for name in order:
         stage = STAGES[name]
         folder = root / name
+        _inside(out, folder)
         digest = input_hash(cfg, stage, hashes)
         hashes[name] = digest
         up = {r: values[r] for r in stage.requires}
-        if not force and _cached(folder, digest):
-            values[name] = stage.load(folder)
+        cached, why = (False, None) if force else _cache_problem(folder, digest)
+        if cached:
+            try:
+                values[name] = stage.load(folder)
+            except Exception as err:  # noqa: BLE001 - any damage means: compute it again
+                cached, why = False, f"cannot read the files back ({type(err).__name__})"
+        if cached:
             rep = StageReport(name, "skipped", folder, 0.0, stage.counts(values[name]))
         else:
+            if why and echo is not None:
+                echo(f"[{name}] recomputing: {why}")
             t0 = time.perf_counter()
             value = stage.compute(cfg, up, ctx)
             seconds = time.perf_counter() - t0
             files = stage.files(cfg, value, up)
+            published = stage.publish(cfg, value, up) if stage.publish is not None else {}
             counts = stage.counts(value)
             manifest = {
                 "stage": name, "map": cfg.name, "map_file": str(cfg.path),
                 "input_hash": digest, "upstream": {r: hashes[r] for r in stage.requires},
                 "wall_time_s": round(seconds, 6), "counts": counts,
-                "files": sorted(files), "packages": package_versions(),
+                "files": sorted(files),
+                "sha256": {f: hashlib.sha256(files[f]).hexdigest() for f in sorted(files)},
+                "published": {f: hashlib.sha256(d).hexdigest() for f, d in published.items()},
+                "packages": package_versions(),
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             }
             files["manifest.json"] = _json_bytes(manifest)
-            if stage.publish is not None:  # files at the top of the map's folder
-                for fname, data in stage.publish(cfg, value, up).items():
+            try:
+                for fname, data in published.items():  # files at the top of the map's folder
                     write_file_atomic(root / fname, data)
-            write_atomic(folder, files)
+                write_atomic(folder, files)
+            except OSError as err:
+                raise _os_error(err, str(folder)) from None
             values[name] = value
             rep = StageReport(name, "ran", folder, seconds, counts)
         reports.append(rep)

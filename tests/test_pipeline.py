@@ -45,9 +45,9 @@ def test_run_writes_artifacts_and_second_run_skips(tmp_path):
     assert (d / "plan" / "plan.json").stat().st_mtime_ns == mtime
     r3 = _run("run", FIG2, "--out", tmp_path, "--force")
     assert "[decompose] ran" in r3.stdout and "[plan] ran" in r3.stdout
-    # no temporary folders are left behind
+    # no temporary folders are left behind (.lock is the output folder's lock file)
     assert sorted(p.name for p in d.iterdir()) == [
-        "check", "decompose", "deform", "plan", "report", "report.md", "simulate", "synthesize"]
+        ".lock", "check", "decompose", "deform", "plan", "report", "report.md", "simulate", "synthesize"]
 
 
 def test_changing_the_objective_reruns_only_plan(tmp_path):

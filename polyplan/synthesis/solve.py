@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
 from .models import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
@@ -269,7 +269,10 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
         out = cache.solve(solver, lp)
         solver_time += out.solver_time
         if not out.ok:
-            raise RuntimeError(f"cell {prob.cell.id}: even the elastic LP failed ({out.status})")
+            raise DesignError(f"cell {prob.cell.id}: the solver '{solver}' failed on the LP and on "
+                              f"its relaxation ({out.status}); the problem is too badly scaled "
+                              "for it: bring the gains, the input bound and the map size "
+                              "closer to 1", where="synthesis")
     j_star = float(lp.cost @ out.x)
     # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
     # constraints on theta are the same in both formulations; the vertex form has no
