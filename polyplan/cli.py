@@ -37,7 +37,7 @@ def _progress(it, length: int, label: str):
 
 
 _out = click.option("--out", "out", default="artifacts", show_default=True,
-                    type=click.Path(file_okay=False, path_type=Path),
+                    type=click.Path(path_type=Path),
                     help="Folder for the artifacts; each map gets OUT/<map name>/<stage>/.")
 _force = click.option("--force", is_flag=True,
                       help="Rerun stages even when their inputs did not change.")

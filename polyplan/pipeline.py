@@ -26,11 +26,13 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import BeforeValidator
 
 from . import __version__, artifacts, plots, summaries
 from .certify import check_controllers
-from .config import MapConfig, _first_error, _Strict, read_yaml
+from .config import MapConfig, Str, _clip, _first_error, _list, _Strict, read_yaml
 from .deformation import run_deformations
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
@@ -312,8 +314,8 @@ register(Stage(
 class PipelineSpec(_Strict):
     """``pipelines/*.yaml``: which stages ``polyplan run`` executes, in order."""
 
-    description: str | None = None
-    stages: list[str]
+    description: Str | None = None
+    stages: Annotated[list[Str], BeforeValidator(_list)]
 
 
 def load_pipeline(path: str | Path) -> list[str]:
@@ -327,9 +329,12 @@ def load_pipeline(path: str | Path) -> list[str]:
         spec = PipelineSpec.model_validate(data)
     except ValidationError as err:
         raise _first_error(err).located(str(path)) from None
+    if not spec.stages:
+        raise ConfigError(f"the list is empty: name at least one stage (known: "
+                          f"{', '.join(STAGES)})", where=f"{path}: stages")
     for i, s in enumerate(spec.stages):
-        if s not in STAGES:
-            raise ConfigError(f"unknown stage '{s}' (known: {', '.join(STAGES)})",
+        if not isinstance(s, str) or s not in STAGES:
+            raise ConfigError(f"unknown stage {_clip(s)} (known: {', '.join(STAGES)})",
                               where=f"{path}: stages[{i}]")
     return spec.stages
 

@@ -7,6 +7,7 @@ only the pipeline layer writes files.
 from __future__ import annotations
 
 import io
+import sys
 
 import matplotlib
 
@@ -27,8 +28,22 @@ _GOAL = "#cdebc5"
 
 
 def to_png(fig: Figure, dpi: int = 130) -> bytes:
+    """The figure as PNG bytes. A figure matplotlib cannot render (e.g. "image size too
+    large" for extreme coordinates) never fails the run: a one-line warning on stderr and
+    a small placeholder image instead."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    try:
+        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    except (ValueError, OverflowError, MemoryError, RuntimeError) as err:
+        plt.close(fig)
+        title = fig.axes[0].get_title() if fig.axes else "figure"
+        print(f"warning: figure '{title}' skipped: {' '.join(str(err).split())[:120]}",
+              file=sys.stderr)
+        fig, ax = plt.subplots(figsize=(3, 1))
+        ax.axis("off")
+        ax.text(0.5, 0.5, "figure skipped (see the run's warnings)", ha="center", va="center")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=60)
     plt.close(fig)
     return buf.getvalue()
 
