@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -56,6 +57,9 @@ def main() -> None:
         polyplan validate maps/fig2.yaml
         polyplan run maps/fig2.yaml
     """
+    # numerical warnings of the geometry library on degenerate input are not for users:
+    # every problem they hint at is reported as one error line
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"shapely(\..*)?")
 
 
 @main.command()
