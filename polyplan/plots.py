@@ -34,7 +34,7 @@ def to_png(fig: Figure, dpi: int = 130) -> bytes:
     buf = io.BytesIO()
     try:
         fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    except (ValueError, OverflowError, MemoryError, RuntimeError) as err:
+    except Exception as err:  # noqa: BLE001 - ValueError, TypeError, ... : never fail the run
         plt.close(fig)
         title = fig.axes[0].get_title() if fig.axes else "figure"
         print(f"warning: figure '{title}' skipped: {' '.join(str(err).split())[:120]}",

@@ -373,3 +373,17 @@ def test_read_only_output_folder(tmp_path):
         assert "Permission denied" in err, err
     finally:
         ro.chmod(0o700)
+
+
+def test_a_figure_matplotlib_cannot_render_is_skipped_with_a_warning(capsys):
+    import matplotlib.pyplot as plt
+
+    from polyplan import plots
+
+    fig, ax = plt.subplots()
+    ax.set_title("huge")
+    ax.text(1e9, 1e9, "far away", transform=ax.transAxes)  # "image size too large"
+    png = plots.to_png(fig)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("warning: figure 'huge' skipped: ") and "\n" not in err, err
