@@ -163,7 +163,7 @@ def test_two_runs_on_one_output_folder(tmp_path):
     results = [p.communicate(timeout=600) for p in procs]
     for p, (_so, se) in zip(procs, results, strict=True):
         assert p.returncode == 0, se
-        assert "Traceback" not in se
+        assert se.strip() == "", se  # no traceback, and no CasADi/shapely warning lines
     _assert_whole(out / "sq")
     r = _cli("run", m, "--out", out)
     assert r.exit_code == 0 and "ran" not in r.stdout, r.stdout
@@ -187,3 +187,59 @@ def test_runs_killed_at_random_points_leave_a_consistent_cache(tmp_path):
         r = _cli("run", m, "--out", out)
         assert r.exit_code == 0, r.output
         _assert_whole(out / "sq")
+
+
+def test_a_second_run_waits_for_the_lock(tmp_path):
+    import fcntl
+    import os
+
+    m = _map(tmp_path)
+    out = tmp_path / "out"
+    (out / "sq").mkdir(parents=True)
+    fd = os.open(out / "sq" / ".lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        p = subprocess.Popen(POLYPLAN + ["run", str(m), "--until", "decompose", "--out", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(10)  # time to start; it must still be waiting for the lock
+        assert p.poll() is None and not (out / "sq" / "decompose").exists()
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+    so, se = p.communicate(timeout=300)
+    assert p.returncode == 0, se
+    assert f"waiting: another polyplan run is writing {out / 'sq'}/" in so
+    assert (out / "sq" / "decompose" / "cells.json").is_file()
+
+
+def test_leftovers_of_killed_runs_are_removed(tmp_path):
+    m = _map(tmp_path)
+    out = tmp_path / "out"
+    root = out / "sq"
+    root.mkdir(parents=True)
+    for name in (".plan.tmp-99999", ".plan.tmp-1-abc", ".decompose.old-4242-x", ".report.md.tmp-7-y"):
+        if name.endswith("-y"):
+            (root / name).write_text("half")
+        else:
+            (root / name).mkdir()
+            (root / name / "cells.json").write_text("{")
+    (root / "keep.txt").write_text("not ours")
+    r = _cli("run", m, "--until", "plan", "--out", out)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in root.iterdir()) == [".lock", "decompose", "keep.txt", "plan"]
+
+
+def test_an_output_folder_that_cannot_be_created(tmp_path, monkeypatch):
+    m = _map(tmp_path)
+    real = Path.mkdir
+
+    def denied(self, *a, **k):
+        if "denied" in str(self):
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Path, "mkdir", denied)
+    r = _cli("run", m, "--until", "decompose", "--out", tmp_path / "denied")
+    assert r.exit_code == 2 and r.exception is None or isinstance(r.exception, SystemExit)
+    assert r.stderr.strip() == f"error: {tmp_path / 'denied'}: cannot write the artifacts: " \
+        "Permission denied", r.stderr
