@@ -67,15 +67,32 @@ def mutated_maps(draw) -> str:
     import copy
 
     data = copy.deepcopy(BASE)
-    for _ in range(draw(st.integers(1, 3))):
+    for _ in range(draw(st.integers(1, 2))):
         paths = list(_paths(data))
         path = draw(st.sampled_from(paths[1:] or [()]))
         parent = _get(data, path[:-1]) if path else None
-        op = draw(st.sampled_from(["replace", "delete", "add", "rename"]))
+        op = draw(st.sampled_from(["perturb", "perturb", "replace", "delete", "add", "rename"]))
         if parent is None:
             break
         key = path[-1]
-        if op == "replace":
+        old = parent[key]
+        if op == "perturb":  # a plausible change of the same type
+            if isinstance(old, bool) or old is None:
+                parent[key] = draw(values)
+            elif isinstance(old, int | float):
+                parent[key] = draw(st.sampled_from([0, -old, old * 10, old / 10, old + 1,
+                                                    old * 1e6, 3]))
+            elif isinstance(old, list) and old:
+                i = draw(st.integers(0, len(old) - 1))
+                if draw(st.booleans()):
+                    del old[i]
+                else:
+                    old.insert(i, copy.deepcopy(old[i]))
+            elif isinstance(old, str):
+                parent[key] = draw(st.sampled_from([old + "x", old.upper(), "", old * 2]))
+            else:
+                parent[key] = draw(values)
+        elif op == "replace":
             parent[key] = draw(values)
         elif op == "delete":
             del parent[key]
@@ -87,8 +104,8 @@ def mutated_maps(draw) -> str:
             parent[draw(st.sampled_from(KEYS))] = parent.pop(key)
     text = yaml.safe_dump(data, default_flow_style=draw(st.booleans()), allow_unicode=True)
     # text-level damage: YAML structure, not only values
-    edit = draw(st.sampled_from(["none", "none", "cut", "dup", "alias", "indent", "tag",
-                                 "complex", "junk"]))
+    edit = draw(st.sampled_from(["none"] * 6 + ["cut", "dup", "alias", "indent", "tag",
+                                              "complex", "junk"]))
     lines = text.splitlines()
     at = draw(st.integers(0, max(0, len(lines) - 1)))
     if edit == "cut":
@@ -122,6 +139,7 @@ def test_fuzzed_map_files_never_crash_or_escape(text):
         m.write_text(text)
         cwd = os.getcwd()
         os.chdir(work)
+        codes = []
         try:
             for args in (["validate", "m.yaml"], ["run", "m.yaml", "--until", "plan",
                                                   "--out", "out"]):
@@ -130,6 +148,7 @@ def test_fuzzed_map_files_never_crash_or_escape(text):
                     (args, text, repr(r.exception))
                 assert r.exit_code in (0, 1, 2), (args, r.exit_code, r.output)
                 event(f"{args[0]}: exit {r.exit_code}")
+                codes.append(r.exit_code)
                 assert "Traceback" not in r.output
                 if r.exit_code:
                     err = r.stderr.strip()
@@ -137,6 +156,7 @@ def test_fuzzed_map_files_never_crash_or_escape(text):
                     assert len(err) < 600, err
         finally:
             os.chdir(cwd)
+        assert codes[0] == codes[1], ("validate and run --until plan disagree", codes, text)
         assert sorted(p.name for p in work.iterdir()) in (["m.yaml"], ["m.yaml", "out"])
         assert sorted(p.name for p in Path(d).iterdir()) == ["work"]
         if (work / "out").exists():
