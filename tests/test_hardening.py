@@ -93,6 +93,14 @@ def _files_outside(base: Path, allowed: set[str]) -> list[str]:
     return sorted(p.name for p in base.iterdir() if p.name not in allowed)
 
 
+def test_validate_does_not_even_import_casadi():
+    code = ("import sys; from click.testing import CliRunner; from polyplan.cli import main; "
+            f"r = CliRunner().invoke(main, ['validate', {str(ROOT / 'maps' / 'fig7.yaml')!r}]); "
+            "print(r.exit_code, 'casadi' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.stdout.split() == ["0", "False"], (p.stdout, p.stderr)
+
+
 # -------------------------------------------------------------- names become paths
 
 
