@@ -39,7 +39,7 @@ def _progress(it, length: int, label: str):
 
 
 _out = click.option("--out", "out", default="artifacts", show_default=True,
-                    type=click.Path(file_okay=False, path_type=Path),
+                    type=click.Path(path_type=Path),
                     help="Folder for the artifacts; each map gets OUT/<map name>/<stage>/.")
 _force = click.option("--force", is_flag=True,
                       help="Rerun stages even when their inputs did not change.")
@@ -74,6 +74,9 @@ def main(allow_geometry_outside: bool) -> None:
     previous = warnings.showwarning  # warnings (e.g. a dropped z coordinate): one line each
     warnings.showwarning = _warn_one_line
     click.get_current_context().call_on_close(lambda: setattr(warnings, "showwarning", previous))
+    # numerical warnings of the geometry library on degenerate input are not for users:
+    # every problem they hint at is reported as one error line
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"shapely(\..*)?")
 
 
 @main.command()
