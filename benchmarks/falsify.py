@@ -57,7 +57,10 @@ def random_environment(rng):
 
 
 def designs(rng, specs):
-    env = random_environment(rng)
+    try:
+        env = random_environment(rng)
+    except PolyplanError:  # a degenerate random ring: draw the next map
+        return
     verts, tris = triangulate(env)
     goal = verts[list(tris[rng.integers(len(tris))])].mean(axis=0)
     s = env.scale / 100.0
