@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-figures regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -18,6 +18,7 @@ help:
 	@echo "make bench-decompose                                  decomposition benchmark table"
 	@echo "make bench-synthesize                                 synthesis benchmark table (installs cvxpy)"
 	@echo "make bench-simulate                                   simulation benchmark table"
+	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -53,6 +54,9 @@ bench-synthesize: $(STAMP)
 
 bench-simulate: $(STAMP)
 	$(BIN)/python benchmarks/simulate.py
+
+bench-figures: $(STAMP)
+	$(BIN)/python benchmarks/figures.py
 
 # Only when a change is meant to change the stored gains; say why in the commit.
 regen-gains: $(STAMP)
