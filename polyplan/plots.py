@@ -1,78 +1,339 @@
 """Every figure polyplan draws. Nothing else imports matplotlib.
 
-Functions return a matplotlib ``Figure``; :func:`to_png` renders it to bytes, so that
-only the pipeline layer writes files.
+Functions return a matplotlib ``Figure``; :func:`render` turns it into bytes per file
+format (:func:`to_png` for PNG alone), so that only the pipeline layer writes files.
+
+Figures scale to large maps: the cells, the holes and every family of lines are one
+collection each; per-cell ids are drawn only up to :data:`LABEL_LIMIT` cells (the figure
+says so when they are omitted; ``cells.json`` has them); exit arrows and vector-field
+arrows are decimated to at most :data:`MAX_ARROWS`, evenly over the map. Every map figure
+has axis labels with units, an equal aspect, a legend, and a colorbar wherever colour
+carries a value.
 """
 
 from __future__ import annotations
 
 import io
+import sys
+from collections.abc import Callable, Iterable
+from itertools import chain
 
 import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
+from matplotlib import colormaps  # noqa: E402
+from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch, PathPatch  # noqa: E402
+from matplotlib.path import Path as MPath  # noqa: E402
 
 from .geometry.decompose import Decomposition  # noqa: E402
 from .geometry.polygon import Environment  # noqa: E402
 from .planning import Plan  # noqa: E402
 
+#: Per-cell id labels are drawn up to this many cells (beyond it the figure says so).
+LABEL_LIMIT = 200
+#: ... and up to this many in the figures that draw more on top of the cells.
+SMALL_LABEL_LIMIT = 60
+#: Hole names are drawn up to this many holes.
+HOLE_LABEL_LIMIT = 40
+#: At most this many arrows in one figure (exit arrows, vector field), whatever the map.
+MAX_ARROWS = 2000
+#: Trajectory ids are written next to their start up to this many trajectories.
+TRAJ_LABEL_LIMIT = 30
+
+FORMATS = ("png", "svg", "pdf")
+DEFAULT_DPI = 130
+
+XLABEL, YLABEL = "x (map units)", "y (map units)"
+
 _CELL = "#dbe9f6"
 _CYCLE = "#fde0b2"
 _GOAL = "#cdebc5"
+_EDGE = "#4a6fa5"
+_HOLE = "#777777"
+_EXIT = "#1f3b73"
+_CYCLE_ARROW = "#c45a00"
+_ADJ = "#9aa5b1"
+_NOT_CERTIFIED = "#f7d08a"
+_INVALID = "#f4b6b6"
+_NO_VALUE = "#bbbbbb"
+
+#: 20 distinct colours, then the same colours with another line style, and so on.
+_TRAJ_COLORS = colormaps["tab20"].colors
+_TRAJ_STYLES = ("-", "--", ":", "-.")
 
 
-def to_png(fig: Figure, dpi: int = 130) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+# ------------------------------------------------------------------------- rendering
 
 
-def _axes(env: Environment, title: str):
-    span = np.ptp(env.boundary, axis=0)
-    w = 8.0
-    h = max(3.0, min(12.0, w * span[1] / max(span[0], 1e-12)))
-    fig, ax = plt.subplots(figsize=(w, h))
+def render(fig: Figure, formats: Iterable[str] = ("png",), dpi: int = DEFAULT_DPI
+           ) -> dict[str, bytes]:
+    """``{format: bytes}`` for every requested format (png, svg, pdf)."""
+    out = {}
+    for fmt in formats:
+        meta = {"Date": None} if fmt in ("svg", "pdf") else None
+        buf = io.BytesIO()
+        try:
+            fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight", metadata=meta)
+        except ValueError:  # e.g. "Image size ... is too large": the tight box ran away
+            buf = io.BytesIO()
+            fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
+        out[fmt] = buf.getvalue()
+    return out
+
+
+def to_png(fig: Figure, dpi: int = DEFAULT_DPI) -> bytes:
+    return render(fig, ("png",), dpi)["png"]
+
+
+def figure_files(stem: str, draw: Callable[[], Figure], formats: Iterable[str] = ("png",),
+                 dpi: int = DEFAULT_DPI, where: str = "") -> dict[str, bytes]:
+    """``{stem.fmt: bytes}`` for every format. A figure never fails a run: any error while
+    drawing or rendering becomes one warning line on stderr and the figure is left out."""
+    try:
+        return {f"{stem}.{fmt}": data for fmt, data in render(draw(), formats, dpi).items()}
+    except Exception as err:  # noqa: BLE001 - a figure must never crash a run
+        msg = " ".join(str(err).split()) or type(err).__name__
+        prefix = f"{where}: " if where else ""
+        print(f"warning: {prefix}figure {stem} not written: {type(err).__name__}: {msg}",
+              file=sys.stderr)
+        return {}
+
+
+# ---------------------------------------------------------------------------- pieces
+
+
+def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.03 * max(float(np.max(hi - lo)), 1e-300)
+    return lo - pad, hi + pad
+
+
+def _figsize(lo, hi, w: float = 8.0) -> tuple[float, float]:
+    span = hi - lo
+    ratio = float(span[1] / span[0]) if span[0] > 0 else 1.0
+    return w, max(3.0, min(12.0, w * ratio))
+
+
+def _frame(ax, lo, hi) -> None:
+    """Equal aspect, labelled axes (map units) with fixed limits."""
     ax.set_aspect("equal")
-    ax.set_title(title)
+    ax.set_xlabel(XLABEL)
+    ax.set_ylabel(YLABEL)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+
+
+def _map_axes(ax, env: Environment, lo, hi) -> None:
+    """:func:`_frame`, the boundary (one line) and the holes (one collection)."""
+    _frame(ax, lo, hi)
     ring = np.vstack([env.boundary, env.boundary[:1]])
     ax.plot(ring[:, 0], ring[:, 1], color="black", lw=1.8, zorder=4)
-    for hole in env.holes:
-        ax.fill(hole.vertices[:, 0], hole.vertices[:, 1], color="#777777", zorder=3)
-        c = hole.vertices.mean(axis=0)
-        ax.text(c[0], c[1], hole.name, ha="center", va="center", fontsize=7, color="white",
-                zorder=5)
+    if env.holes:
+        ax.add_artist(PathPatch(_rings([h.vertices for h in env.holes]), facecolor=_HOLE,
+                               edgecolor=_HOLE, linewidth=0.5, zorder=3))
+        if len(env.holes) <= HOLE_LABEL_LIMIT:
+            for hole in env.holes:
+                c = hole.vertices.mean(axis=0)
+                ax.text(c[0], c[1], hole.name, ha="center", va="center", fontsize=7,
+                        color="white", zorder=5, clip_on=True)
+
+
+def _colorbar(fig: Figure, ax, mappable, label: str) -> None:
+    """A horizontal colorbar under the map (the legend is on the right)."""
+    fig.colorbar(mappable, ax=ax, label=label, location="bottom", shrink=0.7, pad=0.1,
+                 aspect=40)
+
+
+def _axes(env: Environment, title: str, extra: np.ndarray | None = None):
+    pts = env.boundary if extra is None else np.vstack([env.boundary, extra])
+    lo, hi = _bounds(pts)
+    fig = Figure(figsize=_figsize(lo, hi))
+    ax = fig.add_subplot()
+    ax.set_title(title)
+    _map_axes(ax, env, lo, hi)
     return fig, ax
 
 
-def _cells(ax, dec: Decomposition, colors, labels: bool = True):
-    polys = [dec.cell_vertices(c) for c in range(len(dec.cells))]
-    ax.add_collection(PolyCollection(polys, facecolors=colors, edgecolors="#4a6fa5",
-                                     linewidths=0.7, zorder=1))
-    if labels and len(dec.cells) <= 400:
-        size = 8 if len(dec.cells) <= 60 else 5
-        for c, p in enumerate(dec.centroids):
-            ax.text(p[0], p[1], str(c), ha="center", va="center", fontsize=size, zorder=6)
+def _note(text: str) -> Line2D:
+    """A legend line without a symbol: what the figure leaves out."""
+    return Line2D([], [], ls="none", label=text)
 
 
-def _goal(ax, dec: Decomposition):
-    if dec.goal_vertex is not None:
-        g = dec.vertices[dec.goal_vertex]
-        ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, label="goal")
+def _rings(rings: list) -> MPath:
+    """One compound path of closed rings (each ``(k, 2)``)."""
+    if not rings:
+        return MPath(np.zeros((0, 2)))
+    sizes = np.fromiter((len(r) for r in rings), dtype=int, count=len(rings))
+    verts = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
+    codes = np.full(len(verts), MPath.LINETO, dtype=MPath.code_type)
+    starts = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]])
+    codes[starts] = MPath.MOVETO
+    codes[starts + sizes] = MPath.CLOSEPOLY
+    return MPath(verts, codes)
+
+
+def _cell_rings(dec: Decomposition, ids) -> MPath:
+    """The cells ``ids`` as one compound path (without building a path per cell)."""
+    cells = [dec.cells[i] for i in ids]
+    if not cells:
+        return MPath(np.zeros((0, 2)))
+    sizes = np.fromiter((len(c) for c in cells), dtype=int, count=len(cells))
+    idx = np.fromiter(chain.from_iterable(c + (c[0],) for c in cells), dtype=int,
+                      count=int(sizes.sum()) + len(cells))
+    codes = np.full(len(idx), MPath.LINETO, dtype=MPath.code_type)
+    starts = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]])
+    codes[starts] = MPath.MOVETO
+    codes[starts + sizes] = MPath.CLOSEPOLY
+    return MPath(dec.vertices[idx], codes)
+
+
+def centroids(dec: Decomposition) -> np.ndarray:
+    """Area centroids of the cells, computed relative to each cell's first vertex (exact
+    for far-from-origin maps, where absolute cross products cancel), cached on ``dec``."""
+    cached = getattr(dec, "_plot_centroids", None)
+    if cached is not None:
+        return cached
+    out = np.empty((len(dec.cells), 2))
+    for c in range(len(dec.cells)):
+        p = dec.cell_vertices(c)
+        o = p[0]
+        p = p - o
+        q = np.roll(p, -1, axis=0)
+        w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+        total = w.sum()
+        out[c] = o + (((p + q) * w[:, None]).sum(axis=0) / (3.0 * total) if total > 0
+                      else p.mean(axis=0))
+    object.__setattr__(dec, "_plot_centroids", out)
+    return out
+
+
+def _edge_width(n: int) -> float:
+    return 0.7 if n <= 500 else 0.35 if n <= 3000 else 0.15
+
+
+def _labels(ax, dec: Decomposition, limit: int) -> list:
+    """Cell ids on the cells up to ``limit`` cells; beyond it, a legend note that says
+    they are omitted (``cells.json`` has them)."""
+    n = len(dec.cells)
+    if n > limit:
+        return [_note(f"cell ids omitted ({n:,} cells > {limit})")]
+    size = 8 if n <= 60 else 5
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    for c, p in enumerate(centroids(dec)):
+        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
+            continue  # a text far outside the axes would blow up the rendering
+        ax.text(p[0], p[1], str(c), ha="center", va="center", fontsize=size, zorder=6,
+                clip_on=True)
+    return []
+
+
+def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
+    """The cells, one compound patch per fill colour (``colors``: one colour, or one per
+    cell), and their ids (:func:`_labels`). Returns the legend notes."""
+    n = len(dec.cells)
+    per_cell = [colors] * n if isinstance(colors, str) else list(colors)
+    groups: dict[str, list[int]] = {}
+    for c, col in enumerate(per_cell):
+        groups.setdefault(col, []).append(c)
+    for col, ids in groups.items():
+        ax.add_artist(PathPatch(_cell_rings(dec, ids), facecolor=col, edgecolor=_EDGE,
+                               linewidth=_edge_width(n), zorder=1))
+    return _labels(ax, dec, limit)
+
+
+def _goal(ax, dec: Decomposition) -> list:
+    if dec.goal_vertex is None:
+        return []
+    g = dec.vertices[dec.goal_vertex]
+    ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, ls="none")
+    return [Line2D([], [], marker="*", ms=12, color="#d62728", mec="black", ls="none",
+                   label="goal")]
+
+
+def _hole_handle(env: Environment) -> list:
+    return [Patch(facecolor=_HOLE, label="hole")] if env.holes else []
+
+
+def _legend(ax, handles: list) -> None:
+    """The legend outside the map, on the right (notes are entries without a symbol)."""
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8,
+              frameon=False, borderaxespad=0.0, handlelength=1.6)
+
+
+def _cell_colors(plan: Plan) -> tuple[list[str], list]:
+    cycle = set(plan.cycle or ())
+    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
+              for p in plan.cells]
+    handles = []
+    if any(p.mode == "goal" for p in plan.cells):
+        handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="goal cell"))
+    if any(p.mode != "goal" and p.cell not in cycle for p in plan.cells):
+        handles.append(Patch(facecolor=_CELL, edgecolor=_EDGE, label="exit cell"))
+    if cycle:
+        handles.append(Patch(facecolor=_CYCLE, edgecolor=_EDGE, label="cycle cell"))
+    return colors, handles
+
+
+def spread(points: np.ndarray, limit: int, priority: np.ndarray | None = None) -> np.ndarray:
+    """Indices of at most ``limit`` of ``points``, evenly over their bounding box: one per
+    square of a grid of at most ``limit`` squares (the one of highest ``priority``)."""
+    n = len(points)
+    if n <= limit:
+        return np.arange(n)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    span = np.maximum(hi - lo, 1e-300)
+    step = float(np.sqrt(span[0] * span[1] / limit)) if span.min() > 1e-300 * 10 else 0.0
+    if step <= 0:
+        return np.linspace(0, n - 1, limit).astype(int)
+    nx = max(1, int(span[0] // step))
+    ny = max(1, min(int(span[1] // step), limit // nx))
+    ix = np.minimum(((points[:, 0] - lo[0]) / span[0] * nx).astype(int), nx - 1)
+    iy = np.minimum(((points[:, 1] - lo[1]) / span[1] * ny).astype(int), ny - 1)
+    key = ix * ny + iy
+    pri = np.zeros(n) if priority is None else np.asarray(priority, dtype=float)
+    order = np.lexsort((-pri, key))  # by square, best first
+    first = np.ones(n, dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return np.sort(order[first])
+
+
+# --------------------------------------------------------------------------- figures
 
 
 def cells_figure(env: Environment, dec: Decomposition, name: str) -> Figure:
-    fig, ax = _axes(env, f"{name}: {len(dec.cells)} convex cells ({dec.method})")
-    _cells(ax, dec, [_CELL] * len(dec.cells))
-    ax.plot(dec.vertices[:, 0], dec.vertices[:, 1], ".", color="#4a6fa5", ms=3, zorder=2)
-    _goal(ax, dec)
-    ax.autoscale_view()
+    fig, ax = _axes(env, f"{name}: {len(dec.cells):,} convex cells ({dec.method})")
+    notes = _cells(ax, dec, _CELL)
+    ax.plot(dec.vertices[:, 0], dec.vertices[:, 1], ".", color=_EDGE,
+            ms=3 if len(dec.vertices) <= 2000 else 1, zorder=2)
+    handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
+               Line2D([], [], marker=".", color=_EDGE, ls="none", label="vertex"),
+               *_hole_handle(env), *_goal(ax, dec), *notes]
+    _legend(ax, handles)
     return fig
+
+
+def _exit_arrows(dec: Decomposition, plan: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cell with an exit: (cell id, start, vector) of the arrow from its centroid through
+    its exit face, a little into the next cell."""
+    faces = [(p.cell, p.exit_face) for p in plan.cells if p.exit_face is not None]
+    ids = np.array([c for c, _ in faces], dtype=int)
+    if not len(ids):
+        return ids, np.zeros((0, 2)), np.zeros((0, 2))
+    cen = centroids(dec)[ids]
+    return ids, cen, 1.3 * (_midpoints(dec, faces) - cen)
+
+
+def _midpoints(dec: Decomposition, faces: list[tuple[int, int]]) -> np.ndarray:
+    """Midpoints of the faces ``(cell, face)`` (vectorized :meth:`Decomposition.face_midpoint`)."""
+    cells = dec.cells
+    a = [cells[c][f] for c, f in faces]
+    b = [cells[c][(f + 1) % len(cells[c])] for c, f in faces]
+    return 0.5 * (dec.vertices[a] + dec.vertices[b])
 
 
 def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> Figure:
@@ -83,155 +344,260 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
     else:
         title = f"{name}: patrol through the waypoints ({len(plan.cycle)} cells)"
     fig, ax = _axes(env, title)
-    cycle = set(plan.cycle or ())
-    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
-              for p in plan.cells]
-    _cells(ax, dec, colors)
-    cen = dec.centroids
-    for a in dec.adjacency:
-        m = dec.face_midpoint(a.i, a.face_i)
-        pts = np.array([cen[a.i], m, cen[a.j]])
-        ax.plot(pts[:, 0], pts[:, 1], color="#9aa5b1", lw=0.6, ls=":", zorder=2)
-    for p in plan.cells:
-        if p.exit_face is None:
-            continue
-        start = cen[p.cell]
-        mid = dec.face_midpoint(p.cell, p.exit_face)
-        d = mid - start
-        # run the arrow through the exit face, a little into the next cell
-        end = mid + 0.3 * d
-        color = "#c45a00" if p.cell in cycle else "#1f3b73"
-        ax.annotate("", xy=end, xytext=start, zorder=7,
-                    arrowprops=dict(arrowstyle="-|>", color=color, lw=1.2,
-                                    mutation_scale=12))
-    _goal(ax, dec)
-    ax.autoscale_view()
+    colors, handles = _cell_colors(plan)
+    notes = _cells(ax, dec, colors)
+    cen = centroids(dec)
+    adj = dec.adjacency
+    if adj:  # one line: centroid, face midpoint, centroid, gap, ...
+        i, j = np.array([a.i for a in adj]), np.array([a.j for a in adj])
+        pts = np.full((4 * len(adj), 2), np.nan)
+        pts[0::4], pts[2::4] = cen[i], cen[j]
+        pts[1::4] = _midpoints(dec, [(a.i, a.face_i) for a in adj])
+        ax.plot(pts[:, 0], pts[:, 1], color=_ADJ, lw=0.6, ls=":", zorder=2)
+        handles.append(Line2D([], [], color=_ADJ, lw=0.8, ls=":", label="adjacency"))
+    ids, start, vec = _exit_arrows(dec, plan)
+    if len(ids):
+        keep = spread(start, MAX_ARROWS, dec.areas[ids])
+        ids, start, vec = ids[keep], start[keep], vec[keep]
+        on_cycle = np.isin(ids, list(plan.cycle or ()))
+        for sel, color, label in ((~on_cycle, _EXIT, "exit arrow"),
+                                  (on_cycle, _CYCLE_ARROW, "cycle exit arrow")):
+            if sel.any():
+                ax.quiver(start[sel, 0], start[sel, 1], vec[sel, 0], vec[sel, 1], color=color,
+                          angles="xy", scale_units="xy", scale=1.0, width=0.0025,
+                          headwidth=4, headlength=5, headaxislength=4.5, zorder=7)
+                handles.append(Line2D([], [], color=color, marker=">", ms=6, lw=1.2,
+                                      label=label))
+        n_exit = sum(p.exit_face is not None for p in plan.cells)
+        if len(ids) < n_exit:
+            notes.append(_note(f"exit arrows of {len(ids):,} of {n_exit:,} cells shown"))
+    handles += _hole_handle(env) + _goal(ax, dec) + notes
+    _legend(ax, handles)
     return fig
 
 
-_TRAJ_COLORS = plt.get_cmap("tab10").colors
+def _traj_style(i: int) -> tuple[tuple, str]:
+    return _TRAJ_COLORS[i % len(_TRAJ_COLORS)], _TRAJ_STYLES[(i // len(_TRAJ_COLORS))
+                                                             % len(_TRAJ_STYLES)]
 
 
-def _trajectories(ax, sim) -> None:
-    """Paths with start markers; a red cross where a trajectory failed."""
-    for i, r in enumerate(sim.runs):
-        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
-        ax.plot(r.z[:, 0], r.z[:, 1], color=col, lw=1.3, zorder=7)
-        ax.plot(*r.trajectory.start, marker="o", ms=5, color=col, mec="black", zorder=8)
-        if not r.trajectory.ok:
-            ax.plot(*r.z[-1, :2], marker="x", ms=10, color="red", mew=2, zorder=9)
+def _trajectories(ax, sim) -> list:
+    """Paths (one collection; tab20 colours, then other line styles), start markers, and a
+    red cross where a trajectory failed. Returns the legend handles."""
+    runs = sim.runs
+    if not runs:
+        return []
+    styles = [_traj_style(i) for i in range(len(runs))]
+    ax.add_collection(LineCollection([r.z[:, :2] for r in runs], colors=[s[0] for s in styles],
+                                     linestyles=[s[1] for s in styles], linewidths=1.3,
+                                     zorder=7))
+    starts = np.array([r.trajectory.start[:2] for r in runs], dtype=float)
+    ax.scatter(starts[:, 0], starts[:, 1], s=25, c=[s[0] for s in styles], edgecolors="black",
+               linewidths=0.6, zorder=8)
+    if len(runs) <= TRAJ_LABEL_LIMIT:
+        for i, p in enumerate(starts):
+            ax.annotate(str(i), p, xytext=(3, 3), textcoords="offset points", fontsize=6,
+                        zorder=9, annotation_clip=True)
+    failed = np.array([r.z[-1, :2] for r in runs if not r.trajectory.ok]).reshape(-1, 2)
+    handles = [Line2D([], [], color=_TRAJ_COLORS[0], lw=1.3,
+                      label="trajectory" + (" (ids at starts)" if len(runs) <= TRAJ_LABEL_LIMIT
+                                            else "")),
+               Line2D([], [], marker="o", color="white", mec="black", ls="none", label="start")]
+    if len(failed):
+        ax.scatter(failed[:, 0], failed[:, 1], marker="x", s=80, color="red", linewidths=2,
+                   zorder=9)
+        handles.append(Line2D([], [], marker="x", color="red", mew=2, ls="none",
+                              label="failure"))
+    return handles
 
 
 def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str) -> Figure:
     """Trajectories over the cells (the paper's Fig. 3, 5, 7a)."""
     fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories (order {sim.order})")
-    cycle = set(plan.cycle or ())
-    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
-              for p in plan.cells]
-    _cells(ax, dec, colors)
-    _trajectories(ax, sim)
-    _goal(ax, dec)
-    ax.autoscale_view()
+    colors, handles = _cell_colors(plan)
+    notes = _cells(ax, dec, colors, limit=SMALL_LABEL_LIMIT)
+    handles += _trajectories(ax, sim)
+    handles += _hole_handle(env) + _goal(ax, dec) + notes
+    _legend(ax, handles)
     return fig
+
+
+def _field_points(env: Environment, dec: Decomposition, limit: int
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """At most ``limit`` sample points of the free space on a square grid, each with the
+    cell holding it (plus the centroid of every cell without one while room remains)."""
+    import shapely
+
+    lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
+    span = hi - lo
+    step = max(float(np.max(span)) / 40.0, float(np.sqrt(span[0] * span[1] / limit)))
+    nx, ny = max(1, int(span[0] // step)), max(1, int(span[1] // step))
+    gx = lo[0] + (np.arange(nx) + 0.5) * span[0] / nx
+    gy = lo[1] + (np.arange(ny) + 0.5) * span[1] / ny
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    sizes = np.array([len(c) for c in dec.cells])
+    coords = dec.vertices[np.concatenate([np.asarray(c) for c in dec.cells])]
+    polys = shapely.polygons(shapely.linearrings(coords, indices=np.repeat(np.arange(len(sizes)),
+                                                                           sizes)))
+    tree = shapely.STRtree(polys)
+    p_idx, c_idx = tree.query(shapely.points(pts), predicate="within")
+    _, first = np.unique(p_idx, return_index=True)  # a point on a shared face: one cell
+    pts, cells = pts[p_idx[first]], c_idx[first]
+    room = limit - len(pts)
+    if room > 0:
+        missing = np.setdiff1d(np.arange(len(dec.cells)), cells)[:room]
+        pts = np.vstack([pts, centroids(dec)[missing]])
+        cells = np.concatenate([cells, missing])
+    return pts, cells.astype(int), step
 
 
 def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Figure:
     """The closed-loop field of every cell, clipped to the cell (second order: the
-    acceleration at zero velocity)."""
+    acceleration at zero velocity): unit arrows on a grid of at most :data:`MAX_ARROWS`
+    points, coloured by the magnitude (colorbar)."""
     what = "velocity u(x)" if ctrl.order == 1 else "acceleration u(x, v = 0)"
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {what} per cell")
-    _cells(ax, dec, [_CELL] * len(dec.cells), labels=len(dec.cells) <= 60)
-    span = float(np.max(np.ptp(env.boundary, axis=0)))
-    step = span / 40.0
-    from matplotlib.path import Path as MPath
-
-    for c, loop in enumerate(loops):
-        P = dec.cell_vertices(c)
-        lo, hi = P.min(axis=0), P.max(axis=0)
-        gx, gy = np.meshgrid(np.arange(lo[0] + step / 2, hi[0], step),
-                             np.arange(lo[1] + step / 2, hi[1], step))
-        pts = np.column_stack([gx.ravel(), gy.ravel()])
-        if not len(pts):
-            pts = P.mean(axis=0, keepdims=True)
-        inside = MPath(P).contains_points(pts, radius=-1e-9 * span)
-        pts = pts[inside] if inside.any() else P.mean(axis=0, keepdims=True)
-        if ctrl.order == 1:
-            U = pts @ loop.M.T + loop.c
-        else:
-            Z = np.hstack([pts, np.zeros_like(pts)])
-            U = (Z @ loop.M.T + loop.c)[:, 2:]
-        norm = np.hypot(U[:, 0], U[:, 1])
-        scale = np.where(norm > 0, 1.0 / np.maximum(norm, 1e-300), 0.0)
-        ax.quiver(pts[:, 0], pts[:, 1], U[:, 0] * scale, U[:, 1] * scale, norm, cmap="viridis",
+    notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
+    pts, cells, step = _field_points(env, dec, MAX_ARROWS)
+    M = np.stack([loop.M for loop in loops])[cells]
+    c = np.stack([loop.c for loop in loops])[cells]
+    if ctrl.order == 1:
+        U = np.einsum("nij,nj->ni", M, pts) + c
+    else:
+        Z = np.hstack([pts, np.zeros_like(pts)])
+        U = (np.einsum("nij,nj->ni", M, Z) + c)[:, 2:]
+    norm = np.hypot(U[:, 0], U[:, 1])
+    scale = np.where(norm > 0, 1.0 / np.maximum(norm, 1e-300), 0.0)
+    q = ax.quiver(pts[:, 0], pts[:, 1], U[:, 0] * scale, U[:, 1] * scale, norm, cmap="viridis",
                   angles="xy", scale_units="xy", scale=1.0 / (0.8 * step), width=0.002,
                   zorder=6)
-    _goal(ax, dec)
-    ax.autoscale_view()
+    unit = "map units / time" if ctrl.order == 1 else "map units / time²"
+    _colorbar(fig, ax, q, f"|u| ({unit})")
+    handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
+               Line2D([], [], color=colormaps["viridis"](0.6), marker=">", ms=6, lw=1.0,
+                      label="direction of u\n(unit length; colour: |u|)"), *_hole_handle(env),
+               *_goal(ax, dec), *notes]
+    if len(pts) < len(dec.cells):
+        handles.append(_note(f"{len(pts):,} arrows for {len(dec.cells):,} cells"))
+    _legend(ax, handles)
     return fig
 
 
 def states_figure(sim) -> Figure:
-    """States against time (the paper's Fig. 7b)."""
+    """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
+    in the trajectories figure."""
     rows = 2 if sim.order == 1 else 4
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 1.8 * rows + 0.6), sharex=True)
-    labels = ["x", "y", "v_x", "v_y"]
-    for i, r in enumerate(sim.runs):
-        col = _TRAJ_COLORS[i % len(_TRAJ_COLORS)]
-        for k in range(rows):
-            axes[k].plot(r.t, r.z[:, k], color=col, lw=1.0)
+    fig = Figure(figsize=(8, 1.8 * rows + 0.6))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    labels = ["x (map units)", "y (map units)", "v_x (map units / time)",
+              "v_y (map units / time)"]
+    styles = [_traj_style(i) for i in range(len(sim.runs))]
     for k in range(rows):
-        axes[k].set_ylabel(labels[k])
+        if sim.runs:
+            axes[k].add_collection(LineCollection(
+                [np.column_stack([r.t, r.z[:, k]]) for r in sim.runs],
+                colors=[s[0] for s in styles], linestyles=[s[1] for s in styles],
+                linewidths=1.0))
+            axes[k].autoscale_view()
+        axes[k].set_ylabel(labels[k], fontsize=8)
         axes[k].grid(alpha=0.3)
-    axes[-1].set_xlabel("t")
-    axes[0].set_title(f"{sim.map}: states against time")
+    axes[-1].set_xlabel("t (time units)")
+    axes[0].set_title(f"{sim.map}: states against time ({len(sim.runs)} trajectories, "
+                      "colours as in trajectories)")
     return fig
 
 
 def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, variant,
                        title: str) -> Figure:
-    """Original and deformed map side by side, with trajectories (Fig. 4, 6, 8)."""
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    """Original and deformed map side by side, with trajectories (Fig. 4, 6, 8); both
+    panels share their axis limits."""
     deformed = Decomposition(variant.vertices, dec.cells, dec.method, dec.goal_vertex)
+    lo, hi = _bounds(np.vstack([env.boundary, dec.vertices, deformed.vertices]))
+    w, h = _figsize(lo, hi, 6.0)
+    fig = Figure(figsize=(2 * w + 1.5, h))
+    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    bad = set(getattr(variant, "invalid", {}))
+    ok = set(variant.certified)
+    traj, goal_handles = [], []
     for ax, d, s, name in ((axes[0], dec, sim, "original"),
                            (axes[1], deformed, variant.simulation, variant.label)):
-        ax.set_aspect("equal")
-        bad = set(getattr(variant, "invalid", {})) if d is deformed else set()
-        colors = ["#f4b6b6" if c in bad else (_GOAL if p.mode == "goal" else _CELL)
-                  for c, p in enumerate(plan.cells)]
-        if d is deformed:
-            ok = set(variant.certified)
-            colors = [col if c in ok or c in bad else "#f7d08a" for c, col in enumerate(colors)]
-        _cells(ax, d, colors, labels=len(d.cells) <= 60)
+        if d is dec:
+            _map_axes(ax, env, lo, hi)
+            colors = [_GOAL if p.mode == "goal" else _CELL for p in plan.cells]
+        else:  # the deformed holes are the gaps between the deformed cells
+            _frame(ax, lo, hi)
+            colors = [_INVALID if c in bad else _NOT_CERTIFIED if c not in ok
+                      else (_GOAL if p.mode == "goal" else _CELL)
+                      for c, p in enumerate(plan.cells)]
+        notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT)
         if s is not None:
-            _trajectories(ax, s)
-        _goal(ax, d)
+            traj = _trajectories(ax, s) or traj
+        goal_handles = _goal(ax, d) or goal_handles
         ax.set_title(name)
-        ax.autoscale_view()
-    fig.suptitle(title + "  (orange: not certified, red: invalid deformation)")
+    handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="certified cell")]
+    if any(p.mode == "goal" for p in plan.cells):
+        handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="certified goal cell"))
+    handles += [Patch(facecolor=_NOT_CERTIFIED, edgecolor=_EDGE, label="not certified"),
+                Patch(facecolor=_INVALID, edgecolor=_EDGE, label="invalid deformation"),
+                *_hole_handle(env), *traj, *goal_handles, *notes]
+    _legend(axes[1], handles)
+    fig.suptitle(f"{title}: {len(ok):,} of {len(dec.cells):,} cells certified, "
+                 f"{len(bad):,} invalid")
+    return fig
+
+
+def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
+                     name: str) -> Figure:
+    """Cells coloured by one value per cell (e.g. ``rho_design``), with a colorbar labelled
+    ``label``; NaN (no value) is grey."""
+    vals = np.asarray(values, dtype=float).ravel()
+    if len(vals) != len(dec.cells):
+        raise ValueError(f"{len(vals)} values for {len(dec.cells)} cells")
+    fig, ax = _axes(env, f"{name}: {label} per cell")
+    finite = np.isfinite(vals)
+    cmap = colormaps["viridis"].with_extremes(bad=_NO_VALUE)
+    coll = PolyCollection([dec.cell_vertices(c) for c in range(len(dec.cells))],
+                          array=np.ma.masked_invalid(vals), cmap=cmap, edgecolors=_EDGE,
+                          linewidths=_edge_width(len(dec.cells)), zorder=1)
+    ax.add_collection(coll)
+    notes = _labels(ax, dec, LABEL_LIMIT)
+    if finite.any():
+        coll.set_clim(float(vals[finite].min()), float(vals[finite].max()))
+    _colorbar(fig, ax, coll, label)
+    handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
+    if not finite.all():
+        handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
+                                label=f"no value ({int((~finite).sum()):,} cells)"))
+    if handles:
+        _legend(ax, handles)
     return fig
 
 
 def jitter_figure(result, name: str) -> Figure:
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.add_subplot()
     r = [p[0] for p in result.jitter_curve]
     f = [100 * p[1] for p in result.jitter_curve]
-    ax.plot(r, f, "o-")
-    ax.set_xlabel("jitter radius")
-    ax.set_ylabel("samples with every cell certified [%]")
+    ax.plot(r, f, "o-", label="every cell certified")
+    ax.set_xlabel("jitter radius (map units)")
+    ax.set_ylabel("samples with every cell certified (%)")
     ax.set_ylim(-5, 105)
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     ax.set_title(f"{name}: {result.name}")
     return fig
 
 
 def sweep_figure(result, name: str) -> Figure:
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.add_subplot()
     m = [v.magnitude for v in result.variants]
     ax.plot(m, [len(v.certified) for v in result.variants], "o-", label="certified cells")
     ax.axhline(result.variants[0].total, color="gray", ls=":", label="all cells")
     ax.set_xlabel("fraction of the deformation")
     ax.set_ylabel("cells")
-    ax.legend()
+    ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     ax.set_title(f"{name}: {result.name}")
     return fig
