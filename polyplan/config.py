@@ -333,6 +333,25 @@ class DeformationSpec(_Strict):
         return next(k for k in _DEFORM_KINDS if getattr(self, k) is not None)
 
 
+class FiguresSpec(_Strict):
+    """``figures``: the file formats of every figure and the resolution of raster ones."""
+
+    format: Annotated[list[Literal["png", "svg", "pdf"]], BeforeValidator(_list)] = ["png"]
+    dpi: Int = 130
+
+    @model_validator(mode="after")
+    def _check(self) -> FiguresSpec:
+        if not self.format:
+            raise _PathError(("figures", "format"), "needs at least one of png, svg, pdf")
+        dup = sorted({f for f in self.format if self.format.count(f) > 1})
+        if dup:
+            raise _PathError(("figures", "format"), f"repeated format: {', '.join(dup)}")
+        if not 50 <= self.dpi <= 1200:
+            raise _PathError(("figures", "dpi"), f"must be an integer from 50 to 1200, got "
+                             f"{self.dpi}")
+        return self
+
+
 class MapSpec(_Strict):
     name: Str | None = None
     environment: EnvironmentSpec
@@ -343,6 +362,7 @@ class MapSpec(_Strict):
     synthesis: SynthesisSpec = SynthesisSpec()
     simulation: SimulationSpec = SimulationSpec()
     deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)] = []
+    figures: FiguresSpec = FiguresSpec()
 
     @model_validator(mode="after")
     def _gain_lengths(self) -> MapSpec:

@@ -106,16 +106,24 @@ def _goal(cfg: MapConfig):
     return cfg.objective.goal if cfg.objective.kind == "stabilize" else None
 
 
+def _figure(cfg: MapConfig, stem: str, draw) -> dict[str, bytes]:
+    """``{stem.<format>: bytes}`` for the map's ``figures`` formats (PNG always: the report
+    embeds it); a figure that fails is a warning, never a failed run (plots.figure_files)."""
+    fig = cfg.spec.figures
+    formats = ["png"] + [f for f in fig.format if f != "png"]
+    return plots.figure_files(stem, draw, formats, fig.dpi, where=cfg.name)
+
+
 register(Stage(
     name="decompose",
     requires=(),
-    sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition")
+    sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition", "figures")
     + json.dumps(_goal(cfg)),
     compute=lambda cfg, up, ctx: decompose(cfg.environment, cfg.spec.decomposition.method,
                                       _goal(cfg), _user_cells(cfg)),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
-        "cells.png": plots.to_png(plots.cells_figure(cfg.environment, dec, cfg.name)),
+        **_figure(cfg, "cells", lambda: plots.cells_figure(cfg.environment, dec, cfg.name)),
     },
     load=lambda d: artifacts.decomposition_from_json(_read_json(d / "cells.json")),
     counts=lambda dec: {"cells": len(dec.cells), "vertices": len(dec.vertices),
@@ -126,12 +134,12 @@ register(Stage(
 register(Stage(
     name="plan",
     requires=("decompose",),
-    sections=lambda cfg: cfg.section_json("objective"),
+    sections=lambda cfg: cfg.section_json("objective", "figures"),
     compute=lambda cfg, up, ctx: make_plan(up["decompose"], cfg.environment, cfg.objective),
     files=lambda cfg, plan, up: {
         "plan.json": _json_bytes(artifacts.plan_to_json(plan, up["decompose"])),
-        "plan.png": plots.to_png(plots.plan_figure(cfg.environment, up["decompose"], plan,
-                                                   cfg.name)),
+        **_figure(cfg, "plan", lambda: plots.plan_figure(cfg.environment, up["decompose"], plan,
+                                                         cfg.name)),
     },
     load=lambda d: artifacts.plan_from_json(_read_json(d / "plan.json")),
     counts=lambda plan: {"cells": len(plan.cells),
@@ -208,15 +216,15 @@ def _sim_verdict(cfg: MapConfig, sim, ctx: RunContext) -> None:
 def _sim_files(cfg: MapConfig, sim, up) -> dict[str, bytes]:
     dec, plan, ctrl = up["decompose"], up["plan"], up["synthesize"]
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+    env = cfg.environment
     return {
         "summary.json": _json_bytes(artifacts.simulation_to_json(sim)),
         "summary.md": summaries.simulation_summary(sim).encode(),
         "trajectories.npz": artifacts.trajectories_npz(sim),
-        "trajectories.png": plots.to_png(plots.trajectories_figure(cfg.environment, dec, plan,
-                                                                   sim, cfg.name)),
-        "vector_field.png": plots.to_png(plots.vector_field_figure(cfg.environment, dec, ctrl,
-                                                                   loops)),
-        "states.png": plots.to_png(plots.states_figure(sim)),
+        **_figure(cfg, "trajectories",
+                  lambda: plots.trajectories_figure(env, dec, plan, sim, cfg.name)),
+        **_figure(cfg, "vector_field", lambda: plots.vector_field_figure(env, dec, ctrl, loops)),
+        **_figure(cfg, "states", lambda: plots.states_figure(sim)),
     }
 
 
@@ -230,7 +238,7 @@ def _load_sim(d: Path):
 register(Stage(
     name="simulate",
     requires=("decompose", "plan", "synthesize"),
-    sections=lambda cfg: cfg.section_json("simulation"),
+    sections=lambda cfg: cfg.section_json("simulation", "figures"),
     compute=lambda cfg, up, ctx: run_simulations(cfg.name, up["decompose"], up["plan"],
                                                  up["synthesize"], cfg.spec,
                                                  cfg.environment.scale, ctx.progress),
@@ -249,20 +257,21 @@ def _deform_files(cfg: MapConfig, rep, up) -> dict[str, bytes]:
              "summary.md": summaries.deform_summary(rep).encode()}
     for d in rep.results:
         if d.kind == "jitter":
-            files[f"{d.name}.png"] = plots.to_png(plots.jitter_figure(d, cfg.name))
+            files.update(_figure(cfg, d.name, lambda d=d: plots.jitter_figure(d, cfg.name)))
             continue
         last = d.variants[-1]
-        files[f"{d.name}.png"] = plots.to_png(plots.deformation_figure(
-            cfg.environment, dec, plan, sim, last, f"{cfg.name}: {last.label}"))
+        files.update(_figure(cfg, d.name, lambda last=last: plots.deformation_figure(
+            cfg.environment, dec, plan, sim, last, f"{cfg.name}: {last.label}")))
         if len(d.variants) > 1:
-            files[f"{d.name}-sweep.png"] = plots.to_png(plots.sweep_figure(d, cfg.name))
+            files.update(_figure(cfg, f"{d.name}-sweep",
+                                 lambda d=d: plots.sweep_figure(d, cfg.name)))
     return files
 
 
 register(Stage(
     name="deform",
     requires=("decompose", "plan", "synthesize", "simulate"),
-    sections=lambda cfg: cfg.section_json("deformations", "simulation"),
+    sections=lambda cfg: cfg.section_json("deformations", "simulation", "figures"),
     compute=lambda cfg, up, ctx: run_deformations(cfg, up["decompose"], up["plan"],
                                                   up["synthesize"], ctx.progress),
     files=_deform_files,
