@@ -1,0 +1,369 @@
+"""Figures: every figure function on a small map and on a generated ~2,000-cell map with a
+bounded number of artists; legends, colorbars, axis labels; the `figures` section (every
+requested format written by `polyplan run`, bad keys exit 2 naming the YAML path); huge
+coordinates; a failing figure is a warning, not a failed run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from matplotlib.collections import LineCollection
+from matplotlib.quiver import Quiver
+
+from polyplan import pipeline, plots
+from polyplan.cli import main
+from polyplan.config import load_map
+from polyplan.geometry import RingInput, build_environment, decompose
+from polyplan.planning import plan_stabilize
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG2 = ROOT / "maps" / "fig2.yaml"
+FIG7 = ROOT / "maps" / "fig7.yaml"
+
+
+# ------------------------------------------------------------------------- fixtures
+
+
+def _pillar_hall(k: int, offset: float = 0.0, unit: float = 10.0):
+    """A square hall with a k x k grid of square pillars (about 3.1 k^2 cells)."""
+    side = unit * (k + 1)
+    outer = offset + np.array([(0, 0), (side, 0), (side, side), (0, side)], dtype=float)
+    holes = []
+    for i in range(k):
+        for j in range(k):
+            x, y = offset + unit * (i + 1) - 0.15 * unit, offset + unit * (j + 1) - 0.15 * unit
+            holes.append(np.array([(x, y), (x + 0.3 * unit, y), (x + 0.3 * unit, y + 0.3 * unit),
+                                   (x, y + 0.3 * unit)]))
+    env = build_environment(RingInput("b", outer),
+                            [RingInput(f"h{i}", h, f"p{i}") for i, h in enumerate(holes)])
+    dec = decompose(env, "auto", (offset + side - 0.4 * unit, offset + side - 0.4 * unit))
+    return env, dec, plan_stabilize(dec)
+
+
+def _fake_loops(dec, order: int = 1):
+    """A closed loop per cell that drives towards the goal (only the figure reads it)."""
+    g = dec.vertices[dec.goal_vertex]
+    if order == 1:
+        return [SimpleNamespace(M=-np.eye(2), c=g.copy()) for _ in dec.cells]
+    M = np.zeros((4, 4))
+    M[:2, 2:] = np.eye(2)
+    M[2:, :2] = -np.eye(2)
+    c = np.concatenate([np.zeros(2), g])
+    return [SimpleNamespace(M=M, c=c) for _ in dec.cells]
+
+
+def _fake_sim(dec, n: int, order: int = 1):
+    """``n`` straight trajectories from cell centroids to the goal; the last one failed."""
+    g = dec.vertices[dec.goal_vertex]
+    runs = []
+    for i in range(n):
+        s = plots.centroids(dec)[i % len(dec.cells)]
+        t = np.linspace(0.0, 1.0, 50)
+        z = s + np.outer(t, g - s)
+        if order == 2:
+            z = np.hstack([z, np.tile(g - s, (50, 1))])
+        runs.append(SimpleNamespace(t=t, z=z, trajectory=SimpleNamespace(
+            start=s, ok=i != n - 1)))
+    return SimpleNamespace(runs=runs, order=order, map="fake")
+
+
+def _fake_variant(dec, label="scaled"):
+    n = len(dec.cells)
+    return SimpleNamespace(vertices=dec.vertices * 1.02 + 1.0, certified=list(range(n - 2)),
+                           invalid={n - 1: "flipped"}, simulation=None, label=label)
+
+
+@pytest.fixture(scope="module")
+def fig2():
+    cfg = load_map(FIG2)
+    return cfg, pipeline.compute(cfg, "deform")
+
+
+@pytest.fixture(scope="module")
+def hall():
+    env, dec, plan = _pillar_hall(26)
+    assert 1800 <= len(dec.cells) <= 2600
+    return env, dec, plan
+
+
+def _all_figures(env, dec, plan, sim, ctrl, loops, variant):
+    values = np.linspace(0.0, 1.0, len(dec.cells))
+    values[0] = np.nan
+    return {
+        "cells": plots.cells_figure(env, dec, "m"),
+        "plan": plots.plan_figure(env, dec, plan, "m"),
+        "trajectories": plots.trajectories_figure(env, dec, plan, sim, "m"),
+        "vector_field": plots.vector_field_figure(env, dec, ctrl, loops),
+        "states": plots.states_figure(sim),
+        "deformation": plots.deformation_figure(env, dec, plan, sim, variant, "m: scaled"),
+        "value_map": plots.value_map_figure(env, dec, values, "rho_design", "m"),
+    }
+
+
+def _legend_labels(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes if ax.get_legend() is not None
+            for t in ax.get_legend().get_texts()]
+
+
+def _arrows(fig) -> int:
+    return sum(len(c.U) for ax in fig.axes for c in ax.collections if isinstance(c, Quiver))
+
+
+def _artists(ax) -> int:
+    return len(ax.collections) + len(ax.patches) + len(ax.lines) + len(ax.texts)
+
+
+# ---------------------------------------------------------------------------- tests
+
+
+def test_small_map_figures_have_ids_labels_legend_and_render(fig2):
+    cfg, v = fig2
+    env, dec, plan, ctrl, sim = (cfg.environment, v["decompose"], v["plan"], v["synthesize"],
+                                 v["simulate"])
+    from polyplan.simulate import cell_loop
+
+    loops = [cell_loop(ctrl, c) for c in ctrl.cells]
+    variant = next(d for d in v["deform"].results if d.kind != "jitter").variants[-1]
+    figs = _all_figures(env, dec, plan, sim, ctrl, loops, variant)
+    n = len(dec.cells)
+    for name, fig in figs.items():
+        assert plots.to_png(fig)[:4] == b"\x89PNG", name
+        if name == "states":
+            assert fig.axes[-1].get_xlabel() == "t (time units)"
+            assert all("map units" in ax.get_ylabel() for ax in fig.axes)
+            continue
+        ax = fig.axes[0]
+        assert (ax.get_xlabel(), ax.get_ylabel()) == (plots.XLABEL, plots.YLABEL), name
+        assert ax.get_aspect() == 1.0, name
+        assert _legend_labels(fig), name
+    # ids on every cell of a small map
+    ids = {t.get_text() for t in figs["cells"].axes[0].texts}
+    assert ids >= {str(c) for c in range(n)}
+    assert not any("omitted" in s for s in _legend_labels(figs["cells"]))
+    # the plan's arrows: one per exit cell
+    assert _arrows(figs["plan"]) == sum(p.exit_face is not None for p in plan.cells)
+    deform = plots.jitter_figure(next(d for d in v["deform"].results if d.kind == "jitter"), "m")
+    assert deform.axes[0].get_xlabel() == "jitter radius (map units)"
+
+
+def test_plan_legend_names_goal_exit_cycle_cells_arrows_and_adjacency(fig2):
+    cfg, v = fig2
+    labels = _legend_labels(plots.plan_figure(cfg.environment, v["decompose"], v["plan"], "m"))
+    assert {"goal cell", "exit cell", "adjacency", "exit arrow", "goal"} <= set(labels)
+    patrol = load_map(FIG7)
+    pv = pipeline.compute(patrol, "plan")
+    labels = _legend_labels(plots.plan_figure(patrol.environment, pv["decompose"], pv["plan"],
+                                              "m"))
+    assert {"cycle cell", "cycle exit arrow", "adjacency", "hole"} <= set(labels)
+    assert "goal" not in labels
+
+
+def test_large_map_figures_have_bounded_artists(hall):
+    env, dec, plan = hall
+    n = len(dec.cells)
+    sim = _fake_sim(dec, 45)
+    ctrl = SimpleNamespace(order=1, map="hall")
+    figs = _all_figures(env, dec, plan, sim, ctrl, _fake_loops(dec), _fake_variant(dec))
+    for name, fig in figs.items():
+        for ax in fig.axes:
+            # per-cell labels, arrows or patches would be thousands of artists
+            assert len(ax.texts) <= plots.TRAJ_LABEL_LIMIT + 5, (name, len(ax.texts))
+            assert _artists(ax) <= 80, (name, _artists(ax))
+        assert _arrows(fig) <= plots.MAX_ARROWS, name
+        if name != "states":
+            assert any(f"cell ids omitted ({n:,} cells" in s for s in _legend_labels(fig)), name
+    # the arrows are decimated but still cover the map
+    assert 0.5 * plots.MAX_ARROWS <= _arrows(figs["plan"]) <= plots.MAX_ARROWS
+    assert any("exit arrows of" in s for s in _legend_labels(figs["plan"]))
+    assert 0.5 * plots.MAX_ARROWS <= _arrows(figs["vector_field"]) <= plots.MAX_ARROWS
+    q = next(c for c in figs["plan"].axes[0].collections if isinstance(c, Quiver))
+    span = np.ptp(env.boundary, axis=0)
+    assert np.all(np.ptp(q.XY, axis=0) > 0.9 * span)
+    for name in ("cells", "plan"):
+        assert len(plots.to_png(figs[name])) > 1000
+
+
+def test_spread_bounds_and_covers():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 100, (20000, 2))
+    keep = plots.spread(pts, 500)
+    assert 250 <= len(keep) <= 500 and len(set(keep)) == len(keep)
+    sub = pts[keep]
+    quad = (sub[:, 0] > 50).astype(int) * 2 + (sub[:, 1] > 50)
+    counts = np.bincount(quad, minlength=4)  # every quadrant keeps about its share
+    assert counts.min() >= 0.2 * len(keep)
+    assert list(plots.spread(pts[:10], 500)) == list(range(10))
+    # the one of highest priority is kept in its square
+    pri = np.zeros(len(pts))
+    best = int(np.argmin(np.hypot(*(pts - [50.3, 50.3]).T)))
+    pri[best] = 1.0
+    assert best in plots.spread(pts, 500, pri)
+
+
+def test_more_than_ten_trajectories_get_distinct_styles(hall):
+    env, dec, plan = hall
+    sim = _fake_sim(dec, 45)
+    fig = plots.trajectories_figure(env, dec, plan, sim, "m")
+    paths = next(c for c in fig.axes[0].collections if isinstance(c, LineCollection))
+    colors = [tuple(np.round(c, 6)) for c in paths.get_colors()]
+    styles = [str(s) for s in paths.get_linestyles()]
+    assert len(colors) == len(styles) == 45
+    assert len(set(zip(colors, styles, strict=True))) == 45
+    assert len(set(colors)) == 20
+    assert "failure" in _legend_labels(fig)
+    states = plots.states_figure(sim)
+    lines = next(c for c in states.axes[0].collections if isinstance(c, LineCollection))
+    assert [tuple(np.round(c, 6)) for c in lines.get_colors()] == colors
+
+
+def test_colorbars_where_colour_carries_a_value(hall):
+    env, dec, plan = hall
+    fig = plots.vector_field_figure(env, dec, SimpleNamespace(order=2, map="hall"),
+                                    _fake_loops(dec, order=2))
+    assert len(fig.axes) == 2 and "|u|" in fig.axes[1].get_xlabel()
+    vals = np.arange(len(dec.cells), dtype=float)
+    vals[:3] = np.nan
+    fig = plots.value_map_figure(env, dec, vals, "rho_design", "hall")
+    assert len(fig.axes) == 2 and fig.axes[1].get_xlabel() == "rho_design"
+    coll = fig.axes[0].collections[0]
+    assert coll.get_clim() == (3.0, float(len(dec.cells) - 1))
+    assert "no value (3 cells)" in _legend_labels(fig)
+    with pytest.raises(ValueError, match="values for"):
+        plots.value_map_figure(env, dec, vals[:-1], "rho_design", "hall")
+    # no colorbar where colour carries no value
+    assert len(plots.cells_figure(env, dec, "m").axes) == 1
+
+
+def test_deformation_panels_share_limits(fig2):
+    cfg, v = fig2
+    dec = v["decompose"]
+    variant = _fake_variant(dec)
+    variant.vertices = dec.vertices * 1.5 + 20.0
+    fig = plots.deformation_figure(cfg.environment, dec, v["plan"], v["simulate"], variant, "t")
+    a, b = fig.axes[:2]
+    assert a.get_xlim() == b.get_xlim() and a.get_ylim() == b.get_ylim()
+    x0, x1 = a.get_xlim()
+    y0, y1 = a.get_ylim()
+    allv = np.vstack([dec.vertices, variant.vertices])
+    assert x0 <= allv[:, 0].min() and allv[:, 0].max() <= x1
+    assert y0 <= allv[:, 1].min() and allv[:, 1].max() <= y1
+    assert {"not certified", "invalid deformation"} <= set(_legend_labels(fig))
+
+
+@pytest.mark.parametrize("offset,unit", [(0.0, 1e8), (1e9, 10.0)])
+def test_huge_coordinates_render(offset, unit):
+    env, dec, plan = _pillar_hall(2, offset=offset, unit=unit)
+    sim = _fake_sim(dec, 3)
+    figs = _all_figures(env, dec, plan, sim, SimpleNamespace(order=1, map="huge"),
+                        _fake_loops(dec), _fake_variant(dec))
+    for name, fig in figs.items():
+        data = plots.render(fig, ("png", "svg"), 130)
+        assert data["png"][:4] == b"\x89PNG" and b"<svg" in data["svg"][:400], name
+        assert len(data["png"]) < 5_000_000, name
+    # the ids sit inside their cells
+    fig = plots.cells_figure(env, dec, "m")
+    texts = [t for t in fig.axes[0].texts if t.get_text().isdigit()]
+    assert len(texts) == len(dec.cells)
+    lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
+    for t in texts:
+        x, y = t.get_position()
+        assert lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]
+
+
+def test_failing_figure_is_a_one_line_warning(capsys):
+    def broken():
+        raise ValueError("Image size of 1000000x10 pixels is too large.\nIt must be less")
+
+    assert plots.figure_files("cells", broken, ("png", "svg"), 130, where="m") == {}
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("warning: m: figure cells not written: ValueError: Image size")
+    ok = plots.figure_files("x", lambda: plots.sweep_figure(SimpleNamespace(
+        name="s", variants=[SimpleNamespace(magnitude=0.5, certified=[0], total=2)]), "m"),
+        ("png", "svg", "pdf"), 60)
+    assert sorted(ok) == ["x.pdf", "x.png", "x.svg"]
+    assert ok["x.pdf"][:4] == b"%PDF" and ok["x.png"][:4] == b"\x89PNG"
+
+
+# ------------------------------------------------------------------------ the map file
+
+
+def _map_with(tmp_path, figures: str, deformations: bool = False) -> Path:
+    text = FIG2.read_text()
+    if not deformations:
+        text = text[:text.index("deformations:")]
+    m = tmp_path / "fig2.yaml"
+    m.write_text(text + f"figures: {figures}\n")
+    return m
+
+
+def test_run_writes_every_requested_format(tmp_path):
+    m = _map_with(tmp_path, "{format: [png, svg, pdf], dpi: 60}", deformations=True)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["run", str(m), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = out / "fig2"
+    stems = {"decompose": ["cells"], "plan": ["plan"],
+             "simulate": ["trajectories", "vector_field", "states"],
+             "deform": ["squeeze-top", "shear", "jitter"]}
+    magic = {"png": b"\x89PNG", "svg": b"<?xml", "pdf": b"%PDF"}
+    for stage, names in stems.items():
+        listed = json.loads((d / stage / "manifest.json").read_text())["files"]
+        for stem in names:
+            for fmt, head in magic.items():
+                f = d / stage / f"{stem}.{fmt}"
+                assert f.read_bytes()[:len(head)] == head, f
+                assert f.name in listed
+    # the dpi is applied to the PNG: 60 dpi is much smaller than the default 130
+    from PIL import Image
+
+    with Image.open(d / "plan" / "plan.png") as im:
+        w60 = im.size[0]
+    m2 = _map_with(tmp_path, "{format: [svg]}")
+    out2 = tmp_path / "out2"
+    assert CliRunner().invoke(main, ["run", str(m2), "--out", str(out2), "--until",
+                                     "plan"]).exit_code == 0
+    with Image.open(out2 / "fig2" / "plan" / "plan.png") as im:  # PNG always (the report)
+        w130 = im.size[0]
+    assert (out2 / "fig2" / "plan" / "plan.svg").is_file()
+    assert not (out2 / "fig2" / "plan" / "plan.pdf").exists()
+    assert 0.35 < w60 / w130 < 0.6
+    # changing the formats reruns the figure stages (new files appear)
+    m2.write_text(m2.read_text().replace("{format: [svg]}", "{format: [pdf]}"))
+    r = CliRunner().invoke(main, ["run", str(m2), "--out", str(out2), "--until", "plan"])
+    assert "[plan] ran" in r.stdout
+    assert (out2 / "fig2" / "plan" / "plan.pdf").is_file()
+
+
+def test_default_is_png_only_at_130_dpi(tmp_path):
+    cfg = load_map(FIG2)
+    assert cfg.spec.figures.format == ["png"] and cfg.spec.figures.dpi == 130
+    files = pipeline.STAGES["decompose"].files(cfg, pipeline.compute(cfg, "decompose")[
+        "decompose"], {})
+    assert sorted(files) == ["cells.json", "cells.png"]
+
+
+@pytest.mark.parametrize("figures,where,what", [
+    ("{format: [png, jpg]}", "figures.format[1]", "must be 'png', 'svg' or 'pdf'"),
+    ("{format: [svg, svg]}", "figures.format", "repeated format: svg"),
+    ("{format: []}", "figures.format", "needs at least one"),
+    ("{format: png}", "figures.format", "expected a list"),
+    ("{dpi: 0}", "figures.dpi", "from 50 to 1200"),
+    ("{dpi: 5000}", "figures.dpi", "from 50 to 1200"),
+    ("{dpi: 2.5}", "figures.dpi", "expected an integer"),
+    ("{dpi: true}", "figures.dpi", "expected an integer"),
+    ("{formats: [png]}", "figures", "unknown key 'formats'"),
+])
+def test_bad_figures_section_is_exit_2_with_the_yaml_path(tmp_path, figures, where, what):
+    m = _map_with(tmp_path, figures)
+    r = CliRunner().invoke(main, ["run", str(m), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith(f"error: {m}: {where}: ") and what in lines[0], lines[0]
+    assert not (tmp_path / "out").exists()
