@@ -76,12 +76,14 @@ def render(fig: Figure, formats: Iterable[str] = ("png",), dpi: int = DEFAULT_DP
     out = {}
     for fmt in formats:
         meta = {"Date": None} if fmt in ("svg", "pdf") else None
+        # zlib level 3: as small as the default 6 on these figures, and much faster
+        kw = {"pil_kwargs": {"compress_level": 3}} if fmt == "png" else {}
         buf = io.BytesIO()
         try:
-            fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight", metadata=meta)
+            fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight", metadata=meta, **kw)
         except ValueError:  # e.g. "Image size ... is too large": the tight box ran away
             buf = io.BytesIO()
-            fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
+            fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta, **kw)
         out[fmt] = buf.getvalue()
     return out
 
@@ -192,24 +194,38 @@ def _cell_rings(dec: Decomposition, ids) -> MPath:
     return MPath(dec.vertices[idx], codes)
 
 
-def centroids(dec: Decomposition) -> np.ndarray:
-    """Area centroids of the cells, computed relative to each cell's first vertex (exact
-    for far-from-origin maps, where absolute cross products cancel), cached on ``dec``."""
-    cached = getattr(dec, "_plot_centroids", None)
+def _geometry(dec: Decomposition) -> tuple[np.ndarray, np.ndarray]:
+    """(centroids, areas) of every cell, vectorized over all cells and computed relative to
+    each cell's first vertex (exact for maps far from the origin, where absolute cross
+    products cancel); cached on ``dec``."""
+    cached = getattr(dec, "_plot_geometry", None)
     if cached is not None:
         return cached
-    out = np.empty((len(dec.cells), 2))
-    for c in range(len(dec.cells)):
-        p = dec.cell_vertices(c)
-        o = p[0]
-        p = p - o
-        q = np.roll(p, -1, axis=0)
-        w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
-        total = w.sum()
-        out[c] = o + (((p + q) * w[:, None]).sum(axis=0) / (3.0 * total) if total > 0
-                      else p.mean(axis=0))
-    object.__setattr__(dec, "_plot_centroids", out)
+    n = len(dec.cells)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    sizes = np.fromiter((len(c) for c in dec.cells), dtype=int, count=n)
+    idx = np.fromiter(chain.from_iterable(dec.cells), dtype=int, count=int(sizes.sum()))
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    origin = np.repeat(dec.vertices[idx[starts]], sizes, axis=0)
+    p = dec.vertices[idx] - origin
+    nxt = np.arange(len(idx)) + 1
+    nxt[starts + sizes - 1] = starts
+    q = p[nxt]
+    w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+    twice_area = np.add.reduceat(w, starts)
+    moment = np.add.reduceat((p + q) * w[:, None], starts, axis=0)
+    mean = np.add.reduceat(p, starts, axis=0) / sizes[:, None]
+    ok = twice_area > 0
+    local = np.where(ok[:, None], moment / (3.0 * np.where(ok, twice_area, 1.0))[:, None], mean)
+    out = (local + dec.vertices[idx[starts]], 0.5 * twice_area)
+    object.__setattr__(dec, "_plot_geometry", out)
     return out
+
+
+def centroids(dec: Decomposition) -> np.ndarray:
+    """Area centroids of the cells (see :func:`_geometry`)."""
+    return _geometry(dec)[0]
 
 
 def _edge_width(n: int) -> float:
@@ -357,7 +373,7 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
         handles.append(Line2D([], [], color=_ADJ, lw=0.8, ls=":", label="adjacency"))
     ids, start, vec = _exit_arrows(dec, plan)
     if len(ids):
-        keep = spread(start, MAX_ARROWS, dec.areas[ids])
+        keep = spread(start, MAX_ARROWS, _geometry(dec)[1][ids])
         ids, start, vec = ids[keep], start[keep], vec[keep]
         on_cycle = np.isin(ids, list(plan.cycle or ()))
         for sel, color, label in ((~on_cycle, _EXIT, "exit arrow"),
