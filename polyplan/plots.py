@@ -302,12 +302,12 @@ def spread(points: np.ndarray, limit: int, priority: np.ndarray | None = None) -
     if n <= limit:
         return np.arange(n)
     lo, hi = points.min(axis=0), points.max(axis=0)
-    span = np.maximum(hi - lo, 1e-300)
-    step = float(np.sqrt(span[0] * span[1] / limit)) if span.min() > 1e-300 * 10 else 0.0
-    if step <= 0:
-        return np.linspace(0, n - 1, limit).astype(int)
-    nx = max(1, int(span[0] // step))
-    ny = max(1, min(int(span[1] // step), limit // nx))
+    big = float(np.max(hi - lo))
+    if not big > 0:  # all at one point
+        return np.arange(limit)
+    span = np.maximum(hi - lo, 1e-9 * big)
+    nx = int(np.clip(round(np.sqrt(limit * span[0] / span[1])), 1, limit))
+    ny = max(1, limit // nx)
     ix = np.minimum(((points[:, 0] - lo[0]) / span[0] * nx).astype(int), nx - 1)
     iy = np.minimum(((points[:, 1] - lo[1]) / span[1] * ny).astype(int), ny - 1)
     key = ix * ny + iy

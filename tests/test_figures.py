@@ -203,6 +203,11 @@ def test_spread_bounds_and_covers():
     best = int(np.argmin(np.hypot(*(pts - [50.3, 50.3]).T)))
     pri[best] = 1.0
     assert best in plots.spread(pts, 500, pri)
+    # degenerate point sets: on a line, at one point
+    line = np.column_stack([np.linspace(0, 1, 5000), np.full(5000, 7.0)])
+    keep = plots.spread(line, 100)
+    assert 90 <= len(keep) <= 100 and np.ptp(line[keep, 0]) > 0.95
+    assert len(plots.spread(np.ones((5000, 2)), 100)) == 100
 
 
 def test_more_than_ten_trajectories_get_distinct_styles(hall):
