@@ -397,8 +397,9 @@ def _traj_style(i: int) -> tuple[tuple, str]:
                                                              % len(_TRAJ_STYLES)]
 
 
-def _trajectories(ax, sim) -> list:
-    """Paths (one collection; tab20 colours, then other line styles), start markers, and a
+def _trajectories(ax, sim, ids: bool = True) -> list:
+    """Paths (one collection; tab20 colours, then other line styles), start markers (with
+    the trajectory's id up to :data:`TRAJ_LABEL_LIMIT` trajectories, if ``ids``), and a
     red cross where a trajectory failed. Returns the legend handles."""
     runs = sim.runs
     if not runs:
@@ -410,14 +411,14 @@ def _trajectories(ax, sim) -> list:
     starts = np.array([r.trajectory.start[:2] for r in runs], dtype=float)
     ax.scatter(starts[:, 0], starts[:, 1], s=25, c=[s[0] for s in styles], edgecolors="black",
                linewidths=0.6, zorder=8)
-    if len(runs) <= TRAJ_LABEL_LIMIT:
+    ids = ids and len(runs) <= TRAJ_LABEL_LIMIT
+    if ids:
         for i, p in enumerate(starts):
             ax.annotate(str(i), p, xytext=(3, 3), textcoords="offset points", fontsize=6,
                         zorder=9, annotation_clip=True)
     failed = np.array([r.z[-1, :2] for r in runs if not r.trajectory.ok]).reshape(-1, 2)
     handles = [Line2D([], [], color=_TRAJ_COLORS[0], lw=1.3,
-                      label="trajectory" + (" (ids at starts)" if len(runs) <= TRAJ_LABEL_LIMIT
-                                            else "")),
+                      label="trajectory" + (" (ids at starts)" if ids else "")),
                Line2D([], [], marker="o", color="white", mec="black", ls="none", label="start")]
     if len(failed):
         ax.scatter(failed[:, 0], failed[:, 1], marker="x", s=80, color="red", linewidths=2,
@@ -548,7 +549,7 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
                       for c, p in enumerate(plan.cells)]
         notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT)
         if s is not None:
-            traj = _trajectories(ax, s) or traj
+            traj = _trajectories(ax, s, ids=False) or traj
         goal_handles = _goal(ax, d) or goal_handles
         ax.set_title(name)
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="certified cell")]
