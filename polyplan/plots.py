@@ -360,6 +360,7 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
     else:
         title = f"{name}: patrol through the waypoints ({len(plan.cycle)} cells)"
     fig, ax = _axes(env, title)
+    lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
     colors, handles = _cell_colors(plan)
     notes = _cells(ax, dec, colors)
     cen = centroids(dec)
@@ -379,9 +380,7 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
         for sel, color, label in ((~on_cycle, _EXIT, "exit arrow"),
                                   (on_cycle, _CYCLE_ARROW, "cycle exit arrow")):
             if sel.any():
-                ax.quiver(start[sel, 0], start[sel, 1], vec[sel, 0], vec[sel, 1], color=color,
-                          angles="xy", scale_units="xy", scale=1.0, width=0.0025,
-                          headwidth=4, headlength=5, headaxislength=4.5, zorder=7)
+                _arrow_paths(ax, start[sel], vec[sel], color, span=float(np.max(hi - lo)))
                 handles.append(Line2D([], [], color=color, marker=">", ms=6, lw=1.2,
                                       label=label))
         n_exit = sum(p.exit_face is not None for p in plan.cells)
@@ -390,6 +389,36 @@ def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> 
     handles += _hole_handle(env) + _goal(ax, dec) + notes
     _legend(ax, handles)
     return fig
+
+
+def _arrow_paths(ax, start: np.ndarray, vec: np.ndarray, color, span: float) -> None:
+    """Arrows from ``start`` along ``vec`` (data units) as two artists, however many: the
+    shafts as one line with gaps, the heads as one compound patch of triangles (gid
+    ``arrow-heads``)."""
+    n = len(start)
+    tip = start + vec
+    shafts = np.full((3 * n, 2), np.nan)
+    shafts[0::3], shafts[1::3] = start, tip
+    ax.plot(shafts[:, 0], shafts[:, 1], color=color, lw=1.0, zorder=7, solid_capstyle="butt")
+    length = np.hypot(vec[:, 0], vec[:, 1])
+    head = np.minimum(0.25 * length, 0.015 * span)
+    unit = vec / np.maximum(length, 1e-300)[:, None]
+    normal = np.column_stack([-unit[:, 1], unit[:, 0]])
+    base = tip - unit * head[:, None]
+    tri = np.stack([tip, base + 0.4 * normal * head[:, None], base - 0.4 * normal * head[:, None],
+                    tip], axis=1).reshape(-1, 2)
+    codes = np.tile([MPath.MOVETO, MPath.LINETO, MPath.LINETO, MPath.CLOSEPOLY], n)
+    patch = PathPatch(MPath(tri, codes.astype(MPath.code_type)), facecolor=color,
+                      edgecolor=color, linewidth=0.3, zorder=7)
+    patch.set_gid("arrow-heads")
+    ax.add_artist(patch)
+
+
+def arrow_heads(fig: Figure) -> np.ndarray:
+    """The tips of the exit arrows drawn by :func:`_arrow_paths` in ``fig`` (for tests)."""
+    tips = [p.get_path().vertices[0::4] for ax in fig.axes for p in ax.patches
+            if p.get_gid() == "arrow-heads"]
+    return np.vstack(tips) if tips else np.zeros((0, 2))
 
 
 def _traj_style(i: int) -> tuple[tuple, str]:

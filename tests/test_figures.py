@@ -111,7 +111,9 @@ def _legend_labels(fig) -> list[str]:
 
 
 def _arrows(fig) -> int:
-    return sum(len(c.U) for ax in fig.axes for c in ax.collections if isinstance(c, Quiver))
+    """Vector-field arrows (a quiver) and exit arrows (one compound patch of heads)."""
+    return (sum(len(c.U) for ax in fig.axes for c in ax.collections if isinstance(c, Quiver))
+            + len(plots.arrow_heads(fig)))
 
 
 def _artists(ax) -> int:
@@ -181,9 +183,8 @@ def test_large_map_figures_have_bounded_artists(hall):
     assert 0.5 * plots.MAX_ARROWS <= _arrows(figs["plan"]) <= plots.MAX_ARROWS
     assert any("exit arrows of" in s for s in _legend_labels(figs["plan"]))
     assert 0.5 * plots.MAX_ARROWS <= _arrows(figs["vector_field"]) <= plots.MAX_ARROWS
-    q = next(c for c in figs["plan"].axes[0].collections if isinstance(c, Quiver))
     span = np.ptp(env.boundary, axis=0)
-    assert np.all(np.ptp(q.XY, axis=0) > 0.9 * span)
+    assert np.all(np.ptp(plots.arrow_heads(figs["plan"]), axis=0) > 0.9 * span)
     for name in ("cells", "plan"):
         assert len(plots.to_png(figs[name])) > 1000
 
