@@ -8,7 +8,9 @@ of k x k square pillars; k = 21 gives ~1,000 cells, k = 68 ~10,000). Every stage
 (decompose, plan, synthesize, simulate with 20 random starts, deform with one small shear)
 and every figure is drawn from its result. "before" is ``polyplan/plots.py`` as of commit
 ``BEFORE`` (read with ``git show``; skipped when git is not available or ``--no-before``).
-Aim: no figure takes longer than the computation of its stage.
+Times are draw + PNG at 130 dpi, the best of ``--repeat`` runs (before: one run); the
+decompose and plan stages are timed the same way (the others once). Aim: no figure takes
+longer than the computation of its stage.
 """
 
 from __future__ import annotations
@@ -60,14 +62,17 @@ def hall_config(k: int) -> MapConfig:
                      spec=MapSpec.model_validate(data), environment=env)
 
 
-def stages(cfg: MapConfig):
+def stages(cfg: MapConfig, repeat: int):
     ctx = RunContext(allow_infeasible=True)
     values, seconds = {}, {}
     for name in ("decompose", "plan", "synthesize", "simulate", "deform"):
         st = STAGES[name]
-        t0 = time.perf_counter()
-        values[name] = st.compute(cfg, {r: values[r] for r in st.requires}, ctx)
-        seconds[name] = time.perf_counter() - t0
+        best = float("inf")
+        for _ in range(repeat if name in ("decompose", "plan") else 1):
+            t0 = time.perf_counter()
+            values[name] = st.compute(cfg, {r: values[r] for r in st.requires}, ctx)
+            best = min(best, time.perf_counter() - t0)
+        seconds[name] = best
     return values, seconds
 
 
@@ -90,10 +95,13 @@ def figures(mod, cfg: MapConfig, v: dict):
     ]
 
 
-def timed(thunk, mod) -> float:
-    t0 = time.perf_counter()
-    mod.to_png(thunk())
-    return time.perf_counter() - t0
+def timed(thunk, mod, repeat: int = 1) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        mod.to_png(thunk())
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def main() -> None:
@@ -101,6 +109,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="only the ~1,000-cell hall")
     ap.add_argument("--no-before", action="store_true", help="skip the old code path")
     ap.add_argument("--sizes", default="21,68", help="pillar grid sizes k (default 21,68)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs (after)")
     args = ap.parse_args()
     ks = [int(k) for k in args.sizes.split(",")]
     if args.quick:
@@ -112,13 +121,13 @@ def main() -> None:
     print("-" * len(head))
     for k in ks:
         cfg = hall_config(k)
-        values, seconds = stages(cfg)
+        values, seconds = stages(cfg, args.repeat)
         n = len(values["decompose"].cells)
         new = figures(plots, cfg, values)
         before = figures(old, cfg, values) if old is not None else [None] * len(new)
         for (name, stage, thunk), b in zip(new, before, strict=True):
             t_before = f"{timed(b[2], old):>9.2f}" if b is not None else f"{'n/a':>9}"
-            t_after = timed(thunk, plots)
+            t_after = timed(thunk, plots, args.repeat)
             print(f"{name:<13} {n:>6} {t_before} {t_after:>8.2f} {stage:<10} "
                   f"{seconds[stage]:>8.2f} {t_after / seconds[stage]:>11.2f}", flush=True)
 
