@@ -8,8 +8,10 @@ of k x k square pillars; k = 21 gives ~1,000 cells, k = 68 ~10,000). Every stage
 (decompose, plan, synthesize, simulate with 20 random starts, deform with one small shear)
 and every figure is drawn from its result. "before" is ``polyplan/plots.py`` as of commit
 ``BEFORE`` (read with ``git show``; skipped when git is not available or ``--no-before``).
-Times are draw + PNG at 130 dpi, the best of ``--repeat`` runs (before: one run); the
-decompose and plan stages are timed the same way (the others once). Aim: no figure takes
+Times are draw + PNG at 130 dpi, the best of ``--repeat`` runs (before: one run). Each
+stage is computed once, as ``polyplan run`` does it (its ``counts`` run between stages, so
+e.g. the decomposition's adjacency is cached before plan, as in a run; a repeated plan
+would find the centroids cached too and look faster than it is). Aim: no figure takes
 longer than the computation of its stage.
 """
 
@@ -62,17 +64,15 @@ def hall_config(k: int) -> MapConfig:
                      spec=MapSpec.model_validate(data), environment=env)
 
 
-def stages(cfg: MapConfig, repeat: int):
+def stages(cfg: MapConfig):
     ctx = RunContext(allow_infeasible=True)
     values, seconds = {}, {}
     for name in ("decompose", "plan", "synthesize", "simulate", "deform"):
         st = STAGES[name]
-        best = float("inf")
-        for _ in range(repeat if name in ("decompose", "plan") else 1):
-            t0 = time.perf_counter()
-            values[name] = st.compute(cfg, {r: values[r] for r in st.requires}, ctx)
-            best = min(best, time.perf_counter() - t0)
-        seconds[name] = best
+        t0 = time.perf_counter()
+        values[name] = st.compute(cfg, {r: values[r] for r in st.requires}, ctx)
+        seconds[name] = time.perf_counter() - t0
+        st.counts(values[name])  # as pipeline.run does after every stage
     return values, seconds
 
 
@@ -121,7 +121,7 @@ def main() -> None:
     print("-" * len(head))
     for k in ks:
         cfg = hall_config(k)
-        values, seconds = stages(cfg, args.repeat)
+        values, seconds = stages(cfg)
         n = len(values["decompose"].cells)
         new = figures(plots, cfg, values)
         before = figures(old, cfg, values) if old is not None else [None] * len(new)
