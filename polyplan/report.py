@@ -47,6 +47,8 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
         "",
         _demote(summaries.synthesis_summary(ctrl)),
         "",
+        *([f"![design radius per cell]({prefix}synthesize/rho_design.png)", ""]
+          if ctrl.order == 1 else []),
         _demote(summaries.check_summary(cfg.name, check)),
         "",
         _demote(summaries.simulation_summary(sim)),
