@@ -674,7 +674,24 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
                 stage.verdict(cfg, values[name], ctx)
             except DesignError as err:
                 if not ctx.keep_going:
+                    if "report" in order:  # a failed design still gets its report.md
+                        _failure_report(cfg, out, root, err, values)
                     raise
                 if echo is not None:
                     echo(f"[{name}] {err} (continuing)")
     return reports
+
+
+def _failure_report(cfg: MapConfig, out: Path, root: Path, err: DesignError,
+                    values: dict[str, Any]) -> None:
+    """``OUT/<map>/report.md`` for a run stopped by a failed verdict: what failed, and the
+    summaries and figures of the stages that ran (only files that exist are linked)."""
+    from .report import failure_report_md
+
+    present = {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()}
+    text = failure_report_md(cfg, err, values, present)
+    _inside(out, root / "report.md")
+    try:
+        write_file_atomic(root / "report.md", text.encode())
+    except OSError as e:
+        raise _os_error(e, str(root)) from None

@@ -61,10 +61,12 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
         "",
     ]
     if isinstance(deform, dict):  # read back from deform.json (the stage was skipped)
-        names = [(d["name"], d["kind"], len(d["variants"]) > 1) for d in deform["deformations"]]
+        names = [(d["name"], d["kind"], d["kind"] != "jitter" and len(d["variants"]) > 1)
+                 for d in deform["deformations"]]
         text = None
     elif deform is not None:
-        names = [(d.name, d.kind, len(d.variants) > 1) for d in deform.results]
+        names = [(d.name, d.kind, d.kind != "jitter" and len(d.variants) > 1)
+                 for d in deform.results]
         text = _demote(summaries.deform_summary(deform))
     else:
         names, text = [], None
@@ -74,4 +76,31 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
             lines += [f"![{name}]({prefix}deform/{name}.png)", ""]
             if sweep:
                 lines += [f"![{name} sweep]({prefix}deform/{name}-sweep.png)", ""]
+    return "\n".join(lines)
+
+
+def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
+    """The report of a run that stopped at a failed verdict: the failure first, then every
+    stage that ran (its summary), with only the figures in ``present`` (paths relative to
+    the map's folder) linked."""
+    lines = [f"# polyplan report: {cfg.name} — the design failed", "",
+             f"**{err.detail}**", "",
+             f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; order "
+             f"{cfg.spec.dynamics.order}. The stages after the failed one did not run; "
+             "every stage below wrote its artifacts.", ""]
+    figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design"],
+               "simulate": ["trajectories", "vector_field", "states"]}
+    summary = {"synthesize": lambda v: summaries.synthesis_summary(v),
+               "check": lambda v: summaries.check_summary(cfg.name, v),
+               "simulate": lambda v: summaries.simulation_summary(v)}
+    for name, value in values.items():
+        lines += [f"## {name}", ""]
+        if name in summary:
+            lines += [_demote(_demote(summary[name](value))), ""]
+        for stem in figures.get(name, []):
+            rel = f"{name}/{stem}.png"
+            if rel in present:
+                lines += [f"![{stem}]({rel})", ""]
+        if f"{name}/summary.md" in present:
+            lines += [f"Details: [`{name}/summary.md`]({name}/summary.md).", ""]
     return "\n".join(lines)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from strategies import environments
 from synth_helpers import CACHE, W1, controllers_for, random_cell, solve, spec
 
 from polyplan.certify import certify_cell, certify_first_order
@@ -293,3 +294,42 @@ def test_margin_at_the_design_velocity_error():
             assert c.delta_design > 0 and c.rho_design > 0
             assert cert.measurement_margin >= c.rho_design * (1 - 1e-6)
             assert c.delta_design == pytest.approx(0.5 * c.delta_max, rel=1e-9)
+
+
+@given(environments(max_holes=2, touching=False), st.floats(0, 1))
+@settings(max_examples=15, deadline=None)
+def test_margin_design_on_random_polygons_never_leaves_an_exit_cell_without_progress(data,
+                                                                                    goal_s):
+    """Every exit cell the margin design solves with room is certified at its design radius,
+    with strictly positive progress; one without room is refused by the check."""
+    from polyplan.certify import check_controllers
+    from polyplan.errors import GeometryError
+    from polyplan.geometry import build_environment, decompose, triangulate
+    from polyplan.planning import plan_stabilize
+    from polyplan.synthesis.design import design
+
+    try:
+        env = build_environment(*data)
+    except GeometryError as err:
+        assume("separate pieces" not in str(err))
+        raise
+    verts, tris = triangulate(env)
+    goal = verts[list(tris[int(goal_s * (len(tris) - 1))])].mean(axis=0)
+    dec = decompose(env, "auto", goal=goal)
+    plan = plan_stabilize(dec)
+    sp = load_map("maps/fig2.yaml").spec
+    s = env.scale / 100.0  # positions and speeds scale with the map, rates do not
+    sp = sp.model_copy(update={"dynamics": sp.dynamics.model_copy(
+        update={"input_bound": sp.dynamics.input_bound * s})})
+    ctrl = design("random", dec, plan, sp)
+    rep = check_controllers(ctrl)
+    for c, cert in zip(ctrl.cells, rep.certificates, strict=True):
+        if c.spec.mode != "exit" or c.status != "optimal":
+            continue
+        assert c.design == "margin"
+        if c.rho_design > 0:
+            assert cert.certified, cert.failures
+            assert cert.worst("progress") > 0
+            assert cert.measurement_margin >= c.rho_design * (1 - 1e-6)
+        else:
+            assert not cert.certified

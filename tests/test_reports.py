@@ -1,0 +1,37 @@
+"""report.md: every image link exists, for a certified run and for a failed design (which
+still gets its report, saying what failed)."""
+
+import re
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from polyplan.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+LINK = re.compile(r"!\[[^\]]*\]\(([^)]+)\)")
+
+
+def _links_exist(report: Path) -> list[str]:
+    links = LINK.findall(report.read_text())
+    assert links, "a report without figures"
+    return [lk for lk in links if not (report.parent / lk).is_file()]
+
+
+def test_every_image_link_of_a_certified_run_exists(tmp_path):
+    r = CliRunner().invoke(main, ["run", str(ROOT / "maps" / "fig2.yaml"), "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    report = tmp_path / "fig2" / "report.md"
+    assert not _links_exist(report)
+    assert "synthesize/rho_design.png" in report.read_text()
+
+
+def test_a_failed_design_still_writes_its_report(tmp_path):
+    r = CliRunner().invoke(main, ["run", str(ROOT / "maps" / "uncertified" / "fig2-order2.yaml"),
+                                  "--out", str(tmp_path)])
+    assert r.exit_code == 1
+    report = tmp_path / "fig2-order2" / "report.md"
+    text = report.read_text()
+    assert "the design failed" in text and "handoff to cell" in text
+    assert not _links_exist(report)
+    assert not (tmp_path / "fig2-order2" / "simulate").exists()  # stopped at the check
