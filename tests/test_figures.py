@@ -285,10 +285,12 @@ def test_failing_figure_is_a_one_line_warning(capsys):
     def broken():
         raise ValueError("Image size of 1000000x10 pixels is too large.\nIt must be less")
 
-    assert plots.figure_files("cells", broken, ("png", "svg"), 130, where="m") == {}
+    # a placeholder in every format (so that no report link is dead), and one warning line
+    out = plots.figure_files("cells", broken, ("png", "svg"), 130, where="m")
+    assert sorted(out) == ["cells.png", "cells.svg"] and out["cells.png"][:4] == b"\x89PNG"
     err = capsys.readouterr().err
     assert err.count("\n") == 1
-    assert err.startswith("warning: m: figure cells not written: ValueError: Image size")
+    assert err.startswith("warning: m: figure cells skipped: ValueError: Image size")
     ok = plots.figure_files("x", lambda: plots.sweep_figure(SimpleNamespace(
         name="s", variants=[SimpleNamespace(magnitude=0.5, certified=[0], total=2)]), "m"),
         ("png", "svg", "pdf"), 60)
