@@ -143,7 +143,7 @@ class Certificate:
     def rows_certified(self) -> bool:
         """The cell's own rows hold (order 2: for states that enter it in its set E),
         whatever its handoff to the next cell."""
-        return all(f != self.handoff_failure for f in self.failures)
+        return all(f == self.handoff_failure for f in self.failures)
 
     @property
     def robust_margin(self) -> float | None:

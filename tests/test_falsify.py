@@ -77,3 +77,15 @@ def test_the_harness_on_the_uncertified_second_order_map():
                   cfg.environment.scale, cfg.spec.dynamics.velocity_bound)
     assert res.certified < res.cells and res.trajectories == 20
     assert res.guaranteed_crashes == 0 and res.guaranteed_segments > 0
+
+
+def test_rows_certified_counts_every_failure_but_the_handoff():
+    from polyplan.certify import Certificate
+
+    c = Certificate(0, "exit", [], np.array([-1.0]), None, ["barrier[2] is violated by 1"])
+    assert not c.rows_certified and not c.certified
+    c = Certificate(0, "exit", [], np.array([-1.0]), None, ["handoff to cell 1 fails"],
+                    handoff_failure="handoff to cell 1 fails")
+    assert c.rows_certified and not c.certified
+    c.failures.append("progress has no strict margin")
+    assert not c.rows_certified
