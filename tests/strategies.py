@@ -112,3 +112,20 @@ def environments(draw, max_holes=4, touching=True):
     hs = [RingInput(f"environment.holes[{i}] (h{i})", draw(with_noise(h)), f"h{i}")
           for i, h in enumerate(holes)]
     return b, hs
+
+
+def environment_and_goal(data, goal_s: float):
+    """The environment of an ``environments()`` example (examples cut into pieces by
+    touching holes are discarded) and a goal at the centroid of one of its triangles."""
+    from hypothesis import assume
+
+    from polyplan.errors import GeometryError
+    from polyplan.geometry import build_environment, triangulate
+
+    try:
+        env = build_environment(*data)
+    except GeometryError as err:
+        assume("separate pieces" not in str(err))
+        raise
+    verts, tris = triangulate(env)
+    return env, verts[list(tris[int(goal_s * (len(tris) - 1))])].mean(axis=0)

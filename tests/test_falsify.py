@@ -8,13 +8,12 @@ from pathlib import Path
 import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from strategies import environments
+from strategies import environment_and_goal, environments
 
 from polyplan.config import load_map
-from polyplan.errors import GeometryError, PlanError
+from polyplan.errors import PlanError
 from polyplan.falsify import falsify
-from polyplan.geometry.decompose import decompose, triangulate
-from polyplan.geometry.polygon import build_environment
+from polyplan.geometry.decompose import decompose
 from polyplan.planning import plan_patrol_around, plan_stabilize
 from polyplan.synthesis.design import design
 
@@ -24,15 +23,9 @@ SPECS = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
 
 
 def random_design(data, goal_s, method, objective, order):
-    try:
-        env = build_environment(*data)
-    except GeometryError as err:
-        assume("separate pieces" not in str(err))
-        raise
-    verts, tris = triangulate(env)
-    goal = None
-    if objective == "stabilize":
-        goal = verts[list(tris[int(goal_s * (len(tris) - 1))])].mean(axis=0)
+    env, goal = environment_and_goal(data, goal_s)
+    if objective != "stabilize":
+        goal = None
     dec = decompose(env, method, goal=goal)
     if objective == "stabilize":
         plan = plan_stabilize(dec)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from strategies import environments
+from strategies import environment_and_goal, environments
 from synth_helpers import CACHE, W1, controllers_for, random_cell, solve, spec
 
 from polyplan.certify import certify_cell, certify_first_order
@@ -303,18 +303,11 @@ def test_margin_design_on_random_polygons_never_leaves_an_exit_cell_without_prog
     """Every exit cell the margin design solves with room is certified at its design radius,
     with strictly positive progress; one without room is refused by the check."""
     from polyplan.certify import check_controllers
-    from polyplan.errors import GeometryError
-    from polyplan.geometry import build_environment, decompose, triangulate
+    from polyplan.geometry import decompose
     from polyplan.planning import plan_stabilize
     from polyplan.synthesis.design import design
 
-    try:
-        env = build_environment(*data)
-    except GeometryError as err:
-        assume("separate pieces" not in str(err))
-        raise
-    verts, tris = triangulate(env)
-    goal = verts[list(tris[int(goal_s * (len(tris) - 1))])].mean(axis=0)
+    env, goal = environment_and_goal(data, goal_s)
     dec = decompose(env, "auto", goal=goal)
     plan = plan_stabilize(dec)
     sp = load_map("maps/fig2.yaml").spec
@@ -328,8 +321,9 @@ def test_margin_design_on_random_polygons_never_leaves_an_exit_cell_without_prog
             continue
         assert c.design == "margin"
         if c.rho_design > 0:
-            assert cert.certified, cert.failures
+            assert cert.certified, cert.failures  # at the design radius, to CERT_TOL
             assert cert.worst("progress") > 0
-            assert cert.measurement_margin >= c.rho_design * (1 - 1e-6)
+            # tiny cells: the LP's absolute feasibility tolerance is a relative 1e-5 of rho
+            assert cert.measurement_margin >= c.rho_design * (1 - 1e-4)
         else:
             assert not cert.certified

@@ -6,14 +6,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
-from strategies import environments
+from strategies import environment_and_goal, environments
 from synth_helpers import controllers_for, problem, random_cell, solve
 
 from polyplan import simulate as S
 from polyplan.certify import certify_cell, check_controllers
 from polyplan.config import load_map
-from polyplan.errors import GeometryError
-from polyplan.geometry import build_environment, decompose, triangulate
+from polyplan.geometry import decompose
 from polyplan.planning import plan_stabilize
 from polyplan.regression import ROOT, synthesize_map
 from polyplan.simulate import Propagator, cell_loop, first_crossing_first_order, first_crossing_linear
@@ -95,13 +94,7 @@ def test_first_order_matches_the_closed_form_inside_one_cell():
 
 
 def _map_from(data, goal_s):
-    try:
-        env = build_environment(*data)
-    except GeometryError as err:
-        assume("separate pieces" not in str(err))
-        raise
-    verts, tris = triangulate(env)
-    goal = verts[list(tris[int(goal_s * (len(tris) - 1))])].mean(axis=0)
+    env, goal = environment_and_goal(data, goal_s)
     return env, decompose(env, "auto", goal=goal)
 
 
