@@ -130,6 +130,16 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
     return root / "report.md"
 
 
+def _limit_text(lim) -> str:
+    return "fails from the first step" if lim is None else f"certified up to {100 * lim:.0f}% of the move"
+
+
+def _last_variants(dd: dict) -> list[dict]:
+    """A deformation's variant, or a sweep's last step."""
+    vs = dd["variants"]
+    return vs if len(vs) == 1 else vs[-1:]
+
+
 def _margin_lines(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
     """The same experiment with the margin design (FORMULATION 4d): verdicts only."""
     deform = json.loads((d / "deform" / "deform.json").read_text())
@@ -139,17 +149,13 @@ def _margin_lines(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
              f"{check['certified_cells']} of {check['cells_total']} cells certified "
              f"(full run: [report]({rel}/report.md)).", ""]
     for dd in deform["deformations"]:
-        vs = dd["variants"]
-        for v in vs if len(vs) == 1 else vs[-1:]:
+        for v in _last_variants(dd):
             verdict = "still certified" if v["all_certified"] else (
                 f"not certified ({v['exit_certified']} of {v['exit_cells']} exit cells)")
             lines.append(f"* **{v['label']}** (margin design): {verdict}.")
             lines += [f"  * {f}" for f in v["failures"][:2]]
-        if len(vs) > 1:
-            lim = dd["limit"]
-            lines.append(f"* **{dd['name']}** sweep (margin design): "
-                         + ("fails from the first step" if lim is None else
-                            f"certified up to {100 * lim:.0f}% of the move"))
+        if len(dd["variants"]) > 1:
+            lines.append(f"* **{dd['name']}** sweep (margin design): {_limit_text(dd['limit'])}")
     return "\n".join(lines) + "\n"
 
 
@@ -167,7 +173,7 @@ def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
              f"(full run: [report]({rel}/report.md)).", ""]
     for dd in deform["deformations"]:
         vs = dd["variants"]
-        for v in vs if len(vs) == 1 else vs[-1:]:
+        for v in _last_variants(dd):
             s = v["simulation"]
             arrive = ("not simulated (invalid deformation)" if s is None else
                       f"{s['ok']} of {s['trajectories']} trajectories still safe and "
@@ -177,12 +183,10 @@ def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
             lines.append(f"* **{v['label']}**: {verdict}; {arrive}.")
             lines += [f"  * {f}" for f in v["failures"][:3]]
         if len(vs) > 1:
-            lim = dd["limit"]
             steps = ", ".join(f"{100 * v['magnitude']:.0f}%: {v['certified_cells']}/{v['cells']}"
                               for v in vs)
             lines.append(f"* **{dd['name']}** sweep (certified cells per step: {steps}): "
-                         + ("fails from the first step" if lim is None else
-                            f"certified up to {100 * lim:.0f}% of the move"))
+                         + _limit_text(dd["limit"]))
             lines += ["", f"![{dd['name']} sweep]({rel}/deform/{dd['name']}-sweep.png)"]
         lines += ["", f"![{dd['name']}]({rel}/deform/{dd['name']}.png)", ""]
     return "\n".join(lines)

@@ -16,17 +16,16 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from design_cache import MAP_IDS, MAPS, ROOT, design
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
-from strategies import environments
+from strategies import environment_and_goal, environments
 
 import polyplan
 from polyplan.cellspec import cell_specs
 from polyplan.cli import main
-from polyplan.errors import GeometryError
 from polyplan.export import LawCell, SwitchedLaw, casadi_function, load_schema
-from polyplan.geometry import build_environment, decompose, triangulate
+from polyplan.geometry import decompose
 from polyplan.planning import locate_cell, plan_stabilize
 from polyplan.simulate import cell_loop
 from polyplan.trajectories import random_points
@@ -282,13 +281,7 @@ def test_python_and_casadi_laws_agree_on_random_maps(data, s, order, seed):
     """Random environments (holes touching each other and the boundary, collinear runs),
     random gains: the numpy law and the CasADi Function give the same cell and the same
     u, bit for bit, inside, on every face and vertex, and outside."""
-    try:
-        env = build_environment(*data)
-    except GeometryError as err:
-        assume("separate pieces" not in str(err))
-        raise
-    verts, tris = triangulate(env)
-    goal = verts[list(tris[int(s * (len(tris) - 1))])].mean(axis=0)
+    env, goal = environment_and_goal(data, s)
     dec = decompose(env, "auto", goal=goal)
     plan = plan_stabilize(dec)
     rng = np.random.default_rng(seed)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from map_texts import GOOD, SMALL
 
 from polyplan.cli import main
 
@@ -21,26 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 FIG2 = ROOT / "maps" / "fig2.yaml"
 POLYPLAN = [sys.executable, "-m", "polyplan.cli"]
 
-GOOD = """\
-name: t
-environment:
-  boundary: [[0, 0], [100, 0], [100, 60], [0, 60]]
-  holes:
-    - {name: pillar, vertices: [[40, 20], [60, 20], [60, 40], [40, 40]]}
-objective: {kind: stabilize, goal: [90, 30]}
-gains: {K_h: [1.0], K_V: [0.02]}
-"""
-
-#: certifies every cell and runs the whole pipeline in a few seconds
-SMALL = """\
-name: sq
-environment:
-  boundary: [[0, 0], [30, 0], [30, 30], [0, 30]]
-objective: {kind: stabilize, goal: [25, 25]}
-gains: {K_h: [1.0], K_V: [0.02]}
-simulation: {starts: [[5, 5]], random_starts: 1, samples: 50}
-deformations: [{name: wide, stretch: [1.1, 1.0]}]
-"""
 
 
 def _write(path: Path, text: str) -> Path:

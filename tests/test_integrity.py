@@ -14,20 +14,12 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from map_texts import SMALL
 
 from polyplan import pipeline
 from polyplan.cli import main
 from polyplan.config import load_map
 
-SMALL = """\
-name: sq
-environment:
-  boundary: [[0, 0], [30, 0], [30, 30], [0, 30]]
-objective: {kind: stabilize, goal: [25, 25]}
-gains: {K_h: [1.0], K_V: [0.02]}
-simulation: {starts: [[5, 5]], random_starts: 1, samples: 50}
-deformations: [{name: wide, stretch: [1.1, 1.0]}]
-"""
 POLYPLAN = [sys.executable, "-m", "polyplan.cli"]
 
 
