@@ -35,6 +35,17 @@ class Adjacency(NamedTuple):
 
 
 @dataclass(frozen=True)
+class Anchor:
+    """Vertex ``vertex`` lies at ``(1 - t) p_a + t p_b`` on the edge ``a -> b`` of the
+    decomposition it was made from."""
+
+    vertex: int
+    a: int
+    b: int
+    t: float
+
+
+@dataclass(frozen=True)
 class Decomposition:
     """Cells as CCW lists of indices into ``vertices``; face ``f`` of a cell is the edge from
     its ``f``-th to its ``(f+1)``-th vertex."""
@@ -43,6 +54,9 @@ class Decomposition:
     cells: tuple[tuple[int, ...], ...]
     method: str
     goal_vertex: int | None = None  # index into vertices, for a stabilization objective
+    #: vertices made on an edge by a split (``geometry/split.py``): ``(vertex, a, b, t)``,
+    #: the vertex is ``(1 - t) p_a + t p_b``; deformations carry it along that edge
+    anchors: tuple[Anchor, ...] = ()
 
     @cached_property
     def adjacency(self) -> tuple[Adjacency, ...]:
@@ -97,10 +111,29 @@ def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float
     return np.array(list(index), dtype=float).reshape(-1, 2), index
 
 
-def triangulate(env: Environment) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
-    """Constrained Delaunay triangulation of the free space, as CCW vertex-id triples."""
+def triangulate(env: Environment, steiner: dict | None = None
+                ) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """Constrained Delaunay triangulation of the free space, as CCW vertex-id triples.
+
+    ``steiner`` maps a ring edge ``(a, b)`` (ids of the vertex table, in ring order) to the
+    points to insert on it, ordered from ``a``; they get ids after the ring vertices, in
+    the order of the dict."""
     vertices, _ = _vertex_table(env)
-    tris = shapely.constrained_delaunay_triangles(env.polygon)
+    polygon = env.polygon
+    if steiner:
+        extra = [p for pts in steiner.values() for p in pts]
+        vertices = np.vstack([vertices, np.asarray(extra, dtype=float)])
+        rings, base = [], 0
+        for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+            out = []
+            n = len(ring)
+            for k in range(n):
+                out.append(ring[k])
+                out.extend(steiner.get((base + k, base + (k + 1) % n), ()))
+            rings.append(np.asarray(out))
+            base += n
+        polygon = Polygon(rings[0], rings[1:])
+    tris = shapely.constrained_delaunay_triangles(polygon)
     coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
     # GEOS returns the input coordinates exactly: look them up in the sorted vertex table.
     keys = vertices[:, 0] + 1j * vertices[:, 1]
@@ -191,6 +224,102 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
             for k in range(len(rb) - 1):
                 owner[(rb[k], rb[k + 1])] = a
     return [tuple(c) for c, keep in zip(cells, alive, strict=True) if keep]
+
+
+# ---------------------------------------------------------------------- sliver repair
+
+
+def min_angles(vertices: np.ndarray, cells) -> np.ndarray:
+    """The smallest interior angle of every cell, in degrees."""
+    out = np.empty(len(cells))
+    for c, cell in enumerate(cells):
+        P = vertices[list(cell)]
+        a = np.roll(P, 1, axis=0) - P
+        b = np.roll(P, -1, axis=0) - P
+        cos = np.einsum("ij,ij->i", a, b) / (np.hypot(*a.T) * np.hypot(*b.T))
+        out[c] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).min()
+    return out
+
+
+def _ring_edges(env: Environment) -> list[tuple[int, int]]:
+    edges, base = [], 0
+    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+        n = len(ring)
+        edges += [(base + k, base + (k + 1) % n) for k in range(n)]
+        base += n
+    return edges
+
+
+def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_angle: float,
+                          snap: float = 0.1) -> dict[tuple[int, int], list]:
+    """Points to add on the walls so that the triangulation stops fanning slivers.
+
+    For every ring vertex ``w`` of a cell with an angle below ``min_angle`` degrees, the
+    nearest point ``p`` of the other walls (``w``'s own two edges excluded) is added when it
+    lies inside a wall edge (not within ``snap`` of its length from an end), the edge's
+    end points are both farther from ``p`` than ``w`` is (else the triangulation already
+    has a good partner for ``w``), and the segment ``w p`` runs in the free space. The
+    triangulation then joins ``w`` to ``p`` by a short edge across the gap instead of a
+    long fan to a far corner."""
+    from shapely.geometry import LineString
+
+    ring_ids = len(_vertex_table(env)[0])
+    bad = np.nonzero(min_angles(vertices, cells) < min_angle)[0]
+    reach: dict[int, float] = {}  # ring vertex -> how far its slivers reach
+    for c in bad:
+        P = vertices[list(cells[c])]
+        for v in cells[c]:
+            if v < ring_ids:
+                far = float(np.hypot(*(P - vertices[v]).T).max())
+                reach[v] = max(reach.get(v, 0.0), far)
+    wanted = sorted(reach)
+    if not wanted:
+        return {}
+    edges = _ring_edges(env)
+    E = np.array(edges)
+    A, B = vertices[E[:, 0]], vertices[E[:, 1]]
+    tree = shapely.STRtree(shapely.linestrings(np.stack([A, B], axis=1)))
+    free = env.polygon
+    shapely.prepare(free)
+    tol = env.tol
+    found: dict[tuple[int, int], list[tuple[float, tuple[float, float]]]] = {}
+    for w in wanted:
+        pw = vertices[w]
+        # a wall nearer than the sliver's far end (the partner the fan gave w)
+        cand = tree.query(shapely.points(pw), predicate="dwithin", distance=reach[w])
+        best = None
+        for e in cand:
+            a, b = edges[e]
+            if w in (a, b):
+                continue
+            d = B[e] - A[e]
+            L2 = float(d @ d)
+            t = float((pw - A[e]) @ d) / L2
+            if not snap < t < 1 - snap:
+                continue
+            p = A[e] + t * d
+            dist = float(np.hypot(*(pw - p)))
+            if dist <= 10 * tol or min(t, 1 - t) * np.sqrt(L2) <= dist:
+                continue
+            if best is None or dist < best[0] - tol:
+                best = (dist, e, t, p)
+        if best is None:
+            continue
+        dist, e, t, p = best
+        if not free.covers(LineString([pw, p])):
+            continue
+        found.setdefault(edges[e], []).append((t, (float(p[0]), float(p[1]))))
+    out = {}
+    for edge, pts in found.items():
+        pts.sort()
+        keep, last = [], -1.0
+        L = float(np.hypot(*(vertices[edge[1]] - vertices[edge[0]])))
+        for t, p in pts:  # points that (nearly) coincide merge
+            if (t - last) * L > 1e3 * tol:
+                keep.append(p)
+                last = t
+        out[edge] = keep
+    return out
 
 
 # ------------------------------------------------------------------------ goal split
@@ -339,9 +468,25 @@ def _check_conforming(vertices, cells, tol, wheres) -> None:
 # --------------------------------------------------------------------------- driver
 
 
+def _steiner_anchors(env: Environment, vertices: np.ndarray, steiner: dict) -> tuple:
+    out, vid = [], len(_vertex_table(env)[0])
+    for (a, b), pts in steiner.items():
+        L2 = float(np.sum((vertices[b] - vertices[a]) ** 2))
+        for _ in pts:
+            t = float((vertices[vid] - vertices[a]) @ (vertices[b] - vertices[a])) / L2
+            out.append(Anchor(vid, a, b, t))
+            vid += 1
+    return tuple(out)
+
+
 def decompose(env: Environment, method: str = "auto", goal=None,
-              user_cells: list[tuple[str, np.ndarray]] | None = None) -> Decomposition:
-    """The decompose stage (pure): environment -> strictly convex conforming cells."""
+              user_cells: list[tuple[str, np.ndarray]] | None = None,
+              min_angle: float = 0.0) -> Decomposition:
+    """The decompose stage (pure): environment -> strictly convex conforming cells.
+
+    ``min_angle`` (degrees, not for user cells): when a cell has a smaller angle, Steiner
+    points are added on the walls (:func:`sliver_steiner_points`) and the free space is
+    triangulated and merged once more."""
     if method not in METHODS:
         raise GeometryError(f"unknown method '{method}' (use one of {', '.join(METHODS)})",
                             where="decomposition.method")
@@ -350,16 +495,24 @@ def decompose(env: Environment, method: str = "auto", goal=None,
             raise GeometryError("method 'cells' needs a list of cells",
                                 where="decomposition.cells")
         vertices, cells = validate_user_cells(env, user_cells)
-    else:
+    anchors: tuple = ()
+    if method != "cells":
         vertices, cells = triangulate(env)
         if method == "auto":
             cells = merge_convex(vertices, cells, env.tol)
+        if min_angle > 0:
+            steiner = sliver_steiner_points(env, vertices, cells, min_angle)
+            if steiner:
+                vertices, cells = triangulate(env, steiner)
+                if method == "auto":
+                    cells = merge_convex(vertices, cells, env.tol)
+                anchors = _steiner_anchors(env, vertices, steiner)
     goal_id = None
     if goal is not None:
         vertices, cells, goal_id = split_at_goal(vertices, cells, goal, env.tol,
                                                  merge=method != "triangles")
     return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
-                         method=method, goal_vertex=goal_id)
+                         method=method, goal_vertex=goal_id, anchors=anchors)
 
 
 def reflex_vertices(env: Environment) -> int:
@@ -378,3 +531,27 @@ def cell_count_lower_bound(env: Environment) -> int:
     """Lower bound ``max(1, ceil(r/2) + 1 - h)`` on a convex partition by diagonals."""
     r = reflex_vertices(env)
     return max(1, -(-r // 2) + 1 - len(env.holes))
+
+
+def quality(env: Environment, dec: Decomposition) -> dict:
+    """Cell quality of a decomposition: the smallest angle (degrees) over all cells and the
+    median of the cells' smallest angles, the largest aspect ratio ``diameter^2 / area``
+    (2 for a square, larger for slivers), the Steiner points on the walls, and the cell
+    count against the lower bound of convex partitions by diagonals (Hertel-Mehlhorn
+    guarantees at most 4 times the optimum without Steiner points)."""
+    mins = min_angles(dec.vertices, dec.cells)
+    aspect = []
+    for c in range(len(dec.cells)):
+        P = dec.cell_vertices(c)
+        diam = max(float(np.hypot(*(P - p).T).max()) for p in P)
+        aspect.append(diam * diam / max(float(dec.areas[c]), 1e-300))
+    r = reflex_vertices(env)
+    bound = cell_count_lower_bound(env)
+    return {"cells": len(dec.cells), "min_angle_deg": float(mins.min()),
+            "median_min_angle_deg": float(np.median(mins)),
+            "cells_below_5_deg": int((mins < 5).sum()),
+            "max_aspect_ratio": float(max(aspect)), "reflex_vertices": r,
+            "cells_per_reflex_vertex": len(dec.cells) / r if r else None,
+            "lower_bound": bound, "cells_over_bound": len(dec.cells) / bound,
+            "wall_points": sum(a.vertex < (dec.goal_vertex if dec.goal_vertex is not None
+                                           else len(dec.vertices)) for a in dec.anchors)}

@@ -49,6 +49,17 @@ def _hole_transform(env: Environment, spec) -> tuple[np.ndarray, np.ndarray]:
     return A, c - A @ c
 
 
+def _carry_anchors(dec: Decomposition, moved: np.ndarray, fixed: set[int]) -> np.ndarray:
+    """Vertices made on an edge (wall points, split points) follow that edge: a moved wall
+    or hole carries them along (in creation order, so an anchor on an anchored vertex
+    follows it too). Vertices the deformation names itself (``fixed``) stay where it put
+    them."""
+    for a in dec.anchors:
+        if a.vertex not in fixed:
+            moved[a.vertex] = (1.0 - a.t) * moved[a.a] + a.t * moved[a.b]
+    return moved
+
+
 def variants(spec, env: Environment, dec: Decomposition, where: str) -> list[Variant]:
     """The concrete vertex tables of one deformation spec (a sweep gives ``steps`` of
     them, jitter ``samples`` per radius)."""
@@ -71,10 +82,12 @@ def variants(spec, env: Environment, dec: Decomposition, where: str) -> list[Var
         label = spec.name if spec.steps == 1 else f"{spec.name}[{t:.3g}]"
         if kind == "move":
             moved = V.copy()
+            named = set()
             for j, mv in enumerate(spec.move):
                 i = _find(V, mv.from_, tol, f"{where}.move[{j}].from")
                 moved[i] = V[i] + t * (np.asarray(mv.to) - V[i])
-            out.append(Variant(label, moved, None, t))
+                named.add(i)
+            out.append(Variant(label, _carry_anchors(dec, moved, named), None, t))
             continue
         if kind == "hole":
             A, b = _hole_transform(env, spec)
@@ -84,7 +97,7 @@ def variants(spec, env: Environment, dec: Decomposition, where: str) -> list[Var
             ids = [_find(V, p, tol, f"{where}.hole") for p in ring]
             moved = V.copy()
             moved[ids] = V[ids] @ A.T + b
-            out.append(Variant(label, moved, None, t))
+            out.append(Variant(label, _carry_anchors(dec, moved, set(ids)), None, t))
             continue
         if kind == "stretch":
             A, b = np.diag(spec.stretch).astype(float), np.zeros(2)

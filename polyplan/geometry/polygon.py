@@ -46,6 +46,8 @@ class Environment:
     holes: tuple[Hole, ...]
     scale: float  # diagonal of the boundary's bounding box
     boundary_where: str = "environment.boundary"
+    #: with ``robot.radius``: the free space as drawn in the map, before it was shrunk
+    original: Polygon | None = None
 
     @property
     def tol(self) -> float:
@@ -67,6 +69,9 @@ class Environment:
         p = Point(point)
         if self.polygon.distance(p) <= self.tol:
             return None
+        if self.original is not None and self.original.distance(p) <= self.tol:
+            return (f"point {fmt_point(point)} is closer than robot.radius to a wall or an "
+                    "obstacle (outside the free space of the robot's centre)")
         for h in self.holes:
             if Polygon(h.vertices).contains(p):
                 return f"point {fmt_point(point)} is inside hole '{h.name}'"
