@@ -190,14 +190,17 @@ class Failure:
 class Design:
     """A synthesized and checked design: the stage values, and the switched law.
 
-    ``decomposition``, ``plan``, ``controllers`` and ``check`` are the values of the
-    pipeline's decompose, plan, synthesize and check stages."""
+    ``decomposition``, ``plan``, ``controllers`` and ``check`` are the final (refined)
+    design: the refine stage's values, equal to the decompose, plan, synthesize and check
+    stages' when nothing needed refining. ``refinement`` is the refine stage's value (the
+    rounds, the splits and what still fails), or None."""
 
     map: Map
     decomposition: Decomposition
     plan: Plan
     controllers: Controllers
     check: CheckReport
+    refinement: Any = None
     law: SwitchedLaw = field(init=False)
 
     def __post_init__(self) -> None:
@@ -328,8 +331,9 @@ def _positions(x) -> np.ndarray:
 def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,
                formulation: Literal["dual", "vertex"] | None = None,
                progress: Callable[[Any, int, str], Any] | None = None) -> Design:
-    """Decompose, plan, synthesize and check ``m`` in memory (the pipeline's stage
-    functions, no files). ``solver``/``formulation`` override the map's ``synthesis``
+    """Decompose, plan, synthesize, check and refine ``m`` in memory (the pipeline's stage
+    functions, no files); the design is the refined one (``Design.refinement`` says how).
+    ``solver``/``formulation`` override the map's ``synthesis``
     options. Returns the :class:`Design`, certified or not (see ``Design.failures``)."""
     if isinstance(m, str | Path):
         m = load_map(m)
@@ -339,6 +343,7 @@ def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,
     ctx = RunContext(allow_infeasible=True)
     if progress is not None:
         ctx.progress = progress
-    values = compute(cfg, "check", ctx)
-    return Design(Map(cfg), values["decompose"], values["plan"], values["synthesize"],
-                  values["check"])
+    values = compute(cfg, "refine", ctx)
+    ref = values["refine"]
+    return Design(Map(cfg), ref.decomposition, ref.plan, ref.controllers, ref.check,
+                  refinement=ref)

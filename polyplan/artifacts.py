@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry.decompose import Decomposition
+from .geometry.decompose import Anchor, Decomposition, quality
 from .geometry.polygon import Environment
 from .planning import CellPlan, Plan
 
@@ -21,8 +21,10 @@ def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
         "adjacency": [list(a) for a in dec.adjacency],
         "method": dec.method,
         "goal_vertex": dec.goal_vertex,
+        "anchors": [{"vertex": a.vertex, "a": a.a, "b": a.b, "t": a.t} for a in dec.anchors],
         "free_space_area": env.area,
         "holes": [h.name for h in env.holes],
+        "quality": quality(env, dec),
     }
 
 
@@ -32,6 +34,8 @@ def decomposition_from_json(data: dict) -> Decomposition:
         cells=tuple(tuple(c["vertex_ids"]) for c in data["cells"]),
         method=data["method"],
         goal_vertex=data["goal_vertex"],
+        anchors=tuple(Anchor(int(a["vertex"]), int(a["a"]), int(a["b"]), float(a["t"]))
+                      for a in data.get("anchors", ())),
     )
 
 
@@ -296,3 +300,37 @@ def deform_to_json(rep) -> dict:
             "jitter_samples": sum(1 for _ in d.variants) if d.kind == "jitter" else 0,
         })
     return {"map": rep.map, "deformations": out}
+
+
+def refinement_to_json(ref) -> dict:
+    """``refine/refinement.json``: how the final cells came from the first decomposition."""
+    return {
+        "enabled": ref.enabled,
+        "rounds": ref.rounds,
+        "stopped": ref.stopped,
+        "cells_before": ref.cells_before,
+        "cells_after": len(ref.decomposition.cells),
+        "certified": ref.certified,
+        "resolved_cells": ref.resolved_cells,
+        "reused_cells": ref.reused_cells,
+        "origin": list(ref.origin),
+        "how": list(ref.how),
+        "splits": [{"round": s.round, "cell": s.cell, "children": list(s.children),
+                    "kind": s.kind, "reason": s.reason} for s in ref.splits],
+        "unresolved": [{"cell": c, "reason": why} for c, why in ref.unresolved],
+    }
+
+
+def refinement_from(data: dict, dec: Decomposition, plan: Plan, ctrl, rep):
+    from .refine import Refinement, SplitRecord
+
+    return Refinement(
+        decomposition=dec, plan=plan, controllers=ctrl, check=rep,
+        enabled=bool(data["enabled"]), rounds=int(data["rounds"]),
+        cells_before=int(data["cells_before"]),
+        splits=[SplitRecord(int(s["round"]), int(s["cell"]), tuple(s["children"]), s["kind"],
+                            s["reason"]) for s in data["splits"]],
+        origin=tuple(data["origin"]), how=tuple(data["how"]),
+        unresolved=[(int(u["cell"]), u["reason"]) for u in data["unresolved"]],
+        stopped=data["stopped"], resolved_cells=int(data["resolved_cells"]),
+        reused_cells=int(data["reused_cells"]))

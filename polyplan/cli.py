@@ -5,6 +5,7 @@
     polyplan plan MAP              one exit face per cell   -> artifacts/<map>/plan/
     polyplan synthesize MAP        robust LP per cell       -> artifacts/<map>/synthesize/
     polyplan check MAP             certificates and poles   -> artifacts/<map>/check/
+    polyplan refine MAP            split failing cells      -> artifacts/<map>/refine/
     polyplan simulate MAP          exact trajectories       -> artifacts/<map>/simulate/
     polyplan deform MAP            stored gains, moved map  -> artifacts/<map>/deform/
     polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
@@ -169,6 +170,14 @@ _stage_command("check", """Certify every cell's controller of MAP at the vertice
 
     Writes check/check.json (the margin of every constraint, the landmark measurement-error
     margins, closed-loop poles) and check/summary.md. Exits 1 if a cell is not certified.
+    """)
+_stage_command("refine", """Split the cells of MAP that are infeasible or not certified, and try again.
+
+    Runs decompose, plan, synthesize and check first (their failures are refine's input,
+    not errors). Only the cells that changed are solved again. Writes refine/refinement.json
+    (rounds, every split and why, what still fails), the final cells.json, plan.json,
+    controllers.json and check.json, summary.md and cells.png. Exits 1 if a cell is still
+    not certified. decomposition.refine: false turns it off.
     """)
 _stage_command("simulate", """Simulate the switched closed loop of MAP exactly from every start.
 

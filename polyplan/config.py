@@ -10,6 +10,7 @@ See ``docs/map-format.md`` for every key.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 import math
@@ -262,9 +263,39 @@ class GainsSpec(_Strict):
     K_vel: Numbers | None = None
 
 
+def _nonnegative(x: Any) -> float:
+    v = _number(x)
+    if v < 0:
+        raise ValueError(f"must be >= 0, got {_clip(x)}")
+    return v
+
+
+def _angle(x: Any) -> float:
+    v = _number(x)
+    if not 0 <= v < 60:
+        raise ValueError(f"must be in [0, 60) degrees, got {_clip(x)}")
+    return v
+
+
+class RobotSpec(_Strict):
+    #: the robot is a disc of this radius: walls and obstacles grow by it (0: a point)
+    radius: Annotated[float, BeforeValidator(_nonnegative)] = 0.0
+
+
 class DecompositionSpec(_Strict):
     method: Literal["auto", "triangles", "cells"] = "auto"
     cells: Annotated[list[Points], BeforeValidator(_list)] | None = None
+    #: a cell with a smaller angle (degrees) makes the decomposition add points on the
+    #: walls and triangulate again (sliver repair); 0 turns it off
+    min_angle: Annotated[float, BeforeValidator(_angle)] = 5.0
+    #: split the cells that are infeasible or not certified, and try again (refine stage)
+    refine: Annotated[bool, BeforeValidator(_bool)] = True
+    #: at most this many refinement rounds
+    max_rounds: Annotated[int, BeforeValidator(_bounded(50))] = 8
+    #: cells with a longest diagonal below this are not split (default: 1e-3 x map scale)
+    min_cell_size: Positive | None = None
+    #: no refinement round starts with this many cells or more
+    max_cells: Annotated[int, BeforeValidator(_bounded(10_000_000))] = 100_000
 
     @model_validator(mode="after")
     def _cells(self) -> DecompositionSpec:
@@ -454,6 +485,7 @@ class MapSpec(_Strict):
     environment: EnvironmentSpec
     objective: ObjectiveSpec
     dynamics: DynamicsSpec = DynamicsSpec()
+    robot: RobotSpec = RobotSpec()
     gains: GainsSpec
     decomposition: DecompositionSpec = DecompositionSpec()
     synthesis: SynthesisSpec = SynthesisSpec()
@@ -559,6 +591,7 @@ class MapConfig:
         return json.dumps({
             "boundary": env.boundary.tolist(),
             "holes": [[h.name, h.vertices.tolist()] for h in env.holes],
+            "robot_radius": self.spec.robot.radius,
         }, sort_keys=True)
 
 
@@ -787,7 +820,15 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
             name = h.name or f"hole{i}"
             holes.append(RingInput(f"environment.holes[{i}] ({name})",
                                    np.array(h.vertices, dtype=float).reshape(-1, 2), name))
-    return build_environment(b, holes)
+    env = build_environment(b, holes)
+    r = spec.robot.radius
+    if r > 0:
+        from .geometry.robot import inflate
+
+        goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
+        shrunk, original = inflate(env, r, keep=goal)
+        env = dataclasses.replace(shrunk, original=original)
+    return env
 
 
 def _check_objective(spec: MapSpec, env: Environment) -> None:
@@ -814,11 +855,16 @@ def _check_objective(spec: MapSpec, env: Environment) -> None:
             dist = np.hypot(*(known - np.asarray(mv.from_)).T)
             if dist.min() > 1e-6 * env.scale:
                 near = known[int(np.argmin(dist))]
+                note = ("; with robot.radius, moves name vertices of the shrunk map "
+                        "(decompose/cells.json)" if env.original is not None else "")
                 raise GeometryError(f"no vertex at {fmt_point(mv.from_)} (nearest: "
-                                    f"{fmt_point(near)}, {dist.min():.3g} away)",
+                                    f"{fmt_point(near)}, {dist.min():.3g} away){note}",
                                     where=f"deformations[{i}] ({d.name}).move[{j}].from")
         if d.hole is not None and env.hole(d.hole) is None:
             names = ", ".join(h.name for h in env.holes) or "none: the map has no holes"
+            if env.original is not None:
+                names += "; with robot.radius, holes that grew into each other are named "\
+                         "'a-b' and holes that grew into a wall are gone"
             raise GeometryError(f"no hole named '{d.hole}' (holes: {names})",
                                 where=f"deformations[{i}] ({d.name}).hole")
     for i, s in enumerate(spec.simulation.starts):

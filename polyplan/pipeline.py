@@ -37,13 +37,14 @@ from .deformation import run_deformations
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan
+from .refine import refine
 from .report import report_md
 from .simulate import cell_loop
 from .synthesis.design import design
 from .trajectories import run_simulations
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
-ARTIFACT_SCHEMA = 1
+ARTIFACT_SCHEMA = 2
 
 _PACKAGES = ("numpy", "shapely", "scipy", "networkx", "pydantic", "matplotlib", "casadi",
              "control", "click", "pyyaml")
@@ -57,6 +58,9 @@ class RunContext:
     progress: Callable[[Any, int, str], Any] = lambda it, n, label: it
     allow_infeasible: bool = False
     keep_going: bool = False  # a failed verdict is reported but does not stop the run
+    #: the refine stage follows (and is on): synthesize's and check's failures are its input,
+    #: and its verdict is the one that counts
+    refining: bool = False
 
 
 @dataclass(frozen=True)
@@ -127,14 +131,17 @@ register(Stage(
     sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition", "figures")
     + json.dumps(_goal(cfg)),
     compute=lambda cfg, up, ctx: decompose(cfg.environment, cfg.spec.decomposition.method,
-                                      _goal(cfg), _user_cells(cfg)),
+                                      _goal(cfg), _user_cells(cfg),
+                                      cfg.spec.decomposition.min_angle),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
+        "summary.md": summaries.decomposition_summary(cfg.name, cfg.environment, dec).encode(),
         **_figure(cfg, "cells", lambda: plots.cells_figure(cfg.environment, dec, cfg.name)),
     },
     load=lambda d: artifacts.decomposition_from_json(_read_json(d / "cells.json")),
     counts=lambda dec: {"cells": len(dec.cells), "vertices": len(dec.vertices),
                         "shared_faces": len(dec.adjacency)},
+    summary=lambda cfg, dec: summaries.decomposition_summary(cfg.name, cfg.environment, dec),
     help="partition the free space into strictly convex, conforming cells",
 ))
 
@@ -158,7 +165,7 @@ register(Stage(
 
 def _synth_verdict(cfg: MapConfig, ctrl, ctx: RunContext) -> None:
     bad = ctrl.infeasible
-    if bad and not ctx.allow_infeasible:
+    if bad and not ctx.allow_infeasible and not ctx.refining:
         first = bad[0].violations[0]["message"] if bad[0].violations else (
             f"cell {bad[0].spec.id}: the solver finds the LP infeasible, but no constraint "
             "fails measurably at the cell's vertices (numerically ill-posed: gains, bounds "
@@ -214,7 +221,7 @@ register(Stage(
 def _check_verdict(cfg: MapConfig, rep, ctx: RunContext) -> None:
     failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
               if not c.certified and not (ctx.allow_infeasible and st != "optimal")]
-    if failed:
+    if failed and not ctx.refining:
         c = failed[0]
         raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
                           f"{c.cell}: {c.failures[0]}", where=cfg.name)
@@ -238,6 +245,77 @@ register(Stage(
 ))
 
 
+def _refine(cfg: MapConfig, up: dict, ctx: RunContext):
+    d = cfg.spec.decomposition
+    size = d.min_cell_size if d.min_cell_size is not None else 1e-3 * cfg.environment.scale
+    try:
+        return refine(cfg.name, cfg.environment, cfg.objective, cfg.spec, up["decompose"],
+                      up["plan"], up["synthesize"], up["check"], enabled=d.refine,
+                      max_rounds=d.max_rounds, min_cell_size=size, max_cells=d.max_cells,
+                      progress=_relabel(ctx.progress, "refine"))
+    except DesignError as err:
+        raise err.located(cfg.name) from None
+
+
+def _relabel(progress, label: str):
+    return lambda it, n, _label: progress(it, n, label)
+
+
+def _refine_verdict(cfg: MapConfig, ref, ctx: RunContext) -> None:
+    rep, ctrl = ref.check, ref.controllers
+    failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
+              if not c.certified and not (ctx.allow_infeasible and st != "optimal")]
+    if failed:
+        why = dict(ref.unresolved)
+        c = failed[0]
+        after = (f" after {ref.rounds} refinement round(s) ({ref.stopped})" if ref.enabled
+                 else " (decomposition.refine is off)")
+        raise DesignError(f"{len(failed)} of {len(ctrl.cells)} cell(s) not certified{after} "
+                          f"(see refine/summary.md); first: {why.get(c.cell, c.cell)}",
+                          where=cfg.name)
+
+
+def _refine_files(cfg: MapConfig, ref, up) -> dict[str, bytes]:
+    dec = ref.decomposition
+    files = {
+        "refinement.json": _json_bytes(artifacts.refinement_to_json(ref)),
+        "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
+        "plan.json": _json_bytes(artifacts.plan_to_json(ref.plan, dec)),
+        "controllers.json": _json_bytes(artifacts.controllers_to_json(ref.controllers)),
+        "check.json": _json_bytes(artifacts.check_to_json(cfg.name, ref.check)),
+        "summary.md": summaries.refine_summary(cfg.name, ref).encode(),
+    }
+    if ref.rounds:
+        files.update(_figure(cfg, "cells", lambda: plots.refinement_figure(
+            cfg.environment, up["decompose"], ref, cfg.name)))
+    return files
+
+
+def _load_refine(d: Path):
+    dec = artifacts.decomposition_from_json(_read_json(d / "cells.json"))
+    return artifacts.refinement_from(
+        _read_json(d / "refinement.json"), dec,
+        artifacts.plan_from_json(_read_json(d / "plan.json")),
+        artifacts.controllers_from_json(_read_json(d / "controllers.json")),
+        artifacts.check_from_json(_read_json(d / "check.json")))
+
+
+register(Stage(
+    name="refine",
+    requires=("decompose", "plan", "synthesize", "check"),
+    sections=lambda cfg: cfg.section_json("decomposition", "figures"),
+    compute=lambda cfg, up, ctx: _refine(cfg, up, ctx),
+    files=_refine_files,
+    load=_load_refine,
+    counts=lambda ref: {"rounds": ref.rounds, "cells_before": ref.cells_before,
+                        "cells": len(ref.decomposition.cells),
+                        "certified": len(ref.check.certificates) - len(ref.check.failed)},
+    help="split the cells that are infeasible or not certified; redo only the touched cells",
+    verdict=_refine_verdict,
+    summary=lambda cfg, ref: summaries.refine_summary(cfg.name, ref),
+))
+
+
 def _sim_verdict(cfg: MapConfig, sim, ctx: RunContext) -> None:
     bad = sim.failed
     if bad:
@@ -246,8 +324,15 @@ def _sim_verdict(cfg: MapConfig, sim, ctx: RunContext) -> None:
                           where=cfg.name)
 
 
+def _final(up: dict):
+    """The design the later stages use: the refine stage's decomposition, plan, controllers
+    and check."""
+    ref = up["refine"]
+    return ref.decomposition, ref.plan, ref.controllers, ref.check
+
+
 def _sim_files(cfg: MapConfig, sim, up) -> dict[str, bytes]:
-    dec, plan, ctrl = up["decompose"], up["plan"], up["synthesize"]
+    dec, plan, ctrl, _ = _final(up)
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
     env = cfg.environment
     return {
@@ -270,10 +355,9 @@ def _load_sim(d: Path):
 
 register(Stage(
     name="simulate",
-    requires=("decompose", "plan", "synthesize"),
+    requires=("refine",),
     sections=lambda cfg: cfg.section_json("simulation", "figures"),
-    compute=lambda cfg, up, ctx: run_simulations(cfg.name, up["decompose"], up["plan"],
-                                                 up["synthesize"], cfg.spec,
+    compute=lambda cfg, up, ctx: run_simulations(cfg.name, *_final(up)[:3], cfg.spec,
                                                  cfg.environment.scale, ctx.progress),
     files=_sim_files,
     load=_load_sim,
@@ -285,7 +369,8 @@ register(Stage(
 
 
 def _deform_files(cfg: MapConfig, rep, up) -> dict[str, bytes]:
-    dec, plan, sim = up["decompose"], up["plan"], up["simulate"]
+    dec, plan, _, _ = _final(up)
+    sim = up["simulate"]
     files = {"deform.json": _json_bytes(artifacts.deform_to_json(rep)),
              "summary.md": summaries.deform_summary(rep).encode()}
     for d in rep.results:
@@ -303,10 +388,9 @@ def _deform_files(cfg: MapConfig, rep, up) -> dict[str, bytes]:
 
 register(Stage(
     name="deform",
-    requires=("decompose", "plan", "synthesize", "simulate"),
+    requires=("refine", "simulate"),
     sections=lambda cfg: cfg.section_json("deformations", "simulation", "figures"),
-    compute=lambda cfg, up, ctx: run_deformations(cfg, up["decompose"], up["plan"],
-                                                  up["synthesize"], ctx.progress),
+    compute=lambda cfg, up, ctx: run_deformations(cfg, *_final(up)[:3], ctx.progress),
     files=_deform_files,
     load=lambda d: _read_json(d / "deform.json"),
     counts=lambda rep: {"deformations": len(rep.results) if hasattr(rep, "results")
@@ -318,13 +402,14 @@ register(Stage(
 
 def _report(cfg: MapConfig, up: dict, prefix: str) -> bytes:
     deform = up.get("deform")
-    return report_md(cfg, up["decompose"], up["plan"], up["synthesize"], up["check"],
-                     up["simulate"], prefix, deform).encode()
+    dec, plan, ctrl, check = _final(up)
+    return report_md(cfg, dec, plan, ctrl, check, up["simulate"], prefix, deform,
+                     up["refine"]).encode()
 
 
 register(Stage(
     name="report",
-    requires=("decompose", "plan", "synthesize", "check", "simulate", "deform"),
+    requires=("refine", "simulate", "deform"),
     sections=lambda cfg: "",
     compute=lambda cfg, up, ctx: _report(cfg, up, ""),
     files=lambda cfg, value, up: {"report.md": _report(cfg, up, "../")},
@@ -388,11 +473,18 @@ def stage_order(selected: list[str] | None, until: str | None) -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
+def _refining(cfg: MapConfig, ctx: RunContext, order: list[str]) -> RunContext:
+    from dataclasses import replace
+
+    return replace(ctx, refining="refine" in order and cfg.spec.decomposition.refine)
+
+
 def compute(cfg: MapConfig, until: str, ctx: RunContext | None = None) -> dict[str, Any]:
     """The values of the stages up to ``until``, computed in memory (no files, no cache)."""
-    ctx = ctx or RunContext()
+    order = stage_order(None, until)
+    ctx = _refining(cfg, ctx or RunContext(), order)
     values: dict[str, Any] = {}
-    for name in stage_order(None, until):
+    for name in order:
         stage = STAGES[name]
         values[name] = stage.compute(cfg, {r: values[r] for r in stage.requires}, ctx)
     return values
@@ -454,6 +546,12 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _manifest_digest(manifest: dict) -> str:
+    """SHA-256 of the manifest's own fields (all but this one): any edit is seen."""
+    rest = {k: v for k, v in manifest.items() if k != "manifest_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
 def _cache_problem(folder: Path, digest: str) -> tuple[bool, str | None]:
     """(usable, why not): the manifest records ``digest`` and every file, including the
     files the stage published at the top of the map's folder, still has the SHA-256 the
@@ -468,6 +566,8 @@ def _cache_problem(folder: Path, digest: str) -> tuple[bool, str | None]:
             raise ValueError("not an object")
     except (OSError, ValueError):
         return False, "manifest.json is damaged"
+    if data.get("manifest_sha256") != _manifest_digest(data):
+        return False, "manifest.json is damaged (it does not match its own hash)"
     if data.get("input_hash") != digest:
         return False, None
     hashes = data.get("sha256")
@@ -602,10 +702,10 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
     Every write lands under ``out``; the map's folder is locked for the run. A stage
     whose verdict fails (e.g. infeasible cells) has written its artifacts; the
     :class:`DesignError` is raised after them and the later stages do not run."""
-    ctx = ctx or RunContext()
     out = Path(out)
     root = out / cfg.name
     order = stage_order(stages, until)
+    ctx = _refining(cfg, ctx or RunContext(), order)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -655,6 +755,7 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
                 "packages": package_versions(),
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             }
+            manifest["manifest_sha256"] = _manifest_digest(manifest)
             files["manifest.json"] = _json_bytes(manifest)
             try:
                 for fname, data in published.items():  # files at the top of the map's folder

@@ -55,6 +55,8 @@ _CYCLE = "#fde0b2"
 _GOAL = "#cdebc5"
 _EDGE = "#4a6fa5"
 _HOLE = "#777777"
+_CUT = "#f4b183"  # refined: pieces of a cell that failed
+_FANNED = "#f9e0a8"  # refined: pieces of a neighbour fanned to stay conforming
 _EXIT = "#1f3b73"
 _CYCLE_ARROW = "#c45a00"
 _ADJ = "#9aa5b1"
@@ -154,6 +156,12 @@ def _map_axes(ax, env: Environment, lo, hi) -> None:
     _frame(ax, lo, hi)
     ring = np.vstack([env.boundary, env.boundary[:1]])
     ax.plot(ring[:, 0], ring[:, 1], color="black", lw=1.8, zorder=4)
+    if env.original is not None:  # robot.radius: the map as drawn, and its obstacles
+        orig = env.original
+        rings = [np.asarray(orig.exterior.coords)] + [np.asarray(r.coords) for r in orig.interiors]
+        ax.add_artist(PathPatch(_rings([r[:-1] for r in rings[1:]]), facecolor="#bbbbbb",
+                               edgecolor="#555555", linewidth=0.6, zorder=3.5))
+        ax.plot(rings[0][:, 0], rings[0][:, 1], color="#555555", lw=1.0, ls="--", zorder=4)
     if env.holes:
         ax.add_artist(PathPatch(_rings([h.vertices for h in env.holes]), facecolor=_HOLE,
                                edgecolor=_HOLE, linewidth=0.5, zorder=3))
@@ -172,6 +180,8 @@ def _colorbar(fig: Figure, ax, mappable, label: str) -> None:
 
 def _axes(env: Environment, title: str, extra: np.ndarray | None = None):
     pts = env.boundary if extra is None else np.vstack([env.boundary, extra])
+    if env.original is not None:
+        pts = np.vstack([pts, np.asarray(env.original.exterior.coords)])
     lo, hi = _bounds(pts)
     fig = Figure(figsize=_figsize(lo, hi))
     ax = fig.add_subplot()
@@ -291,7 +301,12 @@ def _goal(ax, dec: Decomposition) -> list:
 
 
 def _hole_handle(env: Environment) -> list:
-    return [Patch(facecolor=_HOLE, label="hole")] if env.holes else []
+    out = [Patch(facecolor=_HOLE, label="hole" if env.original is None
+                 else "hole, grown by the robot radius")] if env.holes else []
+    if env.original is not None:
+        out += [Patch(facecolor="#bbbbbb", edgecolor="#555555", label="obstacle as drawn"),
+                Line2D([], [], color="#555555", ls="--", label="wall as drawn")]
+    return out
 
 
 def _legend(ax, handles: list) -> None:
@@ -347,6 +362,26 @@ def cells_figure(env: Environment, dec: Decomposition, name: str) -> Figure:
             ms=3 if len(dec.vertices) <= 2000 else 1, zorder=2)
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
                Line2D([], [], marker=".", color=_EDGE, ls="none", label="vertex"),
+               *_hole_handle(env), *_goal(ax, dec), *notes]
+    _legend(ax, handles)
+    return fig
+
+
+def refinement_figure(env: Environment, before: Decomposition, ref, name: str) -> Figure:
+    """The refined cells: pieces of cells that failed and were cut, pieces of neighbours
+    fanned to stay conforming, the rest; the first decomposition's edges drawn over them."""
+    dec = ref.decomposition
+    palette = {"cut": _CUT, "conforming": _FANNED, "kept": _CELL}
+    fig, ax = _axes(env, f"{name}: {ref.cells_before:,} -> {len(dec.cells):,} cells after "
+                         f"{ref.rounds} refinement round(s)")
+    notes = _cells(ax, dec, [palette[h] for h in ref.how])
+    ax.add_artist(PathPatch(_cell_rings(before, range(len(before.cells))), facecolor="none",
+                           edgecolor="black", linewidth=_edge_width(len(before.cells)) * 1.6,
+                           zorder=3))
+    handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
+               Patch(facecolor=_CUT, edgecolor=_EDGE, label="cut (it failed)"),
+               Patch(facecolor=_FANNED, edgecolor=_EDGE, label="fanned (conforming)"),
+               Line2D([], [], color="black", label="first decomposition"),
                *_hole_handle(env), *_goal(ax, dec), *notes]
     _legend(ax, handles)
     return fig

@@ -12,8 +12,11 @@ def _demote(md: str) -> str:
     return "\n".join(("#" + line) if line.startswith("#") else line for line in md.splitlines())
 
 
-def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -> str:
-    """``prefix`` is where the stage folders are, relative to the report file."""
+def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
+              ref=None) -> str:
+    """``prefix`` is where the stage folders are, relative to the report file; ``dec``,
+    ``plan``, ``ctrl`` and ``check`` are the final (refined) design, ``ref`` the refine
+    stage's value."""
     env = cfg.environment
     what = describe_objective(cfg.objective)
     certified = len(check.certificates) - len(check.failed)
@@ -26,8 +29,9 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
         "",
         "| stage | result |",
         "|---|---|",
-        f"| decompose | {len(dec.cells)} strictly convex cells ({dec.method}), "
-        f"{len(dec.adjacency)} shared faces |",
+        f"| decompose | {ref.cells_before if ref else len(dec.cells)} strictly convex cells "
+        f"({dec.method}) |",
+        *([f"| refine | {_refine_row(ref)} |"] if ref is not None else []),
         f"| plan | {sum(p.mode == 'goal' for p in plan.cells)} goal cells"
         + (f", cycle of {len(plan.cycle)} cells" if plan.cycle else "") + " |",
         f"| synthesize | {len(ctrl.cells) - len(ctrl.infeasible)} of {len(ctrl.cells)} cells "
@@ -41,7 +45,13 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
         "",
         f"![cells]({prefix}decompose/cells.png)",
         "",
+        *([_demote(summaries.refine_summary(cfg.name, ref)), "",
+           f"![refined cells]({prefix}refine/cells.png)", ""]
+          if ref is not None and ref.rounds else []),
         "## Plan",
+        "",
+        *(["The plan of the first decomposition (the refined plan is "
+           f"`{prefix}refine/plan.json`):", ""] if ref is not None and ref.rounds else []),
         "",
         f"![plan]({prefix}plan/plan.png)",
         "",
@@ -79,6 +89,15 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None) -
     return "\n".join(lines)
 
 
+def _refine_row(ref) -> str:
+    if not ref.enabled:
+        return "off (decomposition.refine: false)"
+    if not ref.rounds:
+        return "nothing to refine: every cell certified as decomposed"
+    return (f"{ref.rounds} round(s): {ref.cells_before} -> {len(ref.decomposition.cells)} cells, "
+            f"{ref.resolved_cells} solved again, {ref.reused_cells} kept ({ref.stopped})")
+
+
 def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
     """The report of a run that stopped at a failed verdict: the failure first, then every
     stage that ran (its summary), with only the figures in ``present`` (paths relative to
@@ -89,9 +108,11 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
              f"{cfg.spec.dynamics.order}. The stages after the failed one did not run; "
              "every stage below wrote its artifacts.", ""]
     figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design"],
+               "refine": ["cells"],
                "simulate": ["trajectories", "vector_field", "states"]}
     summary = {"synthesize": lambda v: summaries.synthesis_summary(v),
                "check": lambda v: summaries.check_summary(cfg.name, v),
+               "refine": lambda v: summaries.refine_summary(cfg.name, v),
                "simulate": lambda v: summaries.simulation_summary(v)}
     for name, value in values.items():
         lines += [f"## {name}", ""]

@@ -224,3 +224,52 @@ def deform_summary(rep) -> str:
     if fails:
         lines += ["", "## Where it stops working", ""] + [f"* {lab}: {f}" for _, lab, f in fails]
     return "\n".join(lines) + "\n"
+
+
+def refine_summary(name: str, ref) -> str:
+    """The refine stage: rounds, cell counts, every split and what still fails."""
+    lines = [f"# Refinement: {name}", ""]
+    if not ref.enabled:
+        lines += ["Refinement is off (`decomposition.refine: false`)."]
+    elif not ref.rounds:
+        lines += [f"Nothing to refine: all {ref.cells_before} cells are certified as "
+                  "decomposed."]
+    else:
+        cut = sum(s.kind == "cut" for s in ref.splits)
+        lines += [f"{ref.rounds} round(s): {ref.cells_before} -> {len(ref.decomposition.cells)} "
+                  f"cells; {cut} failing cell(s) cut, {len(ref.splits) - cut} neighbour(s) "
+                  f"fanned to stay conforming; {ref.resolved_cells} cells solved again, "
+                  f"{ref.reused_cells} kept their controllers. Stopped: {ref.stopped}.", "",
+                  "| round | cell | into | kind | why |", "|---:|---:|---|---|---|"]
+        shown = ref.splits[:200]
+        for s in shown:
+            into = ", ".join(map(str, s.children))
+            lines.append(f"| {s.round} | {s.cell} | {into} | {s.kind} | {s.reason} |")
+        if len(ref.splits) > len(shown):
+            lines.append(f"| … | | | | {len(ref.splits) - len(shown)} more in refinement.json |")
+    certified = len(ref.check.certificates) - len(ref.check.failed)
+    lines += ["", f"Certified: {certified} of {len(ref.check.certificates)} cells."]
+    if ref.unresolved:
+        lines += ["", "Still failing:", ""]
+        lines += [f"* {why}" for _, why in ref.unresolved[:50]]
+        if len(ref.unresolved) > 50:
+            lines.append(f"* … {len(ref.unresolved) - 50} more in refinement.json")
+    return "\n".join(lines) + "\n"
+
+
+def decomposition_summary(name: str, env, dec) -> str:
+    """The decompose stage: cell count and quality (``geometry.decompose.quality``)."""
+    from .geometry.decompose import quality
+
+    q = quality(env, dec)
+    per = q["cells_per_reflex_vertex"]
+    return "\n".join([
+        f"# Decomposition: {name}", "",
+        "| cells | vertices | wall points added | min angle (deg) | median min angle | "
+        "cells < 5 deg | max aspect (diam^2/area) | reflex vertices | cells per reflex | "
+        "lower bound | cells / bound |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| {q['cells']} | {len(dec.vertices)} | {q['wall_points']} | {_f(q['min_angle_deg'])} "
+        f"| {_f(q['median_min_angle_deg'])} | {q['cells_below_5_deg']} "
+        f"| {_f(q['max_aspect_ratio'])} | {q['reflex_vertices']} | {_f(per)} "
+        f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", ""])

@@ -65,7 +65,7 @@ def test_api_runs_the_pipeline_stage_functions(monkeypatch):
     """One code path: synthesize calls the registered stage compute functions and gets the
     same values as pipeline.compute."""
     calls = []
-    for name in ("decompose", "plan", "synthesize", "check"):
+    for name in ("decompose", "plan", "synthesize", "check", "refine"):
         stage = pipeline.STAGES[name]
 
         def wrapped(cfg, up, ctx, _f=stage.compute, _n=name):
@@ -73,7 +73,7 @@ def test_api_runs_the_pipeline_stage_functions(monkeypatch):
             return _f(cfg, up, ctx)
         monkeypatch.setitem(pipeline.STAGES, name, dataclasses.replace(stage, compute=wrapped))
     d = polyplan.synthesize(FIG2)
-    assert calls == ["decompose", "plan", "synthesize", "check"]
+    assert calls == ["decompose", "plan", "synthesize", "check", "refine"]
     ref = pipeline.compute(load_config(FIG2), "synthesize")["synthesize"]
     for a, b in zip(d.controllers.cells, ref.cells, strict=True):
         assert np.array_equal(a.gains["k"], b.gains["k"])

@@ -100,12 +100,23 @@ def test_uncertified_cell_fails_the_check_stage(tmp_path):
     # for barrier slack; the margin design (the default) does not (tests/test_margins.py)
     text = (ROOT / "maps" / "fig7.yaml").read_text() + "synthesis: {design: paper}\n"
     p = tmp_path / "fig7.yaml"
-    p.write_text(text)
+    p.write_text(text + "decomposition: {refine: false}\n")
     r = _run("run", p, "--out", tmp_path / "a")
     assert r.exit_code == 1
     assert "not certified" in r.stderr and "no strict margin" in r.stderr
     chk = json.loads((tmp_path / "a" / "fig7" / "check" / "check.json").read_text())
     assert not chk["all_certified"]
+    # with refinement (the default) the failing cell is split and the design certifies;
+    # the first decomposition's check still records the failure
+    p.write_text(text)
+    r = _run("run", p, "--out", tmp_path / "b", "--until", "refine")
+    assert r.exit_code == 0, r.output
+    chk = json.loads((tmp_path / "b" / "fig7" / "check" / "check.json").read_text())
+    ref = json.loads((tmp_path / "b" / "fig7" / "refine" / "refinement.json").read_text())
+    final = json.loads((tmp_path / "b" / "fig7" / "refine" / "check.json").read_text())
+    assert not chk["all_certified"] and final["all_certified"]
+    assert ref["rounds"] >= 1 and ref["cells_after"] > ref["cells_before"]
+    assert any(s["kind"] == "cut" and "no strict margin" in s["reason"] for s in ref["splits"])
 
 
 def test_solver_and_formulation_options_give_the_same_gains(tmp_path):

@@ -353,7 +353,7 @@ def test_default_is_png_only_at_130_dpi(tmp_path):
     assert cfg.spec.figures.format == ["png"] and cfg.spec.figures.dpi == 130
     files = pipeline.STAGES["decompose"].files(cfg, pipeline.compute(cfg, "decompose")[
         "decompose"], {})
-    assert sorted(files) == ["cells.json", "cells.png"]
+    assert sorted(files) == ["cells.json", "cells.png", "summary.md"]
 
 
 @pytest.mark.parametrize("figures,where,what", [

@@ -32,12 +32,13 @@ def test_run_writes_artifacts_and_second_run_skips(tmp_path):
     assert all(set(c) >= {"id", "vertex_ids"} for c in cells["cells"])
     plan = json.loads((d / "plan" / "plan.json").read_text())
     assert len(plan["cells"]) == len(cells["cells"])
-    for stage, files in [("decompose", ["cells.json", "cells.png"]),
+    for stage, files in [("decompose", ["cells.json", "cells.png", "summary.md"]),
                          ("plan", ["plan.json", "plan.png"])]:
         m = json.loads((d / stage / "manifest.json").read_text())
         assert m["files"] == sorted(files) and len(m["input_hash"]) == 64
         assert m["packages"]["shapely"] and m["wall_time_s"] >= 0
-        assert (d / stage / files[1]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (d / stage / f"{stage if stage == 'plan' else 'cells'}.png").read_bytes()[:8] \
+            == b"\x89PNG\r\n\x1a\n"
     mtime = (d / "plan" / "plan.json").stat().st_mtime_ns
     r2 = _run("run", FIG2, "--out", tmp_path)
     assert r2.exit_code == 0
@@ -47,7 +48,8 @@ def test_run_writes_artifacts_and_second_run_skips(tmp_path):
     assert "[decompose] ran" in r3.stdout and "[plan] ran" in r3.stdout
     # no temporary folders are left behind (.lock is the output folder's lock file)
     assert sorted(p.name for p in d.iterdir()) == [
-        ".lock", "check", "decompose", "deform", "plan", "report", "report.md", "simulate", "synthesize"]
+        ".lock", "check", "decompose", "deform", "plan", "refine", "report", "report.md",
+        "simulate", "synthesize"]
 
 
 def test_changing_the_objective_reruns_only_plan(tmp_path):

@@ -10,7 +10,7 @@ objective:
   goal: [85, 45]
 dynamics: {order: 1, input_bound: 1.0}
 gains: {K_h: [1.0], K_V: [0.5]}   # deliberately too fast: the CLF asks for more speed than |u_i| <= 1 gives
-decomposition: {method: auto}
+decomposition: {method: auto, refine: false}   # refinement would split it into thousands of cells
 simulation:
   starts: [[10, 45], [12, 65], [30, 40]]
   random_starts: 10

@@ -13,8 +13,8 @@ conditioned); everything stored is in map coordinates.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -50,6 +50,16 @@ class ControllerCell:
     delta_design: float = 0.0
     goal_offset_per_error: float | None = None  # goal cells: equilibrium shift per unit error
     goal_offset_per_velocity_error: float | None = None  # ... per unit velocity error
+
+    @property
+    def key(self) -> tuple:
+        """What the cell's LP depends on besides the map's options (ids excluded)."""
+        return cell_key(self.spec)
+
+
+def cell_key(spec: CellSpec) -> tuple:
+    return (spec.vertices.tobytes(), spec.landmarks.tobytes(), spec.mode, spec.exit_face,
+            spec.goal_vertex)
 
 
 @dataclass
@@ -146,8 +156,12 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
 
 def design(name: str, dec: Decomposition, plan: Plan, spec,
            progress: Callable[[Iterable, int, str], Iterable] = _identity,
-           cache: ConicCache | None = None) -> Controllers:
-    """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options."""
+           cache: ConicCache | None = None,
+           reuse: Mapping[tuple, ControllerCell] | None = None) -> Controllers:
+    """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options.
+
+    ``reuse`` maps :func:`cell_key` to controllers solved before with the same options
+    (refinement): a cell found there is copied, not solved (same LP, same result)."""
     dyn, g, syn = spec.dynamics, spec.gains, spec.synthesis
     gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
     if dyn.order == 2:
@@ -161,7 +175,13 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     t0 = time.perf_counter()
     cells = []
     specs = cell_specs(dec, plan)
+    reused = 0
     for cell in progress(specs, len(specs), "synthesize"):
+        old = None if reuse is None else reuse.get(cell_key(cell))
+        if old is not None:
+            cells.append(replace(old, spec=cell))
+            reused += 1
+            continue
         offset = dec.centroids[cell.id]
         local = cell.translated(offset)
         t_cell, s_cell = time.perf_counter(), cache.seconds
@@ -191,6 +211,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
-             "solver_builds": cache.builds, "solver_calls": cache.calls}
+             "solver_builds": cache.builds, "solver_calls": cache.calls,
+             "solved_cells": len(cells) - reused, "reused_cells": reused}
     return Controllers(name, dyn.order, gains, input_set, velocity_set, cells, syn.solver,
                        syn.tiebreak_solver, syn.formulation, stats, kind)
