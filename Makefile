@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-figures regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -19,6 +19,8 @@ help:
 	@echo "make bench-synthesize                                 synthesis benchmark table (installs cvxpy)"
 	@echo "make bench-simulate                                   simulation benchmark table"
 	@echo "make bench-falsify                                    certified-but-unsafe count on 200 random maps"
+	@echo "make bench-refine                                     refinement benchmark on random maps with too-deep cells"
+	@echo "make bench-realworld                                  the Greek seas (GSHHG coastline): cells before/after refinement"
 	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
@@ -58,6 +60,12 @@ bench-simulate: $(STAMP)
 
 bench-falsify: $(STAMP)
 	$(BIN)/python benchmarks/falsify.py
+
+bench-refine: $(STAMP)
+	$(BIN)/python benchmarks/refine.py
+
+bench-realworld: $(STAMP)
+	$(BIN)/python benchmarks/realworld.py
 
 bench-figures: $(STAMP)
 	$(BIN)/python benchmarks/figures.py
