@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
+from shapely.geometry import Polygon
 from synth_helpers import controllers_for, problem, random_cell, solve
 
 from polyplan.certify import certify_cell
@@ -210,3 +211,27 @@ experiments:
     with pytest.raises(GeometryError, match=r"experiments\[0\] \(bad\): deformations\[0\] \(h\).hole: "
                        r"no hole named 'nothing'"):
         run_paper(pipe, out=tmp_path / "out", echo=lambda s: None)
+
+
+def test_convex_overlap_area_agrees_with_shapely_and_survives_its_overlay_bug():
+    """The deformation's overlap test clips convex cells exactly; on random convex pairs it
+    agrees with shapely, and on a pair where GEOS 3.14's overlay returned the whole piece
+    as lying outside its parent it gives the right area."""
+    from shapely.geometry import MultiPoint
+
+    from polyplan.geometry.deform import convex_overlap_area
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        P = np.asarray(MultiPoint(rng.uniform(0, 10, (8, 2))).convex_hull.exterior.coords)[:-1]
+        Q = np.asarray(MultiPoint(rng.uniform(3, 13, (8, 2))).convex_hull.exterior.coords)[:-1]
+        P, Q = P[::-1], Q[::-1]  # shapely's hull is clockwise
+        want = Polygon(P).intersection(Polygon(Q)).area
+        assert convex_overlap_area(P, Q) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    W = np.array([[-3.1250000000000027, -4.41265877365274], [-6.25, 1.0000000000000007],
+                  [-60.67627457812107, -43.08389392193548],
+                  [15.450849718747362, -46.55282581475768]])
+    T = np.array([[-22.61271242968685, -12.25337963358271],
+                  [-60.67627457812107, -43.08389392193548],
+                  [-22.61271242968685, -44.818359868346576]])
+    assert convex_overlap_area(T, W) == pytest.approx(Polygon(T).area, rel=1e-12)

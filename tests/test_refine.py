@@ -53,9 +53,9 @@ def test_cuts_keep_a_strictly_convex_conforming_partition(data, goal_s, cuts):
         assert np.hypot(*(new.vertices[a.vertex] - p)) <= 1e-9 * env.scale
         assert 0 < a.t < 1
     from shapely.geometry import Polygon
-    for c, parent in enumerate(res.parents):
-        piece, whole = Polygon(new.cell_vertices(c)), Polygon(dec.cell_vertices(parent))
-        assert piece.difference(whole).area <= 1e-9 * whole.area
+    for c, parent in enumerate(res.parents):  # (halfspaces: GEOS 3.14's overlay can be wrong
+        A, b = dec.halfspaces(parent)         # for polygons sharing collinear edges)
+        assert (new.cell_vertices(c) @ A.T - b).max() <= 1e-9 * env.scale
     # the goal stays a vertex of every cell that touches it
     g = new.vertices[new.goal_vertex]
     for c, cell in enumerate(new.cells):

@@ -110,6 +110,33 @@ def variants(spec, env: Environment, dec: Decomposition, where: str) -> list[Var
     return out
 
 
+def convex_overlap_area(P: np.ndarray, Q: np.ndarray) -> float:
+    """Area of the intersection of two convex CCW polygons, by clipping ``P`` with each
+    half-plane of ``Q`` (exact up to round-off; GEOS's overlay has been seen to return a
+    wrong area for convex polygons that share a vertex and a collinear edge)."""
+    poly = [np.asarray(p, dtype=float) for p in P]
+    n = len(Q)
+    for k in range(n):
+        a, b = Q[k], Q[(k + 1) % n]
+        d = b - a
+
+        def side(p, a=a, d=d):
+            return d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0])  # > 0: inside (left)
+
+        out = []
+        for i in range(len(poly)):
+            p, q = poly[i], poly[(i + 1) % len(poly)]
+            sp, sq = side(p), side(q)
+            if sp >= 0:
+                out.append(p)
+            if (sp >= 0) != (sq >= 0):
+                out.append(p + (q - p) * (sp / (sp - sq)))
+        poly = out
+        if len(poly) < 3:
+            return 0.0
+    return max(signed_area(np.array(poly)), 0.0)
+
+
 def invalid_cells(dec: Decomposition, vertices: np.ndarray, tol: float) -> dict[int, str]:
     """Cells that the deformation broke, with the reason: flipped orientation, lost strict
     convexity, or overlapping another cell."""
@@ -132,10 +159,12 @@ def invalid_cells(dec: Decomposition, vertices: np.ndarray, tol: float) -> dict[
     valid = [i for i in range(len(polys)) if i not in bad and polys[i].is_valid]
     if valid:
         arr = np.array([polys[i] for i in valid], dtype=object)
-        left, right = shapely.STRtree(arr).query(arr, predicate="intersects")
+        left, right = shapely.STRtree(arr).query(arr)  # bounding boxes; the area is exact
         for a, b in zip(left, right, strict=True):
             i, j = valid[a], valid[b]
-            if i < j and polys[i].intersection(polys[j]).area > 1e-9 * polys[i].area:
+            if i < j and convex_overlap_area(vertices[list(dec.cells[i])],
+                                             vertices[list(dec.cells[j])]) \
+                    > 1e-9 * polys[i].area:
                 bad.setdefault(i, f"it overlaps cell {j}")
                 bad.setdefault(j, f"it overlaps cell {i}")
     return bad
