@@ -34,7 +34,8 @@ from .config import (
 from .errors import ConfigError, PolyplanError
 from .pipeline import RunContext, _inside, _os_error, locked, run, write_file_atomic
 
-PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "simulate", "deform", "report"]
+PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate", "deform",
+                "report"]
 
 
 class ExperimentSpec(_Strict):
@@ -83,6 +84,9 @@ def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
     data = cfg.spec.model_dump(mode="json", by_alias=True)
     data["deformations"] = [d.model_dump(mode="json", by_alias=True, exclude_none=True)
                             for d in exp.deformations]
+    # the paper's cells: its experiments deform the decomposition it drew, unrefined (a
+    # cell that fails shows the design's limits instead of being split away)
+    data.setdefault("decomposition", {})["refine"] = False
     try:
         spec = MapSpec.model_validate(data)
         _check_objective(spec, cfg.environment)
@@ -143,7 +147,7 @@ def _last_variants(dd: dict) -> list[dict]:
 def _margin_lines(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
     """The same experiment with the margin design (FORMULATION 4d): verdicts only."""
     deform = json.loads((d / "deform" / "deform.json").read_text())
-    check = json.loads((d / "check" / "check.json").read_text())
+    check = json.loads((d / "refine" / "check.json").read_text())  # the final design
     rel = f"{exp.name}-margin/{cfg.name}"
     lines = [f"With polyplan's default, the **margin design**: undeformed, "
              f"{check['certified_cells']} of {check['cells_total']} cells certified "
@@ -162,7 +166,7 @@ def _margin_lines(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
 def _section(exp: ExperimentSpec, cfg: MapConfig, d: Path) -> str:
     rel = f"{exp.name}/{cfg.name}"
     deform = json.loads((d / "deform" / "deform.json").read_text())
-    check = json.loads((d / "check" / "check.json").read_text())
+    check = json.loads((d / "refine" / "check.json").read_text())  # the final design
     sim = json.loads((d / "simulate" / "summary.json").read_text())
     ok = sum(t["status"] != "failed" for t in sim["trajectories"])
     lines = [f"## {exp.title}", "",
