@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-import control
 import numpy as np
 
 from .cellspec import CellSpec
@@ -35,8 +34,10 @@ def transversal_poles(K) -> np.ndarray:
     A = np.diag(np.ones(r - 1), 1) if r > 1 else np.zeros((1, 1))
     B = np.zeros((r, 1))
     B[-1, 0] = 1.0
-    sys = control.ss(A - B @ K[None, :], B, np.eye(r), np.zeros((r, 1)))
-    return np.sort_complex(np.asarray(sys.poles(), dtype=complex))
+    # the eigenvalues of the state matrix, exactly as python-control's StateSpace.poles
+    # computes them (numpy's eigvals), without importing python-control (and matplotlib,
+    # which it imports): `polyplan validate` checks the gains' poles and loads neither
+    return np.sort_complex(np.linalg.eigvals(A - B @ K[None, :]).astype(complex))
 
 
 def gain_poles(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
@@ -86,6 +87,8 @@ def check_gains(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
 
 
 def closed_loop_poles(A: np.ndarray) -> np.ndarray:
+    import control  # imports matplotlib: only where closed-loop poles are checked
+
     n = A.shape[0]
     sys = control.ss(A, np.zeros((n, 1)), np.eye(n), np.zeros((n, 1)))
     return np.sort_complex(np.asarray(sys.poles(), dtype=complex))

@@ -30,12 +30,49 @@ def _fail(err: PolyplanError) -> None:
 
 
 def _progress(it, length: int, label: str):
-    """A progress bar on stderr when there are more than a handful of items."""
-    if length <= 20:
-        yield from it
-        return
-    with click.progressbar(it, length=length, label=label, file=sys.stderr) as bar:
-        yield from bar
+    """A time-based progress bar on stderr (a terminal only; from half a second on)."""
+    from .progress import progress
+
+    yield from progress(it, length, label, sys.stderr)
+
+
+def _no_progress(it, length: int, label: str):
+    return it
+
+
+def _verbosity(f):
+    """-q / -v, on the group and on every command that runs stages (the command's wins)."""
+    f = click.option("-v", "--verbose", "verbose", is_flag=True, default=False,
+                     help="Also print every stage's Markdown tables (they are always written "
+                          "to its summary.md).")(f)
+    f = click.option("-q", "--quiet", "quiet", is_flag=True, default=False,
+                     help="Print nothing but errors and warnings (no stage lines, no progress "
+                          "bar).")(f)
+    return f
+
+
+def _level() -> int:
+    """0 quiet, 1 one line per stage (default), 2 verbose: the tables too."""
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return 1
+    quiet = verbose = False
+    for c in (ctx.find_root(), ctx):
+        quiet = quiet or bool(c.params.get("quiet"))
+        verbose = verbose or bool(c.params.get("verbose"))
+    if quiet and verbose:
+        click.echo("error: -q/--quiet and -v/--verbose exclude each other", err=True)
+        sys.exit(2)
+    return 0 if quiet else 2 if verbose else 1
+
+
+def _run_context(**kw):
+    """(echo, RunContext) for the verbosity of the command line."""
+    from .pipeline import RunContext
+
+    level = _level()
+    return (click.echo if level else None,
+            RunContext(progress=_progress if level else _no_progress, verbose=level >= 2, **kw))
 
 
 _out = click.option("--out", "out", default="artifacts", show_default=True,
@@ -61,7 +98,8 @@ def _warn_one_line(message, category, filename, lineno, file=None, line=None) ->
 @click.option("--allow-geometry-outside", is_flag=True,
               help="Let environment.geometry name a file outside the map file's folder "
                    "(an absolute path, '..', a symlink out).")
-def main(allow_geometry_outside: bool) -> None:
+@_verbosity
+def main(allow_geometry_outside: bool, quiet: bool, verbose: bool) -> None:
     """Safe, stabilizing landmark-feedback controllers for robots in polygonal maps.
 
     MAP is a YAML map file (see docs/map-format.md), for example maps/fig2.yaml.
@@ -86,7 +124,9 @@ def validate(map_file: Path) -> None:
     from .config import describe, load_map
 
     try:
-        click.echo(describe(load_map(map_file, allow_geometry_outside=_geometry_outside())))
+        text = describe(load_map(map_file, allow_geometry_outside=_geometry_outside()))
+        if _level():
+            click.echo(text)
     except PolyplanError as err:
         _fail(err)
 
@@ -95,14 +135,14 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
          pipeline: Path | None = None, solver: str | None = None,
          formulation: str | None = None, allow_infeasible: bool = False) -> None:
     from .config import load_map
-    from .pipeline import RunContext, load_pipeline, run
+    from .pipeline import load_pipeline, run
 
     try:
+        echo, ctx = _run_context(allow_infeasible=allow_infeasible)
         stages = load_pipeline(pipeline) if pipeline is not None else None
         cfg = load_map(map_file, allow_geometry_outside=_geometry_outside()).with_synthesis(
             solver=solver, formulation=formulation)
-        ctx = RunContext(progress=_progress, allow_infeasible=allow_infeasible)
-        run(cfg, out=out, stages=stages, until=until, force=force, echo=click.echo, ctx=ctx)
+        run(cfg, out=out, stages=stages, until=until, force=force, echo=echo, ctx=ctx)
     except PolyplanError as err:
         _fail(err)
 
@@ -124,7 +164,8 @@ def _synthesis_options(f):
 @_map
 @_out
 @_force
-def decompose(map_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def decompose(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Partition the free space of MAP into strictly convex cells.
 
     Writes decompose/cells.json (vertices, cells as CCW vertex ids, adjacency) and
@@ -137,7 +178,8 @@ def decompose(map_file: Path, out: Path, force: bool) -> None:
 @_map
 @_out
 @_force
-def plan(map_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def plan(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Give every cell of MAP one exit face (runs decompose first if needed).
 
     Writes plan/plan.json (per cell: mode, exit face, next cell, goal vertex) and
@@ -150,12 +192,13 @@ def _stage_command(stage: str, doc: str) -> None:
     """A subcommand that runs the stages up to ``stage`` (with the synthesis options)."""
 
     def command(map_file: Path, out: Path, force: bool, solver: str | None,
-                formulation: str | None, allow_infeasible: bool) -> None:
+                formulation: str | None, allow_infeasible: bool, quiet: bool,
+                verbose: bool) -> None:
         _run(map_file, out, force, stage, solver=solver, formulation=formulation,
              allow_infeasible=allow_infeasible)
 
     command.__doc__ = doc
-    main.command(stage)(_map(_out(_force(_synthesis_options(command)))))
+    main.command(stage)(_map(_out(_force(_synthesis_options(_verbosity(command))))))
 
 
 _stage_command("synthesize", """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
@@ -194,9 +237,10 @@ _stage_command("report", """Run every stage of MAP and write OUT/<map>/report.md
 @_out
 @_force
 @_synthesis_options
+@_verbosity
 def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
             force: bool, solver: str | None, formulation: str | None,
-            allow_infeasible: bool) -> None:
+            allow_infeasible: bool, quiet: bool, verbose: bool) -> None:
     """Run the pipeline's stages on MAP, skipping those that are up to date."""
     _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible)
 
@@ -206,14 +250,15 @@ def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
                 default=Path("pipelines/paper.yaml"))
 @_out
 @_force
-def paper(pipeline_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Run the paper's experiments (pipelines/paper.yaml) and write OUT/paper/report.md."""
     from .paper import run_paper
-    from .pipeline import RunContext
 
     try:
-        run_paper(pipeline_file, out=out, force=force, echo=click.echo,
-                  ctx=RunContext(progress=_progress))
+        echo, ctx = _run_context()
+        run_paper(pipeline_file, out=out, force=force, echo=echo or (lambda _: None),
+                  ctx=ctx)
     except PolyplanError as err:
         _fail(err)
 

@@ -30,17 +30,41 @@ from typing import Annotated, Any
 
 from pydantic import BeforeValidator
 
-from . import __version__, artifacts, plots, summaries
-from .certify import check_controllers
+from . import __version__, artifacts
 from .config import MapConfig, Str, _clip, _first_error, _list, _Strict, read_yaml
-from .deformation import run_deformations
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .planning import make_plan
-from .report import report_md
-from .simulate import cell_loop
-from .synthesis.design import design
-from .trajectories import run_simulations
+
+
+class _Lazy:
+    """A module imported on first use: a stage command imports only what its stages need
+    (``polyplan decompose`` loads no solver, ``validate`` not even the figures)."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr: str):
+        import importlib
+
+        return getattr(importlib.import_module(self._name, __package__), attr)
+
+
+def _lazy(module: str, name: str):
+    def call(*args, **kwargs):
+        return getattr(_Lazy(module), name)(*args, **kwargs)
+
+    call.__name__ = name
+    return call
+
+
+plots, summaries = _Lazy(".plots"), _Lazy(".summaries")
+check_controllers = _lazy(".certify", "check_controllers")
+run_deformations = _lazy(".deformation", "run_deformations")
+report_md = _lazy(".report", "report_md")
+cell_loop = _lazy(".simulate", "cell_loop")
+design = _lazy(".synthesis.design", "design")
+run_simulations = _lazy(".trajectories", "run_simulations")
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
 ARTIFACT_SCHEMA = 1
@@ -57,6 +81,7 @@ class RunContext:
     progress: Callable[[Any, int, str], Any] = lambda it, n, label: it
     allow_infeasible: bool = False
     keep_going: bool = False  # a failed verdict is reported but does not stop the run
+    verbose: bool = False  # echo the stages' summaries (Markdown tables) too
 
 
 @dataclass(frozen=True)
@@ -667,7 +692,7 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
         reports.append(rep)
         if echo is not None:
             echo(rep.line())
-            if rep.status == "ran" and stage.summary is not None:
+            if rep.status == "ran" and stage.summary is not None and ctx.verbose:
                 echo(stage.summary(cfg, values[name]))
         if stage.verdict is not None:
             try:

@@ -34,9 +34,9 @@ def _write(tmp_path, text):
 
 
 def test_synthesize_writes_the_contract_and_check_certifies(tmp_path):
-    r = _run("run", FIG2, "--out", tmp_path)
+    r = _run("run", FIG2, "--out", tmp_path, "-v")
     assert r.exit_code == 0, r.output
-    assert "| cell | mode | status | objective |" in r.stdout  # the summary table
+    assert "| cell | mode | status | objective |" in r.stdout  # the summary table (-v)
     data = json.loads((tmp_path / "fig2" / "synthesize" / "controllers.json").read_text())
     for key in ("map", "order", "dimension", "gains", "input_set", "velocity_set", "cells"):
         assert key in data
@@ -89,7 +89,8 @@ def test_infeasible_map_exits_1_with_diagnostics_unless_allowed(tmp_path):
     r = _run("synthesize", TOO_FAST, "--out", tmp_path, "--allow-infeasible")
     assert r.exit_code == 0
     r = _run("run", TOO_FAST, "--out", tmp_path, "--allow-infeasible", "--until", "check")
-    assert r.exit_code == 0 and "no (infeasible)" in r.stdout
+    assert r.exit_code == 0
+    assert "no (infeasible)" in (tmp_path / "fig2-too-fast" / "check" / "summary.md").read_text()
     # simulating the uncertified design shows that it is unsafe: that still fails
     r = _run("run", TOO_FAST, "--out", tmp_path, "--allow-infeasible")
     assert r.exit_code == 1 and "trajectories fail" in r.stderr

@@ -1,0 +1,138 @@
+"""What the CLI prints: one line per stage by default, the tables with -v, nothing but errors
+with -q; lazy imports (validate loads neither matplotlib nor CasADi); the progress bar."""
+
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from polyplan.cli import main
+from polyplan.progress import Progress, progress
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG2 = ROOT / "maps" / "fig2.yaml"
+TOO_FAST = ROOT / "maps" / "infeasible" / "fig2-too-fast.yaml"
+UNTIL_CHECK = ["decompose", "plan", "synthesize", "check"]
+
+
+def _run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_default_is_one_line_per_stage_and_the_tables_go_to_summary_md(tmp_path):
+    r = _run("run", FIG2, "--out", tmp_path, "--until", "check")
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert len(lines) == len(UNTIL_CHECK), r.stdout
+    for line, stage in zip(lines, UNTIL_CHECK, strict=True):
+        assert line.startswith(f"[{stage}] ran in "), line
+    assert r.stderr == ""
+    for stage in ("synthesize", "check"):
+        assert "| cell |" in (tmp_path / "fig2" / stage / "summary.md").read_text()
+    # skipped stages: one line each too
+    r = _run("run", FIG2, "--out", tmp_path, "--until", "check")
+    assert [ln.split()[1] for ln in r.stdout.splitlines()] == ["skipped:"] * len(UNTIL_CHECK)
+
+
+@pytest.mark.parametrize("where", ["group", "command"])
+def test_verbose_prints_exactly_the_summaries(tmp_path, where):
+    args = ["run", FIG2, "--out", tmp_path, "--until", "check"]
+    r = _run("-v", *args) if where == "group" else _run(*args, "-v")
+    assert r.exit_code == 0, r.output
+    d = tmp_path / "fig2"
+    tables = [(d / s / "summary.md").read_text() for s in ("synthesize", "check")]
+    stage_lines = [ln for ln in r.stdout.splitlines(keepends=True) if ln.startswith("[")]
+    assert [ln.split("]")[0][1:] for ln in stage_lines] == UNTIL_CHECK
+    # everything else is the tables, as written to summary.md, each echoed once
+    rest = r.stdout
+    for ln in stage_lines:
+        rest = rest.replace(ln, "", 1)
+    assert rest == "".join(t + "\n" for t in tables)
+
+
+@pytest.mark.parametrize("args", [
+    ["-q", "run", FIG2, "--until", "check", "--out"],
+    ["run", FIG2, "--until", "check", "--quiet", "--out"],
+    ["synthesize", FIG2, "-q", "--out"],
+    ["decompose", FIG2, "-q", "--out"],
+    ["-q", "validate", FIG2],
+])
+def test_quiet_prints_nothing(tmp_path, args):
+    r = _run(*args, tmp_path) if args[-1] == "--out" else _run(*args)
+    assert r.exit_code == 0, r.output
+    assert r.stdout == "" and r.stderr == ""
+
+
+def test_quiet_still_prints_the_error_line(tmp_path):
+    r = _run("-q", "synthesize", TOO_FAST, "--out", tmp_path)
+    assert r.exit_code == 1
+    assert r.stdout == ""
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: fig2-too-fast: ")
+    r = _run("-q", "validate", tmp_path / "missing.yaml")
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and r.stdout == ""
+
+
+def test_quiet_and_verbose_together_is_a_one_line_error(tmp_path):
+    r = _run("-q", "run", FIG2, "-v", "--out", tmp_path)
+    assert r.exit_code == 2
+    assert r.stderr == "error: -q/--quiet and -v/--verbose exclude each other\n"
+    assert not (tmp_path / "fig2").exists()
+
+
+HEAVY = ("matplotlib", "casadi", "control")
+SCRIPT = """
+import sys
+from polyplan.cli import main
+try:
+    main({args!r}, standalone_mode=False)
+except SystemExit as e:
+    assert not e.code, e.code
+print(" ".join(sorted({{m.split(".")[0] for m in sys.modules}} & set({heavy!r}))))
+"""
+
+
+@pytest.mark.parametrize("args, absent", [
+    (["validate", str(FIG2)], HEAVY),
+    (["stages"], HEAVY),
+    (["decompose", str(FIG2), "--out", "{out}"], ("casadi", "control")),
+])
+def test_lazy_imports(tmp_path, args, absent):
+    args = [a.replace("{out}", str(tmp_path)) for a in args]
+    p = subprocess.run([sys.executable, "-c", SCRIPT.format(args=args, heavy=HEAVY)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    loaded = set(p.stdout.splitlines()[-1].split())
+    assert not loaded & set(absent), loaded
+    if args[0] == "decompose":  # the figure needs matplotlib: the check above can fail
+        assert "matplotlib" in loaded
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_is_time_based_with_eta():
+    now = [0.0]
+    out = _Tty()
+    bar = Progress(10, "synthesize", out, delay=1.0, every=0.5, clock=lambda: now[0])
+    bar.update(1)  # within the first second: nothing
+    assert out.getvalue() == ""
+    now[0] = 2.0
+    bar.update(4)  # 4 of 10 in 2 s: 3 s to go
+    assert out.getvalue().endswith("4/10 elapsed 0:02 ETA 0:03")
+    now[0] = 2.1
+    bar.update(5)  # too soon to redraw
+    assert "5/10" not in out.getvalue()
+    now[0] = 5.0
+    bar.close()
+    assert out.getvalue().endswith("5/10 elapsed 0:05 ETA 0:05\n")
+
+
+def test_progress_draws_nothing_off_a_terminal():
+    out = io.StringIO()
+    assert list(progress(range(5), 5, "x", out, delay=0.0, every=0.0)) == list(range(5))
+    assert out.getvalue() == ""
