@@ -10,6 +10,7 @@
     polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
     polyplan export MAP --format c|casadi|json --out DIR   the switched law as code
+    polyplan sweep MAP --grid gains.K_V=0.01,0.02   one run per setting -> OUT/sweep/sweep.md
 """
 
 from __future__ import annotations
@@ -261,6 +262,56 @@ def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: boo
                   ctx=ctx)
     except PolyplanError as err:
         _fail(err)
+
+
+@main.command("sweep")
+@click.argument("maps", metavar="[MAP]...", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--pipeline", "sweep_file", type=click.Path(path_type=Path), default=None,
+              help="Sweep file: maps, grid and stages (e.g. pipelines/sweep-fig2.yaml).")
+@click.option("--grid", "grid", multiple=True, metavar="KEY=V1,V2,...",
+              help="A grid axis, e.g. gains.K_V=0.01,0.02 (repeatable; replaces the same key "
+                   "of the sweep file). Values are YAML: [0.06,0.5] is one list.")
+@_out
+@_force
+@click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
+              help="Worker processes of the local cluster (default: all cores).")
+@click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+              metavar="ADDRESS",
+              help="A running Dask scheduler, e.g. tcp://host:8786 (default: "
+                   "$DASK_SCHEDULER_ADDRESS, else a local cluster). Its workers must see "
+                   "--out at the same path.")
+@_verbosity
+def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, ...],
+              out: Path, force: bool, jobs: int | None, scheduler: str | None, quiet: bool,
+              verbose: bool) -> None:
+    """Run the pipeline on every point of a grid of settings over one or more maps.
+
+    Each point is one pipeline run (OUT/<sweep>/<map>-<i>/), executed by Dask: a local
+    cluster by default, or the scheduler at --scheduler. Writes OUT/<sweep>/sweep.csv,
+    sweep.md and sweep.png (robustness against arrival time, Pareto front) and suggests
+    the Pareto-best setting.
+    """
+    import os
+
+    from .progress import Progress
+    from .sweep import plan_sweep, run_sweep
+
+    try:
+        level = _level()
+        plan = plan_sweep(sweep_file, list(maps), list(grid), _geometry_outside())
+        res = run_sweep(plan, out=out.resolve(), jobs=jobs or os.cpu_count() or 1,
+                        scheduler=scheduler or None, force=force,
+                        echo=click.echo if level else None,
+                        progress=(lambda n: Progress(n, "sweep", sys.stderr)) if level else None)
+    except PolyplanError as err:
+        _fail(err)
+    if level >= 2:
+        click.echo((res.folder / "sweep.md").read_text(encoding="utf-8"))
+    if level:
+        best = res.rows[res.best]["point"] if res.best is not None else "none (no point is " \
+            "fully certified with every trajectory arriving)"
+        click.echo(f"[sweep] {len(res.rows)} points, {len(res.front)} on the Pareto front, "
+                   f"suggested: {best} -> {res.folder}/sweep.md")
 
 
 @main.command("export")

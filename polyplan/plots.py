@@ -673,3 +673,60 @@ def sweep_figure(result, name: str) -> Figure:
     ax.grid(alpha=0.3)
     ax.set_title(f"{name}: {result.name}")
     return fig
+
+
+def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: str) -> Figure:
+    """A parameter sweep: robustness (smallest design radius of the exit cells) against the
+    mean arrival time, one point per setting; the Pareto front joined, the suggested point
+    ringed, points that are not fully certified (or do not all arrive) greyed."""
+    fig = Figure(figsize=(6.5, 4.5))
+    ax = fig.add_subplot()
+    usable = [i for i, r in enumerate(rows)
+              if r["mean_arrival_time"] is not None and r["min_rho_design"] is not None]
+    ok = [i for i in usable if _row_ok(rows[i])]
+    bad = [i for i in usable if not _row_ok(rows[i])]
+    if bad:
+        ax.scatter([rows[i]["mean_arrival_time"] for i in bad],
+                   [rows[i]["min_rho_design"] for i in bad], marker="x", color=_NO_VALUE,
+                   label="not fully certified / not all arrive")
+    if ok:
+        ax.scatter([rows[i]["mean_arrival_time"] for i in ok],
+                   [rows[i]["min_rho_design"] for i in ok], color="#4c72b0", label="settings")
+    if front:
+        f = sorted(front, key=lambda i: rows[i]["mean_arrival_time"])
+        ax.plot([rows[i]["mean_arrival_time"] for i in f], [rows[i]["min_rho_design"] for i in f],
+                "-", color="#dd8452", lw=1.5, zorder=1, label="Pareto front")
+    if best is not None:
+        b = rows[best]
+        ax.scatter([b["mean_arrival_time"]], [b["min_rho_design"]], s=220, facecolors="none",
+                   edgecolors="#c44e52", linewidths=2, label=f"suggested: {b['point']}")
+    at: dict[tuple, list[str]] = {}  # points with equal results share one label
+    for i in _sweep_labels(rows, usable):
+        xy = (rows[i]["mean_arrival_time"], rows[i]["min_rho_design"])
+        at.setdefault(xy, []).append(rows[i]["point"].rsplit("-", 1)[-1])
+    for xy, ids in at.items():
+        ax.annotate(",".join(ids), xy, textcoords="offset points", xytext=(4, 4), fontsize=7,
+                    color="#444444")
+    ax.set_xlabel("mean arrival time (s)")
+    ax.set_ylabel("min rho_design over exit cells (map units)")
+    ax.grid(alpha=0.3)
+    if usable:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no point has arrival times", ha="center", va="center",
+                transform=ax.transAxes)
+    ax.set_title(f"sweep {name}: robustness against arrival time")
+    return fig
+
+
+def _row_ok(row: dict) -> bool:
+    return (row.get("error") is None and row.get("certified_fraction") == 1
+            and row.get("arrived") == 1)
+
+
+def _sweep_labels(rows: list[dict], idx: list[int], limit: int = 40) -> list[int]:
+    """At most ``limit`` point labels (evenly spaced in the list)."""
+    if len(idx) <= limit:
+        return idx
+    step = len(idx) / limit
+    return [idx[int(k * step)] for k in range(limit)]

@@ -1,0 +1,256 @@
+"""`polyplan sweep`: grid parsing and its errors, a local run (table, Pareto front, plot,
+nothing written outside --out), and a real dask.distributed scheduler with two workers
+(started here as subprocesses): the same table as the local run, also when a worker is
+killed mid-sweep."""
+
+import contextlib
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from polyplan.cli import main
+from polyplan.errors import ConfigError
+from polyplan.sweep import pareto, parse_grid_option, split_values
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG2 = ROOT / "maps" / "fig2.yaml"
+BIN = Path(sys.executable).parent
+# two points, few random starts: fast, and one of them is the Pareto-best
+GRID = ["--grid", "gains.K_V=0.01,0.03", "--grid", "simulation.random_starts=2"]
+
+
+def _run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def _table(folder: Path) -> list[dict]:
+    """sweep.csv without the timing column (the only one that may differ between runs)."""
+    with open(folder / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r.pop("synthesis_s")
+    return rows
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    r = _run("sweep", FIG2, *GRID, "--jobs", "1", "--out", out)
+    assert r.exit_code == 0, r.output
+    return out / "sweep"
+
+
+def test_values_split_outside_brackets():
+    assert split_values("0.1,[0.06,0.5], [1,2]") == ["0.1", "[0.06,0.5]", "[1,2]"]
+    assert parse_grid_option("gains.K_V=0.01,0.02") == ("gains.K_V", [0.01, 0.02])
+    assert parse_grid_option("decomposition.method=auto,triangles") == (
+        "decomposition.method", ["auto", "triangles"])
+    for bad in ("gains.K_V", "=1,2", "gains.K_V="):
+        with pytest.raises(ConfigError):
+            parse_grid_option(bad)
+
+
+def test_local_sweep_writes_the_table_and_suggests_the_pareto_best(serial):
+    rows = _table(serial)
+    assert [r["point"] for r in rows] == ["fig2-000", "fig2-001"]
+    assert [r["gains.K_V"] for r in rows] == ["[0.01]", "[0.03]"]
+    ok, bad = rows
+    # K_V 0.03 is too fast for two of fig2's cells (tests/test_cli_synthesis: fig2-too-fast)
+    assert float(ok["certified_fraction"]) == 1 and float(bad["certified_fraction"]) < 1
+    assert float(ok["min_rho_design"]) > 0 and float(ok["arrived"]) == 1
+    assert float(ok["mean_arrival_time"]) > 0 and float(ok["mean_path_length"]) > 0
+    assert (ok["pareto"], ok["suggested"]) == ("yes", "yes")
+    assert (bad["pareto"], bad["suggested"]) == ("", "")
+    md = (serial / "sweep.md").read_text()
+    assert "**Suggested:** fig2-000" in md and "| fig2-001 |" in md
+    assert (serial / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # every point is an ordinary run, with its artifacts
+    ctrl = json.loads((serial / "fig2-000" / "fig2" / "synthesize" / "controllers.json").read_text())
+    assert ctrl["gains"]["K_V"] == [0.01]
+
+
+def test_pareto_front_and_suggestion():
+    def row(rho, t, cert=1.0):
+        return {"error": None, "certified_fraction": cert, "arrived": 1.0, "min_rho_design": rho,
+                "mean_arrival_time": t}
+
+    rows = [row(1.0, 10), row(2.0, 20), row(1.5, 15), row(0.5, 12), row(3.0, 5, cert=0.5)]
+    front, best = pareto(rows)
+    assert front == [0, 1, 2]  # (0.5, 12) is dominated by (1.0, 10); the last is not certified
+    assert best == 2  # in the middle of the front: closest to the ideal (2.0, 10)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--grid", "gains.K_X=1,2"], "--grid gains.K_X: unknown key 'gains.K_X' (known: gains.K_h"),
+    (["--grid", "environment.boundary=1"], "a grid key is SECTION.KEY with SECTION one of"),
+    (["--grid", "gains.K_V"], "expected KEY=V1,V2,..."),
+    (["--grid", "gains.K_V=0.01,-0.02"], "gains.K_V: the transversal dynamics"),
+    (["--grid", "synthesis.margin_fraction=0.5,abc"], "synthesis.margin_fraction"),
+])
+def test_bad_grid_is_one_line_exit_2_and_writes_nothing(tmp_path, args, message):
+    r = _run("sweep", FIG2, *args, "--out", tmp_path / "out")
+    assert r.exit_code == 2, r.output
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_sweep_file_is_one_line(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("maps: [m.yaml]\nstages: [decompose, nosuch]\ngrid: {gains.K_V: [0.01]}\n")
+    r = _run("sweep", "--pipeline", f, "--out", tmp_path / "out")
+    assert r.exit_code == 2 and "stages[1]: unknown stage 'nosuch'" in r.stderr, r.stderr
+    r = _run("sweep", "--out", tmp_path / "out")
+    assert r.exit_code == 2 and "no map" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def _clean_env(tmp: Path) -> dict:
+    """TMPDIR, HOME and the working folder in fresh folders, so that a write outside --out
+    shows (Dask's scratch space, its config)."""
+    env = dict(os.environ)
+    for k in ("TMPDIR", "HOME"):
+        (tmp / k).mkdir()
+        env[k] = str(tmp / k)
+    env.pop("DASK_SCHEDULER_ADDRESS", None)
+    env["MPLCONFIGDIR"] = str(tmp / "mpl")  # matplotlib's font cache: not the sweep's doing
+    return env
+
+
+def test_local_cluster_gives_the_serial_table_and_writes_only_under_out(tmp_path, serial):
+    env = _clean_env(tmp_path)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    p = subprocess.run([str(BIN / "polyplan"), "sweep", str(FIG2), *GRID, "--jobs", "2",
+                        "--out", str(tmp_path / "out")], cwd=cwd, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == "", p.stderr
+    assert _table(tmp_path / "out" / "sweep") == _table(serial)
+    for d in ("TMPDIR", "HOME", "cwd"):
+        assert list((tmp_path / d).iterdir()) == [], d
+    assert not (tmp_path / "out" / "sweep" / ".dask").exists()
+
+
+# ---------------------------------------------------------------- a real scheduler
+
+
+def _dask(*args) -> list[str]:
+    exe = BIN / "dask"
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "dask", *args]
+
+
+def _stop(p: subprocess.Popen) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(p.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        p.wait(timeout=10)
+
+
+def _wait_for(cond, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """A dask scheduler and two single-threaded workers, in subprocesses (own process
+    groups), whose tasks sleep 0.5 s first (so that a sweep lasts long enough to kill a
+    worker in the middle). Yields (address, workers); everything is killed after."""
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "POLYPLAN_SWEEP_SLEEP": "0.5"}
+    env.pop("DASK_SCHEDULER_ADDRESS", None)
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            _dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                  "--scheduler-file", str(sched_file)),
+            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True))
+        _wait_for(lambda: sched_file.exists() and sched_file.stat().st_size > 0, 60,
+                  "the scheduler file")
+        _wait_for(lambda: "address" in sched_file.read_text(), 10, "the scheduler address")
+        address = json.loads(sched_file.read_text())["address"]
+        workers = []
+        for i in range(2):
+            (tmp_path / f"w{i}").mkdir()
+            workers.append(subprocess.Popen(
+                _dask("worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                      "--host", "127.0.0.1", "--local-directory", str(tmp_path / f"w{i}"),
+                      "--name", f"w{i}"),
+                cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True))
+        procs += workers
+        from distributed import Client
+
+        with Client(address, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=60)
+        yield address, workers
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+
+
+def test_a_real_scheduler_gives_the_local_table_even_when_a_worker_dies(tmp_path, serial,
+                                                                        cluster):
+    address, workers = cluster
+    out = tmp_path / "remote"
+    r = _run("sweep", FIG2, *GRID, "--scheduler", address, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert _table(out / "sweep") == _table(serial)
+
+    # six points, two workers; one worker (and its nanny) is killed while both are busy
+    grid = ["--grid", "gains.K_V=0.005,0.01,0.015,0.02,0.025,0.03",
+            "--grid", "simulation.random_starts=2"]
+    killed = tmp_path / "killed"
+    env = {**os.environ, "DASK_SCHEDULER_ADDRESS": address}  # the variable, not the option
+    sweep = subprocess.Popen([str(BIN / "polyplan"), "sweep", str(FIG2), *grid, "--out",
+                              str(killed)], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        points = killed / "sweep"
+        _wait_for(lambda: points.is_dir() and len([p for p in points.iterdir()
+                                                   if p.name.startswith("fig2-")]) >= 2,
+                  120, "two points to start")
+        assert sweep.poll() is None, "the sweep ended before a worker could be killed"
+        os.killpg(workers[0].pid, signal.SIGKILL)
+        stdout, stderr = sweep.communicate(timeout=240)
+    finally:
+        _stop(sweep)
+    assert sweep.returncode == 0, stderr
+    rows = _table(killed / "sweep")
+    ids = [r["point"] for r in rows]
+    assert ids == [f"fig2-{i:03d}" for i in range(6)]  # nothing lost, nothing duplicated
+    assert "6 points" in stdout
+    # the same results as the local run, point by point
+    local = tmp_path / "local"
+    r = _run("sweep", FIG2, *grid, "--jobs", "1", "--out", local)
+    assert r.exit_code == 0, r.output
+    assert rows == _table(local / "sweep")
+    # no point folder holds leftovers of the killed task (its rerun cleaned them)
+    for p in (killed / "sweep").iterdir():
+        if p.is_dir():
+            assert sorted(x.name for x in (p / "fig2").iterdir() if not x.name.startswith(".lock")) \
+                == ["check", "decompose", "plan", "simulate", "synthesize"], p
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path):
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        r = _run("sweep", FIG2, "--grid", "gains.K_V=0.01", "--scheduler", "tcp://127.0.0.1:9",
+                 "--out", tmp_path / "out")
+    assert r.exit_code == 2, r.output
+    assert r.stderr.count("\n") == 1 and "cannot reach the Dask scheduler" in r.stderr, r.stderr
