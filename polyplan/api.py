@@ -327,16 +327,18 @@ def _positions(x) -> np.ndarray:
 
 def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,
                formulation: Literal["dual", "vertex"] | None = None,
-               progress: Callable[[Any, int, str], Any] | None = None) -> Design:
+               progress: Callable[[Any, int, str], Any] | None = None,
+               jobs: int = 1) -> Design:
     """Decompose, plan, synthesize and check ``m`` in memory (the pipeline's stage
     functions, no files). ``solver``/``formulation`` override the map's ``synthesis``
-    options. Returns the :class:`Design`, certified or not (see ``Design.failures``)."""
+    options; ``jobs`` processes solve the cells (the same gains for any number).
+    Returns the :class:`Design`, certified or not (see ``Design.failures``)."""
     if isinstance(m, str | Path):
         m = load_map(m)
     if isinstance(m, MapConfig):
         m = Map(m)
     cfg = m.config.with_synthesis(solver=solver, formulation=formulation)
-    ctx = RunContext(allow_infeasible=True)
+    ctx = RunContext(allow_infeasible=True, jobs=jobs)
     if progress is not None:
         ctx.progress = progress
     values = compute(cfg, "check", ctx)

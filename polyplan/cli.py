@@ -67,6 +67,12 @@ def _level() -> int:
     return 0 if quiet else 2 if verbose else 1
 
 
+def _all_cores() -> int:
+    from .synthesis.parallel import default_jobs
+
+    return default_jobs()
+
+
 def _run_context(**kw):
     """(echo, RunContext) for the verbosity of the command line."""
     from .pipeline import RunContext
@@ -134,12 +140,13 @@ def validate(map_file: Path) -> None:
 
 def _run(map_file: Path, out: Path, force: bool, until: str | None,
          pipeline: Path | None = None, solver: str | None = None,
-         formulation: str | None = None, allow_infeasible: bool = False) -> None:
+         formulation: str | None = None, allow_infeasible: bool = False,
+         jobs: int | None = None) -> None:
     from .config import load_map
     from .pipeline import load_pipeline, run
 
     try:
-        echo, ctx = _run_context(allow_infeasible=allow_infeasible)
+        echo, ctx = _run_context(allow_infeasible=allow_infeasible, jobs=jobs or _all_cores())
         stages = load_pipeline(pipeline) if pipeline is not None else None
         cfg = load_map(map_file, allow_geometry_outside=_geometry_outside()).with_synthesis(
             solver=solver, formulation=formulation)
@@ -149,6 +156,10 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
 
 
 def _synthesis_options(f):
+    f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
+                     help="Processes for the synthesize stage (default: all cores; maps of "
+                          "fewer than 128 cells run serially). The gains do not depend on "
+                          "it.")(f)
     f = click.option("--allow-infeasible", is_flag=True,
                      help="Exit 0 even if some cells are infeasible (their diagnostics are "
                           "still written).")(f)
@@ -193,10 +204,10 @@ def _stage_command(stage: str, doc: str) -> None:
     """A subcommand that runs the stages up to ``stage`` (with the synthesis options)."""
 
     def command(map_file: Path, out: Path, force: bool, solver: str | None,
-                formulation: str | None, allow_infeasible: bool, quiet: bool,
-                verbose: bool) -> None:
+                formulation: str | None, allow_infeasible: bool, jobs: int | None,
+                quiet: bool, verbose: bool) -> None:
         _run(map_file, out, force, stage, solver=solver, formulation=formulation,
-             allow_infeasible=allow_infeasible)
+             allow_infeasible=allow_infeasible, jobs=jobs)
 
     command.__doc__ = doc
     main.command(stage)(_map(_out(_force(_synthesis_options(_verbosity(command))))))
@@ -241,9 +252,9 @@ _stage_command("report", """Run every stage of MAP and write OUT/<map>/report.md
 @_verbosity
 def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
             force: bool, solver: str | None, formulation: str | None,
-            allow_infeasible: bool, quiet: bool, verbose: bool) -> None:
+            allow_infeasible: bool, jobs: int | None, quiet: bool, verbose: bool) -> None:
     """Run the pipeline's stages on MAP, skipping those that are up to date."""
-    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible)
+    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible, jobs)
 
 
 @main.command()
@@ -325,7 +336,7 @@ def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, 
               help="Name of the function (and of the files): a C identifier.")
 @_synthesis_options
 def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | None,
-               formulation: str | None, allow_infeasible: bool) -> None:
+               formulation: str | None, allow_infeasible: bool, jobs: int | None) -> None:
     """Synthesize and check MAP in memory, then write its switched law to OUT.
 
     The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
@@ -336,7 +347,7 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
 
     try:
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
-        d = synthesize(m, solver=solver, formulation=formulation)
+        d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores())
         for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
             click.echo(f"wrote {f}")
     except PolyplanError as err:

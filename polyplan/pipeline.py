@@ -63,7 +63,7 @@ check_controllers = _lazy(".certify", "check_controllers")
 run_deformations = _lazy(".deformation", "run_deformations")
 report_md = _lazy(".report", "report_md")
 cell_loop = _lazy(".simulate", "cell_loop")
-design = _lazy(".synthesis.design", "design")
+design_parallel = _lazy(".synthesis.parallel", "design_parallel")
 run_simulations = _lazy(".trajectories", "run_simulations")
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
@@ -82,6 +82,7 @@ class RunContext:
     allow_infeasible: bool = False
     keep_going: bool = False  # a failed verdict is reported but does not stop the run
     verbose: bool = False  # echo the stages' summaries (Markdown tables) too
+    jobs: int = 1  # processes for the synthesize stage (results do not depend on it)
 
 
 @dataclass(frozen=True)
@@ -211,7 +212,8 @@ def _radius_figure(cfg: MapConfig, ctrl, up: dict) -> dict[str, bytes]:
 
 def _design(cfg: MapConfig, up: dict, ctx: RunContext):
     try:
-        return design(cfg.name, up["decompose"], up["plan"], cfg.spec, progress=ctx.progress)
+        return design_parallel(cfg.name, up["decompose"], up["plan"], cfg.spec, ctx.jobs,
+                               progress=ctx.progress)
     except DesignError as err:  # a solver failure: name the map
         raise err.located(cfg.name) from None
 

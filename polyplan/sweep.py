@@ -279,7 +279,7 @@ def run_point(task: Task) -> dict[str, Any]:
     p = task.point
     row: dict[str, Any] = {"point": p.id, "map": p.map, **{k: v for k, v in p.settings}}
     row.update({m: None for m in METRICS})
-    ctx = RunContext(keep_going=True)
+    ctx = RunContext(keep_going=True)  # jobs=1: the sweep's workers are the parallelism
     error = None
     try:
         run(p.cfg, out=task.out, stages=list(task.stages), force=task.force, echo=None, ctx=ctx)

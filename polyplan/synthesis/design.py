@@ -29,6 +29,10 @@ from .solve import CellResult, ConicCache, solve_cell
 #: Relative excess of an absolute design radius over the cell's largest radius that is
 #: still read as equal (round-off of the Charnes-Cooper LP).
 RADIUS_TOL = 1e-9
+#: Every this many cells (by index) the hot-starting solvers start cold, so that the gains
+#: of a cell depend only on its block, not on the cells before: a parallel run that gives
+#: each worker whole blocks is bit-identical to the serial run (synthesis/parallel.py).
+BLOCK = 64
 
 
 @dataclass
@@ -146,8 +150,9 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
 
 def design(name: str, dec: Decomposition, plan: Plan, spec,
            progress: Callable[[Iterable, int, str], Iterable] = _identity,
-           cache: ConicCache | None = None) -> Controllers:
-    """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options."""
+           cache: ConicCache | None = None, cells: range | None = None) -> Controllers:
+    """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options
+    (``cells``: only those indices, a range starting at a multiple of :data:`BLOCK`)."""
     dyn, g, syn = spec.dynamics, spec.gains, spec.synthesis
     gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
     if dyn.order == 2:
@@ -159,9 +164,13 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     weights = syn.weights.model_dump()
     cache = cache or ConicCache()
     t0 = time.perf_counter()
-    cells = []
     specs = cell_specs(dec, plan)
-    for cell in progress(specs, len(specs), "synthesize"):
+    index = range(len(specs)) if cells is None else cells
+    cells = []
+    for i in progress(index, len(index), "synthesize"):
+        if i % BLOCK == 0:
+            cache.cold_start()
+        cell = specs[i]
         offset = dec.centroids[cell.id]
         local = cell.translated(offset)
         t_cell, s_cell = time.perf_counter(), cache.seconds

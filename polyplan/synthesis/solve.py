@@ -39,6 +39,12 @@ SLACK_TOL = 1e-9
 # plugins that print to stdout whatever their options say: when solving, when built
 _CHATTY_CALLS = {"clp", "cbc"}
 _CHATTY_BUILD = _CHATTY_CALLS | {"qpoases"}
+# plugins whose CasADi interface hot-starts every call after the first from the previous
+# one's working set: their result depends (in the last digits) on the calls before it.
+# ConicCache.cold_start() makes their next call start cold (a fresh solver object, about
+# 0.3 ms for qpOASES); the synthesize stage does so at fixed cell indices, so that a cell's
+# gains do not depend on how a parallel run splits the cells (HiGHS keeps no state).
+_HOTSTARTING = {"qpoases"}
 
 
 def _libc_flush() -> None:
@@ -103,6 +109,11 @@ class ConicCache:
         self.builds = 0
         self.calls = 0
         self.seconds = 0.0  # total time inside the solvers
+        self._cold: set[tuple] = set()
+
+    def cold_start(self) -> None:
+        """The next call of every hot-starting solver starts cold, as a new cache would."""
+        self._cold = {k for k in self._solvers if k[0] in _HOTSTARTING}
 
     def solve(self, plugin: str, lp: LinearProgram, hess_diag: np.ndarray | None = None,
               extra_row: tuple[np.ndarray, float] | None = None) -> SolveOutcome:
@@ -121,16 +132,13 @@ class ConicCache:
         if entry is None:
             sp_a = ca.Sparsity.triplet(nr, nc, rows.tolist(), cols.tolist())
             sp_h = ca.Sparsity.triplet(nc, nc, h_idx.tolist(), h_idx.tolist())
-            try:
-                with _quiet(plugin in _CHATTY_BUILD):
-                    solver = ca.conic("cell", plugin, {"a": sp_a, "h": sp_h}, _options(plugin))
-            except RuntimeError as err:
-                first = str(err).strip().splitlines()[-1][:200]
-                raise ConfigError(f"CasADi cannot create a '{plugin}' solver for this problem "
-                                  f"({first})", where="synthesis.solver") from None
-            entry = (solver, sp_a, sp_h)
+            entry = (_build(plugin, sp_a, sp_h), sp_a, sp_h)
             self._solvers[key] = entry
             self.builds += 1
+        elif key in self._cold:  # forget the hot-start state: a fresh solver object
+            entry = (_build(plugin, entry[1], entry[2]), entry[1], entry[2])
+            self._solvers[key] = entry
+            self._cold.discard(key)
         solver, sp_a, sp_h = entry
         args = {"a": ca.DM(sp_a, A[rows, cols]),
                 "g": ca.DM(lp.cost), "lba": ca.DM(lba), "uba": ca.DM(uba),
@@ -150,6 +158,16 @@ class ConicCache:
         self.seconds += seconds
         return SolveOutcome(x, bool(st.get("success")), str(st.get("return_status")),
                             float(res["cost"]), seconds)
+
+
+def _build(plugin: str, sp_a, sp_h):
+    try:
+        with _quiet(plugin in _CHATTY_BUILD):
+            return ca.conic("cell", plugin, {"a": sp_a, "h": sp_h}, _options(plugin))
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[-1][:200]
+        raise ConfigError(f"CasADi cannot create a '{plugin}' solver for this problem "
+                          f"({first})", where="synthesis.solver") from None
 
 
 @dataclass

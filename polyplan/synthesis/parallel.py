@@ -1,0 +1,82 @@
+"""The synthesize stage on several cores: the cells' LPs do not couple, so blocks of cells
+are solved in a process pool and put back in order.
+
+Bit-identical to the serial run: every worker solves whole blocks of
+:data:`~polyplan.synthesis.design.BLOCK` cells, and the serial run starts the
+hot-starting solvers cold at the same block boundaries (HiGHS keeps no state between
+calls), so each cell's gains, slacks and radii are the same numbers, in the same order.
+Only the timings and the count of solver structures built (per process) differ. Maps of
+fewer than :data:`PARALLEL_MIN_CELLS` cells stay serial: starting the pool would cost more
+than it saves.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+
+from .design import BLOCK, Controllers, _identity, design
+
+#: Below this many cells the stage runs serially whatever ``jobs`` says.
+PARALLEL_MIN_CELLS = 128
+#: Tasks per worker (more: a finer progress bar and better balance; fewer: less overhead).
+TASKS_PER_WORKER = 4
+
+_WORK: tuple | None = None  # (name, dec, plan, spec) in a worker process
+
+
+def _init(name, dec, plan, spec) -> None:
+    global _WORK
+    _WORK = (name, dec, plan, spec)
+
+
+def _solve(cells: range) -> Controllers:
+    name, dec, plan, spec = _WORK
+    return design(name, dec, plan, spec, cells=cells)
+
+
+def default_jobs() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def chunks(n: int, parts: int) -> list[range]:
+    """``range(n)`` cut into at most ``parts`` consecutive ranges of whole blocks."""
+    blocks = -(-n // BLOCK)
+    parts = max(1, min(parts, blocks))
+    edges = [round(k * blocks / parts) * BLOCK for k in range(parts + 1)]
+    return [range(a, min(b, n)) for a, b in zip(edges, edges[1:], strict=False) if a < min(b, n)]
+
+
+def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
+                    progress: Callable[[Iterable, int, str], Iterable] = _identity
+                    ) -> Controllers:
+    """:func:`~polyplan.synthesis.design.design` on ``jobs`` processes (serial for small
+    maps or ``jobs`` 1)."""
+    n = len(dec.cells)
+    if jobs <= 1 or n < PARALLEL_MIN_CELLS:
+        return design(name, dec, plan, spec, progress=progress)
+    t0 = time.perf_counter()
+    parts = chunks(n, jobs * TASKS_PER_WORKER)
+    methods = multiprocessing.get_all_start_methods()
+    mp = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    with ProcessPoolExecutor(max_workers=min(jobs, len(parts)), mp_context=mp,
+                             initializer=_init, initargs=(name, dec, plan, spec)) as pool:
+        futures = [pool.submit(_solve, r) for r in parts]
+        results = [f.result() for f in progress(futures, len(futures), "synthesize")]
+    first = results[0]
+    cells = [c for r in results for c in r.cells]
+    stats = {"wall_time_s": time.perf_counter() - t0,
+             "solver_time_s": sum(c.solver_time for c in cells),
+             "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
+             "solver_builds": sum(r.stats["solver_builds"] for r in results),
+             "solver_calls": sum(r.stats["solver_calls"] for r in results),
+             "jobs": min(jobs, len(parts))}
+    return Controllers(first.map, first.order, first.gains, first.input_set, first.velocity_set,
+                       cells, first.solver, first.tiebreak_solver, first.formulation, stats,
+                       first.design)

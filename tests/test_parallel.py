@@ -1,0 +1,77 @@
+"""--jobs N: the synthesize stage on a process pool gives the serial run's controllers to
+the last digit, in the same order; small maps stay serial."""
+
+import json
+
+import numpy as np
+import yaml
+from click.testing import CliRunner
+
+from polyplan.cli import main
+from polyplan.synthesis.design import BLOCK
+from polyplan.synthesis.parallel import PARALLEL_MIN_CELLS, chunks
+
+TIMINGS = ("solve_time_s", "solver_time_s", "tiebreak_time_s")
+
+
+def _hall(tmp_path, k: int = 8):
+    """A square hall with a jittered k x k grid of square pillars (~150 cells for k = 8)."""
+    rng = np.random.default_rng(0)
+    side = 10.0 * (k + 1)
+    holes = []
+    for i in range(k):
+        for j in range(k):
+            x, y = 10 * (i + 1) - 1.5 + rng.uniform(-2, 2), 10 * (j + 1) - 1.5 + rng.uniform(-2, 2)
+            holes.append({"name": f"p{i}-{j}", "vertices": [[x, y], [x + 3, y], [x + 3, y + 3],
+                                                            [x, y + 3]]})
+    data = {"name": "hall", "environment": {"boundary": [[0, 0], [side, 0], [side, side],
+                                                         [0, side]], "holes": holes},
+            "objective": {"kind": "stabilize", "goal": [side - 4.0, side - 4.0]},
+            "gains": {"K_h": [1.0], "K_V": [0.02]}}
+    p = tmp_path / "hall.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def _controllers(folder):
+    data = json.loads((folder / "synthesize" / "controllers.json").read_text())
+    stats = data.pop("stats")
+    for c in data["cells"]:
+        for k in TIMINGS:
+            c.pop(k)
+    return data, stats
+
+
+def test_parallel_synthesis_is_bit_identical_to_serial(tmp_path):
+    m = _hall(tmp_path)
+    out = {}
+    for jobs in (1, 2):
+        r = CliRunner().invoke(main, ["synthesize", str(m), "--jobs", str(jobs), "--out",
+                                      str(tmp_path / f"j{jobs}"), "--allow-infeasible"])
+        assert r.exit_code == 0, r.output
+        out[jobs] = _controllers(tmp_path / f"j{jobs}" / "hall")
+    (serial, s_stats), (par, p_stats) = out[1], out[2]
+    n = len(serial["cells"])
+    assert n >= max(PARALLEL_MIN_CELLS, 2 * BLOCK + 1)  # the pool runs, with several blocks
+    assert p_stats["jobs"] == 2 and "jobs" not in s_stats
+    # json floats are repr()s: equal text is equal bits
+    assert json.dumps(par) == json.dumps(serial)
+    assert [c["id"] for c in par["cells"]] == list(range(n))
+
+
+def test_small_maps_stay_serial(tmp_path):
+    from pathlib import Path
+
+    fig2 = Path(__file__).resolve().parents[1] / "maps" / "fig2.yaml"
+    r = CliRunner().invoke(main, ["synthesize", str(fig2), "--jobs", "2", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    _, stats = _controllers(tmp_path / "fig2")
+    assert "jobs" not in stats
+
+
+def test_chunks_are_whole_blocks_in_order():
+    for n in (1, BLOCK - 1, BLOCK, 3 * BLOCK + 5, 6365):
+        for parts in (1, 2, 8):
+            cs = chunks(n, parts)
+            assert [i for c in cs for i in c] == list(range(n))
+            assert all(c.start % BLOCK == 0 for c in cs) and len(cs) <= parts
