@@ -68,9 +68,13 @@ def _level() -> int:
 
 
 def _all_cores() -> int:
-    from .synthesis.parallel import default_jobs
+    """The cores this process may run on (the default of --jobs)."""
+    import os
 
-    return default_jobs()
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
 
 
 def _run_context(**kw):
@@ -302,15 +306,13 @@ def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, 
     sweep.md and sweep.png (robustness against arrival time, Pareto front) and suggests
     the Pareto-best setting.
     """
-    import os
-
     from .progress import Progress
     from .sweep import plan_sweep, run_sweep
 
     try:
         level = _level()
         plan = plan_sweep(sweep_file, list(maps), list(grid), _geometry_outside())
-        res = run_sweep(plan, out=out.resolve(), jobs=jobs or os.cpu_count() or 1,
+        res = run_sweep(plan, out=out.resolve(), jobs=jobs or _all_cores(),
                         scheduler=scheduler or None, force=force,
                         echo=click.echo if level else None,
                         progress=(lambda n: Progress(n, "sweep", sys.stderr)) if level else None)

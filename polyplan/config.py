@@ -199,7 +199,8 @@ class EnvironmentSpec(_Strict):
         for n in names:
             if not is_name(n):
                 raise ValueError(f"hole name {_clip(n)} must be {NAME_RULE}")
-        dup = {n for n in names if names.count(n) > 1}
+        seen: set[str] = set()
+        dup = {n for n in names if n in seen or seen.add(n)}  # linear: maps have 10,000s
         if dup:
             raise ValueError(f"hole names must be unique; repeated: {', '.join(sorted(dup))}")
         return self
@@ -579,25 +580,8 @@ _MERGE_TAG = "tag:yaml.org,2002:merge"
 _FLOAT_TAG = "tag:yaml.org,2002:float"
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """A SafeLoader with limits: nesting depth (checked while composing, so a deeply nested
-    file cannot exhaust the stack), alias expansion, key types, repeated keys (PyYAML
-    silently keeps the last of two equal keys) and merge keys (refused), each reported
-    with its YAML path; and ``1e308`` read as a number (YAML 1.2; PyYAML needs a dot)."""
-
-    def __init__(self, stream):
-        super().__init__(stream)
-        self._depth = 0
-
-    def compose_node(self, parent, index):
-        self._depth += 1
-        try:
-            if self._depth > MAX_DEPTH:
-                mark = self.peek_event().start_mark
-                raise ConfigError(f"line {mark.line + 1}: nesting deeper than {MAX_DEPTH} levels")
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+class _Limits:
+    """The checks done while constructing (shared by both loaders)."""
 
     def construct_document(self, node):
         _check_nodes(node)
@@ -618,12 +602,74 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return value
 
 
-_UniqueKeyLoader.add_constructor("tag:yaml.org,2002:int", _UniqueKeyLoader.construct_yaml_int)
-_UniqueKeyLoader.add_constructor("tag:yaml.org,2002:str", _UniqueKeyLoader.construct_yaml_str)
-# YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
-_UniqueKeyLoader.add_implicit_resolver(
-    _FLOAT_TAG, re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
+class _UniqueKeyLoader(_Limits, yaml.SafeLoader):
+    """A SafeLoader with limits: nesting depth (checked while composing, so a deeply nested
+    file cannot exhaust the stack), alias expansion, key types, repeated keys (PyYAML
+    silently keeps the last of two equal keys) and merge keys (refused), each reported
+    with its YAML path; and ``1e308`` read as a number (YAML 1.2; PyYAML needs a dot)."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise ConfigError(f"line {mark.line + 1}: nesting deeper than {MAX_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_CSafeLoader = getattr(yaml, "CSafeLoader", None)  # libyaml's parser, if PyYAML has it
+
+
+if _CSafeLoader is not None:
+    class _FastLoader(_Limits, _CSafeLoader):
+        """The same loader on libyaml's parser (about 4x faster on a 3,000-hole map): the
+        constructors and checks are :class:`_Limits`; the nesting depth is checked on the
+        event stream first (:func:`_check_depth`), since libyaml composes in C."""
+else:  # pragma: no cover - PyYAML without libyaml
+    _FastLoader = None
+
+for _loader in (_UniqueKeyLoader, _FastLoader):
+    if _loader is None:
+        continue
+    _loader.add_constructor("tag:yaml.org,2002:int", _loader.construct_yaml_int)
+    _loader.add_constructor("tag:yaml.org,2002:str", _loader.construct_yaml_str)
+    # YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
+    _loader.add_implicit_resolver(
+        _FLOAT_TAG, re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"))
+
+
+def _check_depth(text: str) -> None:
+    """:data:`MAX_DEPTH` on libyaml's event stream, counted as ``_UniqueKeyLoader`` counts
+    it (every node, the root at depth 1), with the same message."""
+    depth = 0
+    for ev in yaml.parse(text, Loader=_CSafeLoader):
+        if isinstance(ev, yaml.NodeEvent):  # scalar, alias, sequence or mapping start
+            if depth + 1 > MAX_DEPTH:
+                raise ConfigError(f"line {ev.start_mark.line + 1}: nesting deeper than "
+                                  f"{MAX_DEPTH} levels")
+            if isinstance(ev, yaml.CollectionStartEvent):
+                depth += 1
+        elif isinstance(ev, yaml.CollectionEndEvent):
+            depth -= 1
+
+
+def _load_text(text: str):
+    """libyaml first; on a syntax error the pure-Python loader reads the text again, so
+    that the message is worded as it always was."""
+    if _FastLoader is not None:
+        try:
+            _check_depth(text)
+            return yaml.load(text, Loader=_FastLoader)  # noqa: S506 - CSafeLoader subclass
+        except yaml.YAMLError:
+            pass
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader subclass
 
 
 def _check_nodes(root) -> None:
@@ -722,7 +768,7 @@ def read_yaml(path: Path) -> Any:
     if len(raw) > MAX_FILE_BYTES:
         raise ConfigError(f"the file has more than {MAX_FILE_BYTES:,} bytes", where=where)
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader subclass
+        return _load_text(text)
     except ConfigError as err:
         raise err.located(where) from None
     except yaml.YAMLError as err:
@@ -848,6 +894,7 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     checks exactly what those stages check; it says nothing about LP feasibility."""
     from .certify import check_gains
     from .geometry.decompose import decompose
+    from .memo import once
     from .planning import make_plan
 
     g = spec.gains
@@ -858,8 +905,8 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     cells = spec.decomposition.cells
     user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
     goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
-    dec = decompose(env, spec.decomposition.method, goal, user)
-    make_plan(dec, env, spec.objective)
+    dec = once(decompose, env, spec.decomposition.method, goal, user)  # the stages reuse them
+    once(make_plan, dec, env, spec.objective)
 
 
 def load_map(path: str | Path, *, allow_geometry_outside: bool = False) -> MapConfig:

@@ -34,6 +34,7 @@ from . import __version__, artifacts
 from .config import MapConfig, Str, _clip, _first_error, _list, _Strict, read_yaml
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
+from .memo import once, take_reused
 from .planning import make_plan
 
 
@@ -152,8 +153,8 @@ register(Stage(
     requires=(),
     sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition", "figures")
     + json.dumps(_goal(cfg)),
-    compute=lambda cfg, up, ctx: decompose(cfg.environment, cfg.spec.decomposition.method,
-                                      _goal(cfg), _user_cells(cfg)),
+    compute=lambda cfg, up, ctx: once(decompose, cfg.environment,  # as validated (memo.py)
+                                      cfg.spec.decomposition.method, _goal(cfg), _user_cells(cfg)),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
         **_figure(cfg, "cells", lambda: plots.cells_figure(cfg.environment, dec, cfg.name)),
@@ -168,7 +169,7 @@ register(Stage(
     name="plan",
     requires=("decompose",),
     sections=lambda cfg: cfg.section_json("objective", "figures"),
-    compute=lambda cfg, up, ctx: make_plan(up["decompose"], cfg.environment, cfg.objective),
+    compute=lambda cfg, up, ctx: once(make_plan, up["decompose"], cfg.environment, cfg.objective),
     files=lambda cfg, plan, up: {
         "plan.json": _json_bytes(artifacts.plan_to_json(plan, up["decompose"])),
         **_figure(cfg, "plan", lambda: plots.plan_figure(cfg.environment, up["decompose"], plan,
@@ -667,8 +668,9 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
             if why and echo is not None:
                 echo(f"[{name}] recomputing: {why}")
             t0 = time.perf_counter()
+            take_reused()
             value = stage.compute(cfg, up, ctx)
-            seconds = time.perf_counter() - t0
+            seconds = time.perf_counter() - t0 + take_reused()  # + validation's share
             files = stage.files(cfg, value, up)
             published = stage.publish(cfg, value, up) if stage.publish is not None else {}
             counts = stage.counts(value)

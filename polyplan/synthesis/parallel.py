@@ -13,7 +13,6 @@ than it saves.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -36,13 +35,6 @@ def _init(name, dec, plan, spec) -> None:
 def _solve(cells: range) -> Controllers:
     name, dec, plan, spec = _WORK
     return design(name, dec, plan, spec, cells=cells)
-
-
-def default_jobs() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 def chunks(n: int, parts: int) -> list[range]:

@@ -1,0 +1,60 @@
+"""The libyaml loader (fast path of read_yaml) gives the pure-Python loader's value, or its
+error message, on every kind of input, hostile ones included."""
+
+import pytest
+import yaml
+
+from polyplan import config
+from polyplan.errors import ConfigError
+
+LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdef", "bcdefg", strict=True))
+
+CASES = {
+    "map": "name: m\nenvironment: {boundary: [[0, 0], [1, 0], [1, 1]]}\n",
+    "floats 1.2": "a: [1e308, -2E-5, 1.5, .5, 7]\n",
+    "depth 40": "[" * 39 + "1" + "]" * 39,
+    "depth 41 scalar": "[" * 40 + "1" + "]" * 40,
+    "depth 41 lists": "[" * 41 + "]" * 41,
+    "deep mappings": "a:\n" + "".join("  " * i + f"k{i}:\n" for i in range(1, 45)) + "  " * 45 + "v\n",
+    "deep on line 3": "x: 1\ny: 2\nz: " + "[" * 45 + "]" * 45 + "\n",
+    "alias in depth": "a: &a [" + "[" * 38 + "]" * 38 + "]\nb: [*a]\n",
+    "billion laughs": LAUGHS,
+    "recursive alias": "a: &a [*a]\n",
+    "repeated key": "a: 1\nb: 2\na: 3\n",
+    "merge key": "base: &b {x: 1}\nm:\n  <<: *b\n",
+    "list key": "? [1, 2]\n: 3\n",
+    "long int": "a: " + "9" * 31 + "\n",
+    "long string": "a: " + "x" * 10_001 + "\n",
+    "syntax error": "a: b: c\n",
+    "unclosed": "a: [1, 2\n",
+    "tab indent": "a:\n\t- 1\n",
+    "bad escape": 'a: "\\q"\n',
+    "two documents": "a: 1\n---\nb: 2\n",
+    "empty": "",
+}
+
+
+def _outcome(load, text):
+    try:
+        return "ok", load(text)
+    except ConfigError as err:
+        return "ConfigError", str(err)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        return "YAMLError", (getattr(err, "problem", None), mark and (mark.line, mark.column))
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_fast_loader_agrees_with_the_python_loader(name):
+    text = CASES[name]
+    fast = _outcome(config._load_text, text)
+    slow = _outcome(lambda t: yaml.load(t, Loader=config._UniqueKeyLoader), text)  # noqa: S506
+    assert fast == slow
+
+
+def test_the_fast_path_is_taken():
+    assert config._FastLoader is not None  # PyYAML wheels ship libyaml
+    with pytest.raises(ConfigError, match="line 1: nesting deeper than 40 levels"):
+        config._check_depth("[" * 41 + "]" * 41)
+    config._check_depth("[" * 39 + "1" + "]" * 39)
