@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-figures regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-figures bench-pipeline regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -20,6 +20,7 @@ help:
 	@echo "make bench-simulate                                   simulation benchmark table"
 	@echo "make bench-falsify                                    certified-but-unsafe count on 200 random maps"
 	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
+	@echo "make bench-pipeline                                   end-to-end CLI times per stage (~1k to ~30k cells)"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -61,6 +62,9 @@ bench-falsify: $(STAMP)
 
 bench-figures: $(STAMP)
 	$(BIN)/python benchmarks/figures.py
+
+bench-pipeline: $(STAMP)
+	$(BIN)/python benchmarks/pipeline.py
 
 # Only when a change is meant to change the stored gains; say why in the commit.
 regen-gains: $(STAMP)
