@@ -75,3 +75,29 @@ def test_chunks_are_whole_blocks_in_order():
             cs = chunks(n, parts)
             assert [i for c in cs for i in c] == list(range(n))
             assert all(c.start % BLOCK == 0 for c in cs) and len(cs) <= parts
+
+
+def test_a_process_with_threads_does_not_fork(tmp_path):
+    """Forking a process that runs threads can deadlock the child: such a caller (here: a
+    thread that is still alive) gets forkserver workers, with the same result."""
+    import threading
+
+    from polyplan.api import synthesize
+    from polyplan.synthesis import parallel
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert parallel._start_method() != "fork"
+        m = _hall(tmp_path, k=8)
+        serial = synthesize(m, jobs=1)
+        par = synthesize(m, jobs=2)
+    finally:
+        stop.set()
+        t.join()
+    assert parallel._start_method() == "fork"
+    n = len(serial.controllers.cells)
+    assert n >= PARALLEL_MIN_CELLS and par.controllers.stats["jobs"] == 2
+    for a, b in zip(serial.controllers.cells, par.controllers.cells, strict=True):
+        assert a.spec.id == b.spec.id and np.array_equal(a.gains["k"], b.gains["k"])

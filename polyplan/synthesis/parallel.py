@@ -13,6 +13,7 @@ than it saves.
 from __future__ import annotations
 
 import multiprocessing
+import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -37,6 +38,15 @@ def _solve(cells: range) -> Controllers:
     return design(name, dec, plan, spec, cells=cells)
 
 
+def _start_method() -> str:
+    """``fork`` (no start-up cost) in a single-threaded process such as the CLI; a process
+    with threads (an event loop, a GUI) must not fork, and gets ``forkserver``."""
+    methods = multiprocessing.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1:
+        return "fork"
+    return "forkserver" if "forkserver" in methods else "spawn"
+
+
 def chunks(n: int, parts: int) -> list[range]:
     """``range(n)`` cut into at most ``parts`` consecutive ranges of whole blocks."""
     blocks = -(-n // BLOCK)
@@ -55,8 +65,7 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
         return design(name, dec, plan, spec, progress=progress)
     t0 = time.perf_counter()
     parts = chunks(n, jobs * TASKS_PER_WORKER)
-    methods = multiprocessing.get_all_start_methods()
-    mp = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    mp = multiprocessing.get_context(_start_method())
     with ProcessPoolExecutor(max_workers=min(jobs, len(parts)), mp_context=mp,
                              initializer=_init, initargs=(name, dec, plan, spec)) as pool:
         futures = [pool.submit(_solve, r) for r in parts]
