@@ -207,8 +207,9 @@ def test_a_real_scheduler_gives_the_local_table_even_when_a_worker_dies(tmp_path
                                                                         cluster):
     address, workers = cluster
     out = tmp_path / "remote"
-    r = _run("sweep", FIG2, *GRID, "--scheduler", address, "--out", out)
-    assert r.exit_code == 0, r.output
+    p = subprocess.run([str(BIN / "polyplan"), "sweep", str(FIG2), *GRID, "--scheduler", address,
+                        "--out", str(out)], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
     assert _table(out / "sweep") == _table(serial)
 
     # six points, two workers; one worker (and its nanny) is killed while both are busy

@@ -132,32 +132,56 @@ class ConicCache:
         if entry is None:
             sp_a = ca.Sparsity.triplet(nr, nc, rows.tolist(), cols.tolist())
             sp_h = ca.Sparsity.triplet(nc, nc, h_idx.tolist(), h_idx.tolist())
-            entry = (_build(plugin, sp_a, sp_h), sp_a, sp_h)
+            entry = _Entry(plugin, _build(plugin, sp_a, sp_h), sp_a, sp_h)
             self._solvers[key] = entry
             self.builds += 1
         elif key in self._cold:  # forget the hot-start state: a fresh solver object
-            entry = (_build(plugin, entry[1], entry[2]), entry[1], entry[2])
+            entry = _Entry(plugin, _build(plugin, entry.sp_a, entry.sp_h), entry.sp_a, entry.sp_h)
             self._solvers[key] = entry
             self._cold.discard(key)
-        solver, sp_a, sp_h = entry
-        args = {"a": ca.DM(sp_a, A[rows, cols]),
-                "g": ca.DM(lp.cost), "lba": ca.DM(lba), "uba": ca.DM(uba),
-                "lbx": ca.DM(lp.lbx), "ubx": ca.DM(lp.ubx)}
+        # The solver's buffer takes the numpy arrays as they are (no casadi.DM per input
+        # and per call): the nonzeros of A in CasADi's (column-major) order, the vectors.
+        args = {"a": A[rows, cols], "g": lp.cost, "lba": lba, "uba": uba, "lbx": lp.lbx,
+                "ubx": lp.ubx}
         if hess_diag is not None:
-            args["h"] = ca.DM(sp_h, hess_diag[h_idx])
+            args["h"] = hess_diag[h_idx]
+        x, cost = np.empty(nc), np.empty(1)
+        keep = [np.ascontiguousarray(args[n], dtype=float) for n in entry.names]
+        for i, arr in zip(entry.slots, keep, strict=True):
+            entry.buffer.set_arg(i, memoryview(arr))
+        entry.buffer.set_res(0, memoryview(x))
+        entry.buffer.set_res(1, memoryview(cost))
         self.calls += 1
         with _quiet(plugin in _CHATTY_CALLS):
             try:
-                res = solver(**args)
+                entry.trigger()
             except RuntimeError as err:
                 return SolveOutcome(np.full(nc, np.nan), False, str(err).splitlines()[0], np.nan,
                                     0.0)
-        st = solver.stats()
-        x = np.array(res["x"]).ravel()
-        seconds = float(st.get("t_wall_solver", 0.0))
+        st = entry.buffer.stats()
+        total = float(st.get("t_wall_solver", 0.0))  # the buffer's memory adds up its calls
+        seconds, entry.t_solver = total - entry.t_solver, total
         self.seconds += seconds
         return SolveOutcome(x, bool(st.get("success")), str(st.get("return_status")),
-                            float(res["cost"]), seconds)
+                            float(cost[0]), seconds)
+
+
+class _Entry:
+    """A cached solver with its sparsity patterns and its call buffer (``Function.buffer``:
+    inputs and outputs are numpy memory, set for every call; the inputs not set, the initial
+    guesses, are zero as in a call without them)."""
+
+    INPUTS = ("h", "g", "a", "lba", "uba", "lbx", "ubx")
+
+    def __init__(self, plugin: str, solver, sp_a, sp_h):
+        self.solver, self.sp_a, self.sp_h = solver, sp_a, sp_h
+        with _quiet(plugin in _CHATTY_BUILD):  # the buffer's memory is a new solver instance
+            self.buffer, self.trigger = solver.buffer()
+        self.t_solver = 0.0  # the buffer's stats add up: seconds inside the solver so far
+        names = solver.name_in()
+        # "h" is set only for a QP: an LP's Hessian has no nonzeros
+        self.names = [n for n in self.INPUTS if n != "h" or sp_h.nnz() > 0]
+        self.slots = [names.index(n) for n in self.names]
 
 
 def _build(plugin: str, sp_a, sp_h):
