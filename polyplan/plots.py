@@ -700,13 +700,15 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
         b = rows[best]
         ax.scatter([b["mean_arrival_time"]], [b["min_rho_design"]], s=220, facecolors="none",
                    edgecolors="#c44e52", linewidths=2, label=f"suggested: {b['point']}")
-    at: dict[tuple, list[str]] = {}  # points with equal results share one label
+    at: dict[tuple, tuple[tuple, list[str]]] = {}  # points with (nearly) equal results share a label
     for i in _sweep_labels(rows, usable):
         xy = (rows[i]["mean_arrival_time"], rows[i]["min_rho_design"])
-        at.setdefault(xy, []).append(rows[i]["point"].rsplit("-", 1)[-1])
-    for xy, ids in at.items():
-        ax.annotate(",".join(ids), xy, textcoords="offset points", xytext=(4, 4), fontsize=7,
+        key = tuple(float(f"{v:.4g}") for v in xy)
+        at.setdefault(key, (xy, []))[1].append(rows[i]["point"].rsplit("-", 1)[-1])
+    for xy, ids in at.values():
+        ax.annotate(",".join(ids), xy, textcoords="offset points", xytext=(5, 5), fontsize=7,
                     color="#444444")
+    ax.margins(0.12)
     ax.set_xlabel("mean arrival time (s)")
     ax.set_ylabel("min rho_design over exit cells (map units)")
     ax.grid(alpha=0.3)
