@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures bench-pipeline regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -22,6 +22,7 @@ help:
 	@echo "make bench-refine                                     refinement benchmark on random maps with too-deep cells"
 	@echo "make bench-realworld                                  the Greek seas (GSHHG coastline): cells before/after refinement"
 	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
+	@echo "make bench-pipeline                                   end-to-end CLI times per stage (~1k to ~30k cells)"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -69,6 +70,9 @@ bench-realworld: $(STAMP)
 
 bench-figures: $(STAMP)
 	$(BIN)/python benchmarks/figures.py
+
+bench-pipeline: $(STAMP)
+	$(BIN)/python benchmarks/pipeline.py
 
 # Only when a change is meant to change the stored gains; say why in the commit.
 regen-gains: $(STAMP)

@@ -22,6 +22,7 @@ def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
         "method": dec.method,
         "goal_vertex": dec.goal_vertex,
         "anchors": [{"vertex": a.vertex, "a": a.a, "b": a.b, "t": a.t} for a in dec.anchors],
+        "wall_points": dec.wall_points,
         "free_space_area": env.area,
         "holes": [h.name for h in env.holes],
         "quality": quality(env, dec),
@@ -36,6 +37,7 @@ def decomposition_from_json(data: dict) -> Decomposition:
         goal_vertex=data["goal_vertex"],
         anchors=tuple(Anchor(int(a["vertex"]), int(a["a"]), int(a["b"]), float(a["t"]))
                       for a in data.get("anchors", ())),
+        wall_points=int(data.get("wall_points", 0)),
     )
 
 

@@ -11,6 +11,7 @@
     polyplan report MAP            everything, one file     -> artifacts/<map>/report.md
     polyplan run MAP [--until S]   the stages of a pipeline file (default: all)
     polyplan export MAP --format c|casadi|json --out DIR   the switched law as code
+    polyplan sweep MAP --grid gains.K_V=0.01,0.02   one run per setting -> OUT/sweep/sweep.md
 """
 
 from __future__ import annotations
@@ -31,12 +32,59 @@ def _fail(err: PolyplanError) -> None:
 
 
 def _progress(it, length: int, label: str):
-    """A progress bar on stderr when there are more than a handful of items."""
-    if length <= 20:
-        yield from it
-        return
-    with click.progressbar(it, length=length, label=label, file=sys.stderr) as bar:
-        yield from bar
+    """A time-based progress bar on stderr (a terminal only; from half a second on)."""
+    from .progress import progress
+
+    yield from progress(it, length, label, sys.stderr)
+
+
+def _no_progress(it, length: int, label: str):
+    return it
+
+
+def _verbosity(f):
+    """-q / -v, on the group and on every command that runs stages (the command's wins)."""
+    f = click.option("-v", "--verbose", "verbose", is_flag=True, default=False,
+                     help="Also print every stage's Markdown tables (they are always written "
+                          "to its summary.md).")(f)
+    f = click.option("-q", "--quiet", "quiet", is_flag=True, default=False,
+                     help="Print nothing but errors and warnings (no stage lines, no progress "
+                          "bar).")(f)
+    return f
+
+
+def _level() -> int:
+    """0 quiet, 1 one line per stage (default), 2 verbose: the tables too."""
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return 1
+    quiet = verbose = False
+    for c in (ctx.find_root(), ctx):
+        quiet = quiet or bool(c.params.get("quiet"))
+        verbose = verbose or bool(c.params.get("verbose"))
+    if quiet and verbose:
+        click.echo("error: -q/--quiet and -v/--verbose exclude each other", err=True)
+        sys.exit(2)
+    return 0 if quiet else 2 if verbose else 1
+
+
+def _all_cores() -> int:
+    """The cores this process may run on (the default of --jobs)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _run_context(**kw):
+    """(echo, RunContext) for the verbosity of the command line."""
+    from .pipeline import RunContext
+
+    level = _level()
+    return (click.echo if level else None,
+            RunContext(progress=_progress if level else _no_progress, verbose=level >= 2, **kw))
 
 
 _out = click.option("--out", "out", default="artifacts", show_default=True,
@@ -62,7 +110,8 @@ def _warn_one_line(message, category, filename, lineno, file=None, line=None) ->
 @click.option("--allow-geometry-outside", is_flag=True,
               help="Let environment.geometry name a file outside the map file's folder "
                    "(an absolute path, '..', a symlink out).")
-def main(allow_geometry_outside: bool) -> None:
+@_verbosity
+def main(allow_geometry_outside: bool, quiet: bool, verbose: bool) -> None:
     """Safe, stabilizing landmark-feedback controllers for robots in polygonal maps.
 
     MAP is a YAML map file (see docs/map-format.md), for example maps/fig2.yaml.
@@ -87,28 +136,35 @@ def validate(map_file: Path) -> None:
     from .config import describe, load_map
 
     try:
-        click.echo(describe(load_map(map_file, allow_geometry_outside=_geometry_outside())))
+        text = describe(load_map(map_file, allow_geometry_outside=_geometry_outside()))
+        if _level():
+            click.echo(text)
     except PolyplanError as err:
         _fail(err)
 
 
 def _run(map_file: Path, out: Path, force: bool, until: str | None,
          pipeline: Path | None = None, solver: str | None = None,
-         formulation: str | None = None, allow_infeasible: bool = False) -> None:
+         formulation: str | None = None, allow_infeasible: bool = False,
+         jobs: int | None = None) -> None:
     from .config import load_map
-    from .pipeline import RunContext, load_pipeline, run
+    from .pipeline import load_pipeline, run
 
     try:
+        echo, ctx = _run_context(allow_infeasible=allow_infeasible, jobs=jobs or _all_cores())
         stages = load_pipeline(pipeline) if pipeline is not None else None
         cfg = load_map(map_file, allow_geometry_outside=_geometry_outside()).with_synthesis(
             solver=solver, formulation=formulation)
-        ctx = RunContext(progress=_progress, allow_infeasible=allow_infeasible)
-        run(cfg, out=out, stages=stages, until=until, force=force, echo=click.echo, ctx=ctx)
+        run(cfg, out=out, stages=stages, until=until, force=force, echo=echo, ctx=ctx)
     except PolyplanError as err:
         _fail(err)
 
 
 def _synthesis_options(f):
+    f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
+                     help="Processes for the synthesize stage (default: all cores; maps of "
+                          "fewer than 128 cells run serially). The gains do not depend on "
+                          "it.")(f)
     f = click.option("--allow-infeasible", is_flag=True,
                      help="Exit 0 even if some cells are infeasible (their diagnostics are "
                           "still written).")(f)
@@ -125,7 +181,8 @@ def _synthesis_options(f):
 @_map
 @_out
 @_force
-def decompose(map_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def decompose(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Partition the free space of MAP into strictly convex cells.
 
     Writes decompose/cells.json (vertices, cells as CCW vertex ids, adjacency) and
@@ -138,7 +195,8 @@ def decompose(map_file: Path, out: Path, force: bool) -> None:
 @_map
 @_out
 @_force
-def plan(map_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def plan(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Give every cell of MAP one exit face (runs decompose first if needed).
 
     Writes plan/plan.json (per cell: mode, exit face, next cell, goal vertex) and
@@ -151,12 +209,13 @@ def _stage_command(stage: str, doc: str) -> None:
     """A subcommand that runs the stages up to ``stage`` (with the synthesis options)."""
 
     def command(map_file: Path, out: Path, force: bool, solver: str | None,
-                formulation: str | None, allow_infeasible: bool) -> None:
+                formulation: str | None, allow_infeasible: bool, jobs: int | None,
+                quiet: bool, verbose: bool) -> None:
         _run(map_file, out, force, stage, solver=solver, formulation=formulation,
-             allow_infeasible=allow_infeasible)
+             allow_infeasible=allow_infeasible, jobs=jobs)
 
     command.__doc__ = doc
-    main.command(stage)(_map(_out(_force(_synthesis_options(command)))))
+    main.command(stage)(_map(_out(_force(_synthesis_options(_verbosity(command))))))
 
 
 _stage_command("synthesize", """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
@@ -203,11 +262,12 @@ _stage_command("report", """Run every stage of MAP and write OUT/<map>/report.md
 @_out
 @_force
 @_synthesis_options
+@_verbosity
 def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
             force: bool, solver: str | None, formulation: str | None,
-            allow_infeasible: bool) -> None:
+            allow_infeasible: bool, jobs: int | None, quiet: bool, verbose: bool) -> None:
     """Run the pipeline's stages on MAP, skipping those that are up to date."""
-    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible)
+    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible, jobs)
 
 
 @main.command()
@@ -215,16 +275,65 @@ def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
                 default=Path("pipelines/paper.yaml"))
 @_out
 @_force
-def paper(pipeline_file: Path, out: Path, force: bool) -> None:
+@_verbosity
+def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
     """Run the paper's experiments (pipelines/paper.yaml) and write OUT/paper/report.md."""
     from .paper import run_paper
-    from .pipeline import RunContext
 
     try:
-        run_paper(pipeline_file, out=out, force=force, echo=click.echo,
-                  ctx=RunContext(progress=_progress))
+        echo, ctx = _run_context()
+        run_paper(pipeline_file, out=out, force=force, echo=echo or (lambda _: None),
+                  ctx=ctx)
     except PolyplanError as err:
         _fail(err)
+
+
+@main.command("sweep")
+@click.argument("maps", metavar="[MAP]...", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--pipeline", "sweep_file", type=click.Path(path_type=Path), default=None,
+              help="Sweep file: maps, grid and stages (e.g. pipelines/sweep-fig2.yaml).")
+@click.option("--grid", "grid", multiple=True, metavar="KEY=V1,V2,...",
+              help="A grid axis, e.g. gains.K_V=0.01,0.02 (repeatable; replaces the same key "
+                   "of the sweep file). Values are YAML: [0.06,0.5] is one list.")
+@_out
+@_force
+@click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
+              help="Worker processes of the local cluster (default: all cores).")
+@click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+              metavar="ADDRESS",
+              help="A running Dask scheduler, e.g. tcp://host:8786 (default: "
+                   "$DASK_SCHEDULER_ADDRESS, else a local cluster). Its workers must see "
+                   "--out at the same path.")
+@_verbosity
+def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, ...],
+              out: Path, force: bool, jobs: int | None, scheduler: str | None, quiet: bool,
+              verbose: bool) -> None:
+    """Run the pipeline on every point of a grid of settings over one or more maps.
+
+    Each point is one pipeline run (OUT/<sweep>/<map>-<i>/), executed by Dask: a local
+    cluster by default, or the scheduler at --scheduler. Writes OUT/<sweep>/sweep.csv,
+    sweep.md and sweep.png (robustness against arrival time, Pareto front) and suggests
+    the Pareto-best setting.
+    """
+    from .progress import Progress
+    from .sweep import plan_sweep, run_sweep
+
+    try:
+        level = _level()
+        plan = plan_sweep(sweep_file, list(maps), list(grid), _geometry_outside())
+        res = run_sweep(plan, out=out.resolve(), jobs=jobs or _all_cores(),
+                        scheduler=scheduler or None, force=force,
+                        echo=click.echo if level else None,
+                        progress=(lambda n: Progress(n, "sweep", sys.stderr)) if level else None)
+    except PolyplanError as err:
+        _fail(err)
+    if level >= 2:
+        click.echo((res.folder / "sweep.md").read_text(encoding="utf-8"))
+    if level:
+        best = res.rows[res.best]["point"] if res.best is not None else "none (no point is " \
+            "fully certified with every trajectory arriving)"
+        click.echo(f"[sweep] {len(res.rows)} points, {len(res.front)} on the Pareto front, "
+                   f"suggested: {best} -> {res.folder}/sweep.md")
 
 
 @main.command("export")
@@ -238,7 +347,7 @@ def paper(pipeline_file: Path, out: Path, force: bool) -> None:
               help="Name of the function (and of the files): a C identifier.")
 @_synthesis_options
 def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | None,
-               formulation: str | None, allow_infeasible: bool) -> None:
+               formulation: str | None, allow_infeasible: bool, jobs: int | None) -> None:
     """Synthesize and check MAP in memory, then write its switched law to OUT.
 
     The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
@@ -249,7 +358,7 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
 
     try:
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
-        d = synthesize(m, solver=solver, formulation=formulation)
+        d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores())
         for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
             click.echo(f"wrote {f}")
     except PolyplanError as err:

@@ -30,18 +30,43 @@ from typing import Annotated, Any
 
 from pydantic import BeforeValidator
 
-from . import __version__, artifacts, plots, summaries
-from .certify import check_controllers
+from . import __version__, artifacts
 from .config import MapConfig, Str, _clip, _first_error, _list, _Strict, read_yaml
-from .deformation import run_deformations
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
+from .memo import once, take_reused
 from .planning import make_plan
-from .refine import refine
-from .report import report_md
-from .simulate import cell_loop
-from .synthesis.design import design
-from .trajectories import run_simulations
+
+
+class _Lazy:
+    """A module imported on first use: a stage command imports only what its stages need
+    (``polyplan decompose`` loads no solver, ``validate`` not even the figures)."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr: str):
+        import importlib
+
+        return getattr(importlib.import_module(self._name, __package__), attr)
+
+
+def _lazy(module: str, name: str):
+    def call(*args, **kwargs):
+        return getattr(_Lazy(module), name)(*args, **kwargs)
+
+    call.__name__ = name
+    return call
+
+
+plots, summaries = _Lazy(".plots"), _Lazy(".summaries")
+check_controllers = _lazy(".certify", "check_controllers")
+run_deformations = _lazy(".deformation", "run_deformations")
+refine = _lazy(".refine", "refine")
+report_md = _lazy(".report", "report_md")
+cell_loop = _lazy(".simulate", "cell_loop")
+design_parallel = _lazy(".synthesis.parallel", "design_parallel")
+run_simulations = _lazy(".trajectories", "run_simulations")
 
 #: Bump when a stage's output for the same inputs changes (invalidates caches).
 ARTIFACT_SCHEMA = 2
@@ -61,6 +86,8 @@ class RunContext:
     #: the refine stage follows (and is on): synthesize's and check's failures are its input,
     #: and its verdict is the one that counts
     refining: bool = False
+    verbose: bool = False  # echo the stages' summaries (Markdown tables) too
+    jobs: int = 1  # processes for the synthesize stage (results do not depend on it)
 
 
 @dataclass(frozen=True)
@@ -130,8 +157,8 @@ register(Stage(
     requires=(),
     sections=lambda cfg: cfg.environment_json() + cfg.section_json("decomposition", "figures")
     + json.dumps(_goal(cfg)),
-    compute=lambda cfg, up, ctx: decompose(cfg.environment, cfg.spec.decomposition.method,
-                                      _goal(cfg), _user_cells(cfg),
+    compute=lambda cfg, up, ctx: once(decompose, cfg.environment,  # as validated (memo.py)
+                                      cfg.spec.decomposition.method, _goal(cfg), _user_cells(cfg),
                                       cfg.spec.decomposition.min_angle),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
@@ -149,7 +176,7 @@ register(Stage(
     name="plan",
     requires=("decompose",),
     sections=lambda cfg: cfg.section_json("objective", "figures"),
-    compute=lambda cfg, up, ctx: make_plan(up["decompose"], cfg.environment, cfg.objective),
+    compute=lambda cfg, up, ctx: once(make_plan, up["decompose"], cfg.environment, cfg.objective),
     files=lambda cfg, plan, up: {
         "plan.json": _json_bytes(artifacts.plan_to_json(plan, up["decompose"])),
         **_figure(cfg, "plan", lambda: plots.plan_figure(cfg.environment, up["decompose"], plan,
@@ -193,7 +220,8 @@ def _radius_figure(cfg: MapConfig, ctrl, up: dict) -> dict[str, bytes]:
 
 def _design(cfg: MapConfig, up: dict, ctx: RunContext):
     try:
-        return design(cfg.name, up["decompose"], up["plan"], cfg.spec, progress=ctx.progress)
+        return design_parallel(cfg.name, up["decompose"], up["plan"], cfg.spec, ctx.jobs,
+                               progress=ctx.progress)
     except DesignError as err:  # a solver failure: name the map
         raise err.located(cfg.name) from None
 
@@ -288,6 +316,7 @@ def _refine_files(cfg: MapConfig, ref, up) -> dict[str, bytes]:
     if ref.rounds:
         files.update(_figure(cfg, "cells", lambda: plots.refinement_figure(
             cfg.environment, up["decompose"], ref, cfg.name)))
+        files.update(_radius_figure(cfg, ref.controllers, {"decompose": dec}))
     return files
 
 
@@ -566,10 +595,10 @@ def _cache_problem(folder: Path, digest: str) -> tuple[bool, str | None]:
             raise ValueError("not an object")
     except (OSError, ValueError):
         return False, "manifest.json is damaged"
-    if data.get("manifest_sha256") != _manifest_digest(data):
-        return False, "manifest.json is damaged (it does not match its own hash)"
     if data.get("input_hash") != digest:
         return False, None
+    if data.get("manifest_sha256") != _manifest_digest(data):
+        return False, "manifest.json is damaged (it does not match its own hash)"
     hashes = data.get("sha256")
     if not isinstance(hashes, dict) or sorted(hashes) != sorted(data.get("files", [])):
         return False, "the manifest records no file hashes"
@@ -740,8 +769,9 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
             if why and echo is not None:
                 echo(f"[{name}] recomputing: {why}")
             t0 = time.perf_counter()
+            take_reused()
             value = stage.compute(cfg, up, ctx)
-            seconds = time.perf_counter() - t0
+            seconds = time.perf_counter() - t0 + take_reused()  # + validation's share
             files = stage.files(cfg, value, up)
             published = stage.publish(cfg, value, up) if stage.publish is not None else {}
             counts = stage.counts(value)
@@ -768,7 +798,7 @@ def _run_locked(cfg, out: Path, root: Path, order: list[str], force: bool, echo,
         reports.append(rep)
         if echo is not None:
             echo(rep.line())
-            if rep.status == "ran" and stage.summary is not None:
+            if rep.status == "ran" and stage.summary is not None and ctx.verbose:
                 echo(stage.summary(cfg, values[name]))
         if stage.verdict is not None:
             try:

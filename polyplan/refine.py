@@ -20,8 +20,9 @@ computed on the whole graph (it is cheap); a cell whose problem (vertices, mode,
 goal) did not change keeps its synthesized controller, so only the touched cells are
 solved again. Stops when every cell is certified, after ``max_rounds`` rounds, when the
 failing cells are all smaller than ``min_cell_size``, at ``max_cells`` cells, or when the
-only failures left are second-order handoffs (FORMULATION 5b: the rows of the cell hold, the
-design does not hand over safely; splitting does not change that).
+only failures left are ones no cut can fix: second-order handoffs (FORMULATION 5b: the rows
+of the cell hold, the design does not hand over safely) and the margin design's "no room"
+when the map itself sets both error radii to 0.
 """
 
 from __future__ import annotations
@@ -71,8 +72,9 @@ class Refinement:
     origin: tuple[int, ...] = ()  # final cell -> the cell of the input decomposition
     how: tuple[str, ...] = ()  # final cell: "kept" | "cut" (it failed) | "conforming"
     unresolved: list[tuple[int, str]] = field(default_factory=list)  # final cell, why
-    #: "certified" | "max_rounds" | "min_cell_size" | "max_cells" | "disabled" | "handoff"
-    #: (only handoff failures are left: second order, not a geometric problem)
+    #: "certified" | "max_rounds" | "min_cell_size" | "no_cut" | "max_cells" | "disabled" |
+    #: "not_geometric" (only failures no cut can fix are left: second-order handoffs, zero
+    #: radii asked for by the map)
     stopped: str = "certified"
     resolved_cells: int = 0  # cells solved again, over all rounds
     reused_cells: int = 0  # cells whose controller was kept
@@ -136,16 +138,21 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
         out.unresolved = [(c.cell, _first_failure(rep, ctrl, c.cell)) for c in rep.failed]
         return out
     kwargs = {} if progress is None else {"progress": progress}
+    syn = spec.synthesis
+    no_room_by_choice = syn.landmark_error == 0 and syn.velocity_error == 0
     for rnd in range(1, max_rounds + 1):
-        # a cell whose rows hold and only its handoff fails (second order, FORMULATION 5b)
-        # is a design problem, not a geometric one: splitting it does not help
+        # failures no cut can fix are left alone: a cell whose rows hold and only its
+        # handoff fails (second order, FORMULATION 5b: the design, not the geometry), and
+        # the margin design's "no room" when the map asks for zero radii itself
         failing = [c.cell for c in rep.failed
-                   if ctrl.cells[c.cell].status != "optimal" or not c.rows_certified
-                   or c.handoff_failure is None]
+                   if (ctrl.cells[c.cell].status != "optimal" or not c.rows_certified
+                       or c.handoff_failure is None)
+                   and not (no_room_by_choice and c.failures
+                            and all("no room for errors" in f for f in c.failures))]
         if not rep.failed:
             break
         if not failing:
-            out.stopped = "handoff"
+            out.stopped = "not_geometric"
             break
         if len(dec.cells) >= max_cells:
             out.stopped = "max_cells"
@@ -163,7 +170,7 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
             break
         res = split(dec, cuts, env.tol)
         if not res.cut_cells:
-            out.stopped = "min_cell_size"
+            out.stopped = "no_cut"  # every cut would have made a degenerate piece
             break
         children: dict[int, list[int]] = {}
         for new, parent in enumerate(res.parents):

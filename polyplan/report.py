@@ -57,7 +57,8 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         "",
         _demote(summaries.synthesis_summary(ctrl)),
         "",
-        *([f"![design radius per cell]({prefix}synthesize/rho_design.png)", ""]
+        *([f"![design radius per cell]({prefix}"
+           f"{'refine' if ref is not None and ref.rounds else 'synthesize'}/rho_design.png)", ""]
           if ctrl.order == 1 else []),
         _demote(summaries.check_summary(cfg.name, check)),
         "",

@@ -37,7 +37,7 @@ def _cuts(dec, cuts):
     return out
 
 
-@given(environments(max_holes=3, touching=False), st.floats(0, 1),
+@given(environments(max_holes=3, touching=True), st.floats(0, 1),
        st.lists(st.tuples(st.floats(0, 1), st.floats(0, np.pi), st.floats(0.05, 0.95)),
                 min_size=1, max_size=8))
 @settings(max_examples=60, deadline=None)
@@ -62,6 +62,36 @@ def test_cuts_keep_a_strictly_convex_conforming_partition(data, goal_s, cuts):
         if Polygon(new.cell_vertices(c)).distance(
                 __import__("shapely").geometry.Point(g)) <= env.tol:
             assert new.goal_vertex in cell
+
+
+@given(environments(max_holes=3, touching=True), st.floats(0, 1), st.sampled_from([5.0, 20.0]),
+       st.sampled_from(["auto", "triangles"]))
+@settings(max_examples=60, deadline=None)
+def test_sliver_repair_keeps_a_valid_partition(data, goal_s, min_angle, method):
+    """Holes touching each other or a wall included (a touch point is one vertex of two
+    rings): the points added on walls lie on them and the result is a valid partition."""
+    env, goal = environment_and_goal(data, goal_s)
+    dec = decompose(env, method, goal=goal, min_angle=min_angle)
+    assert_valid_partition(env.polygon, dec.vertices, dec.cells, env.tol)
+    for a in dec.anchors:
+        p = (1 - a.t) * dec.vertices[a.a] + a.t * dec.vertices[a.b]
+        assert np.hypot(*(dec.vertices[a.vertex] - p)) <= 1e-9 * env.scale and 0 < a.t < 1
+    assert quality(env, dec)["wall_points"] == len(dec.anchors)
+
+
+def test_sliver_repair_on_touching_holes():
+    """Two holes touching at a point of a thin corridor (a sliver next to the touch point):
+    this crashed the first sliver repair, which numbered ring vertices ring by ring."""
+    from polyplan.geometry import RingInput, build_environment
+    env = build_environment(
+        RingInput("environment.boundary", np.array([[0, 0], [100, 0], [100, 4], [0, 4.0]])),
+        [RingInput("h1", np.array([[20, 1], [30, 1], [25, 2.0]]), "h1"),
+         RingInput("h2", np.array([[30, 1], [40, 1.5], [35, 2.5]]), "h2")])
+    plain = decompose(env, "auto", (90, 2), min_angle=0)
+    assert (min_angles(plain.vertices, plain.cells) < 5).any()
+    dec = decompose(env, "auto", (90, 2), min_angle=5)
+    assert_valid_partition(env.polygon, dec.vertices, dec.cells, env.tol)
+    assert dec.anchors
 
 
 def _pillar_hall(k=15):
@@ -228,3 +258,18 @@ def test_a_real_coastline_certifies_after_refinement(tmp_path):
     out = falsify(ref.decomposition, ref.plan, ref.controllers, 10,
                   np.random.default_rng(0), env.scale)
     assert out.crashes == 0 and out.certified == out.cells
+
+
+def test_failures_no_cut_can_fix_are_not_split():
+    """Zero error radii asked for by the map leave every margin exit cell without room:
+    refinement does not split them (it would only multiply the cells) and says why."""
+    spec = FIG2.spec.model_copy(update={"synthesis": FIG2.spec.synthesis.model_copy(
+        update={"landmark_error": 0.0})})
+    dec = decompose(FIG2.environment, "auto", FIG2.objective.goal)
+    plan = plan_stabilize(dec)
+    ctrl = design("fig2", dec, plan, spec)
+    rep = check_controllers(ctrl)
+    assert rep.failed and all("no room" in c.failures[0] for c in rep.failed)
+    ref = refine("fig2", FIG2.environment, FIG2.objective, spec, dec, plan, ctrl, rep)
+    assert ref.rounds == 0 and ref.stopped == "not_geometric" and not ref.certified
+    assert len(ref.decomposition.cells) == len(dec.cells) and ref.unresolved

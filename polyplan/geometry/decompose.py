@@ -57,6 +57,7 @@ class Decomposition:
     #: vertices made on an edge by a split (``geometry/split.py``): ``(vertex, a, b, t)``,
     #: the vertex is ``(1 - t) p_a + t p_b``; deformations carry it along that edge
     anchors: tuple[Anchor, ...] = ()
+    wall_points: int = 0  # the first anchors: points the sliver repair added on walls
 
     @cached_property
     def adjacency(self) -> tuple[Adjacency, ...]:
@@ -118,20 +119,19 @@ def triangulate(env: Environment, steiner: dict | None = None
     ``steiner`` maps a ring edge ``(a, b)`` (ids of the vertex table, in ring order) to the
     points to insert on it, ordered from ``a``; they get ids after the ring vertices, in
     the order of the dict."""
-    vertices, _ = _vertex_table(env)
+    vertices, index = _vertex_table(env)
     polygon = env.polygon
     if steiner:
         extra = [p for pts in steiner.values() for p in pts]
         vertices = np.vstack([vertices, np.asarray(extra, dtype=float)])
-        rings, base = [], 0
-        for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+        rings = []
+        for ring, ids in _ring_ids(env, index):
             out = []
             n = len(ring)
             for k in range(n):
                 out.append(ring[k])
-                out.extend(steiner.get((base + k, base + (k + 1) % n), ()))
+                out.extend(steiner.get((ids[k], ids[(k + 1) % n]), ()))
             rings.append(np.asarray(out))
-            base += n
         polygon = Polygon(rings[0], rings[1:])
     tris = shapely.constrained_delaunay_triangles(polygon)
     coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
@@ -241,12 +241,19 @@ def min_angles(vertices: np.ndarray, cells) -> np.ndarray:
     return out
 
 
+def _ring_ids(env: Environment, index: dict) -> list[tuple[np.ndarray, list[int]]]:
+    """Every ring with the vertex-table ids of its vertices (a touch point, shared by two
+    rings, has one id)."""
+    return [(ring, [index[(float(x), float(y))] for x, y in ring])
+            for ring in [env.boundary, *(h.vertices for h in env.holes)]]
+
+
 def _ring_edges(env: Environment) -> list[tuple[int, int]]:
-    edges, base = [], 0
-    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+    """The wall edges as pairs of vertex-table ids, in ring order."""
+    edges = []
+    for ring, ids in _ring_ids(env, _vertex_table(env)[1]):
         n = len(ring)
-        edges += [(base + k, base + (k + 1) % n) for k in range(n)]
-        base += n
+        edges += [(ids[k], ids[(k + 1) % n]) for k in range(n)]
     return edges
 
 
@@ -512,7 +519,8 @@ def decompose(env: Environment, method: str = "auto", goal=None,
         vertices, cells, goal_id = split_at_goal(vertices, cells, goal, env.tol,
                                                  merge=method != "triangles")
     return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
-                         method=method, goal_vertex=goal_id, anchors=anchors)
+                         method=method, goal_vertex=goal_id, anchors=anchors,
+                         wall_points=len(anchors))
 
 
 def reflex_vertices(env: Environment) -> int:
@@ -553,5 +561,4 @@ def quality(env: Environment, dec: Decomposition) -> dict:
             "max_aspect_ratio": float(max(aspect)), "reflex_vertices": r,
             "cells_per_reflex_vertex": len(dec.cells) / r if r else None,
             "lower_bound": bound, "cells_over_bound": len(dec.cells) / bound,
-            "wall_points": sum(a.vertex < (dec.goal_vertex if dec.goal_vertex is not None
-                                           else len(dec.vertices)) for a in dec.anchors)}
+            "wall_points": dec.wall_points}
