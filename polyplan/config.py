@@ -873,7 +873,7 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
 
         goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
         shrunk, original = inflate(env, r, keep=goal)
-        env = dataclasses.replace(shrunk, original=original)
+        env = dataclasses.replace(shrunk, original=original, radius=r)
     return env
 
 

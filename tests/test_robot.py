@@ -104,3 +104,23 @@ def test_start_or_goal_too_close_to_a_wall_is_an_error_naming_it(tmp_path):
                               "dynamics: {order: 1, input_bound: 1.0}\nrobot: {radius: 1}"))
     r = runner.invoke(main, ["run", str(p), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "moves name vertices of the shrunk map" in r.output, r.output
+
+
+def test_a_start_in_a_part_the_radius_cut_off_says_so(tmp_path):
+    """Two rooms joined by a neck narrower than the robot: the shrunk space falls apart,
+    the part with the goal is kept, and a start in the other room is named for that reason
+    (it is far from every wall)."""
+    p = tmp_path / "dumbbell.yaml"
+    p.write_text("""name: dumbbell
+environment:
+  boundary: [[0, 0], [20, 0], [20, 9], [30, 9], [30, 0], [50, 0], [50, 20], [30, 20],
+             [30, 11], [20, 11], [20, 20], [0, 20]]
+objective: {kind: stabilize, goal: [40, 10]}
+dynamics: {order: 1, input_bound: 1.0}
+robot: {radius: 1.5}
+gains: {K_h: [1.0], K_V: [0.02]}
+simulation: {starts: [[10, 10]]}
+""")
+    r = CliRunner().invoke(main, ["validate", str(p)])
+    assert r.exit_code == 2 and "simulation.starts[0]" in r.output
+    assert "falls apart" in r.output and "Traceback" not in r.output

@@ -48,6 +48,7 @@ class Environment:
     boundary_where: str = "environment.boundary"
     #: with ``robot.radius``: the free space as drawn in the map, before it was shrunk
     original: Polygon | None = None
+    radius: float = 0.0  # robot.radius
 
     @property
     def tol(self) -> float:
@@ -70,6 +71,11 @@ class Environment:
         if self.polygon.distance(p) <= self.tol:
             return None
         if self.original is not None and self.original.distance(p) <= self.tol:
+            walls = shapely.union_all([self.original.exterior, *self.original.interiors])
+            if self.original.contains(p) and walls.distance(p) >= self.radius:
+                return (f"point {fmt_point(point)} keeps robot.radius from every wall, but the "
+                        "free space shrunk by the radius falls apart and it is not in the part "
+                        "that is kept (the one with the goal, or the largest)")
             return (f"point {fmt_point(point)} is closer than robot.radius to a wall or an "
                     "obstacle (outside the free space of the robot's centre)")
         for h in self.holes:
