@@ -289,6 +289,8 @@ class DecompositionSpec(_Strict):
     #: a cell with a smaller angle (degrees) makes the decomposition add points on the
     #: walls and triangulate again (sliver repair); 0 turns it off
     min_angle: Annotated[float, BeforeValidator(_angle)] = 5.0
+    #: cells with a longer diagonal are halved before synthesis (none by default)
+    max_cell_diameter: Positive | None = None
     #: split the cells that are infeasible or not certified, and try again (refine stage)
     refine: Annotated[bool, BeforeValidator(_bool)] = True
     #: at most this many refinement rounds
@@ -952,7 +954,7 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
     goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
     dec = once(decompose, env, spec.decomposition.method, goal, user,  # the stages reuse them
-               spec.decomposition.min_angle)
+               spec.decomposition.min_angle, spec.decomposition.max_cell_diameter)
     once(make_plan, dec, env, spec.objective)
 
 

@@ -159,7 +159,8 @@ register(Stage(
     + json.dumps(_goal(cfg)),
     compute=lambda cfg, up, ctx: once(decompose, cfg.environment,  # as validated (memo.py)
                                       cfg.spec.decomposition.method, _goal(cfg), _user_cells(cfg),
-                                      cfg.spec.decomposition.min_angle),
+                                      cfg.spec.decomposition.min_angle,
+                                      cfg.spec.decomposition.max_cell_diameter),
     files=lambda cfg, dec, up: {
         "cells.json": _json_bytes(artifacts.decomposition_to_json(dec, cfg.environment)),
         "summary.md": summaries.decomposition_summary(cfg.name, cfg.environment, dec).encode(),

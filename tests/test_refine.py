@@ -273,3 +273,17 @@ def test_failures_no_cut_can_fix_are_not_split():
     ref = refine("fig2", FIG2.environment, FIG2.objective, spec, dec, plan, ctrl, rep)
     assert ref.rounds == 0 and ref.stopped == "not_geometric" and not ref.certified
     assert len(ref.decomposition.cells) == len(dec.cells) and ref.unresolved
+
+
+@pytest.mark.parametrize("path,limit", [("office.yaml", 15.0), ("fig7.yaml", 20.0)])
+def test_max_cell_diameter_bounds_every_cell(path, limit):
+    from polyplan.geometry.split import diameter
+    cfg = load_map(ROOT / "maps" / path)
+    goal = cfg.objective.goal if cfg.objective.kind == "stabilize" else None
+    dec = decompose(cfg.environment, "auto", goal, min_angle=5, max_cell_diameter=limit)
+    assert_valid_partition(cfg.environment.polygon, dec.vertices, dec.cells,
+                           cfg.environment.tol)
+    assert max(diameter(dec.cell_vertices(c))[0] for c in range(len(dec.cells))) <= limit
+    assert len(dec.cells) > len(decompose(cfg.environment, "auto", goal, min_angle=5).cells)
+    if goal is not None:
+        assert np.allclose(dec.vertices[dec.goal_vertex], goal)

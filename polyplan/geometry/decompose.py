@@ -488,12 +488,14 @@ def _steiner_anchors(env: Environment, vertices: np.ndarray, steiner: dict) -> t
 
 def decompose(env: Environment, method: str = "auto", goal=None,
               user_cells: list[tuple[str, np.ndarray]] | None = None,
-              min_angle: float = 0.0) -> Decomposition:
+              min_angle: float = 0.0, max_cell_diameter: float | None = None
+              ) -> Decomposition:
     """The decompose stage (pure): environment -> strictly convex conforming cells.
 
     ``min_angle`` (degrees, not for user cells): when a cell has a smaller angle, Steiner
     points are added on the walls (:func:`sliver_steiner_points`) and the free space is
-    triangulated and merged once more."""
+    triangulated and merged once more. ``max_cell_diameter``: cells with a longer diagonal
+    are halved across it (neighbours fanned to stay conforming) until none is left."""
     if method not in METHODS:
         raise GeometryError(f"unknown method '{method}' (use one of {', '.join(METHODS)})",
                             where="decomposition.method")
@@ -518,9 +520,37 @@ def decompose(env: Environment, method: str = "auto", goal=None,
     if goal is not None:
         vertices, cells, goal_id = split_at_goal(vertices, cells, goal, env.tol,
                                                  merge=method != "triangles")
-    return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
-                         method=method, goal_vertex=goal_id, anchors=anchors,
-                         wall_points=len(anchors))
+    dec = Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
+                        method=method, goal_vertex=goal_id, anchors=anchors,
+                        wall_points=len(anchors))
+    if max_cell_diameter is not None:
+        dec = limit_diameter(dec, max_cell_diameter, env.tol)
+    return dec
+
+
+#: Halving rounds of :func:`limit_diameter` at most (each halves the longest cells).
+MAX_HALVINGS = 40
+
+
+def limit_diameter(dec: Decomposition, limit: float, tol: float) -> Decomposition:
+    """Halve every cell whose longest diagonal exceeds ``limit`` across that diagonal, and
+    repeat (``decomposition.max_cell_diameter``)."""
+    from .split import Cut, diameter, split
+
+    for _ in range(MAX_HALVINGS):
+        cuts = []
+        for c in range(len(dec.cells)):
+            d, a, b = diameter(dec.cell_vertices(c))
+            if d > limit:
+                w = (b - a) / d
+                cuts.append(Cut(c, (float(w[0]), float(w[1])), float(w @ (0.5 * (a + b)))))
+        if not cuts:
+            return dec
+        res = split(dec, cuts, tol)
+        if not res.cut_cells:
+            return dec
+        dec = res.decomposition
+    return dec
 
 
 def reflex_vertices(env: Environment) -> int:
