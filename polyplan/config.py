@@ -698,7 +698,7 @@ def _check_depth(text: str) -> None:
 def _load_text(text: str):
     """libyaml first; on a syntax error the pure-Python loader reads the text again, so
     that the message is worded as it always was."""
-    if _FastLoader is not None:
+    if _FastLoader is not None and "\t" not in text:  # libyaml accepts tabs PyYAML refuses
         try:
             _check_depth(text)
             return yaml.load(text, Loader=_FastLoader)  # noqa: S506 - CSafeLoader subclass
@@ -802,6 +802,13 @@ def read_yaml(path: Path) -> Any:
         raise ConfigError(f"cannot read the file: {err.strerror or err}", where=where) from None
     if len(raw) > MAX_FILE_BYTES:
         raise ConfigError(f"the file has more than {MAX_FILE_BYTES:,} bytes", where=where)
+    return read_yaml_text(text, where)
+
+
+def read_yaml_text(text: str, where: str) -> Any:
+    """YAML text (a file's, or a command-line value) within the limits above."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ConfigError(f"the text has more than {MAX_FILE_BYTES:,} characters", where=where)
     try:
         return _load_text(text)
     except ConfigError as err:

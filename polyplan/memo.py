@@ -7,6 +7,7 @@ are kept, with references to their arguments, so an identity cannot be reused.""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import OrderedDict
 from typing import Any
@@ -16,6 +17,7 @@ from pydantic import BaseModel
 _KEEP = 4
 _MEMO: OrderedDict[tuple, tuple[Any, tuple, float]] = OrderedDict()
 _reused = 0.0  # seconds of computation handed out from the memo since the last take_reused()
+_LOCK = threading.Lock()  # API callers may use threads
 
 
 def _key(x) -> Any:
@@ -32,17 +34,19 @@ def once(fn, *args, **kwargs):
     """``fn(*args, **kwargs)``, or its value from a recent call with the same arguments."""
     global _reused
     key = (fn.__module__, fn.__qualname__, _key(args), _key(sorted(kwargs.items())))
-    hit = _MEMO.get(key)
-    if hit is not None:
-        _MEMO.move_to_end(key)
-        _reused += hit[2]
-        return hit[0]
+    with _LOCK:
+        hit = _MEMO.get(key)
+        if hit is not None:
+            _MEMO.move_to_end(key)
+            _reused += hit[2]
+            return hit[0]
     t0 = time.perf_counter()
     value = fn(*args, **kwargs)
-    # the references to the arguments keep their identities valid
-    _MEMO[key] = (value, (args, kwargs), time.perf_counter() - t0)
-    while len(_MEMO) > _KEEP:
-        _MEMO.popitem(last=False)
+    with _LOCK:
+        # the references to the arguments keep their identities valid
+        _MEMO[key] = (value, (args, kwargs), time.perf_counter() - t0)
+        while len(_MEMO) > _KEEP:
+            _MEMO.popitem(last=False)
     return value
 
 
@@ -50,5 +54,6 @@ def take_reused() -> float:
     """Seconds that the values handed out since the last call took to compute (a stage
     that reused validation's result reports the time of the computation, not ~0)."""
     global _reused
-    seconds, _reused = _reused, 0.0
+    with _LOCK:
+        seconds, _reused = _reused, 0.0
     return seconds

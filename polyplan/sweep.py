@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-import yaml
 from pydantic import BeforeValidator, ValidationError
 
 from .config import (
@@ -50,9 +49,22 @@ from .config import (
     is_name,
     load_map,
     read_yaml,
+    read_yaml_text,
 )
 from .errors import ConfigError, PolyplanError
-from .pipeline import STAGES, RunContext, _inside, _os_error, locked, run, write_file_atomic
+from .pipeline import (
+    STAGES,
+    RunContext,
+    _inside,
+    _os_error,
+    locked,
+    run,
+    stage_order,
+    write_file_atomic,
+)
+
+#: At most this many points in one sweep (a few short --grid options multiply quickly).
+MAX_POINTS = 10_000
 
 #: The stages a point runs unless the sweep file says otherwise (simulate: arrival times).
 DEFAULT_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate"]
@@ -128,9 +140,10 @@ def parse_grid_option(text: str) -> tuple[str, list[Any]]:
         if not v:
             raise ConfigError("an empty value", where=f"--grid {key}")
         try:
-            out.append(yaml.safe_load(v))
-        except yaml.YAMLError:
-            raise ConfigError(f"cannot read the value {_clip(v)}", where=f"--grid {key}") from None
+            out.append(read_yaml_text(v, f"--grid {_clip(key)}"))
+        except ConfigError as err:
+            raise ConfigError(f"cannot read the value {_clip(v)}: {_clip(err.detail)}",
+                              where=f"--grid {_clip(key)}") from None
     return key, out
 
 
@@ -175,6 +188,10 @@ def make_points(cfgs: list[MapConfig], grid: dict[str, tuple[list[Any], str]]) -
     """Every combination of the grid's values on every map (the first key varies slowest),
     each validated as a map would be (schema, gains' poles, a plan exists). ``grid`` maps
     a key to (values, where it was given)."""
+    size = len(cfgs) * math.prod(len(v) for v, _ in grid.values())
+    if size > MAX_POINTS:
+        raise ConfigError(f"the grid has {size:,} points; at most {MAX_POINTS:,} are run",
+                          where=next(iter(grid.values()))[1] if grid else "sweep")
     points = []
     for cfg in cfgs:
         base = cfg.spec.model_dump(mode="json")
@@ -285,23 +302,31 @@ def run_point(task: Task) -> dict[str, Any]:
         run(p.cfg, out=task.out, stages=list(task.stages), force=task.force, echo=None, ctx=ctx)
     except PolyplanError as err:
         error = str(err)
-    row.update(_metrics(Path(task.out) / p.cfg.name))
+    except Exception as err:  # noqa: BLE001 - a point that crashes is a row, not a lost sweep
+        error = f"{type(err).__name__}: {_clip(str(err))}"
+    row.update(_metrics(Path(task.out) / p.cfg.name, stage_order(list(task.stages), None)))
     row["error"] = error
     return row
 
 
-def _read(path: Path):
+def _read_json(path: Path):
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
 
 
-def _metrics(folder: Path) -> dict[str, Any]:
-    """The point's numbers from its artifacts: the final (refined) design when the refine
-    stage ran, else the first one; synthesis time is the synthesize stage's."""
+def _metrics(folder: Path, ran: list[str]) -> dict[str, Any]:
+    """The point's numbers from the artifacts of the stages this run ran or verified
+    (``ran``; a folder left by an earlier sweep with other stages is never read): the
+    final (refined) design when the refine stage ran, else the first one; synthesis time is
+    the synthesize stage's."""
     out: dict[str, Any] = {}
-    final = folder / "refine" if (folder / "refine" / "check.json").is_file() else None
+
+    def _read(path: Path):
+        return _read_json(path) if path.relative_to(folder).parts[0] in ran else None
+
+    final = folder / "refine" if "refine" in ran else None
     ctrl = _read((final or folder / "synthesize") / "controllers.json")
     if ctrl is not None:
         cells = ctrl["cells"]
@@ -330,6 +355,18 @@ def _metrics(folder: Path) -> dict[str, Any]:
 
 class SchedulerError(PolyplanError):
     """The Dask scheduler cannot be reached (exit 2)."""
+
+
+def _collect_quietly() -> None:
+    import gc
+    import sys
+
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda *_: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 def _quiet_dask() -> None:
@@ -371,6 +408,7 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
         except (OSError, TimeoutError, ValueError) as err:
             if cluster is not None:
                 cluster.close()
+            _collect_quietly()  # the half-built client's __del__ would print a traceback
             raise SchedulerError(f"cannot reach the Dask scheduler ({type(err).__name__}: "
                                  f"{_clip(str(err))})", where=scheduler or "LocalCluster") from None
         try:
@@ -380,7 +418,10 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
                                      pure=False, retries=2): i for i, t in enumerate(tasks)}
             for fut in as_completed(list(futures), loop=client.loop):
                 i = futures[fut]
-                rows[i] = fut.result()
+                try:
+                    rows[i] = fut.result()
+                except Exception as err:  # noqa: BLE001 - e.g. KilledWorker after the retries
+                    rows[i] = _error_row(tasks[i], f"{type(err).__name__}: {_clip(str(err))}")
                 on_done(i, rows[i])
         finally:
             client.close()
@@ -392,13 +433,25 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
 # --------------------------------------------------------------------------- results
 
 
+def _error_row(task: Task, error: str) -> dict:
+    p = task.point
+    row: dict[str, Any] = {"point": p.id, "map": p.map, **{k: v for k, v in p.settings}}
+    row.update({m: None for m in METRICS})
+    row["error"] = error
+    return row
+
+
+def _finite(x) -> bool:
+    return x is not None and math.isfinite(float(x))
+
+
 def pareto(rows: list[dict]) -> tuple[list[int], int | None]:
     """Indices of the Pareto front (largest ``min_rho_design``, smallest mean arrival time)
     among the points that are fully certified and all arrive, and the suggested one: the
     front point closest to the ideal (both objectives normalized over the front)."""
     ok = [i for i, r in enumerate(rows) if r["error"] is None and r["certified_fraction"] == 1
-          and r["arrived"] == 1 and r["min_rho_design"] is not None
-          and r["mean_arrival_time"] is not None]
+          and r["arrived"] == 1 and _finite(r["min_rho_design"])
+          and _finite(r["mean_arrival_time"])]
     front = []
     for i in ok:
         ri, ti = rows[i]["min_rho_design"], rows[i]["mean_arrival_time"]

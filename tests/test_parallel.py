@@ -101,3 +101,30 @@ def test_a_process_with_threads_does_not_fork(tmp_path):
     assert n >= PARALLEL_MIN_CELLS and par.controllers.stats["jobs"] == 2
     for a, b in zip(serial.controllers.cells, par.controllers.cells, strict=True):
         assert a.spec.id == b.spec.id and np.array_equal(a.gains["k"], b.gains["k"])
+
+
+def test_the_memo_is_safe_from_threads():
+    """API callers may validate and synthesize from several threads: the memo's lookups
+    and evictions are locked (a KeyError escaped before)."""
+    import threading
+
+    from polyplan.memo import once
+
+    def work(k):
+        return k * 2
+
+    errors = []
+
+    def run(t):
+        try:
+            for i in range(2000):
+                assert once(work, (t * 7 + i) % 9) == 2 * ((t * 7 + i) % 9)
+        except Exception as err:  # noqa: BLE001
+            errors.append(err)
+
+    threads = [threading.Thread(target=run, args=(t,)) for t in range(6)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []

@@ -92,6 +92,39 @@ def test_pareto_front_and_suggestion():
     assert best == 2  # in the middle of the front: closest to the ideal (2.0, 10)
 
 
+def test_a_point_never_reads_an_earlier_sweeps_stages(tmp_path):
+    """Point folders are named by index: a second sweep into the same folder with fewer
+    stages and an uncertified setting must not report the first sweep's results."""
+    out = tmp_path / "out"
+    r = _run("sweep", FIG2, "--grid", "gains.K_V=0.02", "--grid", "simulation.random_starts=1",
+             "--jobs", "1", "--out", out)
+    assert r.exit_code == 0, r.output
+    f = tmp_path / "sweep.yaml"
+    f.write_text(f"name: sweep\nmaps: [{FIG2}]\nstages: [decompose, plan, synthesize, check]\n"
+                 "grid: {gains.K_V: [5.0], decomposition.refine: [false]}\n")
+    r = _run("sweep", "--pipeline", f, "--jobs", "1", "--out", out)
+    assert r.exit_code == 0, r.output
+    row = _table(out / "sweep")[0]
+    chk = json.loads((out / "sweep" / "fig2-000" / "fig2" / "check" / "check.json").read_text())
+    assert chk["certified_cells"] < chk["cells_total"]
+    assert float(row["certified_fraction"]) < 1 and row["arrived"] == ""
+    assert row["suggested"] == "" and row["pareto"] == ""
+
+
+def test_hostile_or_huge_grids_are_one_line_errors(tmp_path):
+    for grid, message in [("gains.K_V=&a [*a]", "cannot read the value"),
+                          ("gains.K_V=" + "[" * 5000, "cannot read the value")]:
+        r = _run("sweep", FIG2, "--grid", grid, "--out", tmp_path / "o")
+        assert r.exit_code == 2 and r.stderr.count("\n") == 1 and message in r.stderr, r.output
+        assert len(r.stderr) < 600
+    many = ",".join(str(0.01 + i * 1e-4) for i in range(100))
+    r = _run("sweep", FIG2, "--grid", f"gains.K_V={many}", "--grid", f"gains.K_h={many}",
+             "--grid", f"synthesis.margin_fraction={','.join(['0.5'] * 100)}",
+             "--out", tmp_path / "o")
+    assert r.exit_code == 2 and "1,000,000 points; at most 10,000" in r.stderr, r.output
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("args, message", [
     (["--grid", "gains.K_X=1,2"], "--grid gains.K_X: unknown key 'gains.K_X' (known: gains.K_h"),
     (["--grid", "environment.boundary=1"], "a grid key is SECTION.KEY with SECTION one of"),

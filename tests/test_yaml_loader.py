@@ -32,6 +32,11 @@ CASES = {
     "bad escape": 'a: "\\q"\n',
     "two documents": "a: 1\n---\nb: 2\n",
     "empty": "",
+    # libyaml accepts tabs as separators where PyYAML refuses them (found by review)
+    "tab after colon": "a:\t1\n",
+    "tab before comment": "a: 1\t# c\n",
+    "tab in flow list": "a: [1,\t2]\n",
+    "tab in flow map": "a: {b:\t1}\n",
 }
 
 

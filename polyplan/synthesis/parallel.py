@@ -13,11 +13,14 @@ than it saves.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
+from ..errors import PipelineError
 from .design import BLOCK, Controllers, _identity, design
 
 #: Below this many cells the stage runs serially whatever ``jobs`` says.
@@ -66,10 +69,23 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
     t0 = time.perf_counter()
     parts = chunks(n, jobs * TASKS_PER_WORKER)
     mp = multiprocessing.get_context(_start_method())
-    with ProcessPoolExecutor(max_workers=min(jobs, len(parts)), mp_context=mp,
-                             initializer=_init, initargs=(name, dec, plan, spec)) as pool:
+    jobs = min(jobs, os.cpu_count() or 1, len(parts))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp, initializer=_init,
+                               initargs=(name, dec, plan, spec))
+    try:
         futures = [pool.submit(_solve, r) for r in parts]
         results = [f.result() for f in progress(futures, len(futures), "synthesize")]
+    except BrokenProcessPool:
+        raise PipelineError("a synthesis worker process died (out of memory, or the solver "
+                            "crashed); rerun with --jobs 1 to see where",
+                            where="synthesize") from None
+    except BaseException:  # Ctrl-C, a design error: stop the queued blocks, do not wait
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     first = results[0]
     cells = [c for r in results for c in r.cells]
     stats = {"wall_time_s": time.perf_counter() - t0,
@@ -77,7 +93,7 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
              "solver_builds": sum(r.stats["solver_builds"] for r in results),
              "solver_calls": sum(r.stats["solver_calls"] for r in results),
-             "jobs": min(jobs, len(parts))}
+             "jobs": jobs}
     return Controllers(first.map, first.order, first.gains, first.input_set, first.velocity_set,
                        cells, first.solver, first.tiebreak_solver, first.formulation, stats,
                        first.design)
