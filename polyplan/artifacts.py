@@ -6,6 +6,8 @@ their keys are a contract that later stages and other tools read.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .geometry.decompose import Anchor, Decomposition, quality
@@ -275,6 +277,28 @@ def simulation_from(data: dict, npz) -> object:
 
 
 # ---------------------------------------------------------------------- deform/
+
+
+@dataclass(frozen=True)
+class LoadedDeform:
+    """The deform stage read back from its folder: ``deform.json`` and the ``summary.md`` the
+    stage wrote from the full value (the per-variant vertices and trajectories are not kept
+    in the files, so the value itself cannot be rebuilt; what the report shows can)."""
+
+    data: dict
+    summary: str
+
+    @property
+    def names(self) -> list[tuple[str, str, bool]]:
+        """(name, kind, is a sweep) of every deformation, as :func:`deform_names` gives."""
+        return [(d["name"], d["kind"], d["kind"] != "jitter" and len(d["variants"]) > 1)
+                for d in self.data["deformations"]]
+
+
+def deform_names(rep) -> list[tuple[str, str, bool]]:
+    if isinstance(rep, LoadedDeform):
+        return rep.names
+    return [(d.name, d.kind, d.kind != "jitter" and len(d.variants) > 1) for d in rep.results]
 
 
 def deform_to_json(rep) -> dict:

@@ -422,9 +422,9 @@ register(Stage(
     sections=lambda cfg: cfg.section_json("deformations", "simulation", "figures"),
     compute=lambda cfg, up, ctx: run_deformations(cfg, *_final(up)[:3], ctx.progress),
     files=_deform_files,
-    load=lambda d: _read_json(d / "deform.json"),
-    counts=lambda rep: {"deformations": len(rep.results) if hasattr(rep, "results")
-                        else len(rep["deformations"])},
+    load=lambda d: artifacts.LoadedDeform(_read_json(d / "deform.json"),
+                                          (d / "summary.md").read_text(encoding="utf-8")),
+    counts=lambda rep: {"deformations": len(artifacts.deform_names(rep))},
     help="reuse the stored gains on the map's deformations: certificates and simulations",
     summary=lambda cfg, rep: summaries.deform_summary(rep),
 ))

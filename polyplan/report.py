@@ -71,18 +71,17 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         f"![states]({prefix}simulate/states.png)",
         "",
     ]
-    if isinstance(deform, dict):  # read back from deform.json (the stage was skipped)
-        names = [(d["name"], d["kind"], d["kind"] != "jitter" and len(d["variants"]) > 1)
-                 for d in deform["deformations"]]
-        text = None
-    elif deform is not None:
-        names = [(d.name, d.kind, d.kind != "jitter" and len(d.variants) > 1)
-                 for d in deform.results]
-        text = _demote(summaries.deform_summary(deform))
+    if deform is not None:
+        from .artifacts import LoadedDeform, deform_names
+
+        names = deform_names(deform)
+        # read back (the stage was skipped): the summary it wrote from the full value
+        text = _demote(deform.summary if isinstance(deform, LoadedDeform)
+                       else summaries.deform_summary(deform))
     else:
         names, text = [], None
     if names:
-        lines += [text or "## Deformations\n\nSee `deform/summary.md`.", ""]
+        lines += [text, ""]
         for name, _kind, sweep in names:
             lines += [f"![{name}]({prefix}deform/{name}.png)", ""]
             if sweep:

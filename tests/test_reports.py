@@ -35,3 +35,24 @@ def test_a_failed_design_still_writes_its_report(tmp_path):
     assert "the design failed" in text and "handoff to cell" in text
     assert not _links_exist(report)
     assert not (tmp_path / "fig2-order2" / "simulate").exists()  # stopped at the check
+
+
+def test_the_report_does_not_depend_on_the_cache_state(tmp_path):
+    """Delete report/ and run again: deform is read back from its folder (skipped) and the
+    report is byte for byte the one written when every stage ran."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from polyplan.cli import main
+
+    fig7 = Path(__file__).resolve().parents[1] / "maps" / "fig7.yaml"
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["run", str(fig7), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    first = (out / "fig7" / "report.md").read_bytes()
+    assert b"## Deformations" in first and b"See `deform/summary.md`" not in first
+    shutil.rmtree(out / "fig7" / "report")
+    r = CliRunner().invoke(main, ["run", str(fig7), "--out", str(out)])
+    assert r.exit_code == 0 and "[deform] skipped" in r.output and "[report] ran" in r.output
+    assert (out / "fig7" / "report.md").read_bytes() == first
