@@ -136,3 +136,21 @@ def test_progress_draws_nothing_off_a_terminal():
     out = io.StringIO()
     assert list(progress(range(5), 5, "x", out, delay=0.0, every=0.0)) == list(range(5))
     assert out.getvalue() == ""
+
+
+def test_quiet_silences_the_qp_solver_too(tmp_path):
+    """qpOASES prints its error chains (e.g. 'Premature homotopy termination') whatever its
+    printLevel; on the pillar hall with CLP one such line reached stdout under -q."""
+    import yaml
+    from map_texts import pillar_hall
+
+    m = tmp_path / "pillar-hall.yaml"
+    m.write_text(yaml.safe_dump(pillar_hall()))
+    # a subprocess: the solver writes to file descriptor 1, which CliRunner does not see
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "polyplan.cli", "-q", "synthesize", str(m),
+                        "--solver", "clp", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == "" and r.stderr == ""

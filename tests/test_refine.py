@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from map_texts import pillar_hall
 from partition_checks import assert_valid_partition
 from strategies import environment_and_goal, environments
 
@@ -94,17 +95,6 @@ def test_sliver_repair_on_touching_holes():
     assert dec.anchors
 
 
-def _pillar_hall(k=15):
-    holes = [{"name": f"p{i}_{j}", "vertices": [[5 + 10 * i, 5 + 10 * j], [7 + 10 * i, 5 + 10 * j],
-                                               [7 + 10 * i, 7 + 10 * j], [5 + 10 * i, 7 + 10 * j]]}
-             for i in range(k) for j in range(k)]
-    L = 10 * k + 2
-    return {"name": "pillar-hall",
-            "environment": {"boundary": [[0, 0], [L, 0], [L, L], [0, L]], "holes": holes},
-            "objective": {"kind": "stabilize", "goal": [2, 2]},
-            "gains": {"K_h": [1.0], "K_V": [0.02]}}
-
-
 def _design(cfg):
     dec = decompose(cfg.environment, "auto", cfg.objective.goal,
                     min_angle=cfg.spec.decomposition.min_angle)
@@ -118,7 +108,7 @@ def test_pillar_hall_certifies_with_default_gains_and_no_slivers():
     152-unit square. Without the sliver repair its walls are fanned from the corners
     into 20 infeasible slivers; with it every cell certifies with K_h [1], K_V [0.02]
     and at most 2 refinement rounds are needed (none is)."""
-    cfg = map_from_data(_pillar_hall(), Path("pillar-hall.yaml"))
+    cfg = map_from_data(pillar_hall(), Path("pillar-hall.yaml"))
     plain = decompose(cfg.environment, "auto", cfg.objective.goal, min_angle=0)
     assert (min_angles(plain.vertices, plain.cells) < 1).sum() >= 20  # the fanned slivers
     dec, plan, ctrl, rep = _design(cfg)

@@ -37,7 +37,7 @@ TIEBREAK_RETRY_TOL = 1e-8
 SLACK_TOL = 1e-9
 
 # plugins that print to stdout whatever their options say: when solving, when built
-_CHATTY_CALLS = {"clp", "cbc"}
+_CHATTY_CALLS = {"clp", "cbc", "qpoases"}  # qpOASES: its error chains ignore printLevel
 _CHATTY_BUILD = _CHATTY_CALLS | {"qpoases"}
 # plugins whose CasADi interface hot-starts every call after the first from the previous
 # one's working set: their result depends (in the last digits) on the calls before it.
