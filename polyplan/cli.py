@@ -131,7 +131,8 @@ def main(allow_geometry_outside: bool, quiet: bool, verbose: bool) -> None:
 
 @main.command()
 @_map
-def validate(map_file: Path) -> None:
+@_verbosity
+def validate(map_file: Path, quiet: bool, verbose: bool) -> None:
     """Check MAP (keys, types, geometry, objective) and write nothing."""
     from .config import describe, load_map
 

@@ -59,6 +59,7 @@ def test_verbose_prints_exactly_the_summaries(tmp_path, where):
     ["synthesize", FIG2, "-q", "--out"],
     ["decompose", FIG2, "-q", "--out"],
     ["-q", "validate", FIG2],
+    ["validate", FIG2, "-q"],
 ])
 def test_quiet_prints_nothing(tmp_path, args):
     r = _run(*args, tmp_path) if args[-1] == "--out" else _run(*args)

@@ -349,6 +349,8 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
                     f"hole {_hole_label(hj)} shares an edge with hole {_hole_label(hi)} {span}; "
                     "merge them into one hole (holes may touch each other only at points)",
                     where=hj.where)
+    for ring in rings:  # an Environment is a value: its arrays cannot be edited in place
+        ring.flags.writeable = False
     env = Environment(
         boundary=rings[0],
         holes=tuple(Hole(name=h.name or f"hole{i}", vertices=r, where=h.where)
