@@ -14,6 +14,7 @@ import numpy as np
 from .geometry.decompose import Decomposition
 from .geometry.polygon import halfspaces
 from .planning import Plan
+from .vocab import EXIT, GOAL, Mode
 
 
 @dataclass(frozen=True)
@@ -23,7 +24,7 @@ class CellSpec:
     A: np.ndarray  # (d, 2) outward unit normals, row i = face i
     b: np.ndarray  # (d,)
     landmarks: np.ndarray  # (m, 2)
-    mode: str  # "exit" | "goal"
+    mode: Mode
     exit_face: int | None
     goal_vertex: int | None  # index into vertices
     next_cell: int | None
@@ -51,7 +52,7 @@ def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,
              exit_face: int | None, goal_vertex: int | None) -> tuple[np.ndarray, float]:
     """``(n, v0)`` of FORMULATION 3: the inward normal of the exit face with ``v0 = b_e``, or
     for a goal cell the normalized inward bisector at the goal with ``v0 = -n . g``."""
-    if mode == "exit":
+    if mode == EXIT:
         return -A[exit_face], float(b[exit_face])
     d = len(vertices)
     i2 = goal_vertex  # face starting at g
@@ -67,7 +68,7 @@ def cell_spec(c: int, vertices: np.ndarray, mode: str, exit_face: int | None,
     vertices = np.asarray(vertices, dtype=float)
     A, b = halfspaces(vertices)
     n, v0 = lyapunov(A, b, vertices, mode, exit_face, goal_vertex)
-    barrier = tuple(i for i in range(len(vertices)) if mode == "goal" or i != exit_face)
+    barrier = tuple(i for i in range(len(vertices)) if mode == GOAL or i != exit_face)
     return CellSpec(c, vertices, A, b, vertices.copy() if landmarks is None else landmarks,
                     mode, exit_face, goal_vertex, next_cell, n, v0, barrier)
 

@@ -16,13 +16,8 @@ import numpy as np
 from .cellspec import CellSpec
 from .errors import ConfigError
 from .geometry.polygon import fmt_point
-
-#: A constraint value below ``CERT_TOL * (1 + magnitude of its terms)`` counts as zero.
-CERT_TOL = 1e-9
-#: Goal cells: distance of the closed-loop equilibrium from the goal, relative to the
-#: cell's diameter.
-EQUILIBRIUM_TOL = 1e-7
-
+from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, REAL_POLE_TOL
+from .vocab import EXIT, GOAL, MARGIN
 
 # ----------------------------------------------------------------------- poles (6)
 
@@ -52,11 +47,6 @@ def fmt_poles(poles) -> str:
         return f"{p.real:.6g}{p.imag:+.6g}j"
 
     return "[" + ", ".join(one(p) for p in poles) + "]"
-
-
-#: Relative imaginary part below which a pole counts as real (a double root computes as a
-#: pair with an imaginary part of about sqrt(machine epsilon)).
-REAL_POLE_TOL = 1e-6
 
 
 def real_pole_alternative(K) -> list[float]:
@@ -170,7 +160,7 @@ class Certificate:
         goal cell the progress and CLF margins are zero at the goal by construction (the
         field vanishes there whatever the errors), so they are left out."""
         ms = [m for m in self.margins
-              if not (self.mode == "goal" and m.family in ("progress", "clf"))]
+              if not (self.mode == GOAL and m.family in ("progress", "clf"))]
         if not ms:
             return float("inf")
         if self.delta == 0:
@@ -213,7 +203,7 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
                 cert.failures.append(
                     f"{m.name} is violated by {-r:.3g} at {fmt_point(m.vertex[:2])} under the "
                     f"design's errors (landmark {cert.rho:.3g}, velocity {cert.delta:.3g})")
-    if cell.mode == "exit":
+    if cell.mode == EXIT:
         what = "progress towards the exit" if strict_family == "progress" else "the CLF decrease"
         m = min((m for m in cert.margins if m.family == strict_family), key=lambda m: m.margin)
         robust = m.robust_margin(cert.rho, cert.delta)
@@ -243,7 +233,7 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
 
 def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool) -> np.ndarray | None:
     """Rows of the evaluation points that sit at the goal vertex (practical goal check)."""
-    if not practical or cell.mode != "goal":
+    if not practical or cell.mode != GOAL:
         return None
     return np.all(X == cell.vertices[cell.goal_vertex], axis=1)
 
@@ -309,7 +299,7 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     A_cl = -sk * np.eye(2)
     eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
-                       eq if cell.mode == "goal" else None, rho=float(rho), delta=float(delta))
+                       eq if cell.mode == GOAL else None, rho=float(rho), delta=float(delta))
     return _finish(cert, glob, "progress", drop is not None)
 
 
@@ -360,7 +350,7 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
             margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
     A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     eq = None
-    if cell.mode == "goal":
+    if cell.mode == GOAL:
         try:
             eq = (np.linalg.solve(Kbar, const) + off).tolist()
         except np.linalg.LinAlgError:
@@ -413,7 +403,7 @@ def check_controllers(ctrl) -> CheckReport:
         for cert in certs:
             cert.failures.append(f"{err.where}: {err.detail}")
     for cert, c in zip(certs, ctrl.cells, strict=True):
-        if c.design == "margin" and c.spec.mode == "exit" and c.rho_design == 0 \
+        if c.design == MARGIN and c.spec.mode == EXIT and c.rho_design == 0 \
                 and c.delta_design == 0:
             cert.failures.append("the margin design left this exit cell no room for errors "
                                  f"(largest landmark-error radius {c.rho_max})")

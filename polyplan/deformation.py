@@ -28,6 +28,7 @@ from .geometry.deform import Variant, invalid_cells, variants
 from .planning import Plan, locate_cell
 from .synthesis.design import ControllerCell, Controllers
 from .trajectories import Simulation, run_simulations
+from .vocab import EXIT, GOAL, MARGIN, OPTIMAL
 
 FAMILIES = ("progress", "clf", "barrier", "input", "velocity")
 
@@ -102,7 +103,7 @@ def _goal_region(dctrl: Controllers):
     from shapely.geometry import Polygon
     from shapely.ops import unary_union
 
-    polys = [Polygon(c.spec.vertices) for c in dctrl.cells if c.spec.mode == "goal"]
+    polys = [Polygon(c.spec.vertices) for c in dctrl.cells if c.spec.mode == GOAL]
     return unary_union(polys) if polys else None
 
 
@@ -132,7 +133,7 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
         cid = cell.spec.id
         if cid in bad:
             continue
-        if cell.status != "optimal":
+        if cell.status != OPTIMAL:
             failures.append(f"cell {cid}: no controller (infeasible at synthesis)")
             continue
         cert = certify_cell(dctrl, cell)
@@ -142,7 +143,7 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
                 worst[f] = min(worst.get(f, np.inf), w)
         if cert.certified:
             certified.append(cid)
-        if cell.spec.mode == "exit":
+        if cell.spec.mode == EXIT:
             exit_ok += cert.certified
             if not cert.certified:
                 failures.append(f"cell {cid}: {cert.failures[0]}")
@@ -154,7 +155,7 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
                 goal_ok += 1
             else:
                 failures.append(f"goal cell {cid} (practical criterion): {why}")
-    n_goal = sum(c.spec.mode == "goal" for c in dctrl.cells)
+    n_goal = sum(c.spec.mode == GOAL for c in dctrl.cells)
     return VariantResult(v.label, v.magnitude, v.vertices, bad, certified, len(dec.cells),
                          worst, failures, exit_cells=len(dctrl.cells) - n_goal,
                          exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok), dctrl
@@ -197,7 +198,7 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
         if d.kind == "jitter":
             curve = _curve(out, lambda v: v.all_certified)
             goal_curve = _curve(out, lambda v: v.goals_ok)
-            if ctrl.design == "margin" and ctrl.order == 1:
+            if ctrl.design == MARGIN and ctrl.order == 1:
                 paper = paper or _paper_design(cfg, dec, plan)
                 paper_curve = _curve([_evaluate(v, dec, plan, paper, tol)[0] for v in vs],
                                      lambda v: v.all_certified)

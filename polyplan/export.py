@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
+from .vocab import EXIT
 
 #: Output ``cell`` for a point outside every cell (the input is then 0).
 OUTSIDE = -1
@@ -79,7 +80,7 @@ class SwitchedLaw:
             s = c.spec
             gains = {k: np.asarray(v, dtype=float) for k, v in c.gains.items()}
             cells.append(LawCell(np.asarray(s.A, dtype=float), np.asarray(s.b, dtype=float),
-                                 s.exit_face if s.mode == "exit" else None,
+                                 s.exit_face if s.mode == EXIT else None,
                                  np.asarray(s.landmarks, dtype=float), gains))
         return SwitchedLaw(ctrl.order, tuple(cells), float(tol))
 

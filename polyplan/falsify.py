@@ -25,6 +25,7 @@ from .handoff import into_entry_set, psi_rate
 from .planning import locate_cell
 from .simulate import cell_loop, simulate
 from .trajectories import random_points
+from .vocab import OPTIMAL
 
 
 @dataclass
@@ -59,7 +60,7 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
                         0, 0)
     for x0 in random_points(dec, starts, rng):
         c0 = locate_cell(dec, x0, 1e-9 * scale)
-        if c0 is None or ctrl.cells[c0].status != "optimal":
+        if c0 is None or ctrl.cells[c0].status != OPTIMAL:
             continue
         if order == 2:
             v = rng.uniform(-velocity_bound, velocity_bound, 2)

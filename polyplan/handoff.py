@@ -25,9 +25,8 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .geometry.polygon import fmt_point
-
-#: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
-HANDOFF_TOL = 1e-9
+from .tolerances import HANDOFF_TOL
+from .vocab import EXIT
 
 
 def psi_rate(K_h) -> float:
@@ -91,7 +90,7 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     out: dict[int, list[Handoff]] = {}
     for c in ctrl.cells:
         s = c.spec
-        if s.mode != "exit" or s.next_cell is None:
+        if s.mode != EXIT or s.next_cell is None:
             continue
         nxt = by_id[s.next_cell]
         p, q, A_ub, b_ub, bounds = entry_states(s, vel.A, vel.b, p1)

@@ -36,6 +36,7 @@ from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .memo import once, take_reused
 from .planning import make_plan
+from .vocab import GOAL, MARGIN, OPTIMAL, STABILIZE
 
 
 class _Lazy:
@@ -141,7 +142,7 @@ def _user_cells(cfg: MapConfig):
 
 
 def _goal(cfg: MapConfig):
-    return cfg.objective.goal if cfg.objective.kind == "stabilize" else None
+    return cfg.objective.goal if cfg.objective.kind == STABILIZE else None
 
 
 def _figure(cfg: MapConfig, stem: str, draw) -> dict[str, bytes]:
@@ -185,7 +186,7 @@ register(Stage(
     },
     load=lambda d: artifacts.plan_from_json(_read_json(d / "plan.json")),
     counts=lambda plan: {"cells": len(plan.cells),
-                         "goal_cells": sum(p.mode == "goal" for p in plan.cells),
+                         "goal_cells": sum(p.mode == GOAL for p in plan.cells),
                          "cycle_cells": len(plan.cycle or ())},
     help="choose one exit face per cell (towards the goal, or around the patrol cycle)",
 ))
@@ -210,8 +211,8 @@ def _radius_figure(cfg: MapConfig, ctrl, up: dict) -> dict[str, bytes]:
         return {}
     import numpy as np
 
-    margin = ctrl.design == "margin"
-    vals = np.array([np.nan if c.status != "optimal" else
+    margin = ctrl.design == MARGIN
+    vals = np.array([np.nan if c.status != OPTIMAL else
                      (c.rho_design if margin else (c.rho_max or 0.0)) for c in ctrl.cells])
     label = ("rho_design (landmark error tolerated, map units)" if margin
              else "rho* (largest landmark error any gains could tolerate, map units)")
@@ -239,7 +240,7 @@ register(Stage(
     },
     load=lambda d: artifacts.controllers_from_json(_read_json(d / "controllers.json")),
     counts=lambda ctrl: {"cells": len(ctrl.cells),
-                         "optimal": sum(c.status == "optimal" for c in ctrl.cells),
+                         "optimal": sum(c.status == OPTIMAL for c in ctrl.cells),
                          "infeasible": len(ctrl.infeasible)},
     help="solve the robust LP of every cell (CasADi conic, HiGHS) and break ties",
     verdict=_synth_verdict,
@@ -249,7 +250,7 @@ register(Stage(
 
 def _check_verdict(cfg: MapConfig, rep, ctx: RunContext) -> None:
     failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
-              if not c.certified and not (ctx.allow_infeasible and st != "optimal")]
+              if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
     if failed and not ctx.refining:
         c = failed[0]
         raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
@@ -293,7 +294,7 @@ def _relabel(progress, label: str):
 def _refine_verdict(cfg: MapConfig, ref, ctx: RunContext) -> None:
     rep, ctrl = ref.check, ref.controllers
     failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
-              if not c.certified and not (ctx.allow_infeasible and st != "optimal")]
+              if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
     if failed:
         why = dict(ref.unresolved)
         c = failed[0]

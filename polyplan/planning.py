@@ -19,12 +19,13 @@ from shapely.geometry import Polygon
 from .errors import PlanError
 from .geometry.decompose import Decomposition
 from .geometry.polygon import Environment, fmt_point
+from .vocab import STABILIZE, Mode, ObjectiveKind
 
 
 @dataclass(frozen=True)
 class CellPlan:
     cell: int
-    mode: str  # "exit" | "goal"
+    mode: Mode
     exit_face: int | None  # face of this cell to leave through (exit mode)
     next_cell: int | None  # the cell behind the exit face
     goal_vertex: int | None  # index of the goal within this cell's vertex list (goal mode)
@@ -33,7 +34,7 @@ class CellPlan:
 
 @dataclass(frozen=True)
 class Plan:
-    objective: str  # "stabilize" | "patrol"
+    objective: ObjectiveKind
     cells: tuple[CellPlan, ...]
     cycle: tuple[int, ...] | None = None  # patrol: cells in travel order
     direction: str | None = None  # patrol: "ccw" | "cw" (around a hole), None for waypoints
@@ -245,7 +246,7 @@ def plan_patrol_waypoints(dec: Decomposition, waypoints, tol: float) -> Plan:
 
 def make_plan(dec: Decomposition, env: Environment, objective) -> Plan:
     """The plan stage (pure): decomposition + objective -> one exit per cell."""
-    if objective.kind == "stabilize":
+    if objective.kind == STABILIZE:
         return plan_stabilize(dec)
     if objective.around is not None:
         return plan_patrol_around(dec, env, objective.around, objective.patrol_direction)

@@ -33,6 +33,7 @@ from matplotlib.path import Path as MPath  # noqa: E402
 from .geometry.decompose import Decomposition  # noqa: E402
 from .geometry.polygon import Environment  # noqa: E402
 from .planning import Plan  # noqa: E402
+from .vocab import GOAL, STABILIZE
 
 #: Per-cell id labels are drawn up to this many cells (beyond it the figure says so).
 LABEL_LIMIT = 200
@@ -317,12 +318,12 @@ def _legend(ax, handles: list) -> None:
 
 def _cell_colors(plan: Plan) -> tuple[list[str], list]:
     cycle = set(plan.cycle or ())
-    colors = [_GOAL if p.mode == "goal" else _CYCLE if p.cell in cycle else _CELL
+    colors = [_GOAL if p.mode == GOAL else _CYCLE if p.cell in cycle else _CELL
               for p in plan.cells]
     handles = []
-    if any(p.mode == "goal" for p in plan.cells):
+    if any(p.mode == GOAL for p in plan.cells):
         handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="goal cell"))
-    if any(p.mode != "goal" and p.cell not in cycle for p in plan.cells):
+    if any(p.mode != GOAL and p.cell not in cycle for p in plan.cells):
         handles.append(Patch(facecolor=_CELL, edgecolor=_EDGE, label="exit cell"))
     if cycle:
         handles.append(Patch(facecolor=_CYCLE, edgecolor=_EDGE, label="cycle cell"))
@@ -407,7 +408,7 @@ def _midpoints(dec: Decomposition, faces: list[tuple[int, int]]) -> np.ndarray:
 
 
 def plan_figure(env: Environment, dec: Decomposition, plan: Plan, name: str) -> Figure:
-    if plan.objective == "stabilize":
+    if plan.objective == STABILIZE:
         title = f"{name}: plan to the goal"
     elif plan.around is not None:
         title = f"{name}: patrol {plan.direction} around '{plan.around}' ({len(plan.cycle)} cells)"
@@ -624,11 +625,11 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
                            (axes[1], deformed, variant.simulation, variant.label)):
         if d is dec:
             _map_axes(ax, env, lo, hi)
-            colors = [_GOAL if p.mode == "goal" else _CELL for p in plan.cells]
+            colors = [_GOAL if p.mode == GOAL else _CELL for p in plan.cells]
         else:  # the deformed holes are the gaps between the deformed cells
             _frame(ax, lo, hi)
             colors = [_INVALID if c in bad else _NOT_CERTIFIED if c not in ok
-                      else (_GOAL if p.mode == "goal" else _CELL)
+                      else (_GOAL if p.mode == GOAL else _CELL)
                       for c, p in enumerate(plan.cells)]
         notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT)
         if s is not None:
@@ -636,7 +637,7 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
         goal_handles = _goal(ax, d) or goal_handles
         ax.set_title(name)
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="certified cell")]
-    if any(p.mode == "goal" for p in plan.cells):
+    if any(p.mode == GOAL for p in plan.cells):
         handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="certified goal cell"))
     handles += [Patch(facecolor=_NOT_CERTIFIED, edgecolor=_EDGE, label="not certified"),
                 Patch(facecolor=_INVALID, edgecolor=_EDGE, label="invalid deformation"),

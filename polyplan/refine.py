@@ -37,6 +37,7 @@ from .geometry.decompose import Decomposition
 from .geometry.split import Cut, diameter, split
 from .planning import Plan, make_plan
 from .synthesis.design import Controllers, design
+from .vocab import OPTIMAL
 
 #: A cell is cut into slabs when its depth needs more than this fraction of the input
 #: bound's speed towards the exit (the barriers and the error margins need the rest).
@@ -117,7 +118,7 @@ def cuts_for(cell, ctrl: Controllers) -> tuple[list[Cut], str]:
 
 def _first_failure(rep: CheckReport, ctrl: Controllers, c: int) -> str:
     cell = ctrl.cells[c]
-    if cell.status != "optimal":
+    if cell.status != OPTIMAL:
         return (cell.violations[0]["message"] if cell.violations
                 else f"cell {c}: the LP is infeasible")
     cert = rep.certificates[c]
@@ -145,7 +146,7 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
         # handoff fails (second order, FORMULATION 5b: the design, not the geometry), and
         # the margin design's "no room" when the map asks for zero radii itself
         failing = [c.cell for c in rep.failed
-                   if (ctrl.cells[c.cell].status != "optimal" or not c.rows_certified
+                   if (ctrl.cells[c.cell].status != OPTIMAL or not c.rows_certified
                        or c.handoff_failure is None)
                    and not (no_room_by_choice and c.failures
                             and all("no room for errors" in f for f in c.failures))]
@@ -185,7 +186,7 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
                     for p in res.parents)
         dec = res.decomposition
         plan = make_plan(dec, env, objective)
-        reuse = {c.key: c for c in ctrl.cells if c.status == "optimal"}
+        reuse = {c.key: c for c in ctrl.cells if c.status == OPTIMAL}
         ctrl = design(name, dec, plan, spec, reuse=reuse, **kwargs)
         out.resolved_cells += ctrl.stats.get("solved_cells", len(ctrl.cells))
         out.reused_cells += ctrl.stats.get("reused_cells", 0)

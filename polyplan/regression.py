@@ -22,14 +22,11 @@ from . import artifacts
 from .certify import certify_cell
 from .config import MapConfig, load_map
 from .synthesis.design import Controllers
+from .tolerances import GAIN_ATOL, OBJECTIVE_ATOL, OBJECTIVE_RTOL, RADIUS_RTOL
+from .vocab import OPTIMAL
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN_DIR = ROOT / "tests" / "regression"
-OBJECTIVE_RTOL = 1e-7
-OBJECTIVE_ATOL = 1e-9
-GAIN_ATOL = 1e-6
-#: Radii (FORMULATION 4d) come from their own LPs: relative 1e-6.
-RADIUS_RTOL = 1e-6
 _TIMINGS = ("stats", "solve_time_s", "solver_time_s", "tiebreak_time_s")
 
 
@@ -101,7 +98,7 @@ def recertify(golden: dict, today: Controllers) -> list[str]:
         return [f"number of cells changed: {len(gold.cells)} -> {len(today.cells)}"]
     out = []
     for g, t in zip(gold.cells, today.cells, strict=True):
-        if g.status != "optimal":
+        if g.status != OPTIMAL:
             continue
         cell = dataclasses.replace(g, spec=t.spec)  # golden gains and radii, today's cell
         if len(t.spec.landmarks) != len(g.spec.landmarks):

@@ -23,14 +23,9 @@ from scipy.optimize import brentq
 
 from .cellspec import CellSpec
 from .geometry.polygon import fmt_point
+from .tolerances import FACE_TOL, TIME_RTOL, VELOCITY_TOL
+from .vocab import EXIT, GOAL
 
-#: Relative accuracy of crossing times (times the current time scale).
-TIME_RTOL = 1e-11
-#: A face function must drop below ``-FACE_TOL * scale`` to count as crossed (grazing a
-#: face within round-off, e.g. leaving through a vertex, is not a crossing).
-FACE_TOL = 1e-9
-#: The velocity leaves its box when ``b_w - a_w . v`` drops below ``-VELOCITY_TOL * v_max``.
-VELOCITY_TOL = 1e-7
 #: Zeno guard: this many cell changes within ``ZENO_WINDOW * time_limit`` is a failure.
 ZENO_SWITCHES = 50
 ZENO_WINDOW = 1e-9
@@ -309,13 +304,13 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
         horizon = time_limit - t
         # arrival in a goal cell
         t_arr = None
-        if spec.mode == "goal" and goal is not None:
+        if spec.mode == GOAL and goal is not None:
             t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
         Q, names = _face_rows(loop, n)
         level = np.full(len(Q), -face_tol)
         if order == 2:  # velocity rows: a tolerance in velocity units
             level[len(spec.b):] = -VELOCITY_TOL * float(np.max(loop.vel_b))
-        if spec.mode == "exit":
+        if spec.mode == EXIT:
             level[spec.exit_face] = 0.0  # the exit face is crossed at exactly h = 0
         search = horizon if t_arr is None else t_arr
         if order == 1:
@@ -350,7 +345,7 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
                             f"set (row {i}) in cell {cell} at t = {t1:.6g}, "
                             f"{fmt_point(z1[:2])}")
             return traj
-        if spec.mode == "exit" and i == spec.exit_face:
+        if spec.mode == EXIT and i == spec.exit_face:
             traj.segments.append(Segment(cell, t, t1, z, z1, "exit"))
             if lap_cell is not None and cell == lap_cell:
                 traj.laps.append((t1, z1[:2].tolist()))

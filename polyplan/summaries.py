@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .certify import CheckReport, fmt_poles
+from .vocab import EXIT, GOAL, MARGIN, OPTIMAL
 
 
 def _f(x, digits=4) -> str:
@@ -29,7 +30,7 @@ def margin_stats(ctrl) -> dict | None:
     the cell that limits it (None without exit cells)."""
     import numpy as np
 
-    cells = [c for c in ctrl.cells if c.spec.mode == "exit" and c.status == "optimal"]
+    cells = [c for c in ctrl.cells if c.spec.mode == EXIT and c.status == OPTIMAL]
     if not cells:
         return None
     r = np.array([c.rho_design for c in cells])
@@ -42,7 +43,7 @@ def margin_line(ctrl) -> str:
     """One sentence on the design and its radii."""
     design = getattr(ctrl, "design", "paper")
     st = margin_stats(ctrl)
-    if design != "margin":
+    if design != MARGIN:
         return (f"Design `{design}` (FORMULATION 4a/4b, no room for errors"
                 + (", second order: the check verifies the handoff" if ctrl.order == 2 else "")
                 + ").")
@@ -77,7 +78,7 @@ def synthesis_summary(ctrl) -> str:
         "|---:|---|---|---:|---|---:|---:|---:|---:|---:|",
     ]
     for c in ctrl.cells:
-        mode = c.spec.mode if c.spec.mode == "goal" else f"exit f{c.spec.exit_face}→{c.spec.next_cell}"
+        mode = c.spec.mode if c.spec.mode == GOAL else f"exit f{c.spec.exit_face}→{c.spec.next_cell}"
         lines.append(f"| {c.spec.id} | {mode} | {c.status} | {_f(c.objective, 6)} | {_slacks(c)} "
                      f"| {_f(c.rho_max)} | {_f(c.rho_design)} | {_f(c.delta_max)} | "
                      f"{_f(c.goal_offset_per_error)} | {1e3 * c.solve_time:.2f} |")
@@ -105,7 +106,7 @@ def check_summary(name: str, rep: CheckReport) -> str:
         "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c, status in zip(rep.certificates, rep.statuses, strict=True):
-        cert = "yes" if c.certified else ("no (infeasible)" if status != "optimal" else "**no**")
+        cert = "yes" if c.certified else ("no (infeasible)" if status != OPTIMAL else "**no**")
         lines.append(
             f"| {c.cell} | {c.mode} | {cert} | {_f(c.worst('progress'))} | {_f(c.worst('clf'))} | "
             f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "

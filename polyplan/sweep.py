@@ -62,6 +62,7 @@ from .pipeline import (
     stage_order,
     write_file_atomic,
 )
+from .vocab import GOAL, OPTIMAL
 
 #: At most this many points in one sweep (a few short --grid options multiply quickly).
 MAX_POINTS = 10_000
@@ -331,9 +332,9 @@ def _metrics(folder: Path, ran: list[str]) -> dict[str, Any]:
     if ctrl is not None:
         cells = ctrl["cells"]
         out["cells"] = len(cells)
-        exits = [c["rho_design"] for c in cells if c["mode"] != "goal" and c["status"] == "optimal"]
+        exits = [c["rho_design"] for c in cells if c["mode"] != GOAL and c["status"] == OPTIMAL]
         out["min_rho_design"] = min(exits) if exits and len(exits) == sum(
-            c["mode"] != "goal" for c in cells) else 0.0
+            c["mode"] != GOAL for c in cells) else 0.0
         man = _read(folder / "synthesize" / "manifest.json") or {}
         out["synthesis_s"] = man.get("wall_time_s")
     chk = _read((final or folder / "check") / "check.json")

@@ -17,6 +17,64 @@ GEOM_TOL = 1e-9
 AREA_TOL = 1e-9
 
 
+# ---- certificates (certify.py)
+
+#: A constraint value below ``CERT_TOL * (1 + magnitude of its terms)`` counts as zero.
+CERT_TOL = 1e-9
+#: Goal cells: distance of the closed-loop equilibrium from the goal, relative to the
+#: cell's diameter.
+EQUILIBRIUM_TOL = 1e-7
+#: Relative imaginary part below which a pole counts as real (a double root computes as a
+#: pair with an imaginary part of about sqrt(machine epsilon)).
+REAL_POLE_TOL = 1e-6
+
+# ---- second-order handoff (handoff.py)
+
+#: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
+HANDOFF_TOL = 1e-9
+
+# ---- exact simulation (simulate.py)
+
+#: Relative accuracy of crossing times (times the current time scale).
+TIME_RTOL = 1e-11
+#: A face function must drop below ``-FACE_TOL * scale`` to count as crossed (grazing a
+#: face within round-off, e.g. leaving through a vertex, is not a crossing).
+FACE_TOL = 1e-9
+#: The velocity leaves its box when ``b_w - a_w . v`` drops below ``-VELOCITY_TOL * v_max``.
+VELOCITY_TOL = 1e-7
+
+# ---- LP and tie-break (synthesis/solve.py)
+
+#: Relative slack on the optimal objective allowed in the tie-break QP.
+TIEBREAK_TOL = 1e-10
+#: Level of the tie-break's retry when the first QP is infeasible (an LP solver such as CLP
+#: whose optimum is below the exact one by up to its feasibility tolerance).
+TIEBREAK_RETRY_TOL = 1e-8
+#: A slack above this (relative to the problem's magnitudes) means a constraint fails.
+SLACK_TOL = 1e-9
+
+# ---- design radii (synthesis/design.py)
+
+#: Relative excess of an absolute design radius over the cell's largest radius that is
+#: still read as equal (round-off of the Charnes-Cooper LP).
+RADIUS_TOL = 1e-9
+
+# ---- cutting cells (geometry/split.py)
+
+#: A cut that would cross a face closer than this fraction of the face's length to one of
+#: its end points goes through that end point instead (no tiny edges, fewer new vertices).
+SNAP_FRACTION = 0.08
+
+# ---- golden-gain regression (regression.py)
+
+#: Stored-gain regression: how far today's objective and gains may be from the golden ones.
+OBJECTIVE_RTOL = 1e-7
+OBJECTIVE_ATOL = 1e-9
+GAIN_ATOL = 1e-6
+#: Radii (FORMULATION 4d) come from their own LPs: relative 1e-6.
+RADIUS_RTOL = 1e-6
+
+
 def geom_tol(scale: float) -> float:
     """The absolute length tolerance for a map of the given scale."""
     return GEOM_TOL * max(scale, 1e-300)

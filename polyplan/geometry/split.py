@@ -20,12 +20,9 @@ from math import acos, hypot, pi
 
 import numpy as np
 
+from ..tolerances import SNAP_FRACTION
 from .decompose import Anchor, Decomposition, _turn
 from .polygon import signed_area
-
-#: A cut that would cross a face closer than this fraction of the face's length to one of
-#: its end points goes through that end point instead (no tiny edges, fewer new vertices).
-SNAP_FRACTION = 0.08
 
 
 @dataclass(frozen=True)

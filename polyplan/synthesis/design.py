@@ -22,13 +22,12 @@ from ..cellspec import CellSpec, cell_specs
 from ..certify import check_gains
 from ..geometry.decompose import Decomposition
 from ..planning import Plan
+from ..tolerances import RADIUS_TOL
+from ..vocab import GOAL, OPTIMAL, PAPER, DesignKind, Status
 from .margins import delta_max, rho_max
 from .models import BoxSet, first_order, second_order
 from .solve import CellResult, ConicCache, solve_cell
 
-#: Relative excess of an absolute design radius over the cell's largest radius that is
-#: still read as equal (round-off of the Charnes-Cooper LP).
-RADIUS_TOL = 1e-9
 #: Every this many cells (by index) the hot-starting solvers start cold, so that the gains
 #: of a cell depend only on its block, not on the cells before: a parallel run that gives
 #: each worker whole blocks is bit-identical to the serial run (synthesis/parallel.py).
@@ -38,7 +37,7 @@ BLOCK = 64
 @dataclass
 class ControllerCell:
     spec: CellSpec  # map coordinates
-    status: str  # "optimal" | "infeasible"
+    status: Status
     gains: dict[str, np.ndarray]  # order 1: {"k"}; order 2: {"K1", "K2"}
     slacks: dict  # {"beta", "S_l", "S_b", "S_w"} (tight values)
     objective: float
@@ -47,7 +46,7 @@ class ControllerCell:
     solver_time: float = 0.0  # inside the LP solver
     tiebreak_time: float = 0.0  # inside the tie-break QP solver
     violations: list[dict] = field(default_factory=list)
-    design: str = "paper"  # "margin" | "paper" (FORMULATION 4d)
+    design: DesignKind = "paper"  # FORMULATION 4d
     rho_max: float | None = None  # largest landmark-error radius of the cell (order 1)
     rho_design: float = 0.0  # the radius the rows are robust to
     delta_max: float | None = None  # largest velocity-error radius at rho_design (order 1)
@@ -95,7 +94,7 @@ class Controllers:
 
     @property
     def infeasible(self) -> list[ControllerCell]:
-        return [c for c in self.cells if c.status != "optimal"]
+        return [c for c in self.cells if c.status != OPTIMAL]
 
 
 def _identity(it: Iterable, length: int, label: str) -> Iterable:
@@ -122,14 +121,14 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
         return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
 
     nominal = build()
-    if local.mode == "goal":
+    if local.mode == GOAL:
         # rho* = 0 exactly: at g the two barriers through g and the CLF force u(g) = 0
         res = solve(nominal)
         k = res.block("k")
         off = float(np.abs(k).sum() / k.sum()) if k.sum() > 0 else None
         voff = float(1.0 / k.sum()) if k.sum() > 0 else None
         return res, Margins(0.0, 0.0, 0.0, 0.0, off, goal_offset_per_velocity_error=voff)
-    if design == "paper":
+    if design == PAPER:
         return solve(nominal), Margins(rho_max(nominal, 0.0, cache, syn.solver), 0.0,
                                        delta_max(nominal, 0.0, cache, syn.solver), 0.0)
     f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error

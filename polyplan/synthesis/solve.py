@@ -25,16 +25,10 @@ import numpy as np
 
 from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
+from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL
+from ..vocab import EXIT, INFEASIBLE, OPTIMAL
 from .models import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
-
-#: Relative slack on the optimal objective allowed in the tie-break QP.
-TIEBREAK_TOL = 1e-10
-#: Level of the tie-break's retry when the first QP is infeasible (an LP solver such as CLP
-#: whose optimum is below the exact one by up to its feasibility tolerance).
-TIEBREAK_RETRY_TOL = 1e-8
-#: A slack above this (relative to the problem's magnitudes) means a constraint fails.
-SLACK_TOL = 1e-9
 
 # plugins that print to stdout whatever their options say: when solving, when built
 _CHATTY_CALLS = {"clp", "cbc", "qpoases"}  # qpOASES: its error chains ignore printLevel
@@ -253,7 +247,7 @@ def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
             if cap is not None:
                 need = c_V * float(cell.n @ x_local + cell.v0)
                 if need > cap:
-                    target = "exit" if cell.mode == "exit" else "goal"
+                    target = "exit" if cell.mode == EXIT else "goal"
                     return (f"the CLF needs speed {need:.3g} towards the {target} there but the "
                             f"input bound allows {cap:.3g}: lower K_V or split the cell")
             return "the decrease rate K_V conflicts with the barriers: lower K_V or raise K_h"
@@ -329,7 +323,7 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     # exact optimum (within its feasibility tolerance) must not make the QP infeasible, or
     # the gains would depend on the solver.
     level = j_star
-    if status == "optimal":
+    if status == OPTIMAL:
         level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
     tlp = vertex_lp
     hess = np.zeros(len(tlp.cost))
@@ -345,7 +339,7 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     theta, worst = _tight(prob, x[:prob.layout.size])
     objective = float(prob.cost @ theta)
     violations = []
-    if status == "infeasible":
+    if status == INFEASIBLE:
         violations = _violations(prob, worst)
     return CellResult(prob, status, theta, j_star, objective, time.perf_counter() - t0,
                       solver_time, tb.solver_time, violations)

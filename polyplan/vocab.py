@@ -1,0 +1,38 @@
+"""The words the stages exchange, in one place: a ``Literal`` type for annotations and a
+constant for code, so that a comparison cannot be misspelt (``mode == GOAL``) and a reader
+finds every value of a concept here.
+
+* a cell's **mode** (FORMULATION 2): ``exit`` (it leaves through its exit face) or ``goal``
+  (the goal is one of its vertices);
+* a cell's synthesis **status**: ``optimal`` or ``infeasible``;
+* a constraint **family** (FORMULATION 4, 5): progress, CLF, barrier, input, velocity;
+* an **objective** kind: ``stabilize`` or ``patrol``;
+* a **design** (FORMULATION 4a/4b, 4d): ``paper``, ``margin`` (``handoff`` is reserved for
+  the sound second-order design, refused today);
+* how refinement made a cell (``refine.py``): ``kept``, ``cut`` or ``conforming``.
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal, get_args
+
+Mode = Literal["exit", "goal"]
+EXIT: Final = "exit"
+GOAL: Final = "goal"
+
+Status = Literal["optimal", "infeasible"]
+OPTIMAL: Final = "optimal"
+INFEASIBLE: Final = "infeasible"
+
+Family = Literal["progress", "clf", "barrier", "input", "velocity"]
+FAMILIES: Final = get_args(Family)
+
+ObjectiveKind = Literal["stabilize", "patrol"]
+STABILIZE: Final = "stabilize"
+PATROL: Final = "patrol"
+
+DesignKind = Literal["paper", "margin", "handoff"]
+PAPER: Final = "paper"
+MARGIN: Final = "margin"
+
+How = Literal["kept", "cut", "conforming"]
