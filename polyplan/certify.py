@@ -16,64 +16,17 @@ import numpy as np
 from .cellspec import CellSpec
 from .errors import ConfigError
 from .geometry.polygon import fmt_point
-from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, REAL_POLE_TOL
+from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
+    check_gains,
+    fmt_poles,
+    gain_poles,
+    real_pole_alternative,
+    transversal_poles,
+)
+from .tolerances import CERT_TOL, EQUILIBRIUM_TOL
 from .vocab import EXIT, GOAL, MARGIN
 
 # ----------------------------------------------------------------------- poles (6)
-
-
-def transversal_poles(K) -> np.ndarray:
-    """Poles of ``A - B K`` for the relative-degree-r chain (A: shift, B = e_r)."""
-    K = np.atleast_1d(np.asarray(K, dtype=float))
-    r = len(K)
-    A = np.diag(np.ones(r - 1), 1) if r > 1 else np.zeros((1, 1))
-    B = np.zeros((r, 1))
-    B[-1, 0] = 1.0
-    # the eigenvalues of the state matrix, exactly as python-control's StateSpace.poles
-    # computes them (numpy's eigvals), without importing python-control (and matplotlib,
-    # which it imports): `polyplan validate` checks the gains' poles and loads neither
-    return np.sort_complex(np.linalg.eigvals(A - B @ K[None, :]).astype(complex))
-
-
-def gain_poles(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
-    return {name: transversal_poles(K) for name, K in gains.items() if K is not None}
-
-
-def fmt_poles(poles) -> str:
-    def one(p):
-        p = complex(p)
-        if abs(p.imag) < 1e-12:
-            return f"{p.real:.6g}"
-        return f"{p.real:.6g}{p.imag:+.6g}j"
-
-    return "[" + ", ".join(one(p) for p in poles) + "]"
-
-
-def real_pole_alternative(K) -> list[float]:
-    """Gains ``[k0, k1]`` with the same ``k1`` (sum of the poles) and real poles
-    ``-0.6 k1, -0.4 k1``: ``k0 = 0.24 k1^2`` (so ``[0.1, 0.5]`` becomes ``[0.06, 0.5]``)."""
-    k1 = float(K[1])
-    return [float(f"{0.24 * k1 * k1:.6g}"), k1]
-
-
-def check_gains(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
-    """Raise if a gain does not stabilize its transversal dynamics, or (relative degree 2)
-    has complex poles, for which the ECBF/ECLF argument proves nothing (FORMULATION 5b, 6).
-    Runs before any LP."""
-    poles = gain_poles(gains)
-    for name, p in poles.items():
-        if np.any(p.real >= 0):
-            raise ConfigError(
-                f"the transversal dynamics of {name} = {list(gains[name])} are not stable: "
-                f"poles {fmt_poles(p)} (every real part must be negative)", where=f"gains.{name}")
-        if len(p) == 2 and np.any(np.abs(p.imag) > REAL_POLE_TOL * np.abs(p).max()):
-            alt = real_pole_alternative(gains[name])
-            raise ConfigError(
-                f"{name} = {list(gains[name])} has complex poles {fmt_poles(p)}: the "
-                "second-order barrier and Lyapunov arguments need real poles "
-                f"(k0 <= k1^2 / 4), e.g. {name}: {alt} (poles "
-                f"{fmt_poles(transversal_poles(alt))})", where=f"gains.{name}")
-    return poles
 
 
 def closed_loop_poles(A: np.ndarray) -> np.ndarray:

@@ -580,7 +580,7 @@ class MapConfig:
         try:
             spec = MapSpec.model_validate(data)
         except ValidationError as err:
-            raise _first_error(err).located("command line") from None
+            raise first_error(err).located("command line") from None
         return MapConfig(path=self.path, name=self.name, spec=spec, environment=self.environment,
                          name_note=self.name_note)
 
@@ -837,7 +837,7 @@ def format_loc(loc) -> str:
     return out or "(top level)"
 
 
-def _first_error(err: ValidationError) -> ConfigError:
+def first_error(err: ValidationError) -> ConfigError:
     e = err.errors(include_url=False)[0]
     loc = tuple(e["loc"])
     ctx = e.get("ctx") or {}
@@ -886,7 +886,7 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
     return env
 
 
-def _check_objective(spec: MapSpec, env: Environment) -> None:
+def check_objective(spec: MapSpec, env: Environment) -> None:
     obj = spec.objective
     if obj.kind == "stabilize":
         reason = env.locate(obj.goal)
@@ -947,10 +947,10 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     and a plan exists for the objective (a patrol cycle, a path to the goal from every
     cell). It runs the decompose and plan computations themselves (milliseconds), so it
     checks exactly what those stages check; it says nothing about LP feasibility."""
-    from .certify import check_gains
     from .geometry.decompose import decompose
     from .memo import once
     from .planning import make_plan
+    from .poles import check_gains
 
     g = spec.gains
     gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
@@ -987,11 +987,11 @@ def map_from_data(data: Any, path: Path, *, base: Path | None = None,
     try:
         spec = MapSpec.model_validate(data)
     except ValidationError as err:
-        raise _first_error(err).located(str(path)) from None
+        raise first_error(err).located(str(path)) from None
     try:
         env = _environment(spec, path.parent if base is None else base, allow_geometry_outside)
         _check_extent(env)
-        _check_objective(spec, env)
+        check_objective(spec, env)
         check_design(spec, env)
     except PolyplanError as err:
         raise err.located(str(path)) from None

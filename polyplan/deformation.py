@@ -28,9 +28,7 @@ from .geometry.deform import Variant, invalid_cells, variants
 from .planning import Plan, locate_cell
 from .synthesis.design import ControllerCell, Controllers
 from .trajectories import Simulation, run_simulations
-from .vocab import EXIT, GOAL, MARGIN, OPTIMAL
-
-FAMILIES = ("progress", "clf", "barrier", "input", "velocity")
+from .vocab import EXIT, FAMILIES, GOAL, MARGIN, OPTIMAL
 
 
 @dataclass

@@ -22,11 +22,11 @@ from .config import (
     MapConfig,
     MapSpec,
     Str,
-    _check_objective,
     _clip,
-    _first_error,
     _list,
     _Strict,
+    check_objective,
+    first_error,
     is_name,
     load_map,
     read_yaml,
@@ -72,7 +72,7 @@ def load_paper(path: Path) -> PaperSpec:
     try:
         return PaperSpec.model_validate(data)
     except ValidationError as err:
-        raise _first_error(err).located(str(path)) from None
+        raise first_error(err).located(str(path)) from None
 
 
 def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
@@ -89,9 +89,9 @@ def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
     data.setdefault("decomposition", {})["refine"] = False
     try:
         spec = MapSpec.model_validate(data)
-        _check_objective(spec, cfg.environment)
+        check_objective(spec, cfg.environment)
     except ValidationError as err:
-        raise _first_error(err).located(where) from None
+        raise first_error(err).located(where) from None
     except PolyplanError as err:
         raise err.located(where) from None
     return MapConfig(cfg.path, cfg.name, spec, cfg.environment, cfg.name_note)

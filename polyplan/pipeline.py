@@ -31,7 +31,7 @@ from typing import Annotated, Any
 from pydantic import BeforeValidator
 
 from . import __version__, artifacts
-from .config import MapConfig, Str, _clip, _first_error, _list, _Strict, read_yaml
+from .config import MapConfig, Str, _clip, _list, _Strict, first_error, read_yaml
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .memo import once, take_reused
@@ -471,7 +471,7 @@ def load_pipeline(path: str | Path) -> list[str]:
     try:
         spec = PipelineSpec.model_validate(data)
     except ValidationError as err:
-        raise _first_error(err).located(str(path)) from None
+        raise first_error(err).located(str(path)) from None
     if not spec.stages:
         raise ConfigError(f"the list is empty: name at least one stage (known: "
                           f"{', '.join(STAGES)})", where=f"{path}: stages")

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from . import summaries
-from .certify import fmt_poles
 from .config import describe_objective
+from .poles import fmt_poles
 
 
 def _demote(md: str) -> str:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from .certify import CheckReport, fmt_poles
+from .certify import CheckReport
+from .poles import fmt_poles
 from .vocab import EXIT, GOAL, MARGIN, OPTIMAL
 
 

@@ -42,10 +42,10 @@ from .config import (
     MapSpec,
     Str,
     _clip,
-    _first_error,
     _list,
     _Strict,
     check_design,
+    first_error,
     is_name,
     load_map,
     read_yaml,
@@ -212,7 +212,7 @@ def make_points(cfgs: list[MapConfig], grid: dict[str, tuple[list[Any], str]]) -
                 spec = MapSpec.model_validate(data)
                 check_design(spec, cfg.environment)
             except ValidationError as err:
-                raise _first_error(err).located(f"{where}: {cfg.name} with {label}") from None
+                raise first_error(err).located(f"{where}: {cfg.name} with {label}") from None
             except PolyplanError as err:
                 raise err.located(f"{where}: {cfg.name} with {label}") from None
             points.append(Point(f"{cfg.name}-{i:03d}", cfg.name, tuple(settings),
@@ -234,7 +234,7 @@ def load_sweep(path: Path) -> SweepSpec:
     try:
         spec = SweepSpec.model_validate(data)
     except ValidationError as err:
-        raise _first_error(err).located(str(path)) from None
+        raise first_error(err).located(str(path)) from None
     if spec.name is not None and not is_name(spec.name):
         raise ConfigError(f"must be a safe name (it names the folder OUT/<name>/), got "
                           f"{_clip(spec.name)}", where=f"{path}: name")

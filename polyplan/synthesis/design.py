@@ -19,9 +19,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..cellspec import CellSpec, cell_specs
-from ..certify import check_gains
 from ..geometry.decompose import Decomposition
 from ..planning import Plan
+from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
 from ..vocab import GOAL, OPTIMAL, PAPER, DesignKind, Status
 from .margins import delta_max, rho_max
