@@ -128,3 +128,24 @@ def test_the_memo_is_safe_from_threads():
     for th in threads:
         th.join()
     assert errors == []
+
+
+def _die(cells):  # module level: the pool pickles it by name
+    import os
+
+    os._exit(3)
+
+
+def test_a_dead_worker_is_one_error_line(tmp_path, monkeypatch):
+    """A synthesis worker that dies (out of memory, a solver crash; here it exits at once)
+    breaks the pool: the run says so in one line with exit 2, no traceback."""
+    from polyplan.synthesis import parallel
+
+    monkeypatch.setattr(parallel, "_solve", _die)
+    monkeypatch.setattr(parallel, "_start_method", lambda: "fork")  # the child inherits `die`
+    m = _hall(tmp_path)
+    r = CliRunner().invoke(main, ["synthesize", str(m), "--jobs", "2", "--out",
+                                  str(tmp_path / "o")])
+    assert r.exit_code == 2, r.output
+    assert "a synthesis worker process died" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "o" / "hall" / "synthesize").exists()

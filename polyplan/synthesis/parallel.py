@@ -80,8 +80,9 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
                             "crashed); rerun with --jobs 1 to see where",
                             where="synthesize") from None
     except BaseException:  # Ctrl-C, a design error: stop the queued blocks, do not wait
+        procs = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list(getattr(pool, "_processes", {}).values()):
+        for proc in procs:
             proc.terminate()
         raise
     finally:
