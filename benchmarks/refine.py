@@ -33,6 +33,15 @@ from polyplan.refine import refine  # noqa: E402
 from polyplan.synthesis.design import design  # noqa: E402
 
 
+def too_deep_spec(spec, scale: float, depth: float):
+    """``spec`` with ``|u_i| <= scale / 100`` and ``K_V = depth u_max / scale``: a cell as deep
+    as ``1/depth`` of the map needs the whole input bound for its CLF alone."""
+    u_max = scale / 100.0
+    return spec.model_copy(update={
+        "dynamics": spec.dynamics.model_copy(update={"input_bound": u_max}),
+        "gains": spec.gains.model_copy(update={"K_V": (depth * u_max / scale,)})})
+
+
 def one(rng, depth: float, rounds: int):
     try:
         env = random_environment(rng)
@@ -40,12 +49,7 @@ def one(rng, depth: float, rounds: int):
         return None
     verts, tris = triangulate(env)
     goal = verts[list(tris[int(rng.integers(len(tris)))])].mean(axis=0)
-    spec = load_map(ROOT / "maps" / "fig2.yaml").spec
-    u_max = env.scale / 100.0
-    K_V = depth * u_max / env.scale
-    spec = spec.model_copy(update={
-        "dynamics": spec.dynamics.model_copy(update={"input_bound": u_max}),
-        "gains": spec.gains.model_copy(update={"K_V": (K_V,)})})
+    spec = too_deep_spec(load_map(ROOT / "maps" / "fig2.yaml").spec, env.scale, depth)
     dec = decompose(env, "auto", goal=goal, min_angle=5.0)
     plan = plan_stabilize(dec)
     ctrl = design("random", dec, plan, spec)

@@ -805,6 +805,18 @@ def read_yaml(path: Path) -> Any:
     return read_yaml_text(text, where)
 
 
+def read_model(path: Path, model: type[BaseModel], contents: str) -> Any:
+    """A YAML mapping file validated as ``model``; ``contents`` says what the mapping holds
+    (for the error when it is not one)."""
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"the file must be a YAML mapping with {contents}", where=str(path))
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise first_error(err).located(str(path)) from None
+
+
 def read_yaml_text(text: str, where: str) -> Any:
     """YAML text (a file's, or a command-line value) within the limits above."""
     if len(text) > MAX_FILE_BYTES:

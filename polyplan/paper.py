@@ -29,9 +29,9 @@ from .config import (
     first_error,
     is_name,
     load_map,
-    read_yaml,
+    read_model,
 )
-from .errors import ConfigError, PolyplanError
+from .errors import PolyplanError
 from .pipeline import RunContext, _inside, _os_error, locked, run, write_file_atomic
 
 PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate", "deform",
@@ -66,13 +66,7 @@ class PaperSpec(_Strict):
 
 
 def load_paper(path: Path) -> PaperSpec:
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError("the file must be a YAML mapping with 'experiments'", where=str(path))
-    try:
-        return PaperSpec.model_validate(data)
-    except ValidationError as err:
-        raise first_error(err).located(str(path)) from None
+    return read_model(path, PaperSpec, "'experiments'")
 
 
 def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:

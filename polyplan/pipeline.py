@@ -31,7 +31,7 @@ from typing import Annotated, Any
 from pydantic import BeforeValidator
 
 from . import __version__, artifacts
-from .config import MapConfig, Str, _clip, _list, _Strict, first_error, read_yaml
+from .config import MapConfig, Str, _clip, _list, _Strict, read_model
 from .errors import ConfigError, DesignError, PipelineError
 from .geometry.decompose import decompose
 from .memo import once, take_reused
@@ -248,9 +248,14 @@ register(Stage(
 ))
 
 
+def _uncertified(rep, ctx: RunContext) -> list:
+    """The certificates that fail the run (``--allow-infeasible`` excuses infeasible cells)."""
+    return [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
+            if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
+
+
 def _check_verdict(cfg: MapConfig, rep, ctx: RunContext) -> None:
-    failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
-              if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
+    failed = _uncertified(rep, ctx)
     if failed and not ctx.refining:
         c = failed[0]
         raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
@@ -292,15 +297,13 @@ def _relabel(progress, label: str):
 
 
 def _refine_verdict(cfg: MapConfig, ref, ctx: RunContext) -> None:
-    rep, ctrl = ref.check, ref.controllers
-    failed = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
-              if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
+    failed = _uncertified(ref.check, ctx)
     if failed:
         why = dict(ref.unresolved)
         c = failed[0]
         after = (f" after {ref.rounds} refinement round(s) ({ref.stopped})" if ref.enabled
                  else " (decomposition.refine is off)")
-        raise DesignError(f"{len(failed)} of {len(ctrl.cells)} cell(s) not certified{after} "
+        raise DesignError(f"{len(failed)} of {len(ref.controllers.cells)} cell(s) not certified{after} "
                           f"(see refine/summary.md); first: {why.get(c.cell, c.cell)}",
                           where=cfg.name)
 
@@ -462,16 +465,8 @@ class PipelineSpec(_Strict):
 
 
 def load_pipeline(path: str | Path) -> list[str]:
-    from pydantic import ValidationError
-
     path = Path(path)
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError("the file must be a YAML mapping with a 'stages' list", where=str(path))
-    try:
-        spec = PipelineSpec.model_validate(data)
-    except ValidationError as err:
-        raise first_error(err).located(str(path)) from None
+    spec = read_model(path, PipelineSpec, "a 'stages' list")
     if not spec.stages:
         raise ConfigError(f"the list is empty: name at least one stage (known: "
                           f"{', '.join(STAGES)})", where=f"{path}: stages")

@@ -34,7 +34,8 @@ import numpy as np
 
 from .certify import CheckReport, check_controllers
 from .geometry.decompose import Decomposition
-from .geometry.split import Cut, diameter, split
+from .geometry.polygon import diameter
+from .geometry.split import Cut, halving_cut, split
 from .planning import Plan, make_plan
 from .synthesis.design import Controllers, design
 from .vocab import OPTIMAL
@@ -99,12 +100,6 @@ def _depth_cuts(spec, c_V: float, u_max: float, least: int = 0) -> list[Cut]:
     return [Cut(spec.id, n, float(j * depth / k - spec.v0)) for j in range(1, k)]
 
 
-def _halving_cut(spec) -> Cut:
-    d, a, b = diameter(spec.vertices)
-    w = (b - a) / d
-    return Cut(spec.id, tuple(float(x) for x in w), float(w @ (0.5 * (a + b))))
-
-
 def cuts_for(cell, ctrl: Controllers) -> tuple[list[Cut], str]:
     """The cuts for a failing cell and what they address."""
     spec = cell.spec
@@ -113,7 +108,7 @@ def cuts_for(cell, ctrl: Controllers) -> tuple[list[Cut], str]:
         cuts = _depth_cuts(spec, float(ctrl.gains["K_V"][0]), u_max, least=2)
         if cuts:
             return cuts, f"{len(cuts) + 1} slabs parallel to the level lines of V"
-    return [_halving_cut(spec)], "halved across its longest diagonal"
+    return [halving_cut(spec.id, spec.vertices)], "halved across its longest diagonal"
 
 
 def _first_failure(rep: CheckReport, ctrl: Controllers, c: int) -> str:

@@ -48,7 +48,7 @@ from .config import (
     first_error,
     is_name,
     load_map,
-    read_yaml,
+    read_model,
     read_yaml_text,
 )
 from .errors import ConfigError, PolyplanError
@@ -228,13 +228,7 @@ def _fmt(v) -> str:
 
 
 def load_sweep(path: Path) -> SweepSpec:
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError("the file must be a YAML mapping with 'maps' and 'grid'", where=str(path))
-    try:
-        spec = SweepSpec.model_validate(data)
-    except ValidationError as err:
-        raise first_error(err).located(str(path)) from None
+    spec = read_model(path, SweepSpec, "'maps' and 'grid'")
     if spec.name is not None and not is_name(spec.name):
         raise ConfigError(f"must be a safe name (it names the folder OUT/<name>/), got "
                           f"{_clip(spec.name)}", where=f"{path}: name")

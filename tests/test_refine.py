@@ -126,13 +126,13 @@ def test_refinement_certifies_cells_too_deep_for_the_gains(data, goal_s, seed):
     """Gains chosen so that cells deeper than u_max / (2 K_V) exist: after refinement every
     cell certifies, the cells still tile the free space and stay conforming, and exact
     simulations from random starts never leave the free space."""
+    import sys
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from refine import too_deep_spec  # benchmarks/refine.py
+
     env, goal = environment_and_goal(data, goal_s)
-    spec = FIG2.spec
-    u_max = env.scale / 100.0
-    K_V = 8.0 * u_max / env.scale  # a cell as deep as an eighth of the map is too deep
-    spec = spec.model_copy(update={
-        "dynamics": spec.dynamics.model_copy(update={"input_bound": u_max}),
-        "gains": spec.gains.model_copy(update={"K_V": (K_V,)})})
+    spec = too_deep_spec(FIG2.spec, env.scale, 8.0)  # an eighth of the map is too deep
+    u_max, K_V = spec.dynamics.input_bound, spec.gains.K_V[0]
     dec = decompose(env, "auto", goal=goal, min_angle=5.0)
     plan = plan_stabilize(dec)
     ctrl = design("random", dec, plan, spec)

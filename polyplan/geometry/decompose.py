@@ -20,7 +20,16 @@ from shapely.geometry import Polygon
 
 from ..errors import GeometryError
 from ..tolerances import AREA_TOL
-from .polygon import Environment, fmt_num, fmt_point, halfspaces, signed_area, snap_across
+from .polygon import (
+    Environment,
+    diameter,
+    fmt_num,
+    fmt_point,
+    halfspaces,
+    interior_angles,
+    signed_area,
+    snap_across,
+)
 
 METHODS = ("auto", "triangles", "cells")
 
@@ -231,14 +240,7 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
 
 def min_angles(vertices: np.ndarray, cells) -> np.ndarray:
     """The smallest interior angle of every cell, in degrees."""
-    out = np.empty(len(cells))
-    for c, cell in enumerate(cells):
-        P = vertices[list(cell)]
-        a = np.roll(P, 1, axis=0) - P
-        b = np.roll(P, -1, axis=0) - P
-        cos = np.einsum("ij,ij->i", a, b) / (np.hypot(*a.T) * np.hypot(*b.T))
-        out[c] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).min()
-    return out
+    return np.array([np.degrees(interior_angles(vertices[list(cell)]).min()) for cell in cells])
 
 
 def _ring_ids(env: Environment, index: dict) -> list[tuple[np.ndarray, list[int]]]:
@@ -535,15 +537,11 @@ MAX_HALVINGS = 40
 def limit_diameter(dec: Decomposition, limit: float, tol: float) -> Decomposition:
     """Halve every cell whose longest diagonal exceeds ``limit`` across that diagonal, and
     repeat (``decomposition.max_cell_diameter``)."""
-    from .split import Cut, diameter, split
+    from .split import halving_cut, split
 
     for _ in range(MAX_HALVINGS):
-        cuts = []
-        for c in range(len(dec.cells)):
-            d, a, b = diameter(dec.cell_vertices(c))
-            if d > limit:
-                w = (b - a) / d
-                cuts.append(Cut(c, (float(w[0]), float(w[1])), float(w @ (0.5 * (a + b)))))
+        cuts = [halving_cut(c, dec.cell_vertices(c)) for c in range(len(dec.cells))
+                if diameter(dec.cell_vertices(c))[0] > limit]
         if not cuts:
             return dec
         res = split(dec, cuts, tol)
@@ -580,8 +578,7 @@ def quality(env: Environment, dec: Decomposition) -> dict:
     mins = min_angles(dec.vertices, dec.cells)
     aspect = []
     for c in range(len(dec.cells)):
-        P = dec.cell_vertices(c)
-        diam = max(float(np.hypot(*(P - p).T).max()) for p in P)
+        diam = diameter(dec.cell_vertices(c))[0]
         aspect.append(diam * diam / max(float(dec.areas[c]), 1e-300))
     r = reflex_vertices(env)
     bound = cell_count_lower_bound(env)

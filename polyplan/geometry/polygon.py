@@ -374,6 +374,27 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
 # ----------------------------------------------------------------- H-representation
 
 
+def interior_angles(vertices: np.ndarray) -> np.ndarray:
+    """The interior angle (radians) at every vertex of a polygon."""
+    P = np.asarray(vertices, dtype=float)
+    a = np.roll(P, 1, axis=0) - P
+    b = np.roll(P, -1, axis=0) - P
+    cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.hypot(*a.T) * np.hypot(*b.T), 1e-300)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def diameter(vertices: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The longest distance between two vertices, and the two vertices."""
+    P = np.asarray(vertices, dtype=float)
+    best = (-1.0, P[0], P[0])
+    for i in range(len(P)):
+        d = np.hypot(*(P - P[i]).T)
+        j = int(np.argmax(d))
+        if d[j] > best[0]:
+            best = (float(d[j]), P[i], P[j])
+    return best
+
+
 def halfspaces(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """H-representation ``A x <= b`` of a CCW convex polygon (FORMULATION 1).
 

@@ -16,13 +16,13 @@ and where, so that deformations that move walls or holes carry the vertex along 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import acos, hypot, pi
+from math import hypot, pi
 
 import numpy as np
 
 from ..tolerances import SNAP_FRACTION
 from .decompose import Anchor, Decomposition, _turn
-from .polygon import signed_area
+from .polygon import diameter, interior_angles, signed_area
 
 
 @dataclass(frozen=True)
@@ -169,16 +169,6 @@ def _cut_ring(b: _Builder, ring: list[int], w: np.ndarray, c: float
     return piece_a, piece_b
 
 
-def _angles(Q: np.ndarray) -> np.ndarray:
-    n = len(Q)
-    out = np.empty(n)
-    for k in range(n):
-        a, b = Q[k - 1] - Q[k], Q[(k + 1) % n] - Q[k]
-        cosang = float(a @ b) / max(hypot(*a) * hypot(*b), 1e-300)
-        out[k] = acos(max(-1.0, min(1.0, cosang)))
-    return out
-
-
 def _collinear(b: _Builder, ring: list[int]) -> list[int]:
     """Positions of the ring's vertices that are not strictly convex."""
     P = b.xy(ring)
@@ -207,7 +197,7 @@ def _repair(b: _Builder, ring: list[int]) -> list[list[int]]:
         for piece in (a, c):
             Q = b.xy(piece)
             # the angles at the chord's two ends are what the choice changes
-            ang = _angles(Q)
+            ang = interior_angles(Q)
             worst = min(worst, ang[0], ang[-1])
         if best is None or worst > best[0] + 1e-12:
             best = (worst, a, c)
@@ -262,12 +252,9 @@ def split(dec: Decomposition, cuts: list[Cut], tol: float) -> SplitResult:
                        tuple(b.anchors))
 
 
-def diameter(P: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """The longest distance between two vertices, and the two vertices."""
-    best = (-1.0, P[0], P[0])
-    for i in range(len(P)):
-        d = np.hypot(*(P - P[i]).T)
-        j = int(np.argmax(d))
-        if d[j] > best[0]:
-            best = (float(d[j]), P[i], P[j])
-    return best
+def halving_cut(cell: int, vertices: np.ndarray) -> Cut:
+    """The cut that halves a cell across its longest diagonal (perpendicular to it, through
+    its middle)."""
+    d, a, b = diameter(vertices)
+    w = (b - a) / d
+    return Cut(cell, (float(w[0]), float(w[1])), float(w @ (0.5 * (a + b))))
