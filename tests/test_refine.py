@@ -142,7 +142,7 @@ def test_refinement_certifies_cells_too_deep_for_the_gains(data, goal_s, seed):
     assume(deep)
     from polyplan.config import ObjectiveSpec
     ref = refine("random", env, ObjectiveSpec(kind="stabilize", goal=tuple(goal)), spec, dec,
-                 plan, ctrl, rep, max_rounds=6, min_cell_size=1e-3 * env.scale)
+                 plan, ctrl, rep, min_cell_size=1e-3 * env.scale)  # the default 8 rounds
     new = ref.decomposition
     assert_valid_partition(env.polygon, new.vertices, new.cells, env.tol)
     assert ref.certified, ref.unresolved[:3]
