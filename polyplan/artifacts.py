@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .entry_set import EntrySet
 from .geometry.decompose import Anchor, Decomposition, quality
 from .geometry.polygon import Environment
 from .planning import CellPlan, Plan
@@ -114,6 +115,8 @@ def controllers_to_json(ctrl) -> dict:
         cell["delta_design"] = c.delta_design
         cell["goal_offset_per_error"] = c.goal_offset_per_error
         cell["goal_offset_per_velocity_error"] = c.goal_offset_per_velocity_error
+        if c.entry_set is not None:
+            cell["entry_set"] = c.entry_set.to_json()
         cells.append(cell)
     return {
         "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
@@ -146,7 +149,9 @@ def controllers_from_json(data: dict):
                                     c.get("rho_max"), c.get("rho_design", 0.0),
                                     c.get("delta_max"), c.get("delta_design", 0.0),
                                     c.get("goal_offset_per_error"),
-                                    c.get("goal_offset_per_velocity_error")))
+                                    c.get("goal_offset_per_velocity_error"),
+                                    None if c.get("entry_set") is None
+                                    else EntrySet.from_json(c["entry_set"])))
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),

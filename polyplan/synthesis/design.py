@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..cellspec import CellSpec, cell_specs
+from ..entry_set import EntrySet
 from ..geometry.decompose import Decomposition
 from ..planning import Plan
 from ..poles import check_gains
@@ -53,6 +54,7 @@ class ControllerCell:
     delta_design: float = 0.0
     goal_offset_per_error: float | None = None  # goal cells: equilibrium shift per unit error
     goal_offset_per_velocity_error: float | None = None  # ... per unit velocity error
+    entry_set: EntrySet | None = None  # order 2, handoff design: the certified set (5b)
 
     @property
     def key(self) -> tuple:
