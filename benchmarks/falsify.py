@@ -5,7 +5,7 @@
 Random polygons with holes (a star-shaped outer ring with up to three star-shaped holes),
 each designed with both decompositions (auto, triangles), both objectives (stabilize at a
 random point, patrol around the first hole) and both orders, with the gains of maps/fig2.yaml
-and maps/uncertified/fig2-order2.yaml (bounds scaled with the map). From K random admissible
+and maps/fig2-order2.yaml (the handoff design; bounds scaled with the map). From K random admissible
 starts per design (order 2: random velocities scaled into the start cell's certified set), the
 switched closed loop is simulated exactly (polyplan.falsify). Printed per order: designs, the
 fraction of cells and of whole maps certified, trajectories, crashes anywhere, and the
@@ -90,7 +90,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     specs = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
-             2: load_map(ROOT / "maps" / "uncertified" / "fig2-order2.yaml").spec}
+             2: load_map(ROOT / "maps" / "fig2-order2.yaml").spec}
     rng = np.random.default_rng(args.seed)
     rows = {o: dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
                     crashes=0, unsafe=0, seconds=0.0) for o in specs}

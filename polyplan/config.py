@@ -373,9 +373,11 @@ class SynthesisSpec(_Strict):
     formulation: Literal["dual", "vertex"] = "dual"
     weights: WeightsSpec = WeightsSpec()
     #: FORMULATION 4d: ``margin`` (robust to landmark and velocity errors; the default for
-    #: order 1) or ``paper`` (4a/4b as in the paper; the default for order 2).
+    #: order 1), ``handoff`` (5b: certified sets that hand off; the default for order 2) or
+    #: ``paper`` (4a/4b as in the paper).
     design: Literal["margin", "paper", "handoff"] | None = None
-    #: The design radius as a fraction of each cell's largest radius ``rho*``.
+    #: The design radius as a fraction of each cell's largest radius ``rho*`` (margin);
+    #: handoff: the ECLF slack kept, as a fraction of each exit cell's best one.
     margin_fraction: Fraction = 0.5
     #: ``auto`` (``margin_fraction * rho*`` per cell) or an absolute radius in map units.
     landmark_error: Radius = "auto"
@@ -383,7 +385,7 @@ class SynthesisSpec(_Strict):
     velocity_error: Radius = 0.0
 
     def design_for(self, order: int) -> str:
-        return self.design or ("margin" if order == 1 else "paper")
+        return self.design or ("margin" if order == 1 else "handoff")
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
@@ -520,18 +522,20 @@ class MapSpec(_Strict):
                              f"|v_i| <= {self.dynamics.velocity_bound}")
         syn = self.synthesis
         design = syn.design_for(order)
-        if design == "handoff":
-            raise _PathError(("synthesis", "design"), "the handoff design of FORMULATION 5b is "
-                             "not available yet; use 'paper' (order 2 is then checked for the "
-                             "handoff) or 'margin' (order 1)")
+        if design == "handoff" and order == 1:
+            raise _PathError(("synthesis", "design"), "the handoff design is for dynamics.order "
+                             "2; order 1 uses 'margin' (the default) or 'paper'")
         if design == "margin" and order == 2:
             raise _PathError(("synthesis", "design"), "the margin design is for dynamics.order 1; "
-                             "order 2 uses 'paper', whose handoff the check verifies")
-        if design == "paper":
-            given = [k for k in ("landmark_error", "velocity_error", "margin_fraction")
+                             "order 2 uses 'handoff' (the default) or 'paper'")
+        if design in ("paper", "handoff"):
+            keys = ("landmark_error", "velocity_error") + (
+                ("margin_fraction",) if design == "paper" else ())
+            given = [k for k in keys
                      if getattr(syn, k) != SynthesisSpec.model_fields[k].default]
             if given:
-                raise _PathError(("synthesis", given[0]), "is only used with design 'margin'")
+                raise _PathError(("synthesis", given[0]), "is only used with design 'margin'"
+                                 + ("" if design == "paper" else " (order 1)"))
         names = [d.name for d in self.deformations]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

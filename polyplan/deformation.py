@@ -3,7 +3,8 @@
 For every deformation of the map (and every step of a sweep, every sample of a jitter),
 the cells keep their vertex-id lists, the landmarks move with the vertices, each cell's
 H-representation and Lyapunov direction are recomputed, and the certificate of
-FORMULATION 5 is evaluated with the *stored* gains. Deformations that are not sweeps or
+FORMULATION 5 is evaluated with the *stored* gains (order 2: with the handoff of 5b, and
+the handoff design's certified sets recomputed for the deformed cells). Deformations that are not sweeps or
 jitter are then simulated. A cell that the deformation breaks (non-convex, flipped,
 overlapping) is reported as an invalid deformation with the reason.
 
@@ -87,14 +88,25 @@ class DeformReport:
 
 def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
                          vertices: np.ndarray) -> Controllers:
-    """The stored gains on the deformed cells (landmarks = the moved vertices)."""
-    cells = []
-    for c, p in zip(ctrl.cells, plan.cells, strict=True):
-        spec = cell_spec(p.cell, vertices[list(dec.cells[p.cell])], p.mode, p.exit_face,
-                         p.goal_vertex, p.next_cell)
-        cells.append(ControllerCell(spec, c.status, c.gains, c.slacks, c.objective))
+    """The stored gains on the deformed cells (landmarks = the moved vertices). A handoff
+    design (order 2) gets its certified sets again, for the deformed geometry: they are
+    geometry, not gains, and the certificate then checks them against the stored gains."""
+    specs = [cell_spec(p.cell, vertices[list(dec.cells[p.cell])], p.mode, p.exit_face,
+                       p.goal_vertex, p.next_cell) for p in plan.cells]
+    entries = {}
+    if any(c.entry_set is not None for c in ctrl.cells):
+        from .synthesis.entry import carry_walls, entry_set, propagation_order
+
+        vel = ctrl.velocity_set
+        walls, _ = carry_walls(specs, propagation_order(plan), vel.A, vel.b, ctrl.gains["K_h"])
+        entries = {s.id: entry_set(s, walls[s.id], vel.A, vel.b, ctrl.gains["K_h"],
+                                   ctrl.gains["K_vel"]) for s in specs}
+    cells = [ControllerCell(spec, c.status, c.gains, c.slacks, c.objective,
+                            entry_set=entries.get(spec.id))
+             for c, spec in zip(ctrl.cells, specs, strict=True)]
     return Controllers(ctrl.map, ctrl.order, ctrl.gains, ctrl.input_set, ctrl.velocity_set,
-                       cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation)
+                       cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation,
+                       design=ctrl.design)
 
 
 def _goal_region(dctrl: Controllers):
@@ -127,6 +139,11 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
     worst = {}
     exit_ok = goal_ok = 0
     region = _goal_region(dctrl) if not bad else None
+    handoffs = {}
+    if dctrl.order == 2 and not bad:  # 5b: the deformed cells must hand off, too
+        from .handoff import check_handoffs
+
+        handoffs = check_handoffs(dctrl)
     for cell in dctrl.cells:
         cid = cell.spec.id
         if cid in bad:
@@ -135,6 +152,10 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
             failures.append(f"cell {cid}: no controller (infeasible at synthesis)")
             continue
         cert = certify_cell(dctrl, cell)
+        broken = [h for h in handoffs.get(cid, []) if not h.holds]
+        if broken:
+            cert.handoff_failure = min(broken, key=lambda h: h.value).line()
+            cert.failures.append(cert.handoff_failure)
         for f in FAMILIES:
             w = cert.worst(f)
             if w is not None:

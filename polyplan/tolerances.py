@@ -32,6 +32,9 @@ REAL_POLE_TOL = 1e-6
 
 #: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
 HANDOFF_TOL = 1e-9
+#: Handoff design (synthesis/entry.py): a next cell's row counts as implied on the leaving
+#: states when it is violated by less than ``ENTRY_TOL * (1 + v_max + p1 * diameter)``.
+ENTRY_TOL = 1e-9
 
 # ---- exact simulation (simulate.py)
 

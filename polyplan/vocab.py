@@ -24,7 +24,7 @@ Status = Literal["optimal", "infeasible"]
 OPTIMAL: Final = "optimal"
 INFEASIBLE: Final = "infeasible"
 
-Family = Literal["progress", "clf", "barrier", "input", "velocity"]
+Family = Literal["progress", "clf", "barrier", "input", "velocity", "handoff"]
 FAMILIES: Final = get_args(Family)
 
 ObjectiveKind = Literal["stabilize", "patrol"]
@@ -34,5 +34,6 @@ PATROL: Final = "patrol"
 DesignKind = Literal["paper", "margin", "handoff"]
 PAPER: Final = "paper"
 MARGIN: Final = "margin"
+HANDOFF: Final = "handoff"
 
 How = Literal["kept", "cut", "conforming"]

@@ -94,14 +94,15 @@ def test_simulate_has_the_stage_metrics():
 
 
 def test_second_order_needs_the_velocity():
-    d = design(str(ROOT / "maps" / "uncertified" / "fig2-order2.yaml"))
+    d = design(str(ROOT / "maps" / "fig2-order2.yaml"))
     with pytest.raises(ValueError, match=r"controller\(x, v\)"):
         d.controller([10.0, 45.0])
     u0 = d.controller([10.0, 45.0], [0.0, 0.0])
     u1 = d.controller([10.0, 45.0], [0.5, 0.0])
     K2 = d.controllers.cells[d.cell_of([10.0, 45.0])].gains["K2"]
     assert np.allclose(u1 - u0, K2 @ [0.5, 0.0], rtol=1e-12, atol=1e-15)
-    f = d.to_casadi(allow_uncertified=True)  # not certified (its handoff fails): tested as code
+    assert d.certified  # the handoff design (FORMULATION 5b)
+    f = d.to_casadi()
     assert f.name_in() == ["x", "v"] and f.name_out() == ["u", "cell"]
     r = d.simulate([10.0, 45.0], [0.0, 0.0])
     assert r.trajectory.status == "arrived"

@@ -187,7 +187,7 @@ def test_points_on_faces_follow_the_switching_rule(path):
 @pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
 @pytest.mark.parametrize("mapname", ["fig2", "fig7-order2"])
 def test_example_main_compiles_and_runs(tmp_path, mapname):
-    d = design(str(ROOT / "maps" / ("uncertified" if "order2" in mapname else "") / f"{mapname}.yaml"))
+    d = design(str(ROOT / "maps" / f"{mapname}.yaml"))
     # order-2 maps are not certified (their handoff fails): the export is tested as code
     files = d.export(tmp_path, format="c", name="ctl", allow_uncertified=not d.certified)
     exe = tmp_path / "ctl_main"
@@ -217,7 +217,7 @@ def _dedupe(seq):
     ("fig2-order2", [10.0, 45.0], [0.0, 0.0]),
 ])
 def test_exported_function_drives_the_simulated_trajectory(tmp_path, mapname, start, velocity):
-    d = design(str(ROOT / "maps" / ("uncertified" if "order2" in mapname else "") / f"{mapname}.yaml"))
+    d = design(str(ROOT / "maps" / f"{mapname}.yaml"))
     run = d.simulate(start, velocity)
     segs = run.trajectory.segments
     assert len(segs) >= 4  # a few switches
@@ -338,7 +338,7 @@ def test_every_controllers_json_validates(tmp_path):
     from polyplan.config import load_map
     from polyplan.pipeline import run
 
-    cfg = load_map(ROOT / "maps" / "uncertified" / "fig7-order2.yaml")
+    cfg = load_map(ROOT / "maps" / "fig7-order2.yaml")
     run(cfg, out=tmp_path / "art", until="synthesize")
     v.validate(json.loads((tmp_path / "art" / cfg.name / "synthesize" / "controllers.json").read_text()))
 
@@ -346,7 +346,7 @@ def test_every_controllers_json_validates(tmp_path):
 def test_schema_rejects_broken_and_allows_extra_keys():
     v = _validator()
     good = design(str(ROOT / "maps" / "fig2.yaml")).to_json()
-    good2 = design(str(ROOT / "maps" / "uncertified" / "fig2-order2.yaml")).to_json()
+    good2 = design(str(ROOT / "maps" / "fig2-order2.yaml")).to_json()
     extra = copy.deepcopy(good)
     extra["cells"][0].update(rho_max=0.5, rho_design=0.25, delta_max=1.0, delta_design=None,
                              goal_offset_per_error=2.0, design={"method": "lp"}, future=1)

@@ -19,7 +19,7 @@ from polyplan.synthesis.design import design
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
-         2: load_map(ROOT / "maps" / "uncertified" / "fig2-order2.yaml").spec}
+         2: load_map(ROOT / "maps" / "fig2-order2.yaml").spec}
 
 
 def random_design(data, goal_s, method, objective, order):
@@ -59,12 +59,13 @@ def test_certified_implies_no_barrier_crossing(data, goal_s, method, objective, 
 
 
 def test_the_harness_on_the_uncertified_second_order_map():
-    """fig2-order2: one handoff fails, so not every cell is certified; no crash where the
+    """fig2-order2 with the paper's design: one handoff fails, so not every cell is
+    certified; no crash where the
     certificates promise safety (the crash from the failed handoff's own state is shown in
     tests/test_regression.py)."""
     from polyplan.pipeline import compute
 
-    cfg = load_map(ROOT / "maps" / "uncertified" / "fig2-order2.yaml")
+    cfg = load_map(ROOT / "maps" / "uncertified" / "fig2-order2-paper.yaml")
     v = compute(cfg, "synthesize")
     res = falsify(v["decompose"], v["plan"], v["synthesize"], 20, np.random.default_rng(1),
                   cfg.environment.scale, cfg.spec.dynamics.velocity_bound)

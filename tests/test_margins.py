@@ -264,7 +264,7 @@ def test_at_the_largest_radius_the_check_refuses_a_stalling_exit():
 def test_the_check_applies_the_pole_rules_to_stored_gains():
     from polyplan.certify import check_controllers
 
-    cfg = load_map("maps/uncertified/fig2-order2.yaml")
+    cfg = load_map("maps/fig2-order2.yaml")
     ctrl = compute(cfg, "synthesize")["synthesize"]
     ctrl.gains["K_h"] = [0.1, 0.5]  # complex poles: a tampered artifact
     rep = check_controllers(ctrl)

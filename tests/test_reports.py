@@ -27,14 +27,14 @@ def test_every_image_link_of_a_certified_run_exists(tmp_path):
 
 
 def test_a_failed_design_still_writes_its_report(tmp_path):
-    r = CliRunner().invoke(main, ["run", str(ROOT / "maps" / "uncertified" / "fig2-order2.yaml"),
+    r = CliRunner().invoke(main, ["run", str(ROOT / "maps" / "uncertified" / "fig2-order2-paper.yaml"),
                                   "--out", str(tmp_path)])
     assert r.exit_code == 1
-    report = tmp_path / "fig2-order2" / "report.md"
+    report = tmp_path / "fig2-order2-paper" / "report.md"
     text = report.read_text()
     assert "the design failed" in text and "handoff to cell" in text
     assert not _links_exist(report)
-    assert not (tmp_path / "fig2-order2" / "simulate").exists()  # stopped at the check
+    assert not (tmp_path / "fig2-order2-paper" / "simulate").exists()  # stopped at the check
 
 
 def test_the_report_does_not_depend_on_the_cache_state(tmp_path):

@@ -176,7 +176,7 @@ def test_zeno_guard(monkeypatch):
 
 @pytest.mark.parametrize("name", ["fig7", "fig7-order2"])
 def test_patrol_converges_to_the_cycle(name):
-    cfg = load_map(ROOT / "maps" / ("uncertified" if "order2" in name else "") / f"{name}.yaml")
+    cfg = load_map(ROOT / "maps" / f"{name}.yaml")
     dec, plan, ctrl = synthesize_map(cfg)
     sim = run_simulations(name, dec, plan, ctrl, cfg.spec, cfg.environment.scale)
     cyc = list(plan.cycle)

@@ -24,9 +24,12 @@ from ..geometry.decompose import Decomposition
 from ..planning import Plan
 from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
-from ..vocab import GOAL, OPTIMAL, PAPER, DesignKind, Status
+from ..errors import DesignError
+from ..vocab import GOAL, HANDOFF, OPTIMAL, PAPER, DesignKind, Status
 from .margins import delta_max, rho_max
+from .entry import Wall, carry_walls, entry_set, propagation_order, vertices
 from .models import BoxSet, first_order, second_order
+from .robust import Polytope
 from .solve import CellResult, ConicCache, solve_cell
 
 #: Every this many cells (by index) the hot-starting solvers start cold, so that the gains
@@ -59,12 +62,15 @@ class ControllerCell:
     @property
     def key(self) -> tuple:
         """What the cell's LP depends on besides the map's options (ids excluded)."""
-        return cell_key(self.spec)
+        return cell_key(self.spec, self.entry_set)
 
 
-def cell_key(spec: CellSpec) -> tuple:
-    return (spec.vertices.tobytes(), spec.landmarks.tobytes(), spec.mode, spec.exit_face,
-            spec.goal_vertex)
+def cell_key(spec: CellSpec, entry: EntrySet | None = None) -> tuple:
+    key = (spec.vertices.tobytes(), spec.landmarks.tobytes(), spec.mode, spec.exit_face,
+           spec.goal_vertex)
+    if entry is not None:  # the handoff design: the set depends on the cells after this one
+        key += (entry.G.tobytes(), entry.h.tobytes())
+    return key
 
 
 @dataclass
@@ -159,10 +165,55 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
     return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
 
 
+def _handoff_cell(local: CellSpec, offset, entry: EntrySet, walls: list[Wall], gains,
+                  input_set, velocity_set, weights, syn, cache: ConicCache) -> CellResult:
+    """The handoff design of one cell (FORMULATION 5b), in local coordinates: the rows of
+    4b over the cell's certified set, with an ECBF row per carried wall. Progress first:
+    an exit cell's best ECLF slack ``S_l*`` is found alone, and the design keeps
+    ``S_l <= margin_fraction * S_l*`` (strictly negative, so the exit is reached in finite
+    time) while it minimizes the usual objective."""
+    o4 = np.concatenate([offset, np.zeros(2)])
+    G, h = entry.G, entry.h - entry.G @ o4
+    Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
+    carried = tuple((w.a, w.b - float(w.a @ offset)) for w in walls if w.carried)
+
+    def build(w):
+        return second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
+                            input_set, velocity_set, w, Q, carried)
+
+    def solve(prob):
+        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+
+    if local.mode == GOAL:
+        return solve(build(weights))
+    best = solve(build({"S_l": 1.0}))
+    s_star = float(best.block("S_l")[0])
+    if best.status != OPTIMAL or not s_star < 0:
+        return best
+    prob = build(weights)
+    prob.ub[prob.layout.blocks["S_l"]] = syn.margin_fraction * s_star
+    return solve(prob)
+
+
+def design_walls(dec: Decomposition, plan: Plan, spec) -> dict[int, list[Wall]] | None:
+    """The walls of every cell for the handoff design (None for the other designs)."""
+    if spec.dynamics.order != 2 or spec.synthesis.design_for(2) != HANDOFF:
+        return None
+    vel = BoxSet.box(spec.dynamics.velocity_bound)
+    walls, done = carry_walls(cell_specs(dec, plan), propagation_order(plan), vel.A, vel.b,
+                              spec.gains.K_h)
+    if not done:
+        raise DesignError("the handoff design's walls did not settle around the patrol cycle: "
+                          "the cycle's corners need more room; add cells to it or lower "
+                          "dynamics.velocity_bound", where="synthesis")
+    return walls
+
+
 def design(name: str, dec: Decomposition, plan: Plan, spec,
            progress: Callable[[Iterable, int, str], Iterable] = _identity,
            cache: ConicCache | None = None, cells: range | None = None,
-           reuse: Mapping[tuple, ControllerCell] | None = None) -> Controllers:
+           reuse: Mapping[tuple, ControllerCell] | None = None,
+           walls: dict[int, list[Wall]] | None = None) -> Controllers:
     """Synthesize every cell's controller (FORMULATION 4, 4d) with the map's options
     (``cells``: only those indices, a range starting at a multiple of :data:`BLOCK`).
 
@@ -181,6 +232,11 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     cache = cache or ConicCache()
     t0 = time.perf_counter()
     specs = cell_specs(dec, plan)
+    entries: dict[int, EntrySet] = {}
+    if dyn.order == 2 and kind == HANDOFF:
+        walls = walls if walls is not None else design_walls(dec, plan, spec)
+        entries = {s.id: entry_set(s, walls[s.id], velocity_set.A, velocity_set.b,
+                                   gains["K_h"], gains["K_vel"]) for s in specs}
     index = range(len(specs)) if cells is None else cells
     cells = []
     reused = 0
@@ -188,7 +244,8 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
         if i % BLOCK == 0:
             cache.cold_start()
         cell = specs[i]
-        old = None if reuse is None else reuse.get(cell_key(cell))
+        entry = entries.get(cell.id)
+        old = None if reuse is None else reuse.get(cell_key(cell, entry))
         if old is not None:
             cells.append(replace(old, spec=cell))
             reused += 1
@@ -202,13 +259,19 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
             slacks = {"beta": float(res.block("beta")[0]), "S_l": float(res.block("S_l")[0]),
                       "S_b": res.block("S_b").tolist(), "S_w": []}
         else:
-            prob = second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
-                                input_set, velocity_set, weights)
-            res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+            if entry is not None:
+                res = _handoff_cell(local, offset, entry, walls[cell.id], gains, input_set,
+                                    velocity_set, weights, syn, cache)
+            else:
+                prob = second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
+                                    input_set, velocity_set, weights)
+                res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
             mg = Margins()
             cg = {"K1": res.block("K1").reshape(2, -1), "K2": res.block("K2").reshape(2, 2)}
             slacks = {"beta": None, "S_l": float(res.block("S_l")[0]),
                       "S_b": res.block("S_b").tolist(), "S_w": res.block("S_w").tolist()}
+            if entry is not None:
+                slacks["S_h"] = res.block("S_h").tolist()
         violations = mg.violations + [
             {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
              "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
@@ -218,7 +281,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
             cell, res.status, cg, slacks, res.objective, res.lp_objective,
             time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
             mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
-            mg.goal_offset_per_velocity_error))
+            mg.goal_offset_per_velocity_error, entry))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),

@@ -222,9 +222,12 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
 
 
 def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | None,
-                 velocity_set: BoxSet, weights: dict[str, float]) -> CellProblem:
+                 velocity_set: BoxSet, weights: dict[str, float], Q: Polytope | None = None,
+                 walls: tuple = ()) -> CellProblem:
     """FORMULATION 4b: ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``,
-    s = (x, v), Q = cell x velocity set."""
+    s = (x, v), Q = cell x velocity set. The handoff design (5b) passes the cell's
+    certified set as ``Q`` and its carried walls ``(a, b)`` (``h = b - a . x``): each gets
+    the ECBF row of a face (family ``handoff``, slack ``S_h``, weighted like ``S_b``)."""
     k0, k1 = K_h
     c0, c1 = K_V
     (c_w,) = K_vel
@@ -232,7 +235,8 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
     m = len(cell.landmarks)
     nb = len(cell.barrier_faces)
     nw = len(velocity_set.b)
-    lay = Layout.of(K1=2 * 2 * m, K2=4, S_l=1, S_b=nb, S_w=nw)
+    nh = len(walls)
+    lay = Layout.of(K1=2 * 2 * m, K2=4, S_l=1, S_b=nb, S_w=nw, S_h=nh)
     n = lay.size
     k1s, k2s = lay.blocks["K1"], lay.blocks["K2"]
     C_struct = np.zeros((4, n), dtype=bool)
@@ -271,12 +275,21 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
         C, D = u_dot(a)
         rows.add("velocity", j, C, np.concatenate([z2, c_w * a]), _with_slack(D, lay, "S_w", j),
                  -c_w * bw, a)
+    for j, (a, bh) in enumerate(walls):
+        a = np.asarray(a, dtype=float)
+        C, D = u_dot(a)
+        rows.add("handoff", j, C, np.concatenate([k0 * a, k1 * a]), _with_slack(D, lay, "S_h", j),
+                 -k0 * float(bh), a)
     if input_set is not None:
         for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
             C, D = u_dot(a)
             rows.add("input", r, C, np.zeros(4), D, -bu, a)
-    Q = Polytope(cell.A, cell.b, cell.vertices).product(velocity_set.polytope())
-    lb, ub = _bounds(lay, ("S_l", "S_b", "S_w"))
+    if Q is None:
+        Q = Polytope(cell.A, cell.b, cell.vertices).product(velocity_set.polytope())
+    lb, ub = _bounds(lay, ("S_l", "S_b", "S_w", "S_h"))
+    weights = dict(weights)
+    if nh and "S_b" in weights:
+        weights.setdefault("S_h", weights["S_b"])
     return CellProblem(cell, np.asarray(offset, float), 2, lay, lb, ub, _cost(lay, weights),
-                       [rows.build(Q)], ("K1", "K2"), ("S_l", "S_b", "S_w"),
+                       [rows.build(Q)], ("K1", "K2"), ("S_l", "S_b", "S_w", "S_h"),
                        {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)}, rows.u_dirs)

@@ -21,24 +21,24 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from ..errors import PipelineError
-from .design import BLOCK, Controllers, _identity, design
+from .design import BLOCK, Controllers, _identity, design, design_walls
 
 #: Below this many cells the stage runs serially whatever ``jobs`` says.
 PARALLEL_MIN_CELLS = 128
 #: Tasks per worker (more: a finer progress bar and better balance; fewer: less overhead).
 TASKS_PER_WORKER = 4
 
-_WORK: tuple | None = None  # (name, dec, plan, spec) in a worker process
+_WORK: tuple | None = None  # (name, dec, plan, spec, walls) in a worker process
 
 
-def _init(name, dec, plan, spec) -> None:
+def _init(name, dec, plan, spec, walls) -> None:
     global _WORK
-    _WORK = (name, dec, plan, spec)
+    _WORK = (name, dec, plan, spec, walls)
 
 
 def _solve(cells: range) -> Controllers:
-    name, dec, plan, spec = _WORK
-    return design(name, dec, plan, spec, cells=cells)
+    name, dec, plan, spec, walls = _WORK
+    return design(name, dec, plan, spec, cells=cells, walls=walls)
 
 
 def _start_method() -> str:
@@ -67,11 +67,12 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
     if jobs <= 1 or n < PARALLEL_MIN_CELLS:
         return design(name, dec, plan, spec, progress=progress)
     t0 = time.perf_counter()
+    walls = design_walls(dec, plan, spec)  # the handoff design's sets: once, not per worker
     parts = chunks(n, jobs * TASKS_PER_WORKER)
     mp = multiprocessing.get_context(_start_method())
     jobs = min(jobs, os.cpu_count() or 1, len(parts))
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp, initializer=_init,
-                               initargs=(name, dec, plan, spec))
+                               initargs=(name, dec, plan, spec, walls))
     try:
         futures = [pool.submit(_solve, r) for r in parts]
         results = [f.result() for f in progress(futures, len(futures), "synthesize")]

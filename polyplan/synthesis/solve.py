@@ -259,6 +259,10 @@ def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
         return f"face {index} cannot be kept safe together with the CLF: raise K_h or lower K_V"
     if family == "velocity":
         return "the velocity limit cannot be kept: raise K_vel or lower K_V"
+    if family == "handoff":
+        return (f"the speed limit near a corner of the exit face (carried wall {index}) cannot "
+                "be kept together with the CLF: lower K_V or dynamics.velocity_bound, or split "
+                "the cell")
     return "the input limit is too tight for this cell: raise the input bound or split the cell"
 
 

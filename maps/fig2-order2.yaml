@@ -1,6 +1,7 @@
 # Second-order (double integrator) variant of fig2.yaml: the same corridor, goal and starts.
-# Not certified: one handoff fails (FORMULATION 5b; docs/synthesis.md).
-# the robot starts on the left (x ~ 10) and must stabilize at a goal on the right (x ~ 85).
+# Certified by the handoff design (the order-2 default, FORMULATION 5b): each cell's certified
+# set carries the speed limits near the corners of its exit face that the next cell needs.
+# maps/uncertified/fig2-order2-paper.yaml is the paper's design of the same map: not certified.
 name: fig2-order2
 environment:
   boundary: [[0, 30], [10, 14], [20, 26], [30, 8], [40, 24], [50, 6], [60, 22], [70, 4],
@@ -10,7 +11,7 @@ objective:
   kind: stabilize
   goal: [85, 45]
 dynamics: {order: 2, input_bound: 1.0, velocity_bound: 1.0}   # |a_i| <= 1, |v_i| <= 1
-gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # real poles; every row holds, handoffs fail
+gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}   # real poles
 decomposition: {method: auto}
 simulation:
   starts: [[10, 45], [12, 65], [30, 40]]

@@ -1,8 +1,8 @@
 # The apartment of the second-order issue: an L-shaped room (12 x 10 m) with a table and a
 # pillar, the goal by the door, a double integrator with tight limits and triangle cells.
-# The paper's second-order design meets every row of its LP here, and yet some handoffs
-# fail: the check names the cell and the corner (FORMULATION 5b), and the exact simulation
-# confirms that a robot entering a cell there can cross a wall. Not certified, honestly.
+# The paper's design meets every row of its LP here and still crashes near corners
+# (maps/uncertified/apartment-order2-paper.yaml); the handoff design (the order-2 default,
+# FORMULATION 5b) certifies it, with speed limits near the corners.
 name: apartment-order2
 environment:
   boundary: [[0, 0], [12, 0], [12, 5], [6, 5], [6, 10], [0, 10]]

@@ -1,0 +1,207 @@
+"""The certified state sets of the handoff design (FORMULATION 5b), before any gain.
+
+A second-order cell is safe only for states that start in its set
+``E = {x in C, v in W, h_w >= 0, psi_w >= 0 for its walls w}`` (``psi = hdot + p1 h``), and
+a design is sound only if every state that leaves a cell through its exit face lies in
+the next cell's ``E`` (the handoff). Near a corner of the exit face the next cell's walls
+are not implied by this cell's: the robot could reach the face too fast towards the next
+cell's wall at that corner.
+
+The handoff design makes the handoff hold by construction. Where a wall ``w = (a, b)`` of
+the next cell (its own face or one carried into it) is not implied on this cell's leaving
+states, this cell gets the **carried wall**
+
+    h'(x) = h_w(x) + mu |a| V(x),      V = the distance to this cell's exit face,
+
+with both rows ``h' >= 0`` and ``psi' = hdot' + p1 h' >= 0``. On the exit face ``V = 0`` and
+``Vdot <= 0`` (leaving), so ``h' = h_w`` and ``psi' = psi_w + mu |a| Vdot <= psi_w``: both rows
+of ``w`` hold for every leaving state. Away from the face the carried wall relaxes by
+``mu |a| V``; with ``mu = 1`` its line is the bisector of the next cell's angle at the corner
+(its half-plane contains this cell), so it only costs speed near the corner: the
+physical requirement. The carried wall is an ordinary (virtual) wall, kept by the same
+ECBF row as the cell's own faces. It may in turn not be implied on the leaving states of
+the cell before (around a fan of cells at one reflex vertex), and is carried on until it
+is; everything here is geometry, so the sets are computed once, before any LP, from the
+goal (or the patrol cycle) backwards, and a cycle is iterated to its fixed point.
+
+Whether a row is implied is an LP over the leaving states (SciPy's HiGHS). The vertices of
+a set (for the vertex form of the robust LP) are enumerated by brute force over 4-row
+combinations; the certificate enumerates them its own way.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from ..cellspec import CellSpec
+from ..entry_set import EntrySet
+from ..errors import DesignError
+from ..tolerances import ENTRY_TOL
+from ..vocab import EXIT
+
+#: The relaxation of a carried wall per unit distance to the exit face (relative to the
+#: wall's normal): 1 puts the carried wall on the bisector of the next cell's corner.
+MU = 1.0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """``h(x) = b - a . x >= 0``, kept with ``psi = -a . v + p1 h >= 0``; ``source`` is the
+    (cell, face) it was first written for."""
+
+    a: np.ndarray
+    b: float
+    source: tuple[int, int]
+    carried: bool
+
+
+def psi_roots(K_h) -> tuple[float, float]:
+    """``(p1, p2)``: the real roots' magnitudes of ``s^2 + k1 s + k0``, larger first."""
+    k0, k1 = (float(v) for v in K_h)
+    d = np.sqrt(max(k1 * k1 - 4.0 * k0, 0.0))
+    return 0.5 * (k1 + d), 0.5 * (k1 - d)
+
+
+def _rows(spec: CellSpec, walls: list[Wall], vel_A, vel_b, p1: float):
+    """``G s <= h`` of the set, with each row's kind, its wall (or None) and source."""
+    G, h, kind, src = [], [], [], []
+    for i, (a, b) in enumerate(zip(spec.A, spec.b, strict=True)):
+        G.append([a[0], a[1], 0.0, 0.0])
+        h.append(b)
+        kind.append("exit" if spec.mode == EXIT and i == spec.exit_face else "face")
+        src.append((spec.id, i))
+    for a, b in zip(vel_A, vel_b, strict=True):
+        G.append([0.0, 0.0, a[0], a[1]])
+        h.append(b)
+        kind.append("velocity")
+        src.append(None)
+    for w in walls:
+        if w.carried:
+            G.append([w.a[0], w.a[1], 0.0, 0.0])
+            h.append(w.b)
+            kind.append("wall")
+            src.append(w.source)
+        G.append([p1 * w.a[0], p1 * w.a[1], w.a[0], w.a[1]])  # -psi <= 0
+        h.append(p1 * w.b)
+        kind.append("psi")
+        src.append(w.source)
+    return np.array(G, dtype=float), np.array(h, dtype=float), kind, src
+
+
+def entry_set(spec: CellSpec, walls: list[Wall], vel_A, vel_b, K_h, K_vel) -> EntrySet:
+    """The cell's set with the rate of every row: faces and walls ``p1`` (their ``psi`` row
+    is in the set), ``psi`` rows ``p2`` (the ECBF), velocity rows ``K_vel``, exit none."""
+    p1, p2 = psi_roots(K_h)
+    (c_w,) = K_vel
+    G, h, kind, src = _rows(spec, walls, vel_A, vel_b, p1)
+    rate = {"face": p1, "wall": p1, "psi": p2, "velocity": float(c_w), "exit": np.nan}
+    return EntrySet(G, h, np.array([rate[k] for k in kind]), tuple(kind), tuple(src))
+
+
+def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray) -> np.ndarray:
+    """``max G_r . s`` over the leaving states ``{s in E : n . x + v0 = 0, n . v <= 0}`` for
+    every row of ``rows`` (-inf when nothing leaves)."""
+    n = spec.n
+    A_eq = np.array([[n[0], n[1], 0.0, 0.0]])
+    A_ub = np.vstack([G, [[0.0, 0.0, n[0], n[1]]]])
+    b_ub = np.concatenate([h, [0.0]])
+    out = np.empty(len(rows))
+    for k, r in enumerate(rows):
+        lp = linprog(-r, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[-spec.v0],
+                     bounds=[(None, None)] * 4, method="highs")
+        if lp.status == 2:
+            out[:] = -np.inf
+            return out
+        if lp.status != 0:
+            raise DesignError(f"cell {spec.id}: the LP over the states leaving the cell failed "
+                              f"({lp.message})", where="synthesis")
+        out[k] = -lp.fun
+    return out
+
+
+def _scale(spec: CellSpec, vmax: float, p1: float) -> float:
+    diam = float(np.max(np.ptp(spec.vertices, axis=0)))
+    return 1.0 + vmax + p1 * diam
+
+
+def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
+                max_passes: int | None = None) -> tuple[dict[int, list[Wall]], bool]:
+    """Every cell's walls: its barrier faces, plus the walls carried into it so that the
+    handoff holds. ``order`` lists the cells from the goal (or cycle) outwards; the passes
+    repeat until nothing changes (a patrol cycle needs more than one). Returns the walls
+    and whether the fixed point was reached."""
+    p1, _ = psi_roots(K_h)
+    vmax = float(np.max(np.abs(vel_b)))
+    by_id = {s.id: s for s in specs}
+    walls = {s.id: [Wall(s.A[i].copy(), float(s.b[i]), (s.id, i), False)
+                    for i in s.barrier_faces] for s in specs}
+    passes = max_passes or 2 * len(specs) + 2
+    for _ in range(passes):
+        changed = False
+        for cid in order:
+            s = by_id[cid]
+            if s.mode != EXIT or s.next_cell is None:
+                continue
+            nxt = walls[s.next_cell]
+            G, h, _, _ = _rows(s, walls[cid], vel_A, vel_b, p1)
+            cand = []
+            for w in nxt:
+                cand.append([w.a[0], w.a[1], 0.0, 0.0])
+                cand.append([p1 * w.a[0], p1 * w.a[1], w.a[0], w.a[1]])
+            if not cand:
+                continue
+            rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
+            top = _leaving_max(s, G, h, np.array(cand))
+            tol = ENTRY_TOL * _scale(s, vmax, p1)
+            bad = (top - rhs).reshape(-1, 2).max(axis=1) > tol
+            have = {(w.a.tobytes(), w.b) for w in walls[cid]}
+            for w, fails in zip(nxt, bad, strict=True):
+                if not fails:
+                    continue
+                na = float(np.linalg.norm(w.a))
+                a2 = w.a - MU * na * s.n
+                b2 = w.b + MU * na * s.v0
+                key = (a2.tobytes(), float(b2))
+                if key in have:
+                    continue
+                walls[cid].append(Wall(a2, float(b2), w.source, True))
+                have.add(key)
+                changed = True
+        if not changed:
+            return walls, True
+    return walls, False
+
+
+def propagation_order(plan) -> list[int]:
+    """Cells from the goal (or the patrol cycle, against its direction) outwards."""
+    cells = sorted(plan.cells, key=lambda p: (p.cost, p.cell))
+    order = [p.cell for p in cells]
+    if plan.cycle:
+        cyc = list(plan.cycle)[::-1]
+        rest = [c for c in order if c not in set(cyc)]
+        order = cyc + rest
+    return order
+
+
+def vertices(G: np.ndarray, h: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """The vertices of the bounded polytope ``{s : G s <= h}`` (4-D), by trying every
+    4-row combination; each vertex once."""
+    R, d = G.shape
+    tol = 1e-9 * max(scale, 1.0)
+    idx = np.array(list(itertools.combinations(range(R), d)))
+    if len(idx) == 0:
+        return np.zeros((0, d))
+    M = G[idx]
+    det = np.linalg.det(M)
+    ok = np.abs(det) > 1e-12 * np.prod(np.linalg.norm(M, axis=2), axis=1)
+    X = np.linalg.solve(M[ok], h[idx[ok]][..., None])[..., 0]
+    X = X[np.all(X @ G.T <= h + tol, axis=1)]
+    if len(X) == 0:
+        return X
+    key = np.round(X / (100 * tol)).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return X[np.sort(first)]

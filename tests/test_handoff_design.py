@@ -1,0 +1,172 @@
+"""The handoff design (FORMULATION 5b, polyplan/synthesis/entry.py): carried walls, the
+certified sets they make, the vertex enumeration the LP uses, and progress first.
+
+The certificate side (vertices of E, kept rows, the handoff LP) has its own tests; here the
+sets are checked against sampled states and against SciPy's Qhull, independently of the
+code that builds them."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.spatial import HalfspaceIntersection
+
+from polyplan.cellspec import cell_spec
+from polyplan.config import load_map
+from polyplan.synthesis.entry import MU, carry_walls, entry_set, psi_roots, vertices
+from polyplan.synthesis.models import BoxSet
+
+ROOT = Path(__file__).resolve().parents[1]
+K_H, K_VEL = [0.06, 0.5], [1.0]
+P1, P2 = psi_roots(K_H)
+VEL = BoxSet.box(1.0)
+
+
+def _ccw(pts):
+    pts = np.asarray(pts, dtype=float)
+    area = 0.5 * np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+    return pts if area > 0 else pts[::-1]
+
+
+def _pair(r, t):
+    """Cell 0 = triangle (p, q, r) exiting through p-q into cell 1 = triangle (q, p, t),
+    a goal cell with its goal at t."""
+    p, q = np.array([0.0, 0.0]), np.array([0.0, 10.0])
+    c0 = _ccw([p, q, r])
+    c1 = _ccw([q, p, t])
+
+    def face_of(cell, a, b):
+        d = len(cell)
+        for i in range(d):
+            e = {tuple(cell[i]), tuple(cell[(i + 1) % d])}
+            if e == {tuple(a), tuple(b)}:
+                return i
+        raise AssertionError
+
+    g = int(np.flatnonzero(np.all(c1 == t, axis=1))[0])
+    s0 = cell_spec(0, c0, "exit", face_of(c0, p, q), None, 1)
+    s1 = cell_spec(1, c1, "goal", None, g, None)
+    return s0, s1
+
+
+apex = st.tuples(st.floats(-20, -1), st.floats(-8, 18))
+apex_r = st.tuples(st.floats(1, 20), st.floats(-8, 18))
+
+
+@given(apex, apex_r)
+@settings(max_examples=60, deadline=None)
+def test_carried_walls_make_every_leaving_state_enter_the_next_set(r, t):
+    """Sampled states leaving cell 0 (on the exit face, moving out, in E_0) are in E_1: the
+    handoff holds by construction, checked here by sampling, not by the LP that built it."""
+    s0, s1 = _pair(np.array(r), np.array(t))
+    walls, done = carry_walls([s0, s1], [1, 0], VEL.A, VEL.b, K_H)
+    assert done
+    E0 = entry_set(s0, walls[0], VEL.A, VEL.b, K_H, K_VEL)
+    E1 = entry_set(s1, walls[1], VEL.A, VEL.b, K_H, K_VEL)
+    rng = np.random.default_rng(0)
+    p, q = s0.vertices[s0.exit_face], s0.vertices[(s0.exit_face + 1) % 3]
+    n_in = 0
+    for _ in range(400):
+        x = p + rng.uniform(0, 1) * (q - p)
+        v = rng.uniform(-1, 1, 2)
+        if rng.uniform() < 0.3:  # slow states near the corners matter most
+            v *= rng.uniform(0, 0.05)
+        s = np.r_[x, v]
+        if s0.n @ v > 0 or np.any(E0.values(s) < 0):
+            continue
+        n_in += 1
+        assert np.all(E1.values(s) >= -1e-9 * (1 + np.abs(E1.h))), (s, E1.values(s))
+    assert n_in > 0
+
+
+@given(apex, apex_r)
+@settings(max_examples=60, deadline=None)
+def test_a_carried_wall_equals_the_next_wall_on_the_exit_face_and_spares_the_cell(r, t):
+    """h' = h_w + mu |a| V: equal to h_w on the exit face, and (mu = 1, a face of the next
+    cell through a corner of the exit face) non-negative on the whole cell: it limits speed,
+    never position."""
+    s0, s1 = _pair(np.array(r), np.array(t))
+    walls, _ = carry_walls([s0, s1], [1, 0], VEL.A, VEL.b, K_H)
+    carried = [w for w in walls[0] if w.carried]
+    p, q = s0.vertices[s0.exit_face], s0.vertices[(s0.exit_face + 1) % 3]
+    for w in carried:
+        i = w.source[1]
+        a, b = s1.A[i], s1.b[i]
+        for x in (p, q, 0.5 * (p + q), 0.3 * p + 0.7 * q):
+            assert w.b - w.a @ x == pytest.approx(b - a @ x, abs=1e-9)
+        assert MU == 1.0
+        assert np.all(w.b - s0.vertices @ w.a >= -1e-9)
+
+
+def test_a_straight_continuation_needs_no_carried_wall():
+    """Collinear faces at both corners (a rectangle cut in two): the next cell's walls are
+    implied on the leaving states, nothing is carried (FORMULATION 5b)."""
+    a = cell_spec(0, [[0, 0], [10, 0], [10, 5], [0, 5]], "exit", 1, None, 1)
+    b = cell_spec(1, [[10, 0], [20, 0], [20, 5], [10, 5]], "goal", None, 1, None)
+    walls, done = carry_walls([a, b], [1, 0], VEL.A, VEL.b, K_H)
+    assert done and not any(w.carried for w in walls[0])
+
+
+def test_a_corner_needs_a_speed_limit():
+    """The next cell turns at the corner (0, 0): without the carried wall some state leaves
+    cell 0 into cell 1 outside E_1 (the paper design's crash); with it none does, and the
+    slowed velocity of such a state is in E_0."""
+    s0, s1 = _pair(np.array([-8.0, 5.0]), np.array([6.0, -6.0]))
+    walls, _ = carry_walls([s0, s1], [1, 0], VEL.A, VEL.b, K_H)
+    assert any(w.carried for w in walls[0])
+    E0 = entry_set(s0, walls[0], VEL.A, VEL.b, K_H, K_VEL)
+    E1 = entry_set(s1, walls[1], VEL.A, VEL.b, K_H, K_VEL)
+    plain = entry_set(s0, [w for w in walls[0] if not w.carried], VEL.A, VEL.b, K_H, K_VEL)
+    rng = np.random.default_rng(3)
+    bad = []
+    for _ in range(2000):
+        x = np.array([0.0, rng.uniform(0, 2)])
+        v = rng.uniform(-1, 1, 2)
+        s = np.r_[x, v]
+        if s0.n @ v <= 0 and np.all(plain.values(s) >= 0) and np.any(E1.values(s) < -1e-9):
+            bad.append(s)
+    assert bad  # leaving the plain set can enter cell 1 outside its set
+    for s in bad:
+        assert np.any(E0.values(s) < 0)  # the carried wall forbids every one of them
+        v = E0.velocity_into(s[:2], s[2:])
+        assert v is not None and np.all(E0.values(np.r_[s[:2], v]) >= -1e-12)
+
+
+@st.composite
+def polytopes(draw):
+    """A random bounded polytope in R^4: a box with random cuts through its interior."""
+    k = draw(st.integers(0, 8))
+    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
+    G = np.vstack([np.eye(4), -np.eye(4), rng.normal(size=(k, 4))])
+    h = np.concatenate([rng.uniform(0.5, 3, 8), rng.uniform(0.2, 2, k)])
+    return G, h
+
+
+@given(polytopes())
+@settings(max_examples=60, deadline=None)
+def test_vertex_enumeration_agrees_with_qhull(P):
+    G, h = P
+    V = vertices(G, h)
+    hs = HalfspaceIntersection(np.hstack([G, -h[:, None]]), np.zeros(4))
+    Q = np.unique(np.round(hs.intersections, 7), axis=0)
+    assume(len(Q) > 0)
+    mine = np.unique(np.round(V, 7), axis=0)
+    assert len(mine) == len(Q)
+    d = np.abs(mine[:, None, :] - Q[None, :, :]).max(axis=2)
+    assert d.min(axis=1).max() < 1e-6 and d.min(axis=0).max() < 1e-6
+
+
+def test_progress_first_every_exit_cell_keeps_a_strict_clf_slack():
+    """Without progress first, cell 6 of fig2-order2 gives up all progress (S_l = 0) for
+    barrier slack; the design keeps S_l <= margin_fraction * S_l* < 0 in every exit cell."""
+    from polyplan.pipeline import compute
+
+    cfg = load_map(ROOT / "maps" / "fig2-order2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    assert ctrl.design == "handoff"
+    exits = [c for c in ctrl.cells if c.spec.mode == "exit"]
+    assert exits and all(c.slacks["S_l"] < -1e-3 for c in exits)
+    assert all(c.entry_set is not None for c in ctrl.cells)
+    assert sum(c.entry_set.carried for c in ctrl.cells) >= 1
