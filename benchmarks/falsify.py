@@ -88,9 +88,11 @@ def main() -> None:
     ap.add_argument("--maps", type=int, default=200, help="random environments (default 200)")
     ap.add_argument("--starts", type=int, default=10, help="starts per design (default 10)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--orders", default="1,2", help="orders to run (default 1,2)")
     args = ap.parse_args()
     specs = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
              2: load_map(ROOT / "maps" / "fig2-order2.yaml").spec}
+    specs = {o: specs[o] for o in map(int, args.orders.split(","))}
     rng = np.random.default_rng(args.seed)
     rows = {o: dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
                     crashes=0, unsafe=0, seconds=0.0) for o in specs}
@@ -111,12 +113,13 @@ def main() -> None:
             r["unsafe"] += res.guaranteed_crashes
             r["seconds"] += time.perf_counter() - t0
             examples += res.counterexamples
-    head = (f"{'order':>5} {'designs':>7} {'cells certified':>15} {'maps certified':>14} "
+    head = (f"{'order':>5} {'design':>7} {'designs':>7} {'cells certified':>15} {'maps certified':>14} "
             f"{'trajectories':>12} {'crashes':>7} {'certified-but-unsafe':>20} {'s':>7}")
     print(head)
     print("-" * len(head))
     for order, r in rows.items():
-        print(f"{order:>5} {r['designs']:>7} {r['certified'] / max(r['cells'], 1):>14.1%} "
+        kind = specs[order].synthesis.design_for(order)
+        print(f"{order:>5} {kind:>7} {r['designs']:>7} {r['certified'] / max(r['cells'], 1):>14.1%} "
               f"{r['maps_certified'] / max(r['designs'], 1):>14.1%} {r['trajectories']:>12} "
               f"{r['crashes']:>7} {r['unsafe']:>20} {r['seconds']:>7.1f}")
     for e in examples[:5]:

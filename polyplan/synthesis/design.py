@@ -20,14 +20,14 @@ import numpy as np
 
 from ..cellspec import CellSpec, cell_specs
 from ..entry_set import EntrySet
+from ..errors import DesignError
 from ..geometry.decompose import Decomposition
 from ..planning import Plan
 from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
-from ..errors import DesignError
 from ..vocab import GOAL, HANDOFF, OPTIMAL, PAPER, DesignKind, Status
-from .margins import delta_max, rho_max
 from .entry import Wall, carry_walls, entry_set, propagation_order, vertices
+from .margins import delta_max, rho_max
 from .models import BoxSet, first_order, second_order
 from .robust import Polytope
 from .solve import CellResult, ConicCache, solve_cell
