@@ -2,7 +2,11 @@
 
 The certificate evaluates every constraint of FORMULATION 4, with its slack set to zero,
 at every vertex of the cell (first order) or of cell x velocity box (second order),
-straight from the formulas for ``u``, ``V`` and ``h_i``. It shares no code with the LP:
+straight from the formulas for ``u``, ``V`` and ``h_i``. A second-order cell that carries a
+certified state set ``E`` (:class:`~polyplan.entry_set.EntrySet`, FORMULATION 5b) is
+evaluated at the vertices of ``E`` instead (:mod:`polyplan.polytope`), with one more row
+per kept row of ``E`` (``gdot_r + c_r g_r >= 0``: the family ``invariance``), and ``E`` is
+checked to lie in the cell and the velocity set (LPs). It shares no code with the LP:
 it is what says "certified", for synthesized, stored or deformed controllers alike.
 """
 
@@ -12,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linprog
 
 from .cellspec import CellSpec
 from .errors import ConfigError
@@ -23,7 +28,8 @@ from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     real_pole_alternative,
     transversal_poles,
 )
-from .tolerances import CERT_TOL, EQUILIBRIUM_TOL
+from .polytope import vertices as polytope_vertices
+from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, EXIT_ROW_TOL, GEOM_TOL
 from .vocab import EXIT, GOAL, MARGIN
 
 # ----------------------------------------------------------------------- poles (6)
@@ -42,13 +48,14 @@ def closed_loop_poles(A: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Margin:
-    family: str  # progress | clf | barrier | input | velocity
-    index: int | None  # face (barrier) or row (input, velocity)
+    family: str  # progress | clf | barrier | input | velocity | invariance
+    index: int | None  # face (barrier) or row (input, velocity, invariance: row of E)
     margin: float  # -(max over vertices of the constraint value), slack = 0
     vertex: list[float]  # where the worst value is reached (x, or x then v)
     tol: float
     sensitivity: float = 0.0  # growth of the constraint per unit landmark error (inf-norm)
     velocity_sensitivity: float = 0.0  # growth per unit velocity error (inf-norm): ||w||_1
+    detail: str = ""  # what the row is, when its name does not say (invariance rows)
 
     def robust_margin(self, rho: float, delta: float) -> float:
         """The margin under the worst landmark errors of radius ``rho`` and velocity error of
@@ -124,7 +131,7 @@ class Certificate:
 
 
 def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
-            velocity_sensitivity=0.0) -> Margin:
+            velocity_sensitivity=0.0, detail="") -> Margin:
     """The margin of one constraint; ``points`` are cell-local, ``offset`` moves the reported
     vertex back to map coordinates."""
     j = int(np.argmax(values))
@@ -133,7 +140,7 @@ def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
     if offset is not None:
         where[:2] += offset
     return Margin(family, index, float(-values[j]), where.tolist(), tol, float(sensitivity),
-                  float(velocity_sensitivity))
+                  float(velocity_sensitivity), detail)
 
 
 def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
@@ -147,8 +154,7 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
             practical: bool = False) -> Certificate:
     for m in cert.margins:
         if not m.holds:
-            cert.failures.append(
-                f"{m.name} is violated by {-m.margin:.3g} at {fmt_point(m.vertex[:2])}")
+            cert.failures.append(_violated(m))
     if cert.rho > 0 or cert.delta > 0:
         for m in cert.margins:
             r = m.robust_margin(cert.rho, cert.delta)
@@ -184,11 +190,20 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
     return cert
 
 
-def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool) -> np.ndarray | None:
-    """Rows of the evaluation points that sit at the goal vertex (practical goal check)."""
+def _violated(m: Margin) -> str:
+    if not m.detail:
+        return f"{m.name} is violated by {-m.margin:.3g} at {fmt_point(m.vertex[:2])}"
+    return (f"{m.name} ({m.detail}) is violated by {-m.margin:.3g} at "
+            f"{fmt_point(m.vertex[:2])} with velocity {fmt_point(m.vertex[2:])}")
+
+
+def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool,
+               tol: float = 0.0) -> np.ndarray | None:
+    """Rows of the evaluation points that sit at the goal vertex (practical goal check;
+    within ``tol``: the vertices of a certified set are computed)."""
     if not practical or cell.mode != GOAL:
         return None
-    return np.all(X == cell.vertices[cell.goal_vertex], axis=1)
+    return np.all(np.abs(X - cell.vertices[cell.goal_vertex]) <= tol, axis=1)
 
 
 def _through_goal(cell: CellSpec) -> tuple[int, int]:
@@ -256,10 +271,115 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     return _finish(cert, glob, "progress", drop is not None)
 
 
+def _source(src) -> str:
+    return "" if src is None else f" of face {src[1]} of cell {src[0]}"
+
+
+def row_label(es, r: int) -> str:
+    """``psi row 13 of face 1 of cell 6, rate 0.2``: one row of a certified set."""
+    rate = "" if np.isnan(es.rate[r]) else f", rate {es.rate[r]:.3g}"
+    return f"{es.kind[r]} row {r}{_source(es.source[r])}{rate}"
+
+
+def _local_entry_set(es, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``E`` in the cell's local coordinates (``x = x' + off``): ``G`` stays, ``h`` shifts."""
+    return es.G, es.h - es.G[:, :2] @ off
+
+
+def _rate_failures(cell: CellSpec, es, h_local: np.ndarray) -> list[str]:
+    """Every row of ``E`` must have a finite rate ``>= 0`` (it is kept), except the exit row
+    of an exit cell, which must really be the exit face ``a_e . x <= b_e`` (the one way out
+    of ``E``): checked from the numbers, not from the row's kind."""
+    out = []
+    for r in range(len(es.h)):
+        c = es.rate[r]
+        if np.isnan(c):
+            g = es.G[r]
+            nx = float(np.linalg.norm(g[:2]))
+            if cell.mode == EXIT and nx > 0 and np.abs(g[2:]).max() <= EXIT_ROW_TOL * nx:
+                e = cell.exit_face
+                ok = np.abs(g[:2] / nx - cell.A[e]).max() <= EXIT_ROW_TOL \
+                    and abs(h_local[r] / nx - cell.b[e]) <= EXIT_ROW_TOL * (1 + abs(cell.b[e]))
+            else:
+                ok = False
+            if not ok:
+                out.append(f"the certified set's {row_label(es, r)} has no rate but is not the "
+                           "cell's exit face: the set may be left through it")
+        elif not np.isfinite(c) or c < 0:
+            out.append(f"the certified set's {row_label(es, r)} has a rate {c:.3g}: a kept row "
+                       "needs a finite rate >= 0")
+    return out
+
+
+def _lp_max(c, G, h):
+    """``max c . s`` over ``{G s <= h}``: ``(value, argmax)``; ``(inf, None)`` if unbounded."""
+    lp = linprog(-np.asarray(c, float), A_ub=G, b_ub=h, bounds=[(None, None)] * G.shape[1],
+                 method="highs")
+    if lp.status == 3:
+        return float("inf"), None
+    if lp.status != 0:
+        raise RuntimeError(f"certified-set LP failed ({lp.message})")
+    return float(-lp.fun), lp.x
+
+
+def _containment_failures(cell: CellSpec, G, h, vel_A, vel_b, off) -> list[str]:
+    """``E`` must lie in the cell (every face) and in the velocity set (every row): one LP
+    per row, not the kinds of ``E``'s rows."""
+    out = []
+    rows = [("face", i, np.concatenate([a, [0.0, 0.0]]), b) for i, (a, b) in
+            enumerate(zip(cell.A, cell.b, strict=True))]
+    rows += [("velocity", j, np.concatenate([[0.0, 0.0], a]), b) for j, (a, b) in
+             enumerate(zip(vel_A, vel_b, strict=True))]
+    for what, i, c, b in rows:
+        val, at = _lp_max(c, G, h)
+        tol = CERT_TOL * (1.0 + abs(b) + (abs(val) if np.isfinite(val) else 0.0))
+        if not np.isfinite(val):
+            out.append(f"the certified set E is unbounded (along {what} row {i}): "
+                       "it is not inside the cell and the velocity set")
+        elif val - b > tol:
+            where = "the cell (face" if what == "face" else "the velocity set (row"
+            out.append(f"the certified set E is not inside {where} {i} exceeded by "
+                       f"{val - b:.3g} at {fmt_point(at[:2] + off)} with velocity "
+                       f"{fmt_point(at[2:])})")
+    return out
+
+
+def _entry_points(cell: CellSpec, es, vel_A, vel_b, off, failures: list[str]):
+    """The vertices of ``E`` (local coordinates), or None when ``E`` is empty, has no
+    interior or is unbounded (``failures`` says which); containment and rate failures are
+    appended too."""
+    G, h = _local_entry_set(es, off)
+    failures += _rate_failures(cell, es, h)
+    enum = polytope_vertices(G, h)
+    if enum.status == "empty":
+        failures.append("the certified set E is empty: no state is certified")
+        return None
+    if enum.status == "flat":
+        failures.append(f"the certified set E has no interior (Chebyshev radius "
+                        f"{enum.radius:.3g}): no open set of states is certified")
+        return None
+    if enum.status == "unbounded":
+        failures.append("the certified set E is unbounded: it is not inside the cell and the "
+                        "velocity set")
+        return None
+    if not enum.ok:
+        failures.append("the vertices of the certified set E could not be enumerated")
+        return None
+    failures += _containment_failures(cell, G, h, vel_A, vel_b, off)
+    return enum.points
+
+
 def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input_b,
-                         vel_A, vel_b, vel_vertices, practical: bool = False) -> Certificate:
+                         vel_A, vel_b, vel_vertices, practical: bool = False,
+                         entry_set=None) -> Certificate:
     """FORMULATION 5 for ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``, at the vertices
-    of cell x velocity set (``practical``: as in :func:`certify_first_order`)."""
+    of cell x velocity set (``practical``: as in :func:`certify_first_order`).
+
+    With a certified set ``E`` (``entry_set``, FORMULATION 5b): at the vertices of ``E``
+    instead, plus for every kept row ``r`` of ``E`` the row ``gdot_r + c_r g_r >= 0``
+    (family ``invariance``, index ``r``); ``E`` must be non-empty with an interior, lie in
+    the cell and the velocity set, have a rate ``>= 0`` on every row but the exit face, and
+    an exit cell's ``K_V`` must have real poles (the ECLF's finite-time exit)."""
     K1 = np.asarray(K1, dtype=float)
     K2 = np.asarray(K2, dtype=float)
     k0, k1 = K_h
@@ -270,13 +390,32 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     m = len(cell.landmarks)
     Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
     const = K1 @ cell.landmarks.ravel()
-    Xv = np.repeat(cell.vertices, len(vel_vertices), axis=0)
-    Vv = np.tile(np.asarray(vel_vertices, dtype=float), (len(cell.vertices), 1))
-    pts = np.hstack([Xv, Vv])
+    A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
+    eq = None
+    if cell.mode == GOAL:
+        try:
+            eq = (np.linalg.solve(Kbar, const) + off).tolist()
+        except np.linalg.LinAlgError:
+            eq = None
+    early: list[str] = []
+    if entry_set is None:
+        Xv = np.repeat(cell.vertices, len(vel_vertices), axis=0)
+        Vv = np.tile(np.asarray(vel_vertices, dtype=float), (len(cell.vertices), 1))
+        pts = np.hstack([Xv, Vv])
+    else:
+        if cell.mode == EXIT:
+            try:
+                check_gains({"K_V": list(K_V)})
+            except ConfigError as err:
+                early.append(f"{err.where}: {err.detail}")
+        pts = _entry_points(cell, entry_set, vel_A, vel_b, off, early)
+        if pts is None:  # nothing to evaluate: the set itself fails
+            return Certificate(cell.id, cell.mode, [], closed_loop_poles(A_cl), eq, early)
+        Xv, Vv = pts[:, :2], pts[:, 2:]
     U = const[None, :] - Xv @ Kbar.T + Vv @ K2.T
-    Umag = (np.abs(K1) @ np.abs(cell.landmarks.ravel()))[None, :] + np.abs(Xv) @ np.abs(Kbar).T \
+    Uabs = (np.abs(K1) @ np.abs(cell.landmarks.ravel()))[None, :] + np.abs(Xv) @ np.abs(Kbar).T \
         + np.abs(Vv) @ np.abs(K2).T
-    um = Umag.sum(1)
+    um = Uabs.sum(1)
     n = cell.n
     Vf = Xv @ n + cell.v0
     blocks = [K1[:, 2 * j:2 * j + 2] for j in range(m)]
@@ -284,7 +423,8 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j K1_j delta_j
         return float(sum(np.abs(B.T @ w).sum() for B in blocks))
 
-    drop = _drop_goal(cell, Xv, practical)
+    diam = float(np.max(np.ptp(cell.vertices, axis=0)))
+    drop = _drop_goal(cell, Xv, practical, 0.0 if entry_set is None else GEOM_TOL * diam)
     margins = []
     if drop is None:
         margins.append(_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
@@ -301,15 +441,34 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
             margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
-    A_cl = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
-    eq = None
-    if cell.mode == GOAL:
-        try:
-            eq = (np.linalg.solve(Kbar, const) + off).tolist()
-        except np.linalg.LinAlgError:
-            eq = None
-    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq)
+    if entry_set is not None:
+        margins += _invariance_margins(entry_set, off, pts, U, Uabs, sens, drop, cell)
+    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq, early)
     return _finish(cert, glob, "clf", drop is not None)
+
+
+def _invariance_margins(es, off, pts, U, Uabs, sens, drop, cell) -> list[Margin]:
+    """For every kept row ``g_r = h_r - G_r . s`` of ``E`` (unit-scaled): the row
+    ``-(gdot_r + c_r g_r) = G_r^x . v + G_r^v . u - c_r g_r <= 0`` at the points ``pts``
+    (``xdot = v``, ``vdot = u``). At a practical goal cell the points at the goal are left
+    out for the rows through it (they are tight there by construction)."""
+    G, h = _local_entry_set(es, off)
+    out = []
+    V = pts[:, 2:]
+    for r in np.flatnonzero(es.kept):
+        nr = float(np.linalg.norm(G[r]))
+        if nr <= 1e-300:
+            continue
+        g, hr, c = G[r] / nr, h[r] / nr, float(es.rate[r])
+        gval = hr - pts @ g
+        val = V @ g[:2] + U @ g[2:] - c * gval
+        mags = np.abs(V) @ np.abs(g[:2]) + Uabs @ np.abs(g[2:]) \
+            + c * (abs(hr) + np.abs(pts) @ np.abs(g))
+        if drop is not None:
+            val = np.where(drop & (np.abs(gval) <= CERT_TOL * (1.0 + mags)), -np.inf, val)
+        out.append(_margin("invariance", int(r), val, mags, pts, sens(g[2:]), off,
+                           detail=row_label(es, int(r))))
+    return out
 
 
 # ------------------------------------------------------------------- whole designs
@@ -340,7 +499,7 @@ def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
     return certify_second_order(cell.spec, cell.gains["K1"], cell.gains["K2"], g["K_h"],
                                 g["K_V"], g["K_vel"], None if inp is None else inp.A,
                                 None if inp is None else inp.b, vel.A, vel.b, vel.vertices,
-                                practical)
+                                practical, getattr(cell, "entry_set", None))
 
 
 def check_controllers(ctrl) -> CheckReport:
@@ -353,8 +512,10 @@ def check_controllers(ctrl) -> CheckReport:
     try:  # the stored gains, too, must have stable (order 2: real) transversal poles
         check_gains(ctrl.gains)
     except ConfigError as err:
+        line = f"{err.where}: {err.detail}"
         for cert in certs:
-            cert.failures.append(f"{err.where}: {err.detail}")
+            if line not in cert.failures:  # a certified set's exit cell says it already
+                cert.failures.append(line)
     for cert, c in zip(certs, ctrl.cells, strict=True):
         if c.design == MARGIN and c.spec.mode == EXIT and c.rho_design == 0 \
                 and c.delta_design == 0:

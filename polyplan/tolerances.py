@@ -33,6 +33,18 @@ REAL_POLE_TOL = 1e-6
 #: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
 HANDOFF_TOL = 1e-9
 
+# ---- certified state sets (polytope.py, certify.py, handoff.py; FORMULATION 5b)
+
+#: A certified set whose Chebyshev radius (rows scaled to unit normals) is below
+#: ``ENTRY_INTERIOR_TOL * (1 + largest |h_r|)`` has no interior: the certificate refuses it.
+ENTRY_INTERIOR_TOL = 1e-9
+#: Vertex enumeration: a point is on a row, in the set, or the same as another point within
+#: ``VERTEX_TOL * (1 + largest |h_r|)`` (unit rows; Qhull's round-off is about 1e-13).
+VERTEX_TOL = 1e-9
+#: A row without a rate must be the exit face ``a_e . x <= b_e``: its unit normal and offset
+#: must match within ``EXIT_ROW_TOL * (1 + |b_e|)``.
+EXIT_ROW_TOL = 1e-9
+
 # ---- exact simulation (simulate.py)
 
 #: Relative accuracy of crossing times (times the current time scale).
