@@ -173,8 +173,26 @@ def _finite(x: float):
     return None if not np.isfinite(x) else float(x)
 
 
+def _handoff_json(h) -> dict:
+    out = {"next_cell": h.next_cell, "face": h.face, "value": _finite(h.value), "x": h.x,
+           "v": h.v, "tol": h.tol, "holds": h.holds}
+    if h.row is not None:  # a row of the next cell's certified set (FORMULATION 5b)
+        out.update(row=h.row, kind=h.kind, source=None if h.source is None else list(h.source))
+    return out
+
+
+def _margin_json(m) -> dict:
+    out = {"family": m.family, "index": m.index, "margin": m.margin, "vertex": m.vertex,
+           "tol": m.tol, "sensitivity": m.sensitivity,
+           "velocity_sensitivity": m.velocity_sensitivity,
+           "measurement_margin": _finite(m.measurement_margin)}
+    if m.detail:
+        out["detail"] = m.detail
+    return out
+
+
 def check_to_json(name: str, rep) -> dict:
-    fams = ("progress", "clf", "barrier", "input", "velocity")
+    fams = ("progress", "clf", "barrier", "input", "velocity", "invariance")
     return {
         "map": name,
         "all_certified": not rep.failed,
@@ -186,16 +204,10 @@ def check_to_json(name: str, rep) -> dict:
             "failures": c.failures,
             "worst": {f: c.worst(f) for f in fams if c.worst(f) is not None},
             "measurement_margin": _finite(c.measurement_margin),
-            "margins": [{"family": m.family, "index": m.index, "margin": m.margin,
-                         "vertex": m.vertex, "tol": m.tol, "sensitivity": m.sensitivity,
-                         "velocity_sensitivity": m.velocity_sensitivity,
-                         "measurement_margin": _finite(m.measurement_margin)}
-                        for m in c.margins],
+            "margins": [_margin_json(m) for m in c.margins],
             "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
             "rho_design": c.rho, "delta_design": c.delta, "robust_margin": c.robust_margin,
-            "handoffs": [{"next_cell": h.next_cell, "face": h.face, "value": h.value,
-                          "x": h.x, "v": h.v, "tol": h.tol, "holds": h.holds}
-                         for h in rep.handoffs.get(c.cell, [])],
+            "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
         } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
     }
 
@@ -206,13 +218,17 @@ def check_from_json(data: dict):
 
     certs = [Certificate(c["id"], c["mode"],
                          [Margin(m["family"], m["index"], m["margin"], m["vertex"], m["tol"],
-                                 m.get("sensitivity", 0.0), m.get("velocity_sensitivity", 0.0))
+                                 m.get("sensitivity", 0.0), m.get("velocity_sensitivity", 0.0),
+                                 m.get("detail", ""))
                           for m in c["margins"]],
                          _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]),
                          c.get("rho_design", 0.0), c.get("delta_design", 0.0))
              for c in data["cells"]]
-    handoffs = {c["id"]: [Handoff(c["id"], h["next_cell"], h["face"], h["value"], h["x"], h["v"],
-                                  h["tol"]) for h in c["handoffs"]]
+    handoffs = {c["id"]: [Handoff(c["id"], h["next_cell"], h["face"],
+                                  float("-inf") if h["value"] is None else h["value"], h["x"],
+                                  h["v"], h["tol"], h.get("row"), h.get("kind"),
+                                  None if h.get("source") is None else tuple(h["source"]))
+                          for h in c["handoffs"]]
                 for c in data["cells"] if c.get("handoffs")}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
                        [c["status"] for c in data["cells"]], handoffs)

@@ -21,6 +21,7 @@ from scipy.optimize import linprog
 from .cellspec import CellSpec
 from .errors import ConfigError
 from .geometry.polygon import fmt_point
+from .handoff import describe_row
 from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     check_gains,
     fmt_poles,
@@ -271,14 +272,9 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     return _finish(cert, glob, "progress", drop is not None)
 
 
-def _source(src) -> str:
-    return "" if src is None else f" of face {src[1]} of cell {src[0]}"
-
-
 def row_label(es, r: int) -> str:
     """``psi row 13 of face 1 of cell 6, rate 0.2``: one row of a certified set."""
-    rate = "" if np.isnan(es.rate[r]) else f", rate {es.rate[r]:.3g}"
-    return f"{es.kind[r]} row {r}{_source(es.source[r])}{rate}"
+    return describe_row(es.kind[r], r, es.source[r], float(es.rate[r]))
 
 
 def _local_entry_set(es, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

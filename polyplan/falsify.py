@@ -1,7 +1,9 @@
 """Falsification: an exact simulation as a witness against the certificates.
 
 For a designed map, random admissible starts (order 2: with random velocities in the start
-cell's certified set, FORMULATION 5b) are simulated exactly. The certificates promise:
+cell's certified set, FORMULATION 5b; a start whose position admits no velocity in the set
+is simulated at rest, counted in ``outside`` and covered by no certificate) are simulated
+exactly. The certificates promise:
 
 * a trajectory that starts in a cell's certified set, in a cell whose certificate holds,
   never crosses a barrier of that cell;
@@ -38,6 +40,7 @@ class Falsification:
     guaranteed_segments: int  # segments covered by the certificates
     segments: int
     counterexamples: list[str] = field(default_factory=list)
+    outside: int = 0  # order 2: starts whose position admits no velocity in the cell's set
 
     @property
     def map_certified(self) -> bool:
@@ -62,9 +65,13 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
         c0 = locate_cell(dec, x0, 1e-9 * scale)
         if c0 is None or ctrl.cells[c0].status != OPTIMAL:
             continue
+        inside = True
         if order == 2:
             v = rng.uniform(-velocity_bound, velocity_bound, 2)
-            z0 = np.concatenate([x0, into_entry_set(ctrl.cells[c0].spec, x0, v, p1)])
+            cell = ctrl.cells[c0]
+            vin = into_entry_set(cell.spec, x0, v, p1, cell.entry_set)
+            inside = vin is not None  # else: outside the certified set, covered by nothing
+            z0 = np.concatenate([x0, np.zeros(2) if vin is None else vin])
         else:
             z0 = x0
         tr = simulate(loops, c0, z0, goal=goal, arrival_tol=1e-3 * scale, time_limit=horizon,
@@ -73,7 +80,8 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
         segs = tr.segments
         out.segments += len(segs)
         covered = 0
-        for i, s in enumerate(segs):
+        out.outside += not inside
+        for i, s in enumerate(segs if inside else []):
             if not all(certs[p.cell].certified for p in segs[:i]):
                 break
             if not certs[s.cell].rows_certified:

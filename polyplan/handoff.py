@@ -15,6 +15,17 @@ face and the velocity), solved here with SciPy's HiGHS: it shares no code with s
 
 ``p1`` is the larger root magnitude (either root gives an invariant set; the larger one
 gives the larger ``E``). Ids of the faces are the next cell's.
+
+**Cells with a certified set** (:class:`~polyplan.entry_set.EntrySet`, the handoff design):
+``E_j`` is the design's own polytope over ``s = (x, v)``, kept by the cell's rows except
+through its exit row (checked by the certificate). The states that leave ``j`` are then
+
+    L_j = E_j ∩ {x on e: V_j(x) = 0, moving out: n . v <= 0}
+
+(``n`` the inward normal of the exit face), and the handoff holds when ``L_j ⊂ E_next``:
+for every row ``r`` of ``E_next``, ``max over L_j of G_r . s - h_r <= tol``, one 4-variable
+LP each (HiGHS). A cell without a certified set next to one with a set stands for its
+``E`` above (its faces, ``W`` and ``psi`` rows), so mixed designs are checked too.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
+from .entry_set import EntrySet
 from .geometry.polygon import fmt_point
 from .tolerances import HANDOFF_TOL
 from .vocab import EXIT
@@ -36,27 +48,60 @@ def psi_rate(K_h) -> float:
     return float(0.5 * (k1 + np.sqrt(max(disc, 0.0))))
 
 
+def describe_row(kind: str, row: int, source, rate: float | None = None) -> str:
+    """One row of a certified set in words: ``psi row 13 of face 1 of cell 6, rate 0.2``
+    (a carried wall without a face id: ``wall row 11 carried from cell 15``)."""
+    if source is None:
+        src = ""
+    elif source[1] < 0:
+        src = f" carried from cell {source[0]}"
+    else:
+        src = f" of face {source[1]} of cell {source[0]}"
+    r = "" if rate is None or np.isnan(rate) else f", rate {rate:.3g}"
+    return f"{kind} row {row}{src}{r}"
+
+
 @dataclass(frozen=True)
 class Handoff:
-    """The worst entry into one barrier face's ``psi >= 0`` of the next cell."""
+    """The worst entry into one barrier face's ``psi >= 0`` of the next cell, or (cells with
+    certified sets) into one row ``g_r >= 0`` of the next cell's set."""
 
     cell: int  # the cell being left
     next_cell: int
-    face: int  # barrier face of the next cell
-    value: float  # min over L_j of psi_face^next (>= -tol: holds)
+    face: int | None  # barrier face of the next cell (None: a row of no face of it)
+    value: float  # min over L_j of psi_face^next, or of g_r / |G_r| (>= -tol: holds)
     x: list[float]  # where: position on the exit face
     v: list[float]  # and velocity
     tol: float
+    row: int | None = None  # certified sets: the row of the next cell's set
+    kind: str | None = None  # ... its kind (face, exit, velocity, psi, wall)
+    source: tuple[int, int] | None = None  # ... the (cell, face) it was written for
 
     @property
     def holds(self) -> bool:
         return self.value >= -self.tol
 
+    def what(self) -> str:
+        """The row of the next cell's set, in words."""
+        if self.row is None:
+            return f"psi of face {self.face}"
+        return describe_row(self.kind, self.row, self.source)
+
     def line(self) -> str:
+        if self.row is None:
+            return (f"handoff to cell {self.next_cell} fails: leaving through its exit face at "
+                    f"{fmt_point(self.x)} with velocity {fmt_point(self.v)}, the robot enters "
+                    f"cell {self.next_cell} outside its certified set (psi of face {self.face} = "
+                    f"{self.value:.3g} < 0): it may cross that face; slow down near this corner")
+        if not np.isfinite(self.value):
+            return (f"handoff to cell {self.next_cell} fails: the states leaving through the "
+                    "exit face are unbounded (the cell's certified set is not bounded)")
         return (f"handoff to cell {self.next_cell} fails: leaving through its exit face at "
                 f"{fmt_point(self.x)} with velocity {fmt_point(self.v)}, the robot enters cell "
-                f"{self.next_cell} outside its certified set (psi of face {self.face} = "
-                f"{self.value:.3g} < 0): it may cross that face; slow down near this corner")
+                f"{self.next_cell} outside its certified set ({self.what()} violated by "
+                f"{-self.value:.3g}): the next cell's rows do not cover that state; the "
+                "certified sets must chain (this cell's smaller there, or the next one's "
+                "larger)")
 
 
 def entry_states(spec, W_A, W_b, p1: float):
@@ -79,6 +124,73 @@ def entry_states(spec, W_A, W_b, p1: float):
     return p, q, np.array(rows), np.array(rhs), [(0.0, 1.0), (None, None), (None, None)]
 
 
+def psi_entry_set(spec, W_A, W_b, p1: float, leaving: bool) -> EntrySet:
+    """The set ``E`` of a cell without a certified set, as rows over ``s = (x, v)``:
+    ``h_i >= 0`` and ``psi_i >= 0`` for its barrier faces; for the cell being left also the
+    whole cell (its exit face) and the velocity set (``L_j`` of the module docstring)."""
+    G, h, kind, src = [], [], [], []
+    faces = range(len(spec.A)) if leaving else spec.barrier_faces
+    for i in faces:
+        a, b = spec.A[i], float(spec.b[i])
+        G.append([a[0], a[1], 0.0, 0.0])
+        h.append(b)
+        kind.append("exit" if i == spec.exit_face and spec.mode == EXIT else "face")
+        src.append((spec.id, int(i)))
+    if leaving:
+        for a, b in zip(W_A, W_b, strict=True):
+            G.append([0.0, 0.0, a[0], a[1]])
+            h.append(float(b))
+            kind.append("velocity")
+            src.append(None)
+    for i in spec.barrier_faces:  # psi_i = -a.v + p1 (b - a.x) >= 0
+        a, b = spec.A[i], float(spec.b[i])
+        G.append([p1 * a[0], p1 * a[1], a[0], a[1]])
+        h.append(p1 * b)
+        kind.append("psi")
+        src.append((spec.id, int(i)))
+    rate = np.array([np.nan if k == "exit" else 0.0 for k in kind])  # rates: not used here
+    return EntrySet(np.array(G, dtype=float).reshape(-1, 4), np.array(h, dtype=float), rate,
+                    tuple(kind), tuple(src))
+
+
+def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
+    """``max over L = E ∩ {V = 0, n . v <= 0} of G_r . s - h_r`` for every row ``r`` of
+    ``E_next`` (unit rows; both sets in coordinates centred on the cell being left)."""
+    o = spec.vertices.mean(axis=0)
+    loc = spec.translated(o)
+    G, h = E.G, E.h - E.G[:, :2] @ o
+    Gn, hn = E_next.G, E_next.h - E_next.G[:, :2] @ o
+    n = loc.n
+    A_ub = np.vstack([G, [[0.0, 0.0, n[0], n[1]]]])  # moving out: Vdot = n . v <= 0
+    b_ub = np.concatenate([h, [0.0]])
+    A_eq = np.array([[n[0], n[1], 0.0, 0.0]])  # on the exit face: V = n . x + v0 = 0
+    b_eq = np.array([-loc.v0])
+    res = []
+    for r in range(len(hn)):
+        norm = float(np.linalg.norm(Gn[r]))
+        if norm <= 1e-300:
+            continue
+        g, hr = Gn[r] / norm, hn[r] / norm
+        lp = linprog(-g, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
+                     bounds=[(None, None)] * 4, method="highs")
+        if lp.status == 2:  # L_j empty: nothing can leave this way
+            return []
+        src = E_next.source[r]
+        face = src[1] if src is not None and src[0] == nxt.id and src[1] >= 0 else None
+        if lp.status == 3:  # unbounded (the certificate of the cell says why)
+            res.append(Handoff(spec.id, nxt.id, face, float("-inf"), o.tolist(), [0.0, 0.0],
+                               0.0, r, E_next.kind[r], src))
+            continue
+        if lp.status != 0:
+            raise RuntimeError(f"cell {spec.id}: handoff LP failed ({lp.message})")
+        z = lp.x
+        value = float(hr - g @ z)  # min over L of g_r / |G_r|
+        tol = float(HANDOFF_TOL * (1.0 + abs(hr) + np.abs(g) @ np.abs(z) + vmax))
+        res.append(Handoff(spec.id, nxt.id, face, value, (z[:2] + o).tolist(), z[2:].tolist(),
+                           tol, r, E_next.kind[r], src))
+    return res
+
+
 def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     """Every order-2 exit cell's handoffs to its next cell, keyed by the cell left."""
     if ctrl.order != 2:
@@ -86,13 +198,21 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     p1 = psi_rate(ctrl.gains["K_h"])
     vel = ctrl.velocity_set
     vmax = float(np.abs(vel.vertices).max())
-    by_id = {c.spec.id: c.spec for c in ctrl.cells}
+    by_id = {c.spec.id: c for c in ctrl.cells}
     out: dict[int, list[Handoff]] = {}
     for c in ctrl.cells:
         s = c.spec
         if s.mode != EXIT or s.next_cell is None:
             continue
-        nxt = by_id[s.next_cell]
+        nc = by_id[s.next_cell]
+        nxt = nc.spec
+        E, E_next = getattr(c, "entry_set", None), getattr(nc, "entry_set", None)
+        if E is not None or E_next is not None:
+            E = E if E is not None else psi_entry_set(s, vel.A, vel.b, p1, leaving=True)
+            E_next = E_next if E_next is not None else \
+                psi_entry_set(nxt, vel.A, vel.b, p1, leaving=False)
+            out[s.id] = _set_handoffs(s, E, nxt, E_next, vmax)
+            continue
         p, q, A_ub, b_ub, bounds = entry_states(s, vel.A, vel.b, p1)
         diam = float(np.max(np.ptp(s.vertices, axis=0)))
         tol = float(HANDOFF_TOL * (1.0 + vmax + p1 * diam))
@@ -115,9 +235,14 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     return out
 
 
-def entry_margin(spec, x, v, p1: float) -> tuple[float, int | None]:
+def entry_margin(spec, x, v, p1: float, entry_set: EntrySet | None = None
+                 ) -> tuple[float, int | None]:
     """``min_i psi_i(x, v)`` over the cell's barrier faces and the face reaching it: the
-    state ``(x, v)`` (x in the cell) is in the certified set ``E`` iff it is ``>= 0``."""
+    state ``(x, v)`` (x in the cell) is in the certified set ``E`` iff it is ``>= 0``. With
+    the cell's certified set ``entry_set``: ``min_r g_r / |G_r|`` over its rows and the row
+    reaching it (:meth:`EntrySet.margin`)."""
+    if entry_set is not None:
+        return entry_set.margin(x, v)
     x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
     faces = list(spec.barrier_faces)
     psi = [-(spec.A[i] @ v) + p1 * (spec.b[i] - spec.A[i] @ x) for i in faces]
@@ -125,9 +250,21 @@ def entry_margin(spec, x, v, p1: float) -> tuple[float, int | None]:
     return float(psi[j]), faces[j]
 
 
-def into_entry_set(spec, x, v, p1: float) -> np.ndarray:
+def entry_row(spec, row: int | None, entry_set: EntrySet | None = None) -> str:
+    """The row :func:`entry_margin` returned, in words."""
+    if entry_set is None:
+        return f"psi of face {row}"
+    return describe_row(entry_set.kind[row], row, entry_set.source[row])
+
+
+def into_entry_set(spec, x, v, p1: float, entry_set: EntrySet | None = None
+                   ) -> np.ndarray | None:
     """``v`` scaled by the largest ``s`` in [0, 1] with ``(x, s v)`` in ``E`` (``psi`` is
-    affine in ``v`` and ``psi(x, 0) = p1 h(x) >= 0``, so ``s = 0`` always qualifies)."""
+    affine in ``v`` and ``psi(x, 0) = p1 h(x) >= 0``, so ``s = 0`` always qualifies). With
+    the cell's certified set ``entry_set``: :meth:`EntrySet.velocity_into`, None when no
+    velocity puts ``x`` in the set (the position is outside the set's positions)."""
+    if entry_set is not None:
+        return entry_set.velocity_into(x, v)
     v = np.asarray(v, dtype=float)
     s = 1.0
     for i in spec.barrier_faces:

@@ -22,6 +22,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from .cellspec import CellSpec
+from .entry_set import EntrySet
 from .geometry.polygon import fmt_point
 from .tolerances import FACE_TOL, TIME_RTOL, VELOCITY_TOL
 from .vocab import EXIT, GOAL
@@ -43,6 +44,7 @@ class CellLoop:
     order: int
     vel_A: np.ndarray | None = None  # velocity box, second order
     vel_b: np.ndarray | None = None
+    entry_set: EntrySet | None = None  # second order: the cell's certified set, if any (5b)
 
     def field(self, z: np.ndarray) -> np.ndarray:
         return self.M @ z + self.c
@@ -61,7 +63,7 @@ def cell_loop(ctrl, cell) -> CellLoop:
     M = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
     c = np.concatenate([np.zeros(2), K1 @ s.landmarks.ravel()])
     vel = ctrl.velocity_set
-    return CellLoop(s, M, c, 2, vel.A, vel.b)
+    return CellLoop(s, M, c, 2, vel.A, vel.b, getattr(cell, "entry_set", None))
 
 
 # --------------------------------------------------------------- exact propagation

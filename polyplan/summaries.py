@@ -113,7 +113,30 @@ def check_summary(name: str, rep: CheckReport) -> str:
             f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "
             f"{_f(c.measurement_margin, 3)} | {_f(c.rho, 3)} | {_f(c.robust_margin, 3)} | "
             f"{fmt_poles(c.poles)} |")
-    if rep.handoffs:
+    sets = any(h.row is not None for hs in rep.handoffs.values() for h in hs)
+    inv = [c.worst("invariance") for c in rep.certificates]
+    if sets or any(w is not None for w in inv):
+        lines += ["", "## Certified state sets and handoffs (FORMULATION 5b)", "",
+                  "Each second-order cell carries its certified set E of states (x, v). The "
+                  "certificate evaluates the cell's rows at the vertices of E, and for every "
+                  "row g_r >= 0 of E but the exit face the invariance row gdot_r + c_r g_r >= 0 "
+                  "(worst margin below): no trajectory leaves E except through the exit face. "
+                  "Every state that leaves through the exit face must lie in the next cell's "
+                  "E: the smallest g_r / |G_r| over those states, for the worst row of the next "
+                  "cell's set (>= 0 holds). Simulations start inside E.", "",
+                  "| cell | invariance | next | worst row of the next set | min | at | velocity "
+                  "| holds |",
+                  "|---:|---:|---:|---|---:|---|---|---|"]
+        for c, w in zip(rep.certificates, inv, strict=True):
+            hs = rep.handoffs.get(c.cell, [])
+            if not hs:
+                lines.append(f"| {c.cell} | {_f(w)} | | | | | | |")
+                continue
+            h = min(hs, key=lambda h: h.value)
+            lines.append(f"| {c.cell} | {_f(w)} | {h.next_cell} | {h.what()} | "
+                         f"{_f(h.value, 3)} | ({h.x[0]:.4g}, {h.x[1]:.4g}) | "
+                         f"({h.v[0]:.3g}, {h.v[1]:.3g}) | {'yes' if h.holds else '**no**'} |")
+    elif rep.handoffs:
         kh = rep.gain_poles.get("K_h")
         p1 = float(max(abs(kh.real))) if kh is not None and len(kh) else None  # larger root
         lines += ["", "## Certified start set and handoffs (FORMULATION 5b)", "",

@@ -41,6 +41,10 @@ ENTRY_INTERIOR_TOL = 1e-9
 #: Vertex enumeration: a point is on a row, in the set, or the same as another point within
 #: ``VERTEX_TOL * (1 + largest |h_r|)`` (unit rows; Qhull's round-off is about 1e-13).
 VERTEX_TOL = 1e-9
+#: A simulation start is outside its cell's certified set when its smallest row value is
+#: below ``-START_TOL * (1 + p1 * map scale + velocity bound)`` (old sets: the smallest
+#: ``psi``; certified sets: the smallest ``g_r / |G_r|``).
+START_TOL = 1e-9
 #: A row without a rate must be the exit face ``a_e . x <= b_e``: its unit normal and offset
 #: must match within ``EXIT_ROW_TOL * (1 + |b_e|)``.
 EXIT_ROW_TOL = 1e-9

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry.decompose import Decomposition
-from .handoff import entry_margin, into_entry_set, psi_rate
+from .handoff import entry_margin, entry_row, into_entry_set, psi_rate
 from .planning import Plan, locate_cell
 from .simulate import CellLoop, Trajectory, cell_loop, sample, simulate
+from .tolerances import START_TOL
 
 
 @dataclass
@@ -158,13 +159,14 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
                     time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
                     laps_wanted=st.laps)
     if loops[0].order == 2 and c0 is not None:  # FORMULATION 5b: is the start in E?
-        psi, face = entry_margin(loops[c0].spec, x0, z0[2:], st.p1)
-        if psi < -1e-9 * (1.0 + st.p1 * st.scale + st.velocity_bound):
+        es = loops[c0].entry_set
+        psi, row = entry_margin(loops[c0].spec, x0, z0[2:], st.p1, es)
+        if psi < -START_TOL * (1.0 + st.p1 * st.scale + st.velocity_bound):
             traj.certified_start = False
             traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({z0[2]:.3g}, "
-                            f"{z0[3]:.3g}) is outside the certified set of cell {c0} (psi of "
-                            f"face {face} = {psi:.3g} < 0): not a design failure; "
-                            + (traj.message or traj.status))
+                            f"{z0[3]:.3g}) is outside the certified set of cell {c0} "
+                            f"({entry_row(loops[c0].spec, row, es)} = {psi:.3g} < 0): not a "
+                            "design failure; " + (traj.message or traj.status))
     end = traj.segments[-1].t1 if traj.segments else 0.0
     dt = max(end, 1e-12) / st.samples
     t, z, cells = sample(traj, loops, dt)
@@ -188,8 +190,11 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
             vb = dyn.velocity_bound
             raw = rng.uniform(-vb, vb, size=(sim.random_starts, 2))
             for x, v in zip(pts, raw, strict=True):
-                cell = ctrl.cells[locate_cell(dec, x, 1e-9 * scale)].spec
-                vels.append(into_entry_set(cell, x, v, p1))
+                cell = ctrl.cells[locate_cell(dec, x, 1e-9 * scale)]
+                vin = into_entry_set(cell.spec, x, v, p1, cell.entry_set)
+                # no velocity puts x in the cell's certified set: start at rest, reported as
+                # outside the set (not a design failure)
+                vels.append(np.zeros(2) if vin is None else vin)
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
     runs = [simulate_start(dec, plan, loops, st, x0, v0)
