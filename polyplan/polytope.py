@@ -10,10 +10,15 @@ synthesis:
    raised: a certificate reports them as failures);
 3. boundedness: ``{d : G d <= 0} = {0}`` iff ``G`` has full column rank and some ``y > 0``
    has ``G^T y = 0`` (Stiemke's alternative), one more LP;
-4. the vertices are Qhull's halfspace intersection from that interior point, each polished
-   onto its active rows (least squares) and checked to lie in the set; if Qhull fails or
-   returns a point outside the set, every choice of ``n`` rows is solved instead
-   (:func:`combinatorial_vertices`, exact but combinatorial in the number of rows).
+4. the vertices are Qhull's halfspace intersection from that interior point, checked to lie
+   in the set; if Qhull fails or returns a point outside the set, every choice of ``n`` rows
+   is solved instead (:func:`combinatorial_vertices`, exact but combinatorial in the number
+   of rows).
+
+Near-degenerate sets (two rows almost parallel and almost coincident) have vertices almost
+on top of each other; an enumeration may merge them. What a certificate needs is that the
+convex hull of the points is the set up to round-off (every affine row's maximum over the
+set is its maximum over the points): that is what the tests check against a brute force.
 """
 
 from __future__ import annotations
@@ -94,21 +99,9 @@ def is_bounded(Gn) -> bool:
     return lp.status == 0
 
 
-def _polish(Gn, hn, P, tol) -> np.ndarray | None:
-    """Each point moved onto the rows active at it (least squares); None if a point has
-    fewer than ``n`` independent active rows or lies outside the set."""
-    n = Gn.shape[1]
-    out = []
-    for p in P:
-        act = np.abs(Gn @ p - hn) <= tol
-        if np.count_nonzero(act) < n or np.linalg.matrix_rank(Gn[act]) < n:
-            return None
-        q = np.linalg.lstsq(Gn[act], hn[act], rcond=None)[0]
-        out.append(q)
-    Q = np.array(out).reshape(-1, n)
-    if len(Q) and float(np.max(Q @ Gn.T - hn)) > tol:
-        return None
-    return Q
+def _inside(Gn, hn, P, tol) -> bool:
+    """Every point satisfies every row within ``tol``."""
+    return bool(len(P) == 0 or float(np.max(P @ Gn.T - hn)) <= tol)
 
 
 def _dedupe(P, tol) -> np.ndarray:
@@ -158,13 +151,11 @@ def vertices(G, h) -> Vertices:
     if not is_bounded(Gn):
         return Vertices("unbounded", empty, centre, radius, scale)
     tol = VERTEX_TOL * scale
-    P = None
     try:
-        hs = HalfspaceIntersection(np.hstack([Gn, -hn[:, None]]), centre)
-        P = _polish(Gn, hn, hs.intersections, tol)
+        P = HalfspaceIntersection(np.hstack([Gn, -hn[:, None]]), centre).intersections
     except QhullError:
         P = None
-    if P is not None:
+    if P is not None and len(P) > n and np.all(np.isfinite(P)) and _inside(Gn, hn, P, tol):
         return Vertices("ok", _dedupe(P, tol), centre, radius, scale, "qhull")
     try:
         P = combinatorial_vertices(Gn, hn, tol)
