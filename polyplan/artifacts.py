@@ -14,6 +14,7 @@ from .entry_set import EntrySet
 from .geometry.decompose import Anchor, Decomposition, quality
 from .geometry.polygon import Environment
 from .planning import CellPlan, Plan
+from .vocab import FAMILIES
 
 
 def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
@@ -192,7 +193,7 @@ def _margin_json(m) -> dict:
 
 
 def check_to_json(name: str, rep) -> dict:
-    fams = ("progress", "clf", "barrier", "input", "velocity", "invariance")
+    fams = FAMILIES
     return {
         "map": name,
         "all_certified": not rep.failed,

@@ -5,7 +5,8 @@ finds every value of a concept here.
 * a cell's **mode** (FORMULATION 2): ``exit`` (it leaves through its exit face) or ``goal``
   (the goal is one of its vertices);
 * a cell's synthesis **status**: ``optimal`` or ``infeasible``;
-* a constraint **family** (FORMULATION 4, 5): progress, CLF, barrier, input, velocity;
+* a constraint **family** (FORMULATION 4, 5): progress, CLF, barrier, input, velocity, and
+  invariance (the kept rows of a second-order cell's certified set, 5b);
 * an **objective** kind: ``stabilize`` or ``patrol``;
 * a **design** (FORMULATION 4a/4b, 4d): ``paper``, ``margin`` (``handoff`` is reserved for
   the sound second-order design, refused today);
@@ -24,7 +25,7 @@ Status = Literal["optimal", "infeasible"]
 OPTIMAL: Final = "optimal"
 INFEASIBLE: Final = "infeasible"
 
-Family = Literal["progress", "clf", "barrier", "input", "velocity"]
+Family = Literal["progress", "clf", "barrier", "input", "velocity", "invariance"]
 FAMILIES: Final = get_args(Family)
 
 ObjectiveKind = Literal["stabilize", "patrol"]
