@@ -551,7 +551,7 @@ def test_the_falsification_harness_on_a_sample_design():
     from polyplan.falsify import falsify
     from polyplan.pipeline import RunContext, compute
 
-    m = load_map(Path(__file__).parents[1] / "maps" / "uncertified" / "fig7-order2.yaml")
+    m = load_map(Path(__file__).parents[1] / "maps" / "fig7-order2.yaml")
     vals = compute(m.config, "plan", RunContext())
     dec, plan = vals["decompose"], vals["plan"]
     ctrl = load("fig7")
