@@ -209,6 +209,7 @@ def check_to_json(name: str, rep) -> dict:
             "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
             "rho_design": c.rho, "delta_design": c.delta, "robust_margin": c.robust_margin,
             "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
+            **({"speed_limits": rep.speed_limits[c.cell]} if c.cell in rep.speed_limits else {}),
         } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
     }
 
@@ -231,8 +232,9 @@ def check_from_json(data: dict):
                                   None if h.get("source") is None else tuple(h["source"]))
                           for h in c["handoffs"]]
                 for c in data["cells"] if c.get("handoffs")}
+    limits = {c["id"]: c["speed_limits"] for c in data["cells"] if "speed_limits" in c}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
-                       [c["status"] for c in data["cells"]], handoffs)
+                       [c["status"] for c in data["cells"]], handoffs, limits)
 
 
 # ------------------------------------------------------------------ simulate/

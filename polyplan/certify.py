@@ -476,6 +476,8 @@ class CheckReport:
     certificates: list[Certificate]
     statuses: list[str]  # synthesis status per cell
     handoffs: dict = field(default_factory=dict)  # order 2: cell -> [Handoff] (5b)
+    #: handoff design: cell -> the speed limits its carried walls put near corners (5b)
+    speed_limits: dict = field(default_factory=dict)
 
     @property
     def failed(self) -> list[Certificate]:
@@ -523,4 +525,12 @@ def check_controllers(ctrl) -> CheckReport:
         if bad:
             cert.handoff_failure = min(bad, key=lambda h: h.value).line()
             cert.failures.append(cert.handoff_failure)
-    return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs)
+    limits = {}
+    if ctrl.order == 2:
+        from .handoff import psi_rate
+
+        p1 = psi_rate(ctrl.gains["K_h"])
+        limits = {c.spec.id: c.entry_set.speed_limits(c.spec.vertices, p1)
+                  for c in ctrl.cells if c.entry_set is not None and c.entry_set.carried}
+    return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs,
+                       limits)

@@ -90,6 +90,49 @@ class EntrySet:
             s = min(1.0, float(np.min(np.maximum(base[pos], 0.0) / gv[pos])))
         return s * v
 
+    def safe_speed(self, X) -> np.ndarray:
+        """At each position (N, 2): the largest ``r`` such that every velocity with
+        ``|v|_inf <= r`` gives a state in ``E`` (``-inf`` where no velocity does): the part
+        of the certified start set a user can read off a map."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        base = self.h[None, :] - X @ self.G[:, :2].T  # g_r(x, 0)
+        norm = np.abs(self.G[:, 2:]).sum(axis=1)  # max of G_r[v] . v over |v|_inf <= 1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(norm[None, :] > 0, base / norm[None, :], np.where(base >= 0, np.inf,
+                                                                           -np.inf))
+        return r.min(axis=1)
+
+    def speed_limits(self, vertices: np.ndarray, p1: float) -> list[dict]:
+        """The speed limits that the carried walls put near corners (FORMULATION 5b), one
+        per ``wall`` row: ``psi >= 0`` caps the speed towards the wall at ``p1`` times the
+        distance to its line. Where the line passes through a vertex of the cell (the
+        corner), that distance is at least ``ratio * d`` at distance ``d`` from the corner
+        (``ratio`` = the smallest sine between the line and the cell's edges there), so the
+        speed towards the wall is capped at ``per_distance * d``, ``per_distance = p1 *
+        ratio``. A line that misses the cell caps the speed at ``p1 * clearance``."""
+        out = []
+        V = np.asarray(vertices, dtype=float)
+        d = len(V)
+        for r, k in enumerate(self.kind):
+            if k != "wall":
+                continue
+            a, b = self.G[r, :2], float(self.h[r])
+            na = float(np.linalg.norm(a))
+            dist = (b - V @ a) / na  # distance of every vertex to the wall's line
+            j = int(np.argmin(dist))
+            scale = float(np.max(np.ptp(V, axis=0)))
+            item = {"row": r, "source": None if self.source[r] is None else list(self.source[r]),
+                    "towards": (a / na).tolist(), "corner": None, "per_distance": None,
+                    "clearance": float(max(dist[j], 0.0))}
+            if dist[j] <= 1e-9 * max(scale, 1.0):
+                p = V[j]
+                ratios = [dist[i] / float(np.linalg.norm(V[i] - p))
+                          for i in ((j - 1) % d, (j + 1) % d)]
+                item["corner"] = p.tolist()
+                item["per_distance"] = float(p1 * max(min(ratios), 0.0))
+            out.append(item)
+        return out
+
     def to_json(self) -> dict:
         return {"G": self.G.tolist(), "h": self.h.tolist(),
                 "rate": [None if np.isnan(r) else float(r) for r in self.rate],

@@ -206,9 +206,13 @@ def _synth_verdict(cfg: MapConfig, ctrl, ctx: RunContext) -> None:
 
 def _radius_figure(cfg: MapConfig, ctrl, up: dict) -> dict[str, bytes]:
     """First order: the map coloured by each cell's design radius (margin design) or its
-    largest radius (paper design), FORMULATION 4d; goal cells have 0."""
+    largest radius (paper design), FORMULATION 4d; goal cells have 0. Second order with
+    certified sets: the speed certified in every direction (``start_speed``, 5b)."""
     if ctrl.order != 1:
-        return {}
+        if not any(c.entry_set is not None for c in ctrl.cells):
+            return {}
+        return _figure(cfg, "start_speed", lambda: plots.start_speed_figure(
+            cfg.environment, up["decompose"], ctrl, cfg.name))
     import numpy as np
 
     margin = ctrl.design == MARGIN

@@ -675,6 +675,33 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
     return fig
 
 
+def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) -> Figure:
+    """Second order, handoff design: at each point of a grid, the largest speed r such
+    that every velocity with |v_i| <= r starts inside the cell's certified set (5b). It is
+    small near walls and near the corners whose speed limits the cells carry."""
+    pts, cells, step = _field_points(env, dec, 40_000)
+    vals = np.full(len(pts), np.nan)
+    for c in np.unique(cells):
+        es = ctrl.cells[c].entry_set
+        if es is not None and ctrl.cells[c].status == "optimal":
+            k = cells == c
+            vals[k] = np.maximum(es.safe_speed(pts[k]), 0.0)
+    fig, ax = _axes(env, f"{name}: speed from which every direction is certified")
+    cmap = colormaps["viridis"].with_extremes(bad=_NO_VALUE)
+    sc = ax.scatter(pts[:, 0], pts[:, 1], c=np.ma.masked_invalid(vals), cmap=cmap, marker="s",
+                    s=max(1.0, (72.0 * step / max(np.ptp(env.boundary[:, 0]), 1e-300) * 6) ** 2),
+                    linewidths=0, zorder=1)
+    coll = PolyCollection([dec.cell_vertices(c) for c in range(len(dec.cells))],
+                          facecolors="none", edgecolors=_EDGE,
+                          linewidths=_edge_width(len(dec.cells)), zorder=2)
+    ax.add_collection(coll)
+    _colorbar(fig, ax, sc, "largest |v_i| certified in every direction")
+    handles = [*_hole_handle(env), *_goal(ax, dec)]
+    if handles:
+        _legend(ax, handles)
+    return fig
+
+
 def jitter_figure(result, name: str) -> Figure:
     fig = Figure(figsize=(6, 4))
     ax = fig.add_subplot()

@@ -60,6 +60,9 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         *([f"![design radius per cell]({prefix}"
            f"{'refine' if ref is not None and ref.rounds else 'synthesize'}/rho_design.png)", ""]
           if ctrl.order == 1 else []),
+        *([f"![certified start speed]({prefix}"
+           f"{'refine' if ref is not None and ref.rounds else 'synthesize'}/start_speed.png)", ""]
+          if any(c.entry_set is not None for c in ctrl.cells) else []),
         _demote(summaries.check_summary(cfg.name, check)),
         "",
         _demote(summaries.simulation_summary(sim)),
@@ -107,7 +110,7 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
              f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; order "
              f"{cfg.spec.dynamics.order}. The stages after the failed one did not run; "
              "every stage below wrote its artifacts.", ""]
-    figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design"],
+    figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design", "start_speed"],
                "refine": ["cells"],
                "simulate": ["trajectories", "vector_field", "states"]}
     summary = {"synthesize": lambda v: summaries.synthesis_summary(v),

@@ -136,6 +136,26 @@ def check_summary(name: str, rep: CheckReport) -> str:
             lines.append(f"| {c.cell} | {_f(w)} | {h.next_cell} | {h.what()} | "
                          f"{_f(h.value, 3)} | ({h.x[0]:.4g}, {h.x[1]:.4g}) | "
                          f"({h.v[0]:.3g}, {h.v[1]:.3g}) | {'yes' if h.holds else '**no**'} |")
+        if rep.speed_limits:
+            lines += ["", "### Speed limits near corners", "",
+                      "Where a next cell's wall is not implied on the states leaving a cell, the "
+                      "cell carries it (a wall through the corner, bisecting the next cell's "
+                      "angle there): at distance d from the corner the robot may approach that "
+                      "wall at most at speed k d. Its direction is the wall's outward normal.",
+                      "", "| cell | corner | wall of | towards | k (speed per unit distance) |",
+                      "|---:|---|---|---|---:|"]
+            for cid in sorted(rep.speed_limits):
+                for lim in rep.speed_limits[cid]:
+                    src = lim["source"]
+                    of = "" if src is None else f"cell {src[0]}, face {src[1]}"
+                    t = lim["towards"]
+                    if lim["corner"] is None:
+                        where = f"none (the line is {_f(lim['clearance'], 3)} from the cell)"
+                        k = "—"
+                    else:
+                        where = f"({lim['corner'][0]:.4g}, {lim['corner'][1]:.4g})"
+                        k = _f(lim["per_distance"], 3)
+                    lines.append(f"| {cid} | {where} | {of} | ({t[0]:.3g}, {t[1]:.3g}) | {k} |")
     elif rep.handoffs:
         kh = rep.gain_poles.get("K_h")
         p1 = float(max(abs(kh.real))) if kh is not None and len(kh) else None  # larger root
