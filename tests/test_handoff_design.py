@@ -170,3 +170,81 @@ def test_progress_first_every_exit_cell_keeps_a_strict_clf_slack():
     assert exits and all(c.slacks["S_l"] < -1e-3 for c in exits)
     assert all(c.entry_set is not None for c in ctrl.cells)
     assert sum(c.entry_set.carried for c in ctrl.cells) >= 1
+
+
+def test_speed_limits_of_a_corner_are_the_carried_walls_sines():
+    """A carried wall through the corner p caps the speed towards it at p1 * dist(x, line),
+    at least p1 * min(sine to the cell's edges at p) * |x - p|: checked against the angle
+    computed from the geometry directly."""
+    s0, s1 = _pair(np.array([-8.0, 5.0]), np.array([6.0, -6.0]))
+    walls, _ = carry_walls([s0, s1], [1, 0], VEL.A, VEL.b, K_H)
+    E0 = entry_set(s0, walls[0], VEL.A, VEL.b, K_H, K_VEL)
+    lims = E0.speed_limits(s0.vertices, P1)
+    assert len(lims) == E0.carried >= 1
+    for lim in lims:
+        if lim["corner"] is None:
+            continue
+        p = np.array(lim["corner"])
+        t = np.array([-lim["towards"][1], lim["towards"][0]])  # direction of the line
+        sines = []
+        for q in s0.vertices:
+            if np.allclose(q, p):
+                continue
+            d = (q - p) / np.linalg.norm(q - p)
+            sines.append(abs(d[0] * t[1] - d[1] * t[0]))
+        # the cell's edges at p are the extreme directions: the two smallest sines among
+        # the directions to the other vertices of a triangle are those edges
+        assert lim["per_distance"] == pytest.approx(P1 * min(sines), rel=1e-9)
+
+
+def test_safe_speed_is_the_largest_box_inside_the_set():
+    s0, s1 = _pair(np.array([-8.0, 5.0]), np.array([6.0, -6.0]))
+    walls, _ = carry_walls([s0, s1], [1, 0], VEL.A, VEL.b, K_H)
+    E0 = entry_set(s0, walls[0], VEL.A, VEL.b, K_H, K_VEL)
+    rng = np.random.default_rng(5)
+    corners = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+    w = rng.dirichlet(np.ones(3), size=40)
+    for x in w @ s0.vertices:
+        r = float(E0.safe_speed(x)[0])
+        assert r >= 0
+        inside = [np.all(E0.values(np.r_[x, r * c]) >= -1e-12) for c in corners]
+        assert all(inside)
+        bigger = [np.all(E0.values(np.r_[x, (r + 1e-6) * c]) >= 0) for c in corners]
+        assert not all(bigger)
+
+
+def test_check_json_round_trips_the_speed_limits():
+    from polyplan import artifacts
+    from polyplan.certify import check_controllers
+    from polyplan.pipeline import compute
+
+    cfg = load_map(ROOT / "maps" / "apartment-order2.yaml")
+    rep = check_controllers(compute(cfg, "synthesize")["synthesize"])
+    assert rep.speed_limits and not rep.failed
+    data = artifacts.check_to_json(cfg.name, rep)
+    back = artifacts.check_from_json(data)
+    assert back.speed_limits == rep.speed_limits
+    assert artifacts.check_to_json(cfg.name, back) == data
+
+
+def test_a_floor_plan_certifies_at_second_order_after_refinement():
+    """The office floor plan (doors, pillars, thin walls) with a double integrator: 4 cells
+    are too large for the CLF rate; refinement halves them and the whole design certifies,
+    and exact simulations from random starts in the certified sets all arrive."""
+    import polyplan
+    from polyplan.falsify import falsify
+
+    text = (ROOT / "maps" / "office.yaml").read_text()
+    text = text.replace("name: office", "name: office-order2").replace(
+        "dynamics: {order: 1, input_bound: 1.0}",
+        "dynamics: {order: 2, input_bound: 1.0, velocity_bound: 0.5}").replace(
+        "gains: {K_h: [1.0], K_V: [0.02]}",
+        "gains: {K_h: [0.06, 0.5], K_V: [0.01, 0.5], K_vel: [1.0]}")
+    m = polyplan.Map.from_dict(__import__("yaml").safe_load(text), base=ROOT / "maps")
+    d = polyplan.synthesize(m)
+    assert d.certified and d.refinement.rounds >= 1
+    assert all(c.entry_set is not None for c in d.controllers.cells)
+    res = falsify(d.decomposition, d.plan, d.controllers, 12, np.random.default_rng(0),
+                  m.config.environment.scale, 0.5)
+    assert res.map_certified and res.crashes == 0 and res.guaranteed_crashes == 0
+    assert res.trajectories - res.outside >= 10
