@@ -5,11 +5,12 @@ finds every value of a concept here.
 * a cell's **mode** (FORMULATION 2): ``exit`` (it leaves through its exit face) or ``goal``
   (the goal is one of its vertices);
 * a cell's synthesis **status**: ``optimal`` or ``infeasible``;
-* a constraint **family** (FORMULATION 4, 5): progress, CLF, barrier, input, velocity, and
-  invariance (the kept rows of a second-order cell's certified set, 5b);
+* a constraint **family** (FORMULATION 4, 5): progress, CLF, barrier, input, velocity,
+  handoff (the ECBF row of a wall carried from the next cell, 5b) and invariance (the kept
+  rows of a second-order cell's certified set, 5b);
 * an **objective** kind: ``stabilize`` or ``patrol``;
-* a **design** (FORMULATION 4a/4b, 4d): ``paper``, ``margin`` (``handoff`` is reserved for
-  the sound second-order design, refused today);
+* a **design** (FORMULATION 4a/4b, 4d, 5b): ``paper``, ``margin`` (order 1) or ``handoff``
+  (order 2: certified sets that hand off);
 * how refinement made a cell (``refine.py``): ``kept``, ``cut`` or ``conforming``.
 """
 

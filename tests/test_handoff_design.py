@@ -248,3 +248,28 @@ def test_a_floor_plan_certifies_at_second_order_after_refinement():
                   m.config.environment.scale, 0.5)
     assert res.map_certified and res.crashes == 0 and res.guaranteed_crashes == 0
     assert res.trajectories - res.outside >= 10
+
+
+def test_configuration_of_the_handoff_design(tmp_path):
+    from click.testing import CliRunner
+
+    from polyplan.cli import main
+
+    base = (ROOT / "maps" / "fig2-order2.yaml").read_text()
+    cases = [
+        ("synthesis: {design: margin}", "synthesis.design: the margin design is for "
+         "dynamics.order 1; order 2 uses 'handoff' (the default) or 'paper'"),
+        ("synthesis: {landmark_error: 0.1}",
+         "synthesis.landmark_error: is only used with design 'margin' (order 1)"),
+        ("synthesis: {design: paper, margin_fraction: 0.3}",
+         "synthesis.margin_fraction: is only used with design 'margin'"),
+    ]
+    for i, (extra, message) in enumerate(cases):
+        p = tmp_path / f"m{i}.yaml"
+        p.write_text(base + extra + "\n")
+        r = CliRunner().invoke(main, ["validate", str(p)])
+        assert r.exit_code == 2 and message in r.output, (extra, r.output)
+    p = tmp_path / "ok.yaml"  # the progress fraction is the handoff design's one option
+    p.write_text(base + "synthesis: {design: handoff, margin_fraction: 0.3}\n")
+    r = CliRunner().invoke(main, ["validate", str(p)])
+    assert r.exit_code == 0, r.output
