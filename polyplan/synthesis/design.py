@@ -22,13 +22,14 @@ from ..cellspec import CellSpec, cell_specs
 from ..entry_set import EntrySet
 from ..errors import DesignError
 from ..geometry.decompose import Decomposition
+from ..models import Model, model_for
 from ..planning import Plan
 from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
 from ..vocab import GOAL, HANDOFF, OPTIMAL, PAPER, DesignKind, Status
 from .entry import Wall, carry_walls, entry_set, propagation_order, vertices
 from .margins import delta_max, rho_max
-from .models import BoxSet, first_order, second_order
+from .problem import BoxSet
 from .robust import Polytope
 from .solve import CellResult, ConicCache, solve_cell
 
@@ -42,8 +43,8 @@ BLOCK = 64
 class ControllerCell:
     spec: CellSpec  # map coordinates
     status: Status
-    gains: dict[str, np.ndarray]  # order 1: {"k"}; order 2: {"K1", "K2"}
-    slacks: dict  # {"beta", "S_l", "S_b", "S_w"} (tight values)
+    gains: dict[str, np.ndarray]  # keyed by the model's gain_keys: {"k"} or {"K1", "K2"}
+    slacks: dict  # {"beta", "S_l", "S_b", "S_w"} (+ "S_h", handoff design; tight values)
     objective: float
     lp_objective: float | None = None
     solve_time: float = 0.0
@@ -101,6 +102,11 @@ class Controllers:
     design: str = "paper"
 
     @property
+    def model(self) -> Model:
+        """The robot model of ``order`` (:mod:`polyplan.models`)."""
+        return model_for(self.order)
+
+    @property
     def infeasible(self) -> list[ControllerCell]:
         return [c for c in self.cells if c.status != OPTIMAL]
 
@@ -117,13 +123,16 @@ def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str
             "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
 
 
-def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str,
-                      cache: ConicCache) -> tuple[CellResult, Margins]:
-    """FORMULATION 4a (``paper``) or 4d (``margin``) for one cell, in local coordinates."""
-    K_h, K_V = gains["K_h"], gains["K_V"]
+def _radii_cell(model: Model, local, offset, gains, input_set, velocity_set, weights, syn,
+                design: str, cache: ConicCache) -> tuple[CellResult, Margins]:
+    """FORMULATION 4a (``paper``) or 4d (``margin``) for one cell of a model with
+    :attr:`~polyplan.models.base.Model.radii` (the single integrator: the radii of
+    ``margins.py`` and the goal offsets below are written for its rows, ``u = Y k -
+    (1^T k) x``), in local coordinates."""
 
     def build(rho=0.0, delta=0.0, progress_rho=None):
-        return first_order(local, offset, K_h, K_V, input_set, weights, rho, delta, progress_rho)
+        return model.problem(local, offset, gains, input_set, velocity_set, weights, rho=rho,
+                             delta=delta, progress_rho=progress_rho)
 
     def solve(prob):
         return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
@@ -165,8 +174,8 @@ def _first_order_cell(local, offset, gains, input_set, weights, syn, design: str
     return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
 
 
-def _handoff_cell(local: CellSpec, offset, entry: EntrySet, walls: list[Wall], gains,
-                  input_set, velocity_set, weights, syn, cache: ConicCache) -> CellResult:
+def _handoff_cell(model: Model, local: CellSpec, offset, entry: EntrySet, walls: list[Wall],
+                  gains, input_set, velocity_set, weights, syn, cache: ConicCache) -> CellResult:
     """The handoff design of one cell (FORMULATION 5b), in local coordinates: the rows of
     4b over the cell's certified set, with an ECBF row per carried wall. Progress first:
     an exit cell's best ECLF slack ``S_l*`` is found alone, and the design keeps
@@ -178,8 +187,8 @@ def _handoff_cell(local: CellSpec, offset, entry: EntrySet, walls: list[Wall], g
     carried = tuple((w.a, w.b - float(w.a @ offset)) for w in walls if w.carried)
 
     def build(w):
-        return second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
-                            input_set, velocity_set, w, Q, carried)
+        return model.problem(local, offset, gains, input_set, velocity_set, w, Q=Q,
+                             walls=carried)
 
     def solve(prob):
         return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
@@ -195,11 +204,25 @@ def _handoff_cell(local: CellSpec, offset, entry: EntrySet, walls: list[Wall], g
     return solve(prob)
 
 
+def _slacks(res: CellResult, handoff: bool) -> dict:
+    """The tight slacks as ``controllers.json`` stores them: ``beta`` (None without a
+    progress row), ``S_l``, ``S_b`` and ``S_w`` (empty without velocity rows); the handoff
+    design adds ``S_h``."""
+    blocks = res.problem.layout.blocks
+    out = {"beta": float(res.block("beta")[0]) if "beta" in blocks else None,
+           "S_l": float(res.block("S_l")[0]), "S_b": res.block("S_b").tolist(),
+           "S_w": res.block("S_w").tolist() if "S_w" in blocks else []}
+    if handoff:
+        out["S_h"] = res.block("S_h").tolist()
+    return out
+
+
 def design_walls(dec: Decomposition, plan: Plan, spec) -> dict[int, list[Wall]] | None:
-    """The walls of every cell for the handoff design (None for the other designs)."""
-    if spec.dynamics.order != 2 or spec.synthesis.design_for(2) != HANDOFF:
+    """The walls of every cell for the handoff design (None for the other designs; the
+    handoff design is for models that hand off, ``config.py`` checks)."""
+    if spec.synthesis.design_for(spec.dynamics.order) != HANDOFF:
         return None
-    vel = BoxSet.box(spec.dynamics.velocity_bound)
+    vel = model_for(spec.dynamics.order).velocity_set(spec.dynamics)
     walls, done = carry_walls(cell_specs(dec, plan), propagation_order(plan), vel.A, vel.b,
                               spec.gains.K_h)
     if not done:
@@ -220,20 +243,19 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     ``reuse`` maps :func:`cell_key` to controllers solved before with the same options
     (refinement): a cell found there is copied, not solved (the same LP; its gains can
     differ from a fresh solve's by round-off, since the solvers warm-start)."""
-    dyn, g, syn = spec.dynamics, spec.gains, spec.synthesis
-    gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
-    if dyn.order == 2:
-        gains["K_vel"] = list(g.K_vel)
+    dyn, syn = spec.dynamics, spec.synthesis
+    model = model_for(dyn.order)
+    gains = model.design_gains(spec.gains)
     check_gains(gains)
     kind = syn.design_for(dyn.order)
     input_set = None if dyn.input_bound is None else BoxSet.box(dyn.input_bound)
-    velocity_set = BoxSet.box(dyn.velocity_bound) if dyn.order == 2 else None
+    velocity_set = model.velocity_set(dyn)
     weights = syn.weights.model_dump()
     cache = cache or ConicCache()
     t0 = time.perf_counter()
     specs = cell_specs(dec, plan)
     entries: dict[int, EntrySet] = {}
-    if dyn.order == 2 and kind == HANDOFF:
+    if kind == HANDOFF:
         walls = walls if walls is not None else design_walls(dec, plan, spec)
         entries = {s.id: entry_set(s, walls[s.id], velocity_set.A, velocity_set.b,
                                    gains["K_h"], gains["K_vel"]) for s in specs}
@@ -253,25 +275,18 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
         offset = dec.centroids[cell.id]
         local = cell.translated(offset)
         t_cell, s_cell = time.perf_counter(), cache.seconds
-        if dyn.order == 1:
-            res, mg = _first_order_cell(local, offset, gains, input_set, weights, syn, kind, cache)
-            cg = {"k": res.block("k")}
-            slacks = {"beta": float(res.block("beta")[0]), "S_l": float(res.block("S_l")[0]),
-                      "S_b": res.block("S_b").tolist(), "S_w": []}
-        else:
-            if entry is not None:
-                res = _handoff_cell(local, offset, entry, walls[cell.id], gains, input_set,
-                                    velocity_set, weights, syn, cache)
-            else:
-                prob = second_order(local, offset, gains["K_h"], gains["K_V"], gains["K_vel"],
-                                    input_set, velocity_set, weights)
-                res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+        if model.radii:  # the paper and margin designs, with the radii (4d)
+            res, mg = _radii_cell(model, local, offset, gains, input_set, velocity_set, weights,
+                                  syn, kind, cache)
+        elif entry is not None:  # the handoff design (5b)
+            res, mg = _handoff_cell(model, local, offset, entry, walls[cell.id], gains,
+                                    input_set, velocity_set, weights, syn, cache), Margins()
+        else:  # the paper design
+            prob = model.problem(local, offset, gains, input_set, velocity_set, weights)
+            res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
             mg = Margins()
-            cg = {"K1": res.block("K1").reshape(2, -1), "K2": res.block("K2").reshape(2, 2)}
-            slacks = {"beta": None, "S_l": float(res.block("S_l")[0]),
-                      "S_b": res.block("S_b").tolist(), "S_w": res.block("S_w").tolist()}
-            if entry is not None:
-                slacks["S_h"] = res.block("S_h").tolist()
+        cg = model.stored_gains(res.block)
+        slacks = _slacks(res, entry is not None)
         violations = mg.violations + [
             {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
              "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DesignError
-from .models import CellProblem
+from .problem import CellProblem
 from .robust import LinearProgram
 from .solve import ConicCache
 

@@ -27,7 +27,7 @@ from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
 from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL
 from ..vocab import EXIT, INFEASIBLE, OPTIMAL
-from .models import CellProblem
+from .problem import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
 
 # plugins that print to stdout whatever their options say: when solving, when built
@@ -241,7 +241,7 @@ def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
     """What to change, for a constraint that fails at the (cell-local) point ``x_local``."""
     cell = prob.cell
     if family == "clf":
-        if prob.order == 1:
+        if prob.model.input_is_velocity:  # the input bound caps the speed
             (c_V,) = prob.gains["K_V"]
             cap = _speed_cap(prob, cell.n)
             if cap is not None:

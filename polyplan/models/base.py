@@ -1,0 +1,150 @@
+"""What a robot model is: the :class:`Model` base class (FORMULATION 4a, 4b, 6, 7).
+
+polyplan's robots move in the plane, so every model's state ``z`` starts with the
+position ``x`` (the cells are polygons); a model says what follows it, how the stored
+gains of a cell read, what the closed loop of a cell is, which robust rows its LP has, and
+the small facts the stages ask about (the characteristic speed, a figure's label, the
+exported function's arguments, a simulation's start state). One subclass per file in this
+package, registered in :data:`polyplan.models.MODELS`.
+
+The certificate evaluators are *not* here: they are registered per model in
+:mod:`polyplan.certify`, so that what says "certified" shares no code with the LP.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+
+class Gains:
+    """A cell's gains as typed values (each model defines its own frozen dataclass); read
+    from the stored dict (``ControllerCell.gains``, ``controllers.json``) by
+    :meth:`Model.gains`."""
+
+
+class Model(ABC):
+    """One robot model (a singleton: compare and key by identity).
+
+    The class attributes are the model's facts; the methods its maths. ``docs/architecture.md``
+    ("Adding a robot model") says what a new one must provide and what else must change.
+    """
+
+    # ------------------------------------------------------------------ identity
+
+    #: the map's ``dynamics.order`` that selects the model (the relative degree of ``h``)
+    order: ClassVar[int]
+    #: what the model is, for documentation and messages
+    name: ClassVar[str]
+
+    # -------------------------------------------------------------- state layout
+
+    #: dimension of the state ``z``
+    state_dim: ClassVar[int]
+    #: the position ``x`` in ``z``: always the first two entries
+    position: ClassVar[slice] = slice(0, 2)
+    #: the velocity ``v`` in ``z``; None when the state is the position alone
+    velocity: ClassVar[slice | None]
+    #: the parts of ``z``, each a 2-vector, in order: the exported function's arguments
+    parts: ClassVar[tuple[str, ...]]
+    #: an axis label per entry of ``z`` (the states figure)
+    state_labels: ClassVar[tuple[str, ...]]
+    #: the rows of the closed-loop field ``zdot`` that are the input ``u``
+    input_rows: ClassVar[slice]
+
+    # ---------------------------------------------------------------------- gains
+
+    #: the map's gains (``gains`` section) the rows use, in the order ``controllers.json``
+    #: stores them
+    design_gain_names: ClassVar[tuple[str, ...]]
+    #: the keys of a cell's gains (``ControllerCell.gains``, ``controllers.json``)
+    gain_keys: ClassVar[tuple[str, ...]]
+
+    # ---------------------------------------------------- facts the stages ask about
+
+    #: the designs of FORMULATION 4 written for this model (``config.py`` checks the map's)
+    designs: ClassVar[tuple[str, ...]]
+    #: the closed loop is ``zdot = -s z + c`` (``M = -s I``): ``simulate.py`` propagates it
+    #: in closed form and its face crossings are formulas (else: matrix exponential and the
+    #: bracketing search)
+    closed_form: ClassVar[bool]
+    #: relative degree 2 (FORMULATION 5b): a cell is certified for the states in its set
+    #: ``E`` only, the states leaving a cell must enter the next cell's set (``handoff.py``),
+    #: and a simulation's start is checked to lie in its cell's set
+    hands_off: ClassVar[bool]
+    #: synthesis finds every exit cell's largest landmark- and velocity-error radii
+    #: ``rho*``, ``delta*`` (FORMULATION 4d; ``margins.py`` is written for this model's rows),
+    #: in every design; the refine and report stages draw them
+    radii: ClassVar[bool]
+    #: the input is the velocity (``xdot = u``): a bound on ``u`` bounds the speed, so a
+    #: CLF decrease ``c_V V`` needs speed ``c_V V`` (the refine stage's slabs, the LP's hints)
+    input_is_velocity: ClassVar[bool]
+    #: what the closed-loop field figure draws
+    field_label: ClassVar[str]
+    #: the unit of ``|u|``
+    input_unit: ClassVar[str]
+
+    def __repr__(self) -> str:
+        return f"<model {self.name} (order {self.order})>"
+
+    # ---------------------------------------------------------------------- gains
+
+    def design_gains(self, g: Any) -> dict[str, list[float]]:
+        """The map's gains (the ``gains`` section, or anything with those attributes) that
+        this model's rows use, as ``controllers.json`` stores them."""
+        return {name: list(getattr(g, name)) for name in self.design_gain_names}
+
+    @abstractmethod
+    def stored_gains(self, block: Callable[[str], np.ndarray]) -> dict[str, np.ndarray]:
+        """A cell's gains from its solved decision vector (``block(name)``: the values of
+        one block of ``theta``), keyed by :attr:`gain_keys`."""
+
+    @abstractmethod
+    def gains(self, stored: Mapping[str, Any]) -> Gains:
+        """A cell's typed gains from the stored dict (keys :attr:`gain_keys`)."""
+
+    # ---------------------------------------------------------------- closed loop
+
+    @abstractmethod
+    def closed_loop(self, spec, gains: Gains) -> tuple[np.ndarray, np.ndarray]:
+        """``(M, c)`` of the cell's closed loop ``zdot = M z + c`` (FORMULATION 6)."""
+
+    @abstractmethod
+    def law_input(self, gains: Gains, landmarks: np.ndarray, x: Sequence, v: Sequence | None):
+        """The input ``(u_0, u_1)`` of the cell's feedback law at the position ``x = (x_0,
+        x_1)`` (and velocity ``v``), component by component: the same sums in the same order
+        whether the components are numpy arrays or CasADi expressions (``export.py``)."""
+
+    # --------------------------------------------------------------- constraints
+
+    @abstractmethod
+    def velocity_set(self, dyn: Any):
+        """The velocity box of the map's ``dynamics`` section (a ``BoxSet``), or None."""
+
+    @abstractmethod
+    def problem(self, cell, offset, design_gains: Mapping[str, Sequence[float]], input_set,
+                velocity_set, weights: Mapping[str, float], **options):
+        """The cell's robust LP (a ``CellProblem``; FORMULATION 4a/4b); ``options`` are the
+        model's own (its generator's keyword arguments)."""
+
+    # ----------------------------------------------------------------- simulation
+
+    @abstractmethod
+    def characteristic_speed(self, input_bound: float | None,
+                             velocity_bound: float | None) -> float:
+        """The speed the default time limits are measured in: map size / this."""
+
+    @abstractmethod
+    def start_state(self, x0: np.ndarray, v0=None) -> np.ndarray:
+        """The state ``z0`` of a simulation from position ``x0`` (with velocity ``v0``)."""
+
+    def start_velocity(self, z0: np.ndarray) -> list[float] | None:
+        """The velocity part of ``z0`` (a trajectory's ``start_velocity``), or None."""
+        return None if self.velocity is None else list(map(float, z0[self.velocity]))
+
+    @abstractmethod
+    def velocity_of(self, z: np.ndarray, zdot: np.ndarray) -> np.ndarray:
+        """``xdot`` at the state ``z`` where the closed-loop field is ``zdot``."""
