@@ -261,9 +261,10 @@ class Design:
         """The input ``u`` at position ``x`` (order 2: and velocity ``v``): shape (2,),
         or (N, 2) for (N, 2) arrays. Outside the free space ``u = 0``."""
         X = _positions(x)
-        if self.order == 2 and v is None:
+        has_velocity = self.controllers.model.velocity is not None
+        if has_velocity and v is None:
             raise ValueError("this design is second order: call controller(x, v)")
-        if self.order == 1 and v is not None:
+        if not has_velocity and v is not None:
             raise ValueError("this design is first order: call controller(x) without v")
         V = None if v is None else np.asarray(v, dtype=float).reshape(-1, 2)
         U = self.law.input(X.reshape(-1, 2), V)
@@ -276,19 +277,20 @@ class Design:
         x = np.asarray(x, dtype=float)
         if x.shape != (2,):
             raise ValueError(f"x must be one position [x, y], got shape {x.shape}")
-        if self.order == 1 and v is not None:
+        has_velocity = self.controllers.model.velocity is not None
+        if not has_velocity and v is not None:
             raise ValueError("this design is first order: call simulate(x) without v")
         c = self.cell_of(x)
         if c is None:
             raise GeometryError(f"point {fmt_point(x)} is outside the free space",
                                 where="simulate")
-        if self.order == 2 and v is None:
+        if has_velocity and v is None:
             v = self.map.config.spec.simulation.start_velocity
         loops = [cell_loop(self.controllers, cell) for cell in self.controllers.cells]
         env = self.map.config.environment
         st = sim_settings(self.decomposition, self.plan, self.map.config.spec, env.scale)
         return simulate_start(self.decomposition, self.plan, loops, st, x,
-                              None if self.order == 1 else np.asarray(v, dtype=float), c)
+                              None if v is None else np.asarray(v, dtype=float), c)
 
     # ----------------------------------------------------------------- export
 

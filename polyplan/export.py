@@ -23,6 +23,10 @@ generated C code reproduces it bit for bit when compiled without ``-ffast-math``
 * order 1: ``u = sum_j k_j (l_j - x)``;
 * order 2: ``u = sum_j K1_j (l_j - x) + K2 v`` (``K1_j``: columns ``2j, 2j+1`` of ``K1``).
 
+Both are the robot model's ``law_input`` (:mod:`polyplan.models`), written once, component
+by component, and evaluated on numpy columns here and on CasADi symbols below; the
+function's arguments are the model's ``parts`` (``x``, or ``x, v``).
+
 :class:`SwitchedLaw` evaluates it in numpy (vectorized over points); :func:`casadi_function`
 builds the same expression as a ``casadi.Function`` ``(x[, v]) -> (u, cell)``;
 :func:`export` writes it as ``.casadi`` (serialized Function), C (CasADi code generation:
@@ -40,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
+from .models import Model, model_for
 from .vocab import EXIT
 
 #: Output ``cell`` for a point outside every cell (the input is then 0).
@@ -57,7 +62,7 @@ class LawCell:
     b: np.ndarray  # (d,)
     exit_face: int | None
     landmarks: np.ndarray  # (m, 2)
-    gains: dict[str, np.ndarray]  # order 1: k (m,); order 2: K1 (2, 2m), K2 (2, 2)
+    gains: dict[str, np.ndarray]  # the model's gain_keys: k (m,), or K1 (2, 2m) and K2 (2, 2)
 
     @property
     def barrier(self) -> list[int]:
@@ -71,6 +76,10 @@ class SwitchedLaw:
     order: int
     cells: tuple[LawCell, ...]
     tol: float
+
+    @property
+    def model(self) -> Model:
+        return model_for(self.order)
 
     @staticmethod
     def of(ctrl, tol: float) -> SwitchedLaw:
@@ -110,8 +119,9 @@ class SwitchedLaw:
 
     def input(self, X, V=None, cells=None) -> np.ndarray:
         """The input ``u`` (N, 2) at the rows of ``X`` (order 2: with velocities ``V``)."""
+        model = self.model
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        if self.order == 2:
+        if model.velocity is not None:
             if V is None:
                 raise ValueError("a second-order law needs the velocity v as well as x")
             V = np.atleast_2d(np.asarray(V, dtype=float))
@@ -123,25 +133,9 @@ class SwitchedLaw:
             sel = cells == i
             if not sel.any():
                 continue
-            x = X[sel]
-            if self.order == 1:
-                k = cell.gains["k"]
-                u = None
-                for j, lj in enumerate(cell.landmarks):
-                    t = k[j] * (lj - x)
-                    u = t if u is None else u + t
-            else:
-                K1, K2 = cell.gains["K1"], cell.gains["K2"]
-                v = V[sel]
-                u = None
-                for j, lj in enumerate(cell.landmarks):
-                    d0, d1 = lj[0] - x[:, 0], lj[1] - x[:, 1]
-                    t = np.stack([K1[0, 2 * j] * d0 + K1[0, 2 * j + 1] * d1,
-                                  K1[1, 2 * j] * d0 + K1[1, 2 * j + 1] * d1], axis=1)
-                    u = t if u is None else u + t
-                u = u + np.stack([K2[0, 0] * v[:, 0] + K2[0, 1] * v[:, 1],
-                                  K2[1, 0] * v[:, 0] + K2[1, 1] * v[:, 1]], axis=1)
-            U[sel] = u
+            v = None if V is None or model.velocity is None else V[sel].T
+            u0, u1 = model.law_input(model.gains(cell.gains), cell.landmarks, X[sel].T, v)
+            U[sel] = np.stack([u0, u1], axis=1)
         return U
 
 
@@ -158,8 +152,9 @@ def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
     if not _C_NAME.match(name):
         raise ConfigError(f"'{name}' is not a C identifier (letters, digits, '_')",
                           where="function name")
-    x = ca.SX.sym("x", 2)
-    v = ca.SX.sym("v", 2) if law.order == 2 else None
+    model = law.model
+    args = [ca.SX.sym(name, 2) for name in model.parts]  # x (, v)
+    x, v = args[0], (args[1] if len(args) > 1 else None)
     members, closeds, inputs = [], [], []
     for cell in law.cells:
         r = [cell.A[f, 0] * x[0] + cell.A[f, 1] * x[1] - cell.b[f] for f in range(len(cell.b))]
@@ -169,21 +164,7 @@ def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
             member = ca.logic_and(member, r[cell.exit_face] < 0)
         members.append(member)
         closeds.append(closed)
-        u = None
-        for j, lj in enumerate(cell.landmarks):
-            if law.order == 1:
-                t = ca.vertcat(cell.gains["k"][j] * (lj[0] - x[0]),
-                               cell.gains["k"][j] * (lj[1] - x[1]))
-            else:
-                K1 = cell.gains["K1"]
-                d0, d1 = lj[0] - x[0], lj[1] - x[1]
-                t = ca.vertcat(K1[0, 2 * j] * d0 + K1[0, 2 * j + 1] * d1,
-                               K1[1, 2 * j] * d0 + K1[1, 2 * j + 1] * d1)
-            u = t if u is None else u + t
-        if law.order == 2:
-            K2 = cell.gains["K2"]
-            u = u + ca.vertcat(K2[0, 0] * v[0] + K2[0, 1] * v[1], K2[1, 0] * v[0] + K2[1, 1] * v[1])
-        inputs.append(u)
+        inputs.append(ca.vertcat(*model.law_input(model.gains(cell.gains), cell.landmarks, x, v)))
     cell_id = ca.SX(float(OUTSIDE))
     for i in reversed(range(len(law.cells))):
         cell_id = ca.if_else(closeds[i], float(i), cell_id)
@@ -192,8 +173,7 @@ def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
     u = ca.SX.zeros(2)
     for i in reversed(range(len(law.cells))):
         u = ca.if_else(cell_id == i, inputs[i], u)
-    args, names = ([x], ["x"]) if law.order == 1 else ([x, v], ["x", "v"])
-    return ca.Function(name, args, [u, cell_id], names, ["u", "cell"])
+    return ca.Function(name, args, [u, cell_id], list(model.parts), ["u", "cell"])
 
 
 def _all(conds):
@@ -248,13 +228,18 @@ int main(int argc, char** argv) {{
 
 
 def main_c(name: str, order: int) -> str:
-    """Source of the example program that calls the generated function."""
-    if order == 1:
-        return _MAIN_C.format(name=name, vargs="", argc=3, vset="", n_in=1, varg="")
-    return _MAIN_C.format(
-        name=name, vargs=" VX VY", argc=5, n_in=2,
-        vset="  casadi_real v[2];\n  v[0] = atof(argv[3]);\n  v[1] = atof(argv[4]);\n",
-        varg="  arg[1] = v;\n")
+    """Source of the example program that calls the generated function: the model's
+    ``parts`` (``x``, or ``x, v``), two numbers each, from the command line."""
+    rest = model_for(order).parts[1:]  # after x, which the template reads
+    vargs = vset = varg = ""
+    for i, part in enumerate(rest, start=1):
+        P = part.upper()
+        vargs += f" {P}X {P}Y"
+        vset += (f"  casadi_real {part}[2];\n  {part}[0] = atof(argv[{2 * i + 1}]);\n"
+                 f"  {part}[1] = atof(argv[{2 * i + 2}]);\n")
+        varg += f"  arg[{i}] = {part};\n"
+    return _MAIN_C.format(name=name, vargs=vargs, argc=3 + 2 * len(rest), vset=vset,
+                          n_in=1 + len(rest), varg=varg)
 
 
 def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,

@@ -40,7 +40,7 @@ class Falsification:
     guaranteed_segments: int  # segments covered by the certificates
     segments: int
     counterexamples: list[str] = field(default_factory=list)
-    outside: int = 0  # order 2: starts whose position admits no velocity in the cell's set
+    outside: int = 0  # velocity models: starts whose position admits no velocity in the cell's set
 
     @property
     def map_certified(self) -> bool:
@@ -55,9 +55,10 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
     goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
     lap_cell = plan.cycle[0] if plan.cycle else None
-    order = ctrl.order
-    p1 = psi_rate(ctrl.gains["K_h"]) if order == 2 else 0.0
-    vchar = velocity_bound if order == 2 else float(ctrl.input_set.b[0])
+    model = ctrl.model
+    p1 = psi_rate(ctrl.gains["K_h"]) if model.hands_off else 0.0
+    vchar = model.characteristic_speed(
+        None if ctrl.input_set is None else float(ctrl.input_set.b[0]), velocity_bound)
     horizon = time_limit or 50.0 * scale / vchar
     out = Falsification(len(ctrl.cells), sum(c.certified for c in rep.certificates), 0, 0, 0,
                         0, 0)
@@ -65,15 +66,14 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
         c0 = locate_cell(dec, x0, 1e-9 * scale)
         if c0 is None or ctrl.cells[c0].status != OPTIMAL:
             continue
-        inside = True
-        if order == 2:
+        inside, v0 = True, None
+        if model.velocity is not None:  # a random velocity, into the cell's set (5b)
             v = rng.uniform(-velocity_bound, velocity_bound, 2)
             cell = ctrl.cells[c0]
             vin = into_entry_set(cell.spec, x0, v, p1, cell.entry_set)
             inside = vin is not None  # else: outside the certified set, covered by nothing
-            z0 = np.concatenate([x0, np.zeros(2) if vin is None else vin])
-        else:
-            z0 = x0
+            v0 = np.zeros(2) if vin is None else vin
+        z0 = model.start_state(x0, v0)
         tr = simulate(loops, c0, z0, goal=goal, arrival_tol=1e-3 * scale, time_limit=horizon,
                       scale=scale, lap_cell=lap_cell, laps_wanted=1 if lap_cell is not None else 0)
         out.trajectories += 1

@@ -32,6 +32,7 @@ from matplotlib.path import Path as MPath  # noqa: E402
 
 from .geometry.decompose import Decomposition  # noqa: E402
 from .geometry.polygon import Environment  # noqa: E402
+from .models import model_for  # noqa: E402
 from .planning import Plan  # noqa: E402
 from .vocab import GOAL, STABILIZE
 
@@ -557,24 +558,21 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     """The closed-loop field of every cell, clipped to the cell (second order: the
     acceleration at zero velocity): unit arrows on a grid of at most :data:`MAX_ARROWS`
     points, coloured by the magnitude (colorbar)."""
-    what = "velocity u(x)" if ctrl.order == 1 else "acceleration u(x, v = 0)"
-    fig, ax = _axes(env, f"{ctrl.map}: closed-loop {what} per cell")
+    model = model_for(ctrl.order)
+    fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
     notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
     M = np.stack([loop.M for loop in loops])[cells]
     c = np.stack([loop.c for loop in loops])[cells]
-    if ctrl.order == 1:
-        U = np.einsum("nij,nj->ni", M, pts) + c
-    else:
-        Z = np.hstack([pts, np.zeros_like(pts)])
-        U = (np.einsum("nij,nj->ni", M, Z) + c)[:, 2:]
+    Z = np.zeros((len(pts), model.state_dim))  # the positions, at rest
+    Z[:, model.position] = pts
+    U = (np.einsum("nij,nj->ni", M, Z) + c)[:, model.input_rows]
     norm = np.hypot(U[:, 0], U[:, 1])
     scale = np.where(norm > 0, 1.0 / np.maximum(norm, 1e-300), 0.0)
     q = ax.quiver(pts[:, 0], pts[:, 1], U[:, 0] * scale, U[:, 1] * scale, norm, cmap="viridis",
                   angles="xy", scale_units="xy", scale=1.0 / (0.8 * step), width=0.002,
                   zorder=6)
-    unit = "map units / time" if ctrl.order == 1 else "map units / time²"
-    _colorbar(fig, ax, q, f"|u| ({unit})")
+    _colorbar(fig, ax, q, f"|u| ({model.input_unit})")
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
                Line2D([], [], color=colormaps["viridis"](0.6), marker=">", ms=6, lw=1.0,
                       label="direction of u\n(unit length; colour: |u|)"), *_hole_handle(env),
@@ -588,11 +586,10 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
 def states_figure(sim) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
     in the trajectories figure."""
-    rows = 2 if sim.order == 1 else 4
+    labels = model_for(sim.order).state_labels
+    rows = len(labels)
     fig = Figure(figsize=(8, 1.8 * rows + 0.6))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
-    labels = ["x (map units)", "y (map units)", "v_x (map units / time)",
-              "v_y (map units / time)"]
     styles = [_traj_style(i) for i in range(len(sim.runs))]
     for k in range(rows):
         if sim.runs:

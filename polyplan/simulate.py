@@ -1,10 +1,12 @@
 """Exact simulation of the switched closed loop (FORMULATION 7).
 
-Inside a cell the closed loop is affine, ``zdot = M z + c``. First order (``z = x``,
-``M = -(1^T k) I``) has a closed form, and every face function ``h_i(t)`` is monotone, so
-its crossing time is a formula. Second order (``z = (x, v)``) is evaluated with the matrix
-exponential of the augmented system ``w = (z, 1)``; a face crossing is the first root of
-``f(t) = q . w(t)``, found by safe stepping: from ``t_j`` a Taylor bound with a rigorous
+Inside a cell the closed loop is affine, ``zdot = M z + c`` (the robot model's
+``closed_loop``, :mod:`polyplan.models`). A model whose loop is ``M = -s I`` (the single
+integrator, ``z = x``, ``s = 1^T k``; ``Model.closed_form``) has a closed form, and every
+face function ``h_i(t)`` is monotone, so its crossing time is a formula. Any other (the
+double integrator, ``z = (x, v)``) is evaluated with the matrix exponential of the
+augmented system ``w = (z, 1)``; a face crossing is the first root of ``f(t) = q . w(t)``,
+found by safe stepping: from ``t_j`` a Taylor bound with a rigorous
 bound on ``|f''|`` over the step gives an interval where ``f`` cannot vanish (advance
 there) and, when ``f`` is decreasing, an interval by which it must have vanished. The
 bracket shrinks like Newton's method onto the *first* root, so a crossing that leaves
@@ -24,6 +26,7 @@ from scipy.optimize import brentq
 from .cellspec import CellSpec
 from .entry_set import EntrySet
 from .geometry.polygon import fmt_point
+from .models import Model, model_for
 from .tolerances import FACE_TOL, TIME_RTOL, VELOCITY_TOL
 from .vocab import EXIT, GOAL
 
@@ -41,29 +44,28 @@ class CellLoop:
     spec: CellSpec
     M: np.ndarray
     c: np.ndarray
-    order: int
-    vel_A: np.ndarray | None = None  # velocity box, second order
+    order: int  # the robot model's (polyplan.models)
+    vel_A: np.ndarray | None = None  # velocity box, models with a velocity
     vel_b: np.ndarray | None = None
-    entry_set: EntrySet | None = None  # second order: the cell's certified set, if any (5b)
+    entry_set: EntrySet | None = None  # models that hand off: the cell's certified set (5b)
+
+    @property
+    def model(self) -> Model:
+        return model_for(self.order)
 
     def field(self, z: np.ndarray) -> np.ndarray:
         return self.M @ z + self.c
 
 
 def cell_loop(ctrl, cell) -> CellLoop:
-    """Closed loop of a stored controller (FORMULATION 6)."""
-    s = cell.spec
-    if ctrl.order == 1:
-        k = np.asarray(cell.gains["k"], dtype=float)
-        return CellLoop(s, -k.sum() * np.eye(2), s.landmarks.T @ k, 1)
-    K1 = np.asarray(cell.gains["K1"], dtype=float)
-    K2 = np.asarray(cell.gains["K2"], dtype=float)
-    m = len(s.landmarks)
-    Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
-    M = np.block([[np.zeros((2, 2)), np.eye(2)], [-Kbar, K2]])
-    c = np.concatenate([np.zeros(2), K1 @ s.landmarks.ravel()])
+    """Closed loop of a stored controller (FORMULATION 6): the model's ``(M, c)``, and the
+    velocity box and certified set when the model has a velocity."""
+    model = model_for(ctrl.order)
+    M, c = model.closed_loop(cell.spec, model.gains(cell.gains))
+    if model.velocity is None:
+        return CellLoop(cell.spec, M, c, model.order)
     vel = ctrl.velocity_set
-    return CellLoop(s, M, c, 2, vel.A, vel.b, getattr(cell, "entry_set", None))
+    return CellLoop(cell.spec, M, c, model.order, vel.A, vel.b, getattr(cell, "entry_set", None))
 
 
 # --------------------------------------------------------------- exact propagation
@@ -80,7 +82,7 @@ class Propagator:
         Ma[:n, n] = loop.c
         self.Ma = Ma
         self.w0 = np.append(self.z0, 1.0)
-        if loop.order == 1:
+        if loop.model.closed_form:  # M = -s I
             self.s = -loop.M[0, 0]
             self.u0 = loop.field(self.z0)
             # the equilibrium, where it is well defined (1^T k not ~0); only arrival uses it
@@ -103,7 +105,7 @@ class Propagator:
         return -np.expm1(-self.s * t) / self.s
 
     def z(self, t: float) -> np.ndarray:
-        if self.loop.order == 1:
+        if self.loop.model.closed_form:
             return self.z0 + self.u0 * self.phi(t)  # = x* + (x0 - x*) e^{-s t}
         if self.modal is not None:
             lam, V, a = self.modal
@@ -255,7 +257,7 @@ class Trajectory:
     segments: list[Segment] = field(default_factory=list)
     time: float = 0.0  # time to the goal (arrived) or simulated time
     laps: list[tuple[float, list[float]]] = field(default_factory=list)  # (time, point)
-    certified_start: bool = True  # order 2: the start is in its cell's certified set (5b)
+    certified_start: bool = True  # models that hand off: the start is in its cell's set E (5b)
 
     @property
     def cells(self) -> list[int]:
@@ -267,7 +269,8 @@ class Trajectory:
 
 
 def _face_rows(loop: CellLoop, n: int):
-    """Face functions as rows of ``f = Q w`` (w = (z, 1)): cell faces, then velocity rows."""
+    """Face functions as rows of ``f = Q w`` (w = (z, 1)): cell faces, then velocity rows
+    (models with a velocity box)."""
     s = loop.spec
     rows, names = [], []
     for i, (a, bi) in enumerate(zip(s.A, s.b, strict=True)):
@@ -276,10 +279,10 @@ def _face_rows(loop: CellLoop, n: int):
         q[n] = bi
         rows.append(q)
         names.append(("face", i))
-    if loop.order == 2:
+    if loop.vel_A is not None:
         for j, (a, bj) in enumerate(zip(loop.vel_A, loop.vel_b, strict=True)):
             q = np.zeros(n + 1)
-            q[2:4] = -a
+            q[loop.model.velocity] = -a
             q[n] = bj
             rows.append(q)
             names.append(("velocity", j))
@@ -290,10 +293,10 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
              arrival_tol: float, time_limit: float, scale: float,
              lap_cell: int | None = None, laps_wanted: int = 0) -> Trajectory:
     """Follow the switched closed loop from ``z0`` in ``start_cell``."""
-    order = loops[0].order
-    n = 2 * order
-    traj = Trajectory(list(map(float, z0[:2])), None if order == 1 else list(map(float, z0[2:])),
-                      "failed", "")
+    model = loops[0].model
+    n = model.state_dim
+    traj = Trajectory(list(map(float, z0[model.position])), model.start_velocity(z0), "failed",
+                      "")
     z = np.asarray(z0, dtype=float)
     cell, t = start_cell, 0.0
     entry_face = None
@@ -310,12 +313,12 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
             t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
         Q, names = _face_rows(loop, n)
         level = np.full(len(Q), -face_tol)
-        if order == 2:  # velocity rows: a tolerance in velocity units
+        if loop.vel_b is not None:  # velocity rows: a tolerance in velocity units
             level[len(spec.b):] = -VELOCITY_TOL * float(np.max(loop.vel_b))
         if spec.mode == EXIT:
             level[spec.exit_face] = 0.0  # the exit face is crossed at exactly h = 0
         search = horizon if t_arr is None else t_arr
-        if order == 1:
+        if model.closed_form:
             hit = first_crossing_first_order(prop, spec.A, spec.b, level[:len(spec.b)], search)
         else:
             hit = first_crossing_linear(prop, Q, level, search, scale_t=max(search, 1.0))
@@ -394,7 +397,7 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
     x0 = prop.z0[:2]
     if np.hypot(*(x0 - g)) <= tol:
         return 0.0
-    if prop.loop.order == 1:
+    if prop.loop.model.closed_form:
         # x(t) = x* + d E with d = x0 - x*, E = e^{-s t} falling from 1: the distance to g is
         # tol where |e + d E|^2 = tol^2 (e = x* - g), a quadratic in E; the first entry is
         # at its larger root
@@ -410,7 +413,7 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
             return None
         t = -log(E) / prop.s
         return t if t <= horizon else None
-    # second order: zdot = (v, a) obeys zdot' = M zdot, so over a span S the speed is at
+    # otherwise (the double integrator): zdot = (v, a) obeys zdot' = M zdot, so over a span S the speed is at
     # most |zdot(t)| e^{mu S}: from distance d the goal ball cannot be reached sooner than
     # (d - tol) / (|zdot(t)| e^{mu S}). Stepping by that never steps over the arrival.
     M = prop.loop.M

@@ -14,6 +14,7 @@ import numpy as np
 
 from .geometry.decompose import Decomposition
 from .handoff import entry_margin, entry_row, into_entry_set, psi_rate
+from .models import model_for
 from .planning import Plan, locate_cell
 from .simulate import CellLoop, Trajectory, cell_loop, sample, simulate
 from .tolerances import START_TOL
@@ -91,8 +92,8 @@ def random_points(dec: Decomposition, n: int, rng: np.random.Generator) -> np.nd
 
 
 def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -> Metrics:
-    order = loops[0].order
-    # barrier values: exact at the segment ends (first order: monotone), plus the samples
+    model = loops[0].model
+    # barrier values: exact at the segment ends (closed-form models: monotone), plus the samples
     hmin = np.inf
     umax = vmax = 0.0
     for k in range(len(t)):
@@ -100,9 +101,9 @@ def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -
         h = spec.b - spec.A @ z[k, :2]
         bf = list(spec.barrier_faces)
         hmin = min(hmin, float(h[bf].min()))
-        u = loops[cells[k]].field(z[k])[-2:]
-        umax = max(umax, float(np.abs(u).max()))
-        vmax = max(vmax, float(np.abs(z[k, 2:]).max()) if order == 2 else float(np.abs(u).max()))
+        zdot = loops[cells[k]].field(z[k])
+        umax = max(umax, float(np.abs(zdot[model.input_rows]).max()))
+        vmax = max(vmax, float(np.abs(model.velocity_of(z[k], zdot)).max()))
     length = float(np.sum(np.hypot(*np.diff(z[:, :2], axis=0).T))) if len(t) > 1 else 0.0
     seq = traj.cells
     follows = all(plan.cells[a].next_cell == b for a, b in zip(seq, seq[1:], strict=False)) \
@@ -131,20 +132,21 @@ class SimSettings:
     lap_cell: int | None
     laps: int
     samples: int
-    p1: float = 0.0  # order 2: the rate of the certified set's psi = hdot + p1 h (5b)
+    p1: float = 0.0  # models that hand off: the rate of the certified set's psi = hdot + p1 h (5b)
     velocity_bound: float = 0.0
 
 
 def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float) -> SimSettings:
     """The map's simulation settings (``simulation`` section, with its defaults)."""
     sim, dyn = spec.simulation, spec.dynamics
+    model = model_for(dyn.order)
     goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
-    vchar = dyn.input_bound if dyn.order == 1 else dyn.velocity_bound
+    vchar = model.characteristic_speed(dyn.input_bound, dyn.velocity_bound)
     lap_cell = plan.cycle[0] if plan.cycle else None
     return SimSettings(goal, sim.time_limit or 50.0 * scale / vchar,
                        sim.arrival_tol or 1e-3 * scale, scale, lap_cell,
                        sim.laps if lap_cell is not None else 0, sim.samples,
-                       psi_rate(spec.gains.K_h) if dyn.order == 2 else 0.0,
+                       psi_rate(spec.gains.K_h) if model.hands_off else 0.0,
                        dyn.velocity_bound or 0.0)
 
 
@@ -154,17 +156,19 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
     its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``."""
     x0 = np.asarray(x0, dtype=float)
     c0 = locate_cell(dec, x0, 1e-9 * st.scale) if start_cell is None else start_cell
-    z0 = x0 if loops[0].order == 1 else np.concatenate([x0, np.asarray(v0, dtype=float)])
+    model = loops[0].model
+    z0 = model.start_state(x0, v0)
     traj = simulate(loops, c0, z0, goal=st.goal, arrival_tol=st.arrival_tol,
                     time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
                     laps_wanted=st.laps)
-    if loops[0].order == 2 and c0 is not None:  # FORMULATION 5b: is the start in E?
+    if model.hands_off and c0 is not None:  # FORMULATION 5b: is the start in E?
         es = loops[c0].entry_set
-        psi, row = entry_margin(loops[c0].spec, x0, z0[2:], st.p1, es)
+        v = z0[model.velocity]
+        psi, row = entry_margin(loops[c0].spec, x0, v, st.p1, es)
         if psi < -START_TOL * (1.0 + st.p1 * st.scale + st.velocity_bound):
             traj.certified_start = False
-            traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({z0[2]:.3g}, "
-                            f"{z0[3]:.3g}) is outside the certified set of cell {c0} "
+            traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({v[0]:.3g}, "
+                            f"{v[1]:.3g}) is outside the certified set of cell {c0} "
                             f"({entry_row(loops[c0].spec, row, es)} = {psi:.3g} < 0): not a "
                             "design failure; " + (traj.message or traj.status))
     end = traj.segments[-1].t1 if traj.segments else 0.0
