@@ -78,7 +78,7 @@ def _box_json(box) -> dict | None:
 
 
 def _box_from(data):
-    from .synthesis.models import BoxSet
+    from .synthesis.problem import BoxSet
 
     if data is None:
         return None
@@ -130,8 +130,10 @@ def controllers_to_json(ctrl) -> dict:
 
 def controllers_from_json(data: dict):
     from .cellspec import CellSpec
+    from .models import model_for
     from .synthesis.design import ControllerCell, Controllers
 
+    keys = model_for(data["order"]).gain_keys
     cells = []
     for c in data["cells"]:
         spec = CellSpec(
@@ -141,7 +143,6 @@ def controllers_from_json(data: dict):
             exit_face=c["exit_face"], goal_vertex=c["goal_vertex"], next_cell=c["next_cell"],
             n=np.array(c["n"], dtype=float), v0=float(c["v0"]),
             barrier_faces=tuple(c["barrier_faces"]))
-        keys = ("k",) if data["order"] == 1 else ("K1", "K2")
         gains = {k: np.array(c[k], dtype=float) for k in keys}
         cells.append(ControllerCell(spec, c["status"], gains, c["slacks"], c["objective"],
                                     c.get("lp_objective"), c.get("solve_time_s", 0.0),

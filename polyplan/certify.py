@@ -22,6 +22,7 @@ from .cellspec import CellSpec
 from .errors import ConfigError
 from .geometry.polygon import fmt_point
 from .handoff import describe_row
+from .models import DOUBLE_INTEGRATOR, SINGLE_INTEGRATOR, model_for
 from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     check_gains,
     fmt_poles,
@@ -484,20 +485,32 @@ class CheckReport:
         return [c for c in self.certificates if not c.certified]
 
 
+def _single_integrator(ctrl, cell, practical: bool) -> Certificate:
+    g, inp = ctrl.gains, ctrl.input_set
+    k = SINGLE_INTEGRATOR.gains(cell.gains).k
+    return certify_first_order(cell.spec, k, g["K_h"], g["K_V"], inp.A, inp.b,
+                               cell.rho_design, cell.delta_design, practical)
+
+
+def _double_integrator(ctrl, cell, practical: bool) -> Certificate:
+    g, inp, vel = ctrl.gains, ctrl.input_set, ctrl.velocity_set
+    gains = DOUBLE_INTEGRATOR.gains(cell.gains)
+    return certify_second_order(cell.spec, gains.K1, gains.K2, g["K_h"], g["K_V"], g["K_vel"],
+                                None if inp is None else inp.A, None if inp is None else inp.b,
+                                vel.A, vel.b, vel.vertices, practical,
+                                getattr(cell, "entry_set", None))
+
+
+#: The certificate evaluator of each robot model (:mod:`polyplan.models`): registered here,
+#: not in the model, so that the certificate shares no code with the LP.
+CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator, DOUBLE_INTEGRATOR: _double_integrator}
+
+
 def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
     """The certificate of one stored controller (``ctrl``: a Controllers value), covering
-    the design's error radii (FORMULATION 4d). ``practical``: see
-    :func:`certify_first_order` (goal cells of deformed maps)."""
-    g = ctrl.gains
-    inp = ctrl.input_set
-    if ctrl.order == 1:
-        return certify_first_order(cell.spec, cell.gains["k"], g["K_h"], g["K_V"], inp.A, inp.b,
-                                   cell.rho_design, cell.delta_design, practical)
-    vel = ctrl.velocity_set
-    return certify_second_order(cell.spec, cell.gains["K1"], cell.gains["K2"], g["K_h"],
-                                g["K_V"], g["K_vel"], None if inp is None else inp.A,
-                                None if inp is None else inp.b, vel.A, vel.b, vel.vertices,
-                                practical, getattr(cell, "entry_set", None))
+    the design's error radii (FORMULATION 4d), by its model's evaluator. ``practical``:
+    see :func:`certify_first_order` (goal cells of deformed maps)."""
+    return CERTIFICATES[model_for(ctrl.order)](ctrl, cell, practical)
 
 
 def check_controllers(ctrl) -> CheckReport:
@@ -526,11 +539,11 @@ def check_controllers(ctrl) -> CheckReport:
             cert.handoff_failure = min(bad, key=lambda h: h.value).line()
             cert.failures.append(cert.handoff_failure)
     limits = {}
-    if ctrl.order == 2:
+    carried = [c for c in ctrl.cells if c.entry_set is not None and c.entry_set.carried]
+    if carried:  # the handoff design's walls (5b)
         from .handoff import psi_rate
 
         p1 = psi_rate(ctrl.gains["K_h"])
-        limits = {c.spec.id: c.entry_set.speed_limits(c.spec.vertices, p1)
-                  for c in ctrl.cells if c.entry_set is not None and c.entry_set.carried}
+        limits = {c.spec.id: c.entry_set.speed_limits(c.spec.vertices, p1) for c in carried}
     return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs,
                        limits)

@@ -140,7 +140,7 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
     exit_ok = goal_ok = 0
     region = _goal_region(dctrl) if not bad else None
     handoffs = {}
-    if dctrl.order == 2 and not bad:  # 5b: the deformed cells must hand off, too
+    if not bad:  # 5b: the deformed cells must hand off, too (models that hand off)
         from .handoff import check_handoffs
 
         handoffs = check_handoffs(dctrl)
@@ -217,7 +217,7 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
         if d.kind == "jitter":
             curve = _curve(out, lambda v: v.all_certified)
             goal_curve = _curve(out, lambda v: v.goals_ok)
-            if ctrl.design == MARGIN and ctrl.order == 1:
+            if ctrl.design == MARGIN:  # (a first-order design: config.py)
                 paper = paper or _paper_design(cfg, dec, plan)
                 paper_curve = _curve([_evaluate(v, dec, plan, paper, tol)[0] for v in vs],
                                      lambda v: v.all_certified)

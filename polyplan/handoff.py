@@ -192,8 +192,9 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
 
 
 def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
-    """Every order-2 exit cell's handoffs to its next cell, keyed by the cell left."""
-    if ctrl.order != 2:
+    """Every exit cell's handoffs to its next cell, keyed by the cell left (models that hand
+    off; none for the others)."""
+    if not ctrl.model.hands_off:
         return {}
     p1 = psi_rate(ctrl.gains["K_h"])
     vel = ctrl.velocity_set

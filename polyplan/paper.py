@@ -32,7 +32,9 @@ from .config import (
     read_model,
 )
 from .errors import PolyplanError
+from .models import model_for
 from .pipeline import RunContext, _inside, _os_error, locked, run, write_file_atomic
+from .vocab import MARGIN
 
 PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate", "deform",
                 "report"]
@@ -111,7 +113,7 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
             run(cfg, out=root / exp.name, stages=PAPER_STAGES, force=force,
                 echo=echo, ctx=ctx)
             text = _section(exp, cfg, root / exp.name / cfg.name)
-            if cfg.spec.dynamics.order == 1:  # and with polyplan's default, the margin design
+            if MARGIN in model_for(cfg.spec.dynamics.order).designs:  # and with the margin design
                 echo(f"== experiment {exp.name}, margin design")
                 mcfg = cfg.with_synthesis(design="margin")
                 mout = root / f"{exp.name}-margin"

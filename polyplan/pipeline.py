@@ -205,14 +205,15 @@ def _synth_verdict(cfg: MapConfig, ctrl, ctx: RunContext) -> None:
 
 
 def _radius_figure(cfg: MapConfig, ctrl, up: dict) -> dict[str, bytes]:
-    """First order: the map coloured by each cell's design radius (margin design) or its
-    largest radius (paper design), FORMULATION 4d; goal cells have 0. Second order with
-    certified sets: the speed certified in every direction (``start_speed``, 5b)."""
-    if ctrl.order != 1:
-        if not any(c.entry_set is not None for c in ctrl.cells):
-            return {}
+    """With certified sets (the handoff design): the speed certified in every direction
+    (``start_speed``, 5b). Else, for a model with radii (first order): the map coloured by
+    each cell's design radius (margin design) or its largest radius (paper design),
+    FORMULATION 4d; goal cells have 0."""
+    if any(c.entry_set is not None for c in ctrl.cells):
         return _figure(cfg, "start_speed", lambda: plots.start_speed_figure(
             cfg.environment, up["decompose"], ctrl, cfg.name))
+    if not ctrl.model.radii:
+        return {}
     import numpy as np
 
     margin = ctrl.design == MARGIN

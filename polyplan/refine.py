@@ -103,7 +103,7 @@ def _depth_cuts(spec, c_V: float, u_max: float, least: int = 0) -> list[Cut]:
 def cuts_for(cell, ctrl: Controllers) -> tuple[list[Cut], str]:
     """The cuts for a failing cell and what they address."""
     spec = cell.spec
-    if ctrl.order == 1 and ctrl.input_set is not None:
+    if ctrl.model.input_is_velocity and ctrl.input_set is not None:
         u_max = float(np.min(ctrl.input_set.b / np.abs(ctrl.input_set.A).sum(axis=1)))
         cuts = _depth_cuts(spec, float(ctrl.gains["K_V"][0]), u_max, least=2)
         if cuts:

@@ -21,6 +21,7 @@ import numpy as np
 from . import artifacts
 from .certify import certify_cell
 from .config import MapConfig, load_map
+from .models import model_for
 from .synthesis.design import Controllers
 from .tolerances import GAIN_ATOL, OBJECTIVE_ATOL, OBJECTIVE_RTOL, RADIUS_RTOL
 from .vocab import OPTIMAL
@@ -65,7 +66,7 @@ def compare(golden: dict, current: dict) -> list[str]:
     g_cells, c_cells = golden["cells"], current["cells"]
     if len(g_cells) != len(c_cells):
         return out + [f"number of cells changed: {len(g_cells)} -> {len(c_cells)}"]
-    keys = ("k",) if golden["order"] == 1 else ("K1", "K2")
+    keys = model_for(golden["order"]).gain_keys
     for g, c in zip(g_cells, c_cells, strict=True):
         cid = g["id"]
         if g["status"] != c["status"]:

@@ -59,7 +59,7 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         "",
         *([f"![design radius per cell]({prefix}"
            f"{'refine' if ref is not None and ref.rounds else 'synthesize'}/rho_design.png)", ""]
-          if ctrl.order == 1 else []),
+          if ctrl.model.radii else []),
         *([f"![certified start speed]({prefix}"
            f"{'refine' if ref is not None and ref.rounds else 'synthesize'}/start_speed.png)", ""]
           if any(c.entry_set is not None for c in ctrl.cells) else []),

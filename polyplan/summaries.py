@@ -46,7 +46,8 @@ def margin_line(ctrl) -> str:
     st = margin_stats(ctrl)
     if design != MARGIN:
         return (f"Design `{design}` (FORMULATION 4a/4b, no room for errors"
-                + (", second order: the check verifies the handoff" if ctrl.order == 2 else "")
+                + (", second order: the check verifies the handoff" if ctrl.model.hands_off
+                   else "")
                 + ").")
     if st is None:
         return "Design `margin`: no exit cells."
