@@ -3,6 +3,9 @@
 import re
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 PKG = Path(__file__).resolve().parents[1] / "polyplan"
 
 
@@ -75,3 +78,159 @@ def test_every_stage_value_round_trips_through_its_files(tmp_path):
                 assert _npz_arrays(a[fname]) == _npz_arrays(b[fname]), (name, fname)
             else:
                 assert a[fname] == b[fname], (name, fname)
+
+
+# ------------------------------------------------------------- the robot models
+
+#: A comparison of the dynamics order with a number (``order == 1``, ``["order"] != 2``,
+#: ``2 == order``): a fork on the model that should be a lookup in ``polyplan.models``.
+ORDER_FORK = re.compile(r"""\border\b["'\]]*\s*[!=]=\s*\d|\d\s*[!=]=\s*[\w.\[\]"']*\border\b""")
+#: Where a fork on the order may stay: the models themselves, and ``config.py``, which
+#: validates the YAML (which keys each order needs) before any model is looked up.
+ORDER_FORKS_ALLOWED = ("models/", "config.py")
+#: Forks left elsewhere (none).
+ORDER_FORKS_LEFT = 0
+
+
+def test_no_module_outside_the_models_forks_on_the_dynamics_order():
+    """Issue 8: outside ``polyplan/models/`` (and the YAML validation in ``config.py``) no
+    module branches on ``order == 1 / 2``; it asks the model (``model_for(order)``)."""
+    found = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG).as_posix()
+        if rel.startswith(ORDER_FORKS_ALLOWED):
+            continue
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if ORDER_FORK.search(line):
+                found.append(f"{rel}:{i}: {line.strip()}")
+    assert ORDER_FORK.search('if ctrl.order == 1:') and ORDER_FORK.search('d["order"] != 2')
+    assert len(found) <= ORDER_FORKS_LEFT, "\n".join(found)
+
+
+def _accepted_orders() -> list[int]:
+    from pydantic import ValidationError
+
+    from polyplan.config import DynamicsSpec
+
+    out = []
+    for order in range(-1, 8):
+        for extra in ({}, {"velocity_bound": 1.0}):
+            try:
+                DynamicsSpec.model_validate({"order": order, **extra})
+            except ValidationError:
+                continue
+            out.append(order)
+            break
+    return out
+
+
+def test_every_order_config_accepts_has_a_model_and_a_certificate():
+    from polyplan.certify import CERTIFICATES
+    from polyplan.models import MODELS, Model, model_for
+
+    orders = _accepted_orders()
+    assert orders == [1, 2]
+    assert sorted(MODELS) == orders
+    for order in orders:
+        model = model_for(order)
+        assert isinstance(model, Model) and model.order == order
+        assert model in CERTIFICATES, f"no certificate evaluator for {model}"
+        # the layout: the position first, then the velocity (if any), parts of 2
+        assert model.position == slice(0, 2)
+        assert model.state_dim == 2 * len(model.parts) == len(model.state_labels)
+        assert (model.velocity is None) == (model.parts == ("x",))
+        assert model.hands_off <= (model.velocity is not None)
+    with pytest.raises(ValueError, match="no robot model of order 3"):
+        model_for(3)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_the_models_designs_are_the_ones_config_accepts(order):
+    """``Model.designs`` (which the paper stage and the summaries read) agree with what the
+    map validation accepts for that order, and the default design is one of them."""
+    import yaml
+
+    from polyplan.config import SynthesisSpec, map_from_data
+    from polyplan.errors import ConfigError
+    from polyplan.models import model_for
+
+    model = model_for(order)
+    name = "fig2.yaml" if order == 1 else "fig2-order2.yaml"
+    base = yaml.safe_load((PKG.parent / "maps" / name).read_text())
+    assert base["dynamics"].get("order", 1) == order
+    assert SynthesisSpec().design_for(order) in model.designs
+    for design in ("paper", "margin", "handoff"):
+        data = {**base, "synthesis": {**base.get("synthesis", {}), "design": design}}
+        for key in ("landmark_error", "velocity_error", "margin_fraction"):
+            if design != "margin":
+                data["synthesis"].pop(key, None)
+        try:
+            map_from_data(data, PKG.parent / "maps" / name)
+            accepted = True
+        except ConfigError:
+            accepted = False
+        assert accepted == (design in model.designs), design
+
+
+def _small_cell():
+    from polyplan.cellspec import cell_spec
+
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.5], [0.0, 1.5]])
+    return cell_spec(0, square, "exit", 1, None, 1)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_each_models_closed_loop_matches_a_direct_computation(order):
+    """On a small cell with random gains: the model's closed loop ``(M, c)`` (FORMULATION 6)
+    gives the field of the dynamics written out here (``xdot = u``, or ``xdot = v``,
+    ``vdot = u``, with ``u = sum_j k_j (y_j - x)`` or ``sum_j K1_j (y_j - x) + K2 v``), and
+    the model's feedback law (the export's) is that ``u``."""
+    from polyplan.models import model_for
+
+    model = model_for(order)
+    spec = _small_cell()
+    Y = spec.landmarks
+    m = len(Y)
+    rng = np.random.default_rng(order)
+    if order == 1:
+        stored = {"k": rng.uniform(0.1, 1.0, m)}
+    else:
+        stored = {"K1": rng.normal(size=(2, 2 * m)), "K2": rng.normal(size=(2, 2))}
+    gains = model.gains(stored)
+    M, c = model.closed_loop(spec, gains)
+    assert M.shape == (model.state_dim, model.state_dim) and c.shape == (model.state_dim,)
+    for _ in range(5):
+        x = rng.uniform([0, 0], [2, 1.5])
+        v = rng.normal(size=2)
+        if order == 1:
+            u = sum(stored["k"][j] * (Y[j] - x) for j in range(m))
+            z, zdot = x, u
+        else:
+            K1, K2 = stored["K1"], stored["K2"]
+            u = sum(K1[:, 2 * j:2 * j + 2] @ (Y[j] - x) for j in range(m)) + K2 @ v
+            z, zdot = np.concatenate([x, v]), np.concatenate([v, u])
+        np.testing.assert_allclose(M @ z + c, zdot, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose((M @ z + c)[model.input_rows], u, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(model.velocity_of(z, zdot), z[2:] if order == 2 else u)
+        np.testing.assert_array_equal(model.start_state(x, v if order == 2 else None), z)
+        law = model.law_input(gains, Y, x, v if order == 2 else None)
+        np.testing.assert_allclose(law, u, rtol=1e-12, atol=1e-12)
+    # the stored keys are the model's, and the LP's blocks unpack to them
+    assert tuple(stored) == model.gain_keys
+    blocks = {"k": stored.get("k"), "K1": stored.get("K1", np.zeros(1)).ravel(),
+              "K2": stored.get("K2", np.zeros(1)).ravel()}
+    back = model.stored_gains(blocks.__getitem__)
+    assert list(back) == list(model.gain_keys)
+    for key in model.gain_keys:
+        np.testing.assert_array_equal(back[key], stored[key])
+
+
+def test_the_models_import_neither_casadi_nor_matplotlib():
+    import subprocess
+    import sys
+
+    code = ("import sys, polyplan.models, polyplan.synthesis.problem; "
+            "print('casadi' in sys.modules, 'matplotlib' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=PKG.parent)
+    assert out.stdout.split() == ["False", "False"]
