@@ -82,7 +82,8 @@ class Propagator:
         Ma[:n, n] = loop.c
         self.Ma = Ma
         self.w0 = np.append(self.z0, 1.0)
-        if loop.model.closed_form:  # M = -s I
+        self.closed_form = loop.model.closed_form  # M = -s I
+        if self.closed_form:
             self.s = -loop.M[0, 0]
             self.u0 = loop.field(self.z0)
             # the equilibrium, where it is well defined (1^T k not ~0); only arrival uses it
@@ -105,7 +106,7 @@ class Propagator:
         return -np.expm1(-self.s * t) / self.s
 
     def z(self, t: float) -> np.ndarray:
-        if self.loop.model.closed_form:
+        if self.closed_form:
             return self.z0 + self.u0 * self.phi(t)  # = x* + (x0 - x*) e^{-s t}
         if self.modal is not None:
             lam, V, a = self.modal
@@ -397,7 +398,7 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
     x0 = prop.z0[:2]
     if np.hypot(*(x0 - g)) <= tol:
         return 0.0
-    if prop.loop.model.closed_form:
+    if prop.closed_form:
         # x(t) = x* + d E with d = x0 - x*, E = e^{-s t} falling from 1: the distance to g is
         # tol where |e + d E|^2 = tol^2 (e = x* - g), a quadratic in E; the first entry is
         # at its larger root
