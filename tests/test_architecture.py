@@ -1,5 +1,7 @@
 """Where concepts live (issue 8): checks that keep the layout honest."""
 
+import copy
+import pickle
 import re
 from pathlib import Path
 
@@ -140,6 +142,7 @@ def test_every_order_config_accepts_has_a_model_and_a_certificate():
         assert model.state_dim == 2 * len(model.parts) == len(model.state_labels)
         assert (model.velocity is None) == (model.parts == ("x",))
         assert model.hands_off <= (model.velocity is not None)
+        assert pickle.loads(pickle.dumps(model)) is model and copy.deepcopy(model) is model
     with pytest.raises(ValueError, match="no robot model of order 3"):
         model_for(3)
 

@@ -90,6 +90,12 @@ class Model(ABC):
     def __repr__(self) -> str:
         return f"<model {self.name} (order {self.order})>"
 
+    def __reduce__(self):
+        """Pickled (a process pool) or copied, a model is the registered singleton again."""
+        from . import model_for
+
+        return model_for, (self.order,)
+
     # ---------------------------------------------------------------------- gains
 
     def design_gains(self, g: Any) -> dict[str, list[float]]:
