@@ -178,7 +178,7 @@ def _finite(x: float):
 def _handoff_json(h) -> dict:
     out = {"next_cell": h.next_cell, "face": h.face, "value": _finite(h.value), "x": h.x,
            "v": h.v, "tol": h.tol, "holds": h.holds}
-    if h.row is not None:  # a row of the next cell's certified set (FORMULATION 5b)
+    if h.row is not None or h.kind is not None:  # certified sets (FORMULATION 5b)
         out.update(row=h.row, kind=h.kind, source=None if h.source is None else list(h.source))
     return out
 
@@ -339,6 +339,7 @@ def deform_to_json(rep) -> dict:
                 "certified_cells": len(v.certified), "cells": v.total,
                 "exit_cells": v.exit_cells, "exit_certified": v.exit_certified,
                 "goal_cells": v.goal_cells, "goal_practical": v.goal_practical,
+                "goal_exact": v.goal_exact, "strict_goals": v.strict_goals,
                 "invalid": {str(c): r for c, r in v.invalid.items()},
                 "worst_margin": v.worst, "failures": v.failures,
                 "simulation": None if v.simulation is None else {

@@ -48,11 +48,17 @@ class VariantResult:
     exit_certified: int = 0
     goal_cells: int = 0
     goal_practical: int = 0  # goal cells that meet the practical criterion
+    goal_exact: int = 0  # goal cells certified exactly
+    #: second order: the practical criterion proves nothing (a deformed goal cell's states
+    #: can cross its faces through the moved goal), so goal cells must certify exactly
+    strict_goals: bool = False
 
     @property
     def all_certified(self) -> bool:
-        """No invalid cell, and every exit cell certified (goal cells: see goals_ok)."""
-        return not self.invalid and self.exit_certified == self.exit_cells
+        """No invalid cell, and every exit cell certified (goal cells: see goals_ok; with
+        ``strict_goals`` every goal cell certified exactly, too)."""
+        return not self.invalid and self.exit_certified == self.exit_cells and (
+            not self.strict_goals or self.goal_exact == self.goal_cells)
 
     @property
     def goals_ok(self) -> bool:
@@ -87,7 +93,7 @@ class DeformReport:
 
 
 def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
-                         vertices: np.ndarray) -> Controllers:
+                         vertices: np.ndarray, skip: set[int] | None = None) -> Controllers:
     """The stored gains on the deformed cells (landmarks = the moved vertices). A handoff
     design (order 2) gets its certified sets again, for the deformed geometry: they are
     geometry, not gains, and the certificate then checks them against the stored gains."""
@@ -98,7 +104,8 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
         from .synthesis.entry import carry_walls, entry_set, propagation_order
 
         vel = ctrl.velocity_set
-        walls, _ = carry_walls(specs, propagation_order(plan), vel.A, vel.b, ctrl.gains["K_h"])
+        walls, _ = carry_walls(specs, propagation_order(plan), vel.A, vel.b, ctrl.gains["K_h"],
+                               skip=skip)
         entries = {s.id: entry_set(s, walls[s.id], vel.A, vel.b, ctrl.gains["K_h"],
                                    ctrl.gains["K_vel"]) for s in specs}
     cells = [ControllerCell(spec, c.status, c.gains, c.slacks, c.objective,
@@ -134,16 +141,17 @@ def _goal_practical(dctrl: Controllers, cell: ControllerCell, region, tol: float
 
 def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controllers]:
     bad = invalid_cells(dec, v.vertices, tol)
-    dctrl = deformed_controllers(ctrl, dec, plan, v.vertices)
+    dctrl = deformed_controllers(ctrl, dec, plan, v.vertices, skip=set(bad))
     certified, failures = [], [f"cell {c}: invalid deformation: {r}" for c, r in sorted(bad.items())]
     worst = {}
-    exit_ok = goal_ok = 0
+    exit_ok = goal_ok = goal_exact = 0
     region = _goal_region(dctrl) if not bad else None
     handoffs = {}
-    if not bad:  # 5b: the deformed cells must hand off, too (models that hand off)
+    hands_off = dctrl.model.hands_off
+    if hands_off:  # 5b: the deformed cells must hand off, too (among the valid cells)
         from .handoff import check_handoffs
 
-        handoffs = check_handoffs(dctrl)
+        handoffs = check_handoffs(dctrl, skip=set(bad))
     for cell in dctrl.cells:
         cid = cell.spec.id
         if cid in bad:
@@ -153,6 +161,9 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
             continue
         cert = certify_cell(dctrl, cell)
         broken = [h for h in handoffs.get(cid, []) if not h.holds]
+        if hands_off and cell.spec.mode == EXIT and cell.spec.next_cell in bad:
+            cert.failures.append(f"its handoff is not checked: the next cell "
+                                 f"{cell.spec.next_cell} is an invalid deformation")
         if broken:
             cert.handoff_failure = min(broken, key=lambda h: h.value).line()
             cert.failures.append(cert.handoff_failure)
@@ -168,6 +179,7 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
                 failures.append(f"cell {cid}: {cert.failures[0]}")
         elif cert.certified:
             goal_ok += 1
+            goal_exact += 1
         else:
             why = _goal_practical(dctrl, cell, region, tol)
             if why is None:
@@ -177,7 +189,8 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
     n_goal = sum(c.spec.mode == GOAL for c in dctrl.cells)
     return VariantResult(v.label, v.magnitude, v.vertices, bad, certified, len(dec.cells),
                          worst, failures, exit_cells=len(dctrl.cells) - n_goal,
-                         exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok), dctrl
+                         exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok,
+                         goal_exact=goal_exact, strict_goals=hands_off), dctrl
 
 
 def _paper_design(cfg, dec: Decomposition, plan: Plan) -> Controllers:

@@ -83,11 +83,17 @@ class Handoff:
 
     def what(self) -> str:
         """The row of the next cell's set, in words."""
+        if self.kind == "empty":
+            return "no leaving state"
         if self.row is None:
             return f"psi of face {self.face}"
         return describe_row(self.kind, self.row, self.source)
 
     def line(self) -> str:
+        if self.kind == "empty":
+            return (f"handoff to cell {self.next_cell} fails: no state of the cell's certified "
+                    "set lies on the exit face moving out, although the CLF says the robot gets "
+                    "there: the set and the exit face disagree numerically")
         if self.row is None:
             return (f"handoff to cell {self.next_cell} fails: leaving through its exit face at "
                     f"{fmt_point(self.x)} with velocity {fmt_point(self.v)}, the robot enters "
@@ -173,8 +179,12 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
         g, hr = Gn[r] / norm, hn[r] / norm
         lp = linprog(-g, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
                      bounds=[(None, None)] * 4, method="highs")
-        if lp.status == 2:  # L_j empty: nothing can leave this way
-            return []
+        if lp.status == 2:
+            # L_j empty: the exit face is never reached moving out. With kept rows and a
+            # strict ECLF that cannot happen exactly, so it is a numerical inconsistency of
+            # the set (an exit row a hair inside the face): not a handoff that holds
+            return [Handoff(spec.id, nxt.id, None, float("-inf"), o.tolist(), [0.0, 0.0], 0.0,
+                            None, "empty", None)]
         src = E_next.source[r]
         face = src[1] if src is not None and src[0] == nxt.id and src[1] >= 0 else None
         if lp.status == 3:  # unbounded (the certificate of the cell says why)
@@ -191,9 +201,11 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
     return res
 
 
-def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
+def check_handoffs(ctrl, skip: set[int] | None = None) -> dict[int, list[Handoff]]:
     """Every exit cell's handoffs to its next cell, keyed by the cell left (models that hand
-    off; none for the others)."""
+    off; none for the others). ``skip``: cells not to evaluate, neither as the cell left
+    nor as the next cell (a deformation made them invalid)."""
+    skip = skip or set()
     if not ctrl.model.hands_off:
         return {}
     p1 = psi_rate(ctrl.gains["K_h"])
@@ -203,7 +215,7 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     out: dict[int, list[Handoff]] = {}
     for c in ctrl.cells:
         s = c.spec
-        if s.mode != EXIT or s.next_cell is None:
+        if s.mode != EXIT or s.next_cell is None or s.id in skip or s.next_cell in skip:
             continue
         nc = by_id[s.next_cell]
         nxt = nc.spec
@@ -236,8 +248,8 @@ def check_handoffs(ctrl) -> dict[int, list[Handoff]]:
     return out
 
 
-def entry_margin(spec, x, v, p1: float, entry_set: EntrySet | None = None
-                 ) -> tuple[float, int | None]:
+def entry_margin(spec, x, v, p1: float, entry_set: EntrySet | None = None,
+                 vel_A=None, vel_b=None) -> tuple[float, int | None]:
     """``min_i psi_i(x, v)`` over the cell's barrier faces and the face reaching it: the
     state ``(x, v)`` (x in the cell) is in the certified set ``E`` iff it is ``>= 0``. With
     the cell's certified set ``entry_set``: ``min_r g_r / |G_r|`` over its rows and the row
@@ -247,6 +259,10 @@ def entry_margin(spec, x, v, p1: float, entry_set: EntrySet | None = None
     x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
     faces = list(spec.barrier_faces)
     psi = [-(spec.A[i] @ v) + p1 * (spec.b[i] - spec.A[i] @ x) for i in faces]
+    if vel_A is not None:  # and v in the velocity set W: row j as -(j + 1)
+        for j, (a, b) in enumerate(zip(vel_A, vel_b, strict=True)):
+            psi.append(float(b - a @ v))
+            faces.append(-(j + 1))
     j = int(np.argmin(psi))
     return float(psi[j]), faces[j]
 
@@ -254,7 +270,7 @@ def entry_margin(spec, x, v, p1: float, entry_set: EntrySet | None = None
 def entry_row(spec, row: int | None, entry_set: EntrySet | None = None) -> str:
     """The row :func:`entry_margin` returned, in words."""
     if entry_set is None:
-        return f"psi of face {row}"
+        return f"psi of face {row}" if row is None or row >= 0 else f"velocity row {-row - 1}"
     return describe_row(entry_set.kind[row], row, entry_set.source[row])
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import artifacts
-from .certify import certify_cell
+from .certify import check_controllers
 from .config import MapConfig, load_map
 from .models import model_for
 from .synthesis.design import Controllers
@@ -93,20 +93,26 @@ def compare(golden: dict, current: dict) -> list[str]:
 
 
 def recertify(golden: dict, today: Controllers) -> list[str]:
-    """Certify the golden gains on today's cells; returns the failures."""
+    """Check the golden gains on today's cells (the whole check: every certificate and, for
+    order 2, the handoffs; a handoff design's certified sets are today's, they are
+    geometry); returns the failures of the cells that today's own design certifies."""
     gold = artifacts.controllers_from_json(golden)
     if len(gold.cells) != len(today.cells):
         return [f"number of cells changed: {len(gold.cells)} -> {len(today.cells)}"]
-    out = []
+    out, cells = [], []
     for g, t in zip(gold.cells, today.cells, strict=True):
-        if g.status != OPTIMAL:
-            continue
-        cell = dataclasses.replace(g, spec=t.spec)  # golden gains and radii, today's cell
         if len(t.spec.landmarks) != len(g.spec.landmarks):
             out.append(f"cell {g.spec.id}: the number of landmarks changed")
             continue
-        cert = certify_cell(gold, cell)
-        out += [f"cell {g.spec.id}: {f}" for f in cert.failures]
+        # golden gains and radii, today's cell (and its certified set)
+        cells.append(dataclasses.replace(g, spec=t.spec, entry_set=t.entry_set))
+    if out:
+        return out
+    mine = check_controllers(dataclasses.replace(gold, cells=cells))
+    ref = check_controllers(today)
+    for cert, now, g in zip(mine.certificates, ref.certificates, gold.cells, strict=True):
+        if g.status == OPTIMAL and now.certified:
+            out += [f"cell {cert.cell}: {f}" for f in cert.failures]
     return out
 
 

@@ -254,8 +254,10 @@ def deform_summary(rep) -> str:
             sim = "—" if v.simulation is None else (
                 f"{len(v.simulation.runs) - len(v.simulation.failed)} of {len(v.simulation.runs)}"
                 " safe" + (f" ({v.skipped_starts} starts outside)" if v.skipped_starts else ""))
-            goals = f"; goal cells {v.goal_practical} of {v.goal_cells} (practical)" \
-                if v.goal_cells else ""
+            goals = "" if not v.goal_cells else (
+                f"; goal cells {v.goal_exact} of {v.goal_cells} (exactly: order 2)"
+                if v.strict_goals else
+                f"; goal cells {v.goal_practical} of {v.goal_cells} (practical)")
             lines.append(f"| {v.label} | exit cells {v.exit_certified} of {v.exit_cells}{goals} | "
                          f"{len(v.invalid)} | "
                          f"{_f(v.worst.get('clf'), 3)} | {_f(v.worst.get('barrier'), 3)} | "

@@ -28,13 +28,20 @@ EQUILIBRIUM_TOL = 1e-7
 #: pair with an imaginary part of about sqrt(machine epsilon)).
 REAL_POLE_TOL = 1e-6
 
+#: Stored cells (certify.structure_failures): faces, normals and the Lyapunov direction must
+#: equal the ones recomputed from the vertices within this (times ``1 + |vertices|`` for
+#: lengths).
+STRUCTURE_TOL = 1e-9
+
 # ---- second-order handoff (handoff.py)
 
 #: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
 HANDOFF_TOL = 1e-9
-#: Handoff design (synthesis/entry.py): a next cell's row counts as implied on the leaving
-#: states when it is violated by less than ``ENTRY_TOL * (1 + v_max + p1 * diameter)``.
-ENTRY_TOL = 1e-9
+#: Handoff design (synthesis/entry.py): a next cell's row (scaled to a unit normal) counts
+#: as implied on the leaving states when it is violated by less than
+#: ``ENTRY_TOL * (1 + v_max + p1 * diameter)``: round-off only, since carrying a wall that
+#: was not needed is always sound.
+ENTRY_TOL = 1e-12
 
 # ---- certified state sets (polytope.py, certify.py, handoff.py; FORMULATION 5b)
 

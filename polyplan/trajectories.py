@@ -164,7 +164,8 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
     if model.hands_off and c0 is not None:  # FORMULATION 5b: is the start in E?
         es = loops[c0].entry_set
         v = z0[model.velocity]
-        psi, row = entry_margin(loops[c0].spec, x0, v, st.p1, es)
+        psi, row = entry_margin(loops[c0].spec, x0, v, st.p1, es, loops[c0].vel_A,
+                                loops[c0].vel_b)
         if psi < -START_TOL * (1.0 + st.p1 * st.scale + st.velocity_bound):
             traj.certified_start = False
             traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({v[0]:.3g}, "

@@ -352,9 +352,11 @@ def test_mixed_designs_and_an_empty_leaving_set():
     hs = check_handoffs(design(a, b))[0]
     assert hs and all(h.holds for h in hs) and {h.kind for h in hs} == {"face", "psi"}
     a, b = two_squares()
-    # nothing can leave: v1 <= -0.5 in the cell being left (never moving out)
+    # nothing can leave: v1 <= -0.5 in the cell being left (never moving out). With a
+    # strict ECLF that cannot happen, so it is refused, not passed vacuously (review)
     a.entry_set = _with_row(a.entry_set, 4, h=-0.5)
-    assert check_handoffs(design(a, b)) == {0: []}
+    (h,) = check_handoffs(design(a, b))[0]
+    assert not h.holds and h.kind == "empty"
 
 
 def test_the_check_report_round_trips_with_set_rows():

@@ -273,3 +273,106 @@ def test_configuration_of_the_handoff_design(tmp_path):
     p.write_text(base + "synthesis: {design: handoff, margin_fraction: 0.3}\n")
     r = CliRunner().invoke(main, ["validate", str(p)])
     assert r.exit_code == 0, r.output
+
+
+# ---- findings of the independent review, each with its reproduction
+
+
+def test_a_carried_wall_that_cannot_be_kept_is_an_infeasible_cell_not_a_crash():
+    """Velocity bound 4x the input bound: some cells cannot keep their carried walls' speed
+    limits. The synthesis reports them as infeasible cells (a one-line reason each) instead
+    of failing with a KeyError."""
+    from polyplan.pipeline import compute
+
+    cfg = load_map(ROOT / "tests" / "data" / "handoff-fast.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    bad = ctrl.infeasible
+    assert bad
+    assert all(c.violations and c.violations[0]["message"].startswith(f"cell {c.spec.id}: ")
+               for c in bad)
+    fams = {v["family"] for c in bad for v in c.violations}
+    assert "handoff" in fams
+    line = next(v["message"] for c in bad for v in c.violations if v["family"] == "handoff")
+    assert "speed limit of carried wall" in line and "with velocity" in line
+
+
+def _fig2_order2():
+    from polyplan.pipeline import compute
+
+    cfg = load_map(ROOT / "maps" / "fig2-order2.yaml")
+    return compute(cfg, "synthesize")["synthesize"]
+
+
+def test_a_stored_cell_that_hands_off_to_itself_is_not_certified():
+    """With next_cell = its own id the inclusion L_j in E_next holds trivially; the check
+    refuses the structure instead (and the other inconsistencies a hand-edited file can
+    have: barrier faces, n and v0, faces that are not the vertices')."""
+    import dataclasses
+
+    from polyplan.certify import check_controllers
+
+    for tamper, words in [
+        (lambda s: dataclasses.replace(s, next_cell=s.id), "hands off to itself"),
+        (lambda s: dataclasses.replace(s, barrier_faces=s.barrier_faces[1:]), "barrier faces"),
+        (lambda s: dataclasses.replace(s, v0=s.v0 + 1.0), "Lyapunov direction"),
+        (lambda s: dataclasses.replace(s, b=s.b + 0.5), "faces A, b"),
+    ]:
+        ctrl = _fig2_order2()
+        c0 = next(c for c in ctrl.cells if c.spec.mode == "exit")
+        c0.spec = tamper(c0.spec)
+        rep = check_controllers(ctrl)
+        cert = rep.certificates[c0.spec.id]
+        assert not cert.certified and any(words in f for f in cert.failures), cert.failures
+
+
+def test_a_set_that_never_reaches_its_exit_face_fails_the_handoff():
+    """An exit row a hair inside the face leaves no state on the exit face: nothing leaves,
+    which with a strict ECLF is a numerical inconsistency, not a handoff that holds."""
+    import dataclasses
+
+    from polyplan.entry_set import EntrySet
+    from polyplan.handoff import check_handoffs
+
+    ctrl = _fig2_order2()
+    c = next(c for c in ctrl.cells if c.spec.mode == "exit")
+    E = c.entry_set
+    r = E.kind.index("exit")
+    h = E.h.copy()
+    h[r] -= 1e-6
+    c.entry_set = EntrySet(E.G, h, E.rate, E.kind, E.source)
+    (ho,) = check_handoffs(ctrl)[c.spec.id]
+    assert not ho.holds and ho.kind == "empty" and "no state of the cell's certified" in ho.line()
+    assert dataclasses.replace(ho).what() == "no leaving state"
+
+
+def test_a_start_velocity_outside_the_velocity_set_is_not_a_certified_start():
+    import polyplan
+
+    d = polyplan.synthesize(ROOT / "maps" / "uncertified" / "fig2-order2-paper.yaml")
+    r = d.simulate([10.0, 45.0], [5.0, 0.0])  # |v_i| <= 1 is the velocity set
+    assert not r.trajectory.certified_start and "velocity row 0" in r.trajectory.message
+    assert d.simulate([10.0, 45.0], [0.1, 0.0]).trajectory.certified_start
+
+
+def test_a_moved_goal_is_not_certified_at_second_order():
+    """Order 2: the practical criterion for goal cells proves nothing (their states can
+    cross the faces through a moved goal), so a variant is certified only when its goal
+    cells certify exactly; moving the goal of fig2-order2 breaks them, and indeed exact
+    simulations from the goal cells' sets then cross faces."""
+    import polyplan
+    from polyplan.deformation import _evaluate
+    from polyplan.falsify import falsify
+    from polyplan.geometry.decompose import Decomposition
+    from polyplan.geometry.deform import Variant
+
+    d = polyplan.synthesize(ROOT / "maps" / "fig2-order2.yaml")
+    dec, plan, ctrl = d.decomposition, d.plan, d.controllers
+    env = d.map.config.environment
+    V = dec.vertices.copy()
+    V[dec.goal_vertex] += (0.5, 0.3)
+    res, dctrl = _evaluate(Variant("goal moved", V, None, 1.0), dec, plan, ctrl, env.tol)
+    assert res.exit_certified == res.exit_cells and res.strict_goals
+    assert res.goal_exact < res.goal_cells and not res.all_certified
+    ddec = Decomposition(V, dec.cells, dec.method, dec.goal_vertex)
+    f = falsify(ddec, plan, dctrl, 60, np.random.default_rng(0), env.scale, 1.0)
+    assert f.crashes > 0 and f.guaranteed_crashes == 0  # the crashes are where it says so

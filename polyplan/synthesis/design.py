@@ -26,7 +26,7 @@ from ..models import Model, model_for
 from ..planning import Plan
 from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
-from ..vocab import GOAL, HANDOFF, OPTIMAL, PAPER, DesignKind, Status
+from ..vocab import GOAL, HANDOFF, INFEASIBLE, OPTIMAL, PAPER, DesignKind, Status
 from .entry import Wall, carry_walls, entry_set, propagation_order, vertices
 from .margins import delta_max, rho_max
 from .problem import BoxSet
@@ -281,6 +281,14 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
         elif entry is not None:  # the handoff design (5b)
             res, mg = _handoff_cell(model, local, offset, entry, walls[cell.id], gains,
                                     input_set, velocity_set, weights, syn, cache), Margins()
+            if len(res.problem.sets[0].Q.vertices) <= 4:  # no interior in (x, v)
+                res.status = INFEASIBLE
+                mg.violations.append({
+                    "family": "handoff", "index": None, "amount": 0.0, "vertex": None,
+                    "hint": "lower dynamics.velocity_bound or split the cell",
+                    "message": f"cell {cell.id}: its certified set is empty or flat (the "
+                               "walls carried from the cells after it leave it no states): "
+                               "lower dynamics.velocity_bound or split the cell"})
         else:  # the paper design
             prob = model.problem(local, offset, gains, input_set, velocity_set, weights)
             res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)

@@ -129,11 +129,14 @@ def _scale(spec: CellSpec, vmax: float, p1: float) -> float:
 
 
 def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
-                max_passes: int | None = None) -> tuple[dict[int, list[Wall]], bool]:
+                max_passes: int | None = None, skip: set[int] | None = None
+                ) -> tuple[dict[int, list[Wall]], bool]:
     """Every cell's walls: its barrier faces, plus the walls carried into it so that the
     handoff holds. ``order`` lists the cells from the goal (or cycle) outwards; the passes
     repeat until nothing changes (a patrol cycle needs more than one). Returns the walls
-    and whether the fixed point was reached."""
+    and whether the fixed point was reached. ``skip``: cells that carry nothing and pass
+    nothing on (a deformation made them invalid)."""
+    skip = skip or set()
     p1, _ = psi_roots(K_h)
     vmax = float(np.max(np.abs(vel_b)))
     by_id = {s.id: s for s in specs}
@@ -144,7 +147,7 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
         changed = False
         for cid in order:
             s = by_id[cid]
-            if s.mode != EXIT or s.next_cell is None:
+            if s.mode != EXIT or s.next_cell is None or cid in skip or s.next_cell in skip:
                 continue
             nxt = walls[s.next_cell]
             G, h, _, _ = _rows(s, walls[cid], vel_A, vel_b, p1)
@@ -155,9 +158,13 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
             if not cand:
                 continue
             rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
-            top = _leaving_max(s, G, h, np.array(cand))
+            cand = np.array(cand)
+            top = _leaving_max(s, G, h, cand)
+            # carry on any violation above round-off: a wall too many is always sound, a
+            # wall too few leaves the handoff to the certificate's tolerance
             tol = ENTRY_TOL * _scale(s, vmax, p1)
-            bad = (top - rhs).reshape(-1, 2).max(axis=1) > tol
+            excess = (top - rhs) / np.linalg.norm(cand, axis=1)
+            bad = excess.reshape(-1, 2).max(axis=1) > tol
             have = {(w.a.tobytes(), w.b) for w in walls[cid]}
             for w, fails in zip(nxt, bad, strict=True):
                 if not fails:

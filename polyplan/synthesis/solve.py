@@ -201,8 +201,12 @@ class Violation:
     def line(self, cell: int) -> str:
         what = {"barrier": f"barrier of face {self.index}", "input": f"input limit row {self.index}",
                 "velocity": f"velocity barrier row {self.index}", "clf": "CLF decrease",
-                "progress": "progress towards the exit"}[self.family]
-        return f"cell {cell}: {what} fails by {self.amount:.3g} at {fmt_point(self.vertex[:2])}: {self.hint}"
+                "progress": "progress towards the exit",
+                "handoff": f"speed limit of carried wall {self.index}"}[self.family]
+        at = fmt_point(self.vertex[:2])
+        if len(self.vertex) == 4:
+            at += f" with velocity {fmt_point(self.vertex[2:])}"
+        return f"cell {cell}: {what} fails by {self.amount:.3g} at {at}: {self.hint}"
 
 
 @dataclass
@@ -314,6 +318,13 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
         vertex_lp = _elastic(vertex_lp, prob)
         out = cache.solve(solver, lp)
         solver_time += out.solver_time
+        if not out.ok and lp is not vertex_lp:
+            # the dual relaxation can defeat a solver (CasADi's HiGHS has called one
+            # "unbounded", which a sum of non-negative excesses cannot be): the vertex form
+            # of the same relaxation has the same theta and optimum
+            lp = vertex_lp
+            out = cache.solve(solver, lp)
+            solver_time += out.solver_time
         if not out.ok:
             raise DesignError(f"cell {prob.cell.id}: the solver '{solver}' failed on the LP and on "
                               f"its relaxation ({out.status}); the problem is too badly scaled "
