@@ -16,9 +16,12 @@ states, this cell gets the **carried wall**
 with both rows ``h' >= 0`` and ``psi' = hdot' + p1 h' >= 0``. On the exit face ``V = 0`` and
 ``Vdot <= 0`` (leaving), so ``h' = h_w`` and ``psi' = psi_w + mu |a| Vdot <= psi_w``: both rows
 of ``w`` hold for every leaving state. Away from the face the carried wall relaxes by
-``mu |a| V``; with ``mu = 1`` its line is the bisector of the next cell's angle at the corner
-(its half-plane contains this cell), so it only costs speed near the corner: the
-physical requirement. The carried wall is an ordinary (virtual) wall, kept by the same
+``mu |a| V``; with ``mu = 1`` its line is the bisector of the next cell's angle at the corner.
+For a wall through a corner of the exit face its half-plane then contains this cell (it is
+carried only when the two cells' angles there sum to less than pi), so it only costs speed
+near the corner: the physical requirement. A wall carried from farther away may also cut
+off positions of the cell near a corner; they are then outside the certified set
+(docs/formulation.md, 5b). The carried wall is an ordinary (virtual) wall, kept by the same
 ECBF row as the cell's own faces. It may in turn not be implied on the leaving states of
 the cell before (around a fan of cells at one reflex vertex), and is carried on until it
 is; everything here is geometry, so the sets are computed once, before any LP, from the
