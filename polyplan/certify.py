@@ -599,10 +599,9 @@ def check_controllers(ctrl) -> CheckReport:
                 and c.delta_design == 0:
             cert.failures.append("the margin design left this exit cell no room for errors "
                                  f"(largest landmark-error radius {c.rho_max})")
+    by_cell = {cert.cell: cert for cert in certs}
     for cid, lines in structure_failures(ctrl).items():
-        for cert in certs:
-            if cert.cell == cid:
-                cert.failures.extend(lines)
+        by_cell[cid].failures.extend(lines)
     handoffs = check_handoffs(ctrl)
     for cert in certs:
         bad = [h for h in handoffs.get(cert.cell, []) if not h.holds]

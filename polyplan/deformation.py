@@ -101,13 +101,12 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
                        p.goal_vertex, p.next_cell) for p in plan.cells]
     entries = {}
     if any(c.entry_set is not None for c in ctrl.cells):
-        from .synthesis.entry import carry_walls, entry_set, propagation_order
+        from .synthesis.entry import carry_walls, entry_sets, propagation_order
 
         vel = ctrl.velocity_set
         walls, _ = carry_walls(specs, propagation_order(plan), vel.A, vel.b, ctrl.gains["K_h"],
                                skip=skip)
-        entries = {s.id: entry_set(s, walls[s.id], vel.A, vel.b, ctrl.gains["K_h"],
-                                   ctrl.gains["K_vel"]) for s in specs}
+        entries = entry_sets(specs, walls, vel.A, vel.b, ctrl.gains["K_h"], ctrl.gains["K_vel"])
     cells = [ControllerCell(spec, c.status, c.gains, c.slacks, c.objective,
                             entry_set=entries.get(spec.id))
              for c, spec in zip(ctrl.cells, specs, strict=True)]

@@ -37,15 +37,14 @@ from scipy.optimize import linprog
 
 from .entry_set import EntrySet
 from .geometry.polygon import fmt_point
+from .poles import psi_roots
 from .tolerances import HANDOFF_TOL
 from .vocab import EXIT
 
 
 def psi_rate(K_h) -> float:
     """``p1``: the larger magnitude of the real roots of ``s^2 + k1 s + k0``."""
-    k0, k1 = (float(v) for v in K_h)
-    disc = k1 * k1 - 4.0 * k0
-    return float(0.5 * (k1 + np.sqrt(max(disc, 0.0))))
+    return psi_roots(K_h)[0]
 
 
 def describe_row(kind: str, row: int, source, rate: float | None = None) -> str:

@@ -28,6 +28,14 @@ def gain_poles(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:
     return {name: transversal_poles(K) for name, K in gains.items() if K is not None}
 
 
+def psi_roots(K_h) -> tuple[float, float]:
+    """``(p1, p2)``: the magnitudes of the real roots of ``s^2 + k1 s + k0``, larger first
+    (FORMULATION 5b: ``psi = hdot + p1 h`` obeys ``psidot + p2 psi >= 0``)."""
+    k0, k1 = (float(v) for v in K_h)
+    d = float(np.sqrt(max(k1 * k1 - 4.0 * k0, 0.0)))
+    return 0.5 * (k1 + d), 0.5 * (k1 - d)
+
+
 def fmt_poles(poles) -> str:
     def one(p):
         p = complex(p)

@@ -27,7 +27,7 @@ from ..planning import Plan
 from ..poles import check_gains
 from ..tolerances import RADIUS_TOL
 from ..vocab import GOAL, HANDOFF, INFEASIBLE, OPTIMAL, PAPER, DesignKind, Status
-from .entry import Wall, carry_walls, entry_set, propagation_order, vertices
+from .entry import Wall, carry_walls, entry_sets, propagation_order, vertices
 from .margins import delta_max, rho_max
 from .problem import BoxSet
 from .robust import Polytope
@@ -257,8 +257,8 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     entries: dict[int, EntrySet] = {}
     if kind == HANDOFF:
         walls = walls if walls is not None else design_walls(dec, plan, spec)
-        entries = {s.id: entry_set(s, walls[s.id], velocity_set.A, velocity_set.b,
-                                   gains["K_h"], gains["K_vel"]) for s in specs}
+        entries = entry_sets(specs, walls, velocity_set.A, velocity_set.b, gains["K_h"],
+                             gains["K_vel"])
     index = range(len(specs)) if cells is None else cells
     cells = []
     reused = 0

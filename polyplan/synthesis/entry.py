@@ -43,6 +43,7 @@ from scipy.optimize import linprog
 from ..cellspec import CellSpec
 from ..entry_set import EntrySet
 from ..errors import DesignError
+from ..poles import psi_roots
 from ..tolerances import ENTRY_TOL
 from ..vocab import EXIT
 
@@ -60,13 +61,6 @@ class Wall:
     b: float
     source: tuple[int, int]
     carried: bool
-
-
-def psi_roots(K_h) -> tuple[float, float]:
-    """``(p1, p2)``: the real roots' magnitudes of ``s^2 + k1 s + k0``, larger first."""
-    k0, k1 = (float(v) for v in K_h)
-    d = np.sqrt(max(k1 * k1 - 4.0 * k0, 0.0))
-    return 0.5 * (k1 + d), 0.5 * (k1 - d)
 
 
 def _rows(spec: CellSpec, walls: list[Wall], vel_A, vel_b, p1: float):
@@ -103,6 +97,12 @@ def entry_set(spec: CellSpec, walls: list[Wall], vel_A, vel_b, K_h, K_vel) -> En
     G, h, kind, src = _rows(spec, walls, vel_A, vel_b, p1)
     rate = {"face": p1, "wall": p1, "psi": p2, "velocity": float(c_w), "exit": np.nan}
     return EntrySet(G, h, np.array([rate[k] for k in kind]), tuple(kind), tuple(src))
+
+
+def entry_sets(specs: list[CellSpec], walls: dict[int, list[Wall]], vel_A, vel_b, K_h,
+               K_vel) -> dict[int, EntrySet]:
+    """:func:`entry_set` of every cell, keyed by cell id."""
+    return {s.id: entry_set(s, walls[s.id], vel_A, vel_b, K_h, K_vel) for s in specs}
 
 
 def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray) -> np.ndarray:
