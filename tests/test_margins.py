@@ -327,3 +327,68 @@ def test_margin_design_on_random_polygons_never_leaves_an_exit_cell_without_prog
             assert cert.measurement_margin >= c.rho_design * (1 - 1e-4)
         else:
             assert not cert.certified
+
+
+# ---------------------------------------------------------------- the closed-form error rows
+
+
+def _forms(cell, rho, delta, progress_rho):
+    off = cell.vertices.mean(axis=0)
+    return [first_order(cell.translated(off), off, [1.0], [0.02], BOX, W1, rho, delta,
+                        progress_rho, error_form=form) for form in ("norm", "factors")]
+
+
+@given(random_cell(), st.floats(0.0, 0.3), st.sampled_from([0.0, 0.01, 0.05]),
+       st.floats(0.0, 0.2), st.integers(0, 2**31))
+@settings(max_examples=30, deadline=None)
+def test_norm_term_is_the_exact_worst_case_of_the_error_factors(cell, rho, delta, extra, seed):
+    # at any theta, the closed form rho ||w||_1 ||k||_1 + delta ||w||_1 equals the maximum
+    # of the factors' terms over their boxes' vertices (an independent computation)
+    from polyplan.synthesis.robust import worst_values
+
+    norm, factors = _forms(cell, rho, delta, rho + extra)
+    theta = np.random.default_rng(seed).normal(size=norm.layout.size)
+    (a, ia), = worst_values(norm.sets, theta)
+    (b, ib), = worst_values(factors.sets, theta)
+    assert np.allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@given(random_cell(), st.floats(0.0, 1.0), st.sampled_from([0.0, 0.01]),
+       st.sampled_from(["dual", "vertex"]))
+@settings(max_examples=20, deadline=None)
+def test_norm_term_design_equals_the_error_factor_design(cell, frac, delta, formulation):
+    # the same robust rows written two ways: one shared t >= |k| against one box factor per
+    # landmark (and the velocity box), dualized or enforced at the vertices: the same LP
+    # optimum and, after the tie-break, the same gains
+    assume(cell.mode == "exit")
+    r_star = rho_max(_problem(cell), delta, CACHE)
+    assume(r_star > 1e-6)
+    rho = frac * r_star
+    norm, factors = _forms(cell, rho, delta, max(rho, 0.5 * (rho + r_star)))
+    a = solve(norm, formulation=formulation)
+    b = solve(factors, formulation=formulation)
+    assert a.status == b.status
+    assert a.lp_objective == pytest.approx(b.lp_objective, rel=1e-7, abs=1e-9)
+    if a.status == "optimal":
+        assert np.allclose(a.block("k"), b.block("k"), atol=1e-6)
+        assert a.objective == pytest.approx(b.objective, rel=1e-6, abs=1e-8)
+
+
+def test_norm_term_rows_are_smaller():
+    cell = spec(SQUARE, "exit", 1)
+    norm, factors = _forms(cell, 1.0, 0.1, 1.5)
+    from polyplan.synthesis.robust import vertex_program
+
+    vn = vertex_program(norm.sets, norm.lb, norm.ub, norm.cost)
+    vf = vertex_program(factors.sets, factors.lb, factors.ub, factors.cost)
+    m = len(cell.landmarks)
+    assert vn.A.shape[1] == norm.layout.size + m  # theta and t
+    assert vf.A.shape[1] > 3 * vn.A.shape[1] // 2
+    assert vn.A.shape[0] < vf.A.shape[0]
+
+
+def test_norm_term_scales_must_be_non_negative():
+    from polyplan.synthesis.robust import NormTerm
+
+    with pytest.raises(ValueError, match="non-negative"):
+        NormTerm(np.array([0, 1]), np.array([1.0, -0.1]), np.zeros(2))

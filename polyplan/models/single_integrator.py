@@ -23,6 +23,7 @@ from ..synthesis.problem import (
     Rows,
     cost_vector,
     error_factors,
+    norm_term,
     slack_bounds,
     with_slack,
 )
@@ -39,12 +40,16 @@ class SingleIntegratorGains(Gains):
 
 def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
                 weights: dict[str, float], rho: float = 0.0, delta: float = 0.0,
-                progress_rho: float | None = None) -> CellProblem:
+                progress_rho: float | None = None, error_form: str = "norm") -> CellProblem:
     """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell; with
     ``rho``/``delta`` > 0 every row is robust to those measurement/velocity errors (4d).
     ``progress_rho`` (default ``rho``): the landmark-error radius of the progress row alone;
     a value above ``rho`` keeps progress strictly positive under every error of radius
-    ``rho``, the boundary included."""
+    ``rho``, the boundary included. ``error_form``: ``"norm"`` writes the errors' worst case
+    in its closed form ``||w||_1 (rho ||k||_1 + delta)`` (one :class:`NormTerm`, ``m``
+    epigraph variables), ``"factors"`` as one box factor per landmark and one for the
+    velocity error (the generic dualizer; the same rows, several times larger: the tests
+    cross-check the two)."""
     (c_h,), (c_V,) = K_h, K_V
     Y = cell.landmarks.T  # (2, m)
     m = Y.shape[1]
@@ -81,9 +86,13 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
     cols = [np.array([[kb.start + j, -1], [-1, kb.start + j]]) for j in range(m)]
     row_rho = np.full(len(rows.d0), float(rho))
     row_rho[0] = rho if progress_rho is None else float(progress_rho)  # row 0: progress
-    errors = error_factors(rows.u_dirs, n, cols, row_rho, delta)
+    if error_form == "factors":
+        rset = rows.build(Q, error_factors(rows.u_dirs, n, cols, row_rho, delta))
+    else:
+        rset = rows.build(Q, norm=norm_term(rows.u_dirs, np.arange(kb.start, kb.stop), row_rho,
+                                            delta))
     return CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, cost_vector(lay, weights),
-                       [rows.build(Q, errors)], ("k",), ("beta", "S_l", "S_b"),
+                       [rset], ("k",), ("beta", "S_l", "S_b"),
                        {"K_h": list(K_h), "K_V": list(K_V)}, rows.u_dirs, rho, delta)
 
 

@@ -32,7 +32,7 @@ def _rows(prob: CellProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The rows at every vertex, slacks at zero: ``G theta_g + g0 <= 0`` over the gain
     columns, with each row's error weight ``||w||_1``."""
     (s,) = prob.sets
-    if s.errors:
+    if s.errors or s.norm is not None:
         raise ValueError("the radii are computed from the nominal rows")
     gcols = prob.layout.blocks["k"]
     V = s.Q.vertices

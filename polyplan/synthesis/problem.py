@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cellspec import CellSpec
-from .robust import ErrorFactor, Polytope, RobustSet
+from .robust import ErrorFactor, NormTerm, Polytope, RobustSet
 
 BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
@@ -142,12 +142,13 @@ class Rows:
         self.index.append(index)
         self.Dm.append(self.D_struct | (D != 0))
 
-    def build(self, Q: Polytope, errors: tuple[ErrorFactor, ...] = ()) -> RobustSet:
+    def build(self, Q: Polytope, errors: tuple[ErrorFactor, ...] = (),
+              norm: NormTerm | None = None) -> RobustSet:
         K = len(self.d0)
         return RobustSet(Q, np.array(self.C).reshape(-1, self.ds, self.n), np.array(self.c0),
                          np.array(self.D), np.array(self.d0, dtype=float), self.family, self.index,
                          np.broadcast_to(self.C_struct, (K, self.ds, self.n)).copy(),
-                         np.array(self.Dm), errors)
+                         np.array(self.Dm), errors, norm)
 
     @property
     def u_dirs(self) -> np.ndarray:
@@ -182,3 +183,17 @@ def error_factors(W: np.ndarray, n: int, landmark_cols: list[np.ndarray], rho: n
         out.append(ErrorFactor("velocity", BoxSet.box(delta).polytope(), np.zeros((K, 2, n)),
                                W.copy()))
     return tuple(out)
+
+
+def norm_term(W: np.ndarray, gain_cols: np.ndarray, rho: np.ndarray,
+              delta: float) -> NormTerm | None:
+    """FORMULATION 4d in closed form, for gains that enter ``u`` as ``sum_j k_j (y_j - x)``
+    (``K_j = k_j I``): row ``k``'s worst landmark error is ``rho_k ||w_k||_1 ||k||_1`` and its
+    worst velocity error ``delta ||w_k||_1``, one :class:`NormTerm` over the gain columns
+    (the same rows as :func:`error_factors` gives, with ``m`` epigraph variables for all rows
+    instead of one per row and factor). None without errors."""
+    w1 = np.abs(np.asarray(W, dtype=float)).sum(axis=1)
+    rho = np.asarray(rho, dtype=float)
+    if not (len(rho) and float(np.max(rho)) > 0) and not delta > 0:
+        return None
+    return NormTerm(np.asarray(gain_cols, dtype=int), rho * w1, float(delta) * w1)

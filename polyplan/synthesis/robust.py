@@ -17,6 +17,14 @@ coefficients. The dual treats them like any other factor (the box's multipliers 
 1-norm of the coefficient); the vertex form gives each factor of each row one epigraph
 variable instead of enumerating the product's vertices (``4^m`` of them for ``m``
 landmark boxes).
+
+When the worst case of the errors is a closed form in a norm of some decision variables
+that is the same in every row, a :class:`NormTerm` says so instead (first order: every row's
+worst landmark error is ``rho ||w||_1 ||k||_1``): both forms then share ``m`` epigraph
+variables ``t >= |theta_cols|`` for all rows, instead of one multiplier block (dual) or one
+epigraph variable (vertex form) per row and factor. It is exact, since every row's scale is
+non-negative: any feasible ``theta`` is feasible with ``t = |theta_cols|``, and ``t >=
+|theta_cols|`` makes every row at least as tight as the closed form.
 """
 
 from __future__ import annotations
@@ -66,11 +74,56 @@ class ErrorFactor:
         return self.C != 0 if self.C_mask is None else self.C_mask | (self.C != 0)
 
 
+@dataclass(frozen=True)
+class NormTerm:
+    """Row ``k`` of a robust set gains ``scale[k] * ||theta[cols]||_1 + const[k]``, the
+    closed-form worst case of errors that enter every row through the same variables
+    (``scale >= 0``)."""
+
+    cols: np.ndarray  # (m,) indices into theta
+    scale: np.ndarray  # (K,), non-negative
+    const: np.ndarray  # (K,)
+
+    def __post_init__(self):
+        if np.any(np.asarray(self.scale) < 0):
+            raise ValueError("a norm term's scales must be non-negative (else it is not convex)")
+
+    def value(self, theta: np.ndarray) -> np.ndarray:
+        """Every row's term at ``theta`` (K,)."""
+        return self.scale * float(np.abs(theta[self.cols]).sum()) + self.const
+
+
+def _norm_columns(sets: list[RobustSet]) -> int:
+    return sum(len(s.norm.cols) for s in sets if s.norm is not None)
+
+
+def _norm_rows(sets: list[RobustSet], n_cols: int, t0: int):
+    """The rows ``+-theta_j - t_j <= 0`` of every set's norm term (``t`` from column
+    ``t0``), as (A, uba) with ``n_cols`` columns."""
+    blocks = []
+    col = t0
+    for s in sets:
+        if s.norm is None:
+            continue
+        m = len(s.norm.cols)
+        A = np.zeros((2 * m, n_cols))
+        for j, c in enumerate(s.norm.cols):
+            A[2 * j, c], A[2 * j + 1, c] = 1.0, -1.0
+            A[2 * j:2 * j + 2, col + j] = -1.0
+        blocks.append(A)
+        col += m
+    if not blocks:
+        return np.zeros((0, n_cols)), np.zeros(0)
+    A = np.vstack(blocks)
+    return A, np.zeros(len(A))
+
+
 @dataclass
 class RobustSet:
     """K robust constraints over one polytope ``Q`` (times the error factors); row k is
-    ``(C[k] theta + c0[k]) . s + sum_f (C_f[k] theta + c0_f[k]) . z_f + D[k] theta + d0[k] <= 0``
-    for all s in Q and z_f in P_f."""
+    ``(C[k] theta + c0[k]) . s + sum_f (C_f[k] theta + c0_f[k]) . z_f + D[k] theta + d0[k]
+    (+ norm.scale[k] ||theta[norm.cols]||_1 + norm.const[k]) <= 0`` for all s in Q and z_f in
+    P_f."""
 
     Q: Polytope
     C: np.ndarray  # (K, ds, n_theta)
@@ -82,6 +135,7 @@ class RobustSet:
     C_mask: np.ndarray | None = None  # structural non-zeros of C (default: C != 0)
     D_mask: np.ndarray | None = None  # structural non-zeros of D (default: D != 0)
     errors: tuple[ErrorFactor, ...] = ()
+    norm: NormTerm | None = None
 
     def parts(self) -> list[tuple[Polytope, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         """``(polytope, C, c0, C pattern, G pattern)`` of every factor, Q first."""
@@ -121,12 +175,13 @@ class LinearProgram:
 def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
                  cost: np.ndarray) -> LinearProgram:
     """The ordinary LP equivalent to the robust constraints (one lambda per constraint and
-    factor)."""
+    factor; the norm terms' epigraph variables ``t`` last)."""
     n = len(lb)
     n_lam = sum(s.K * sum(len(P.h) for P, *_ in s.parts()) for s in sets)
     n_eq = sum(s.K * sum(P.dim for P, *_ in s.parts()) for s in sets)
     n_in = sum(s.K for s in sets)
-    A = np.zeros((n_eq + n_in, n + n_lam))
+    n_t = _norm_columns(sets)
+    A = np.zeros((n_eq + n_in, n + n_lam + n_t))
     P = np.zeros(A.shape, dtype=bool)
     lba = np.empty(n_eq + n_in)
     uba = np.empty(n_eq + n_in)
@@ -149,20 +204,32 @@ def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
                 col += r
             per_row.append(blocks)
         lam_cols.append(per_row)
+    t_col = n + n_lam
     for s, per_row in zip(sets, lam_cols, strict=True):
         _, Dm = s.masks()
         for k in range(s.K):
-            # sum_f h_f^T lambda_f + D theta <= -d0
+            # sum_f h_f^T lambda_f + D theta (+ scale_k 1^T t) <= -d0 (- const_k)
             A[row, :n] = s.D[k]
             P[row, :n] = Dm[k]
             for start, h in per_row[k]:
                 A[row, start:start + len(h)] = h
                 P[row, start:start + len(h)] = True
             lba[row], uba[row] = -np.inf, -s.d0[k]
+            if s.norm is not None:
+                m = len(s.norm.cols)
+                A[row, t_col:t_col + m] = s.norm.scale[k]
+                P[row, t_col:t_col + m] = True
+                uba[row] -= s.norm.const[k]
             row += 1
-    lbx = np.concatenate([lb, np.zeros(n_lam)])
-    ubx = np.concatenate([ub, np.full(n_lam, np.inf)])
-    return LinearProgram(A, lba, uba, lbx, ubx, np.concatenate([cost, np.zeros(n_lam)]), n, P)
+        if s.norm is not None:
+            t_col += len(s.norm.cols)
+    NA, nu = _norm_rows(sets, A.shape[1], n + n_lam)
+    lbx = np.concatenate([lb, np.zeros(n_lam + n_t)])
+    ubx = np.concatenate([ub, np.full(n_lam + n_t, np.inf)])
+    return LinearProgram(np.vstack([A, NA]), np.concatenate([lba, np.full(len(nu), -np.inf)]),
+                         np.concatenate([uba, nu]), lbx, ubx,
+                         np.concatenate([cost, np.zeros(n_lam + n_t)]), n,
+                         np.vstack([P, NA != 0]))
 
 
 def block_pattern(Q: Polytope) -> np.ndarray:
@@ -176,11 +243,15 @@ def vertex_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
     """The same constraints enforced at every vertex of Q instead (FORMULATION 5): row
     ``(k, v)`` is ``(C[k]^T s_v + D[k]) theta + sum_f e_kf <= -(c0[k] . s_v + d0[k])``, and
     each error factor's epigraph variable obeys ``(C_f[k]^T z_u) theta - e_kf <= -c0_f[k] . z_u``
-    at every vertex ``z_u`` of its factor (without error factors there is no ``e``)."""
+    at every vertex ``z_u`` of its factor (without error factors there is no ``e``); a norm
+    term adds ``scale_k 1^T t`` to every row of its set, with ``t >= |theta_cols|`` (columns
+    after the ``e``)."""
     n = len(lb)
     n_e = sum(s.K * len(s.errors) for s in sets)
+    n_t = _norm_columns(sets)
+    nx = n + n_e + n_t
     blocks, rhs, pats = [], [], []
-    e_col = n
+    e_col, t_col = n, n + n_e
     for s in sets:
         V = s.Q.vertices  # (nv, ds)
         nf = len(s.errors)
@@ -188,29 +259,40 @@ def vertex_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
         coef = np.einsum("vi,kin->kvn", V, s.C) + s.D[:, None, :]
         Cm, Dm = s.masks()
         pat = (Cm.any(axis=1) | Dm)[:, None, :].repeat(len(V), axis=1)
-        E = np.zeros((s.K, len(V), n_e))
+        E = np.zeros((s.K, len(V), nx - n))
         for k in range(s.K):
             E[k, :, e_col - n + k * nf:e_col - n + (k + 1) * nf] = 1.0
-        blocks.append(np.concatenate([coef, E], axis=2).reshape(-1, n + n_e))
-        pats.append(np.concatenate([pat, E != 0], axis=2).reshape(-1, n + n_e))
-        rhs.append(-(s.c0 @ V.T + s.d0[:, None]).ravel())
+        Epat = E != 0
+        r = s.c0 @ V.T + s.d0[:, None]
+        if s.norm is not None:
+            m = len(s.norm.cols)
+            E[:, :, t_col - n:t_col - n + m] = s.norm.scale[:, None, None]
+            Epat[:, :, t_col - n:t_col - n + m] = True
+            r = r + s.norm.const[:, None]
+        blocks.append(np.concatenate([coef, E], axis=2).reshape(-1, nx))
+        pats.append(np.concatenate([pat, Epat], axis=2).reshape(-1, nx))
+        rhs.append(-r.ravel())
         for fi, f in enumerate(s.errors):
             Z = f.P.vertices
             fc = np.einsum("ui,kin->kun", Z, f.C)
             fpat = f.mask().any(axis=1)[:, None, :].repeat(len(Z), axis=1)
-            Ef = np.zeros((s.K, len(Z), n_e))
+            Ef = np.zeros((s.K, len(Z), nx - n))
             for k in range(s.K):
                 Ef[k, :, e_col - n + k * nf + fi] = -1.0
-            blocks.append(np.concatenate([fc, Ef], axis=2).reshape(-1, n + n_e))
-            pats.append(np.concatenate([fpat, Ef != 0], axis=2).reshape(-1, n + n_e))
+            blocks.append(np.concatenate([fc, Ef], axis=2).reshape(-1, nx))
+            pats.append(np.concatenate([fpat, Ef != 0], axis=2).reshape(-1, nx))
             rhs.append(-(f.c0 @ Z.T).ravel())
         e_col += s.K * nf
-    A = np.vstack(blocks)
-    uba = np.concatenate(rhs)
+        if s.norm is not None:
+            t_col += len(s.norm.cols)
+    NA, nu = _norm_rows(sets, nx, n + n_e)
+    A = np.vstack(blocks + [NA])
+    uba = np.concatenate(rhs + [nu])
     return LinearProgram(A, np.full(len(uba), -np.inf), uba,
-                         np.concatenate([lb, np.full(n_e, -np.inf)]),
-                         np.concatenate([ub, np.full(n_e, np.inf)]),
-                         np.concatenate([cost, np.zeros(n_e)]), n, np.vstack(pats))
+                         np.concatenate([lb, np.full(n_e, -np.inf), np.zeros(n_t)]),
+                         np.concatenate([ub, np.full(n_e + n_t, np.inf)]),
+                         np.concatenate([cost, np.zeros(n_e + n_t)]), n,
+                         np.vstack(pats + [NA != 0]))
 
 
 def worst_values(sets: list[RobustSet], theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -224,6 +306,8 @@ def worst_values(sets: list[RobustSet], theta: np.ndarray) -> list[tuple[np.ndar
         for f in s.errors:  # independent factors: their worst cases add up
             cf = f.C @ theta + f.c0  # (K, dz)
             vals = vals + np.max(cf @ f.P.vertices.T, axis=1)[:, None]
+        if s.norm is not None:  # its closed form, the same at every vertex
+            vals = vals + s.norm.value(theta)[:, None]
         arg = np.argmax(vals, axis=1)
         out.append((vals[np.arange(s.K), arg], arg))
     return out
