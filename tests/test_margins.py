@@ -18,6 +18,7 @@ from polyplan.pipeline import compute
 from polyplan.synthesis import BoxSet, first_order
 from polyplan.synthesis.margins import delta_max, rho_max
 from polyplan.synthesis.robust import dual_program
+from polyplan.synthesis.solve import ConicCache, solve_cell
 
 SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
 BOX = BoxSet.box(1.0)
@@ -365,12 +366,17 @@ def test_norm_term_design_equals_the_error_factor_design(cell, frac, delta, form
     assume(r_star > 1e-6)
     rho = frac * r_star
     norm, factors = _forms(cell, rho, delta, max(rho, 0.5 * (rho + r_star)))
-    a = solve(norm, formulation=formulation)
-    b = solve(factors, formulation=formulation)
+    # fresh solvers for each (qpOASES hot-starts: its last digits depend on earlier calls)
+    a = solve_cell(norm, ConicCache(), formulation=formulation)
+    b = solve_cell(factors, ConicCache(), formulation=formulation)
     assert a.status == b.status
     assert a.lp_objective == pytest.approx(b.lp_objective, rel=1e-7, abs=1e-9)
     if a.status == "optimal":
-        assert np.allclose(a.block("k"), b.block("k"), atol=1e-6)
+        # the tie-break's level is J* + 1e-9 |J*| and each form has its own J* (to the LP
+        # solver's tolerance), so the gains agree to what that slack allows, not to 1e-9
+        ka, kb = a.block("k"), b.block("k")
+        assert np.allclose(ka, kb, atol=2e-5)
+        assert ka @ ka == pytest.approx(kb @ kb, rel=1e-5, abs=1e-10)
         assert a.objective == pytest.approx(b.objective, rel=1e-6, abs=1e-8)
 
 

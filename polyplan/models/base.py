@@ -136,6 +136,12 @@ class Model(ABC):
         """The cell's robust LP (a ``CellProblem``; FORMULATION 4a/4b); ``options`` are the
         model's own (its generator's keyword arguments)."""
 
+    def with_errors(self, problem, rho: float, delta: float, progress_rho: float | None = None):
+        """A model with :attr:`radii`: ``problem`` (built without errors) robust to landmark
+        errors of radius ``rho`` (``progress_rho`` for the progress row) and velocity errors
+        of radius ``delta`` (FORMULATION 4d): the same as building it with those options."""
+        raise NotImplementedError(f"the {self.name} has no error radii")
+
     # ----------------------------------------------------------------- simulation
 
     @abstractmethod

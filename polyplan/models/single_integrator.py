@@ -11,7 +11,7 @@ to landmark and velocity errors.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -20,14 +20,12 @@ from ..synthesis.problem import (
     BoxSet,
     CellProblem,
     Layout,
-    Rows,
     cost_vector,
     error_factors,
     norm_term,
     slack_bounds,
-    with_slack,
 )
-from ..synthesis.robust import Polytope
+from ..synthesis.robust import Polytope, RobustSet
 from .base import Gains, Model
 
 
@@ -53,47 +51,60 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
     (c_h,), (c_V,) = K_h, K_V
     Y = cell.landmarks.T  # (2, m)
     m = Y.shape[1]
-    nb = len(cell.barrier_faces)
+    bf = list(cell.barrier_faces)
+    nb = len(bf)
     lay = Layout.of(k=m, beta=1, S_l=1, S_b=nb)
     n = lay.size
     kb = lay.blocks["k"]
-    C_struct = np.zeros((2, n), dtype=bool)
-    C_struct[:, kb] = True
-    D_struct = np.zeros(n, dtype=bool)
-    D_struct[kb] = True
-    rows = Rows(n, 2, C_struct, D_struct)
-
-    def u_dot(w):
-        """w . u(x) = (Y^T w) . k - (1^T k) (w . x): its C (x-coefficients) and D parts."""
-        C = np.zeros((2, n))
-        C[:, kb] = -np.asarray(w)[:, None]
-        D = np.zeros(n)
-        D[kb] = Y.T @ w
-        return C, D
-
-    C, D = u_dot(cell.n)
-    rows.add("progress", None, C, np.zeros(2), with_slack(D, lay, "beta"), 0.0, cell.n)
-    rows.add("clf", None, C, c_V * cell.n, with_slack(D, lay, "S_l"), c_V * cell.v0, cell.n)
-    for j, i in enumerate(cell.barrier_faces):
-        a = cell.A[i]
-        C, D = u_dot(a)
-        rows.add("barrier", i, C, c_h * a, with_slack(D, lay, "S_b", j), -c_h * cell.b[i], a)
-    for r, (a, bu) in enumerate(zip(input_set.A, input_set.b, strict=True)):
-        C, D = u_dot(a)
-        rows.add("input", r, C, np.zeros(2), D, -bu, a)
+    # the rows, in this order: progress, CLF, a barrier per barrier face, the input rows;
+    # row k's term in u is w_k . u(x) = (Y^T w_k) . k - (1^T k) (w_k . x)
+    W = np.vstack([cell.n, cell.n, cell.A[bf].reshape(-1, 2), input_set.A])  # (K, 2)
+    K = len(W)
+    C = np.zeros((K, 2, n))
+    C[:, :, kb] = -W[:, :, None]
+    D = np.zeros((K, n))
+    D[:, kb] = np.matmul(Y.T[None], W[:, :, None])[:, :, 0]  # Y^T w_k, row by row as a product
+    c0 = np.zeros((K, 2))
+    c0[1] = c_V * cell.n
+    c0[2:2 + nb] = c_h * cell.A[bf].reshape(-1, 2)
+    d0 = np.concatenate([[0.0, c_V * cell.v0], -c_h * cell.b[bf], -input_set.b]).astype(float)
+    C_mask = np.zeros((K, 2, n), dtype=bool)
+    C_mask[:, :, kb] = True  # the landmarks and normals: structural in every cell
+    D_mask = C_mask[:, 0, :] | (D != 0)
+    own = [lay.index("beta"), lay.index("S_l")] + [lay.index("S_b", j) for j in range(nb)]
+    D[np.arange(len(own)), own] = -1.0  # each row's own slack enters as - S
+    D_mask[np.arange(len(own)), own] = True
+    family = ["progress", "clf"] + ["barrier"] * nb + ["input"] * len(input_set.A)
+    index = [None, None] + bf + list(range(len(input_set.A)))
     Q = Polytope(cell.A, cell.b, cell.vertices)
     lb, ub = slack_bounds(lay, ("beta", "S_l", "S_b"))
-    cols = [np.array([[kb.start + j, -1], [-1, kb.start + j]]) for j in range(m)]
-    row_rho = np.full(len(rows.d0), float(rho))
-    row_rho[0] = rho if progress_rho is None else float(progress_rho)  # row 0: progress
-    if error_form == "factors":
-        rset = rows.build(Q, error_factors(rows.u_dirs, n, cols, row_rho, delta))
-    else:
-        rset = rows.build(Q, norm=norm_term(rows.u_dirs, np.arange(kb.start, kb.stop), row_rho,
-                                            delta))
-    return CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, cost_vector(lay, weights),
+    rset = RobustSet(Q, C, c0, D, d0, family, index, C_mask, D_mask)
+    prob = CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, cost_vector(lay, weights),
                        [rset], ("k",), ("beta", "S_l", "S_b"),
-                       {"K_h": list(K_h), "K_V": list(K_V)}, rows.u_dirs, rho, delta)
+                       {"K_h": list(K_h), "K_V": list(K_V)}, W)
+    if rho == 0 and delta == 0 and not progress_rho:
+        return prob
+    return with_errors(prob, rho, delta, progress_rho, error_form)
+
+
+def with_errors(prob: CellProblem, rho: float, delta: float, progress_rho: float | None = None,
+                error_form: str = "norm") -> CellProblem:
+    """:func:`first_order`'s problem ``prob`` (built without errors) robust to landmark errors
+    of radius ``rho`` (``progress_rho`` for the progress row, row 0) and velocity errors of
+    radius ``delta`` (FORMULATION 4d)."""
+    (rset,) = prob.sets
+    W, kb = prob.u_dirs, prob.layout.blocks["k"]
+    row_rho = np.full(rset.K, float(rho))
+    row_rho[0] = rho if progress_rho is None else float(progress_rho)
+    errors, norm = (), None
+    if error_form == "factors":
+        cols = [np.array([[kb.start + j, -1], [-1, kb.start + j]])
+                for j in range(kb.stop - kb.start)]
+        errors = error_factors(W, prob.layout.size, cols, row_rho, delta)
+    else:
+        norm = norm_term(W, np.arange(kb.start, kb.stop), row_rho, delta)
+    return replace(prob, sets=[replace(rset, errors=errors, norm=norm)], rho=float(rho),
+                   delta=float(delta))
 
 
 class SingleIntegrator(Model):
@@ -144,6 +155,9 @@ class SingleIntegrator(Model):
         """:func:`first_order`; ``options``: ``rho``, ``delta``, ``progress_rho`` (4d)."""
         return first_order(cell, offset, design_gains["K_h"], design_gains["K_V"], input_set,
                            weights, **options)
+
+    def with_errors(self, problem, rho, delta, progress_rho=None):
+        return with_errors(problem, rho, delta, progress_rho)
 
     def characteristic_speed(self, input_bound, velocity_bound):
         return input_bound

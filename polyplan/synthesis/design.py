@@ -130,14 +130,10 @@ def _radii_cell(model: Model, local, offset, gains, input_set, velocity_set, wei
     ``margins.py`` and the goal offsets below are written for its rows, ``u = Y k -
     (1^T k) x``), in local coordinates."""
 
-    def build(rho=0.0, delta=0.0, progress_rho=None):
-        return model.problem(local, offset, gains, input_set, velocity_set, weights, rho=rho,
-                             delta=delta, progress_rho=progress_rho)
-
     def solve(prob):
         return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
 
-    nominal = build()
+    nominal = model.problem(local, offset, gains, input_set, velocity_set, weights)
     if local.mode == GOAL:
         # rho* = 0 exactly: at g the two barriers through g and the CLF force u(g) = 0
         res = solve(nominal)
@@ -168,7 +164,7 @@ def _radii_cell(model: Model, local, offset, gains, input_set, velocity_set, wei
                                      f"at landmark_error {rho_d:.4g}"))
     # progress gets room beyond the design radius (half-way to rho*), so that it stays
     # strictly positive under every error of the design radii, the worst one included
-    res = solve(build(rho_d, delta_d, max(rho_d, 0.5 * (rho_d + r_star))))
+    res = solve(model.with_errors(nominal, rho_d, delta_d, max(rho_d, 0.5 * (rho_d + r_star))))
     if bad:
         res.status = "infeasible"
     return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
@@ -252,7 +248,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     velocity_set = model.velocity_set(dyn)
     weights = syn.weights.model_dump()
     cache = cache or ConicCache()
-    t0 = time.perf_counter()
+    t0, inside0 = time.perf_counter(), cache.inside_seconds()
     specs = cell_specs(dec, plan)
     entries: dict[int, EntrySet] = {}
     if kind == HANDOFF:
@@ -262,52 +258,54 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     index = range(len(specs)) if cells is None else cells
     cells = []
     reused = 0
-    for i in progress(index, len(index), "synthesize"):
-        if i % BLOCK == 0:
-            cache.cold_start()
-        cell = specs[i]
-        entry = entries.get(cell.id)
-        old = None if reuse is None else reuse.get(cell_key(cell, entry))
-        if old is not None:
-            cells.append(replace(old, spec=cell))
-            reused += 1
-            continue
-        offset = dec.centroids[cell.id]
-        local = cell.translated(offset)
-        t_cell, s_cell = time.perf_counter(), cache.seconds
-        if model.radii:  # the paper and margin designs, with the radii (4d)
-            res, mg = _radii_cell(model, local, offset, gains, input_set, velocity_set, weights,
-                                  syn, kind, cache)
-        elif entry is not None:  # the handoff design (5b)
-            res, mg = _handoff_cell(model, local, offset, entry, walls[cell.id], gains,
-                                    input_set, velocity_set, weights, syn, cache), Margins()
-            if len(res.problem.sets[0].Q.vertices) <= 4:  # no interior in (x, v)
-                res.status = INFEASIBLE
-                mg.violations.append({
-                    "family": "handoff", "index": None, "amount": 0.0, "vertex": None,
-                    "hint": "lower dynamics.velocity_bound or split the cell",
-                    "message": f"cell {cell.id}: its certified set is empty or flat (the "
-                               "walls carried from the cells after it leave it no states): "
-                               "lower dynamics.velocity_bound or split the cell"})
-        else:  # the paper design
-            prob = model.problem(local, offset, gains, input_set, velocity_set, weights)
-            res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
-            mg = Margins()
-        cg = model.stored_gains(res.block)
-        slacks = _slacks(res, entry is not None)
-        violations = mg.violations + [
-            {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
-             "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
-        # every LP of the cell (radii, design, elastic) counts as solver time
-        solver_time = cache.seconds - s_cell - res.tiebreak_time
-        cells.append(ControllerCell(
-            cell, res.status, cg, slacks, res.objective, res.lp_objective,
-            time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
-            mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
-            mg.goal_offset_per_velocity_error, entry))
+    with cache.quiet():  # the chatty solvers, silenced once for the loop
+        for i in progress(index, len(index), "synthesize"):
+            if i % BLOCK == 0:
+                cache.cold_start()
+            cell = specs[i]
+            entry = entries.get(cell.id)
+            old = None if reuse is None else reuse.get(cell_key(cell, entry))
+            if old is not None:
+                cells.append(replace(old, spec=cell))
+                reused += 1
+                continue
+            offset = dec.centroids[cell.id]
+            local = cell.translated(offset)
+            t_cell, s_cell = time.perf_counter(), cache.seconds
+            if model.radii:  # the paper and margin designs, with the radii (4d)
+                res, mg = _radii_cell(model, local, offset, gains, input_set, velocity_set, weights,
+                                      syn, kind, cache)
+            elif entry is not None:  # the handoff design (5b)
+                res, mg = _handoff_cell(model, local, offset, entry, walls[cell.id], gains,
+                                        input_set, velocity_set, weights, syn, cache), Margins()
+                if len(res.problem.sets[0].Q.vertices) <= 4:  # no interior in (x, v)
+                    res.status = INFEASIBLE
+                    mg.violations.append({
+                        "family": "handoff", "index": None, "amount": 0.0, "vertex": None,
+                        "hint": "lower dynamics.velocity_bound or split the cell",
+                        "message": f"cell {cell.id}: its certified set is empty or flat (the "
+                                   "walls carried from the cells after it leave it no states): "
+                                   "lower dynamics.velocity_bound or split the cell"})
+            else:  # the paper design
+                prob = model.problem(local, offset, gains, input_set, velocity_set, weights)
+                res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+                mg = Margins()
+            cg = model.stored_gains(res.block)
+            slacks = _slacks(res, entry is not None)
+            violations = mg.violations + [
+                {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
+                 "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
+            # every LP of the cell (radii, design, elastic) counts as solver time
+            solver_time = cache.seconds - s_cell - res.tiebreak_time
+            cells.append(ControllerCell(
+                cell, res.status, cg, slacks, res.objective, res.lp_objective,
+                time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
+                mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
+                mg.goal_offset_per_velocity_error, entry))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
+             "in_solver_s": cache.inside_seconds() - inside0,
              "solver_builds": cache.builds, "solver_calls": cache.calls,
              "solved_cells": len(cells) - reused, "reused_cells": reused}
     return Controllers(name, dyn.order, gains, input_set, velocity_set, cells, syn.solver,

@@ -93,6 +93,7 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
     stats = {"wall_time_s": time.perf_counter() - t0,
              "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
+             "in_solver_s": sum(r.stats["in_solver_s"] for r in results),
              "solver_builds": sum(r.stats["solver_builds"] for r in results),
              "solver_calls": sum(r.stats["solver_calls"] for r in results),
              "jobs": jobs}

@@ -175,7 +175,11 @@ class LinearProgram:
 def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
                  cost: np.ndarray) -> LinearProgram:
     """The ordinary LP equivalent to the robust constraints (one lambda per constraint and
-    factor; the norm terms' epigraph variables ``t`` last)."""
+    factor; the norm terms' epigraph variables ``t`` last). Rows: every set's equations
+    ``G_f^T lambda_kf - C_f[k] theta = c0_f[k]`` (row k, then factor f), then every set's
+    inequalities ``sum_f h_f . lambda_kf + D[k] theta (+ scale_k 1^T t) <= -d0[k] (- const_k)``;
+    columns: theta, the lambdas (row k, then factor f), t. Built block by block, without a
+    loop over the rows."""
     n = len(lb)
     n_lam = sum(s.K * sum(len(P.h) for P, *_ in s.parts()) for s in sets)
     n_eq = sum(s.K * sum(P.dim for P, *_ in s.parts()) for s in sets)
@@ -186,43 +190,46 @@ def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
     lba = np.empty(n_eq + n_in)
     uba = np.empty(n_eq + n_in)
     row, col = 0, n
-    lam_cols = []  # per set: per row k, the (start, h) of each factor's multipliers
+    lam_cols = []  # per set: per factor, its multipliers' columns (K, r) and h
     for s in sets:
-        per_row = []
-        for k in range(s.K):
-            blocks = []
-            for Qf, C, c0, Cm, Gm in s.parts():
-                r, ds = len(Qf.h), Qf.dim
-                # G^T lambda - C theta = c0
-                A[row:row + ds, :n] = -C[k]
-                A[row:row + ds, col:col + r] = Qf.G.T
-                P[row:row + ds, :n] = Cm[k]
-                P[row:row + ds, col:col + r] = Gm.T
-                lba[row:row + ds] = uba[row:row + ds] = c0[k]
-                blocks.append((col, Qf.h))
-                row += ds
-                col += r
-            per_row.append(blocks)
-        lam_cols.append(per_row)
+        parts = s.parts()
+        K, DS, R = s.K, sum(Qf.dim for Qf, *_ in parts), sum(len(Qf.h) for Qf, *_ in parts)
+        rk, ck = np.arange(K)[:, None] * DS + row, np.arange(K)[:, None] * R + col
+        od = orr = 0
+        blocks = []
+        for Qf, C, c0, Cm, Gm in parts:
+            r, ds = len(Qf.h), Qf.dim
+            ri = rk + od + np.arange(ds)  # (K, ds)
+            ci = ck + orr + np.arange(r)  # (K, r)
+            A[ri.ravel(), :n] = -C.reshape(K * ds, n)
+            P[ri.ravel(), :n] = Cm.reshape(K * ds, n)
+            A[ri[:, :, None], ci[:, None, :]] = Qf.G.T
+            P[ri[:, :, None], ci[:, None, :]] = Gm.T
+            lba[ri] = uba[ri] = c0
+            blocks.append((ci, Qf.h))
+            od += ds
+            orr += r
+        lam_cols.append(blocks)
+        row += K * DS
+        col += K * R
     t_col = n + n_lam
-    for s, per_row in zip(sets, lam_cols, strict=True):
+    for s, blocks in zip(sets, lam_cols, strict=True):
         _, Dm = s.masks()
-        for k in range(s.K):
-            # sum_f h_f^T lambda_f + D theta (+ scale_k 1^T t) <= -d0 (- const_k)
-            A[row, :n] = s.D[k]
-            P[row, :n] = Dm[k]
-            for start, h in per_row[k]:
-                A[row, start:start + len(h)] = h
-                P[row, start:start + len(h)] = True
-            lba[row], uba[row] = -np.inf, -s.d0[k]
-            if s.norm is not None:
-                m = len(s.norm.cols)
-                A[row, t_col:t_col + m] = s.norm.scale[k]
-                P[row, t_col:t_col + m] = True
-                uba[row] -= s.norm.const[k]
-            row += 1
+        ri = row + np.arange(s.K)
+        A[ri, :n] = s.D
+        P[ri, :n] = Dm
+        for ci, h in blocks:
+            A[ri[:, None], ci] = h
+            P[ri[:, None], ci] = True
+        lba[ri] = -np.inf
+        uba[ri] = -s.d0
         if s.norm is not None:
-            t_col += len(s.norm.cols)
+            m = len(s.norm.cols)
+            A[ri, t_col:t_col + m] = s.norm.scale[:, None]
+            P[ri, t_col:t_col + m] = True
+            uba[ri] -= s.norm.const
+            t_col += m
+        row += s.K
     NA, nu = _norm_rows(sets, A.shape[1], n + n_lam)
     lbx = np.concatenate([lb, np.zeros(n_lam + n_t)])
     ubx = np.concatenate([ub, np.full(n_lam + n_t, np.inf)])

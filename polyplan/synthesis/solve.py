@@ -70,7 +70,9 @@ def _quiet(enabled: bool):
 
 
 def _options(plugin: str) -> dict:
-    opts = {"error_on_fail": False}
+    # a failed solve raises: success is then known without the call's stats (a dict of
+    # some 30 entries built for every call, 60 us: a fifth of a small LP's solve)
+    opts = {"error_on_fail": True}
     if plugin == "highs":
         # presolve costs more than it saves on these small LPs
         opts["highs"] = {"output_flag": False, "presolve": "off",
@@ -92,7 +94,7 @@ class SolveOutcome:
     ok: bool
     status: str
     cost: float
-    solver_time: float  # seconds inside the solver, as CasADi measures it
+    solver_time: float  # seconds inside the solver call (CasADi's call included)
 
 
 class ConicCache:
@@ -102,12 +104,20 @@ class ConicCache:
         self._solvers: dict[tuple, tuple] = {}
         self.builds = 0
         self.calls = 0
-        self.seconds = 0.0  # total time inside the solvers
+        self.seconds = 0.0  # total time inside the solver calls (CasADi's included)
         self._cold: set[tuple] = set()
+        self.silenced = False  # inside quiet(): file descriptor 1 is redirected already
+        self._retired = 0.0  # in-solver seconds of the solver objects replaced by cold starts
 
     def cold_start(self) -> None:
         """The next call of every hot-starting solver starts cold, as a new cache would."""
         self._cold = {k for k in self._solvers if k[0] in _HOTSTARTING}
+
+    def inside_seconds(self) -> float:
+        """The time inside the solvers themselves, as they measure it (CasADi's
+        ``t_wall_solver``, which a solver object adds up over its calls; read once here,
+        not per call: see ``_options``)."""
+        return self._retired + sum(e.inside() for e in self._solvers.values())
 
     def solve(self, plugin: str, lp: LinearProgram, hess_diag: np.ndarray | None = None,
               extra_row: tuple[np.ndarray, float] | None = None) -> SolveOutcome:
@@ -130,6 +140,7 @@ class ConicCache:
             self._solvers[key] = entry
             self.builds += 1
         elif key in self._cold:  # forget the hot-start state: a fresh solver object
+            self._retired += entry.inside()
             entry = _Entry(plugin, _build(plugin, entry.sp_a, entry.sp_h), entry.sp_a, entry.sp_h)
             self._solvers[key] = entry
             self._cold.discard(key)
@@ -146,18 +157,35 @@ class ConicCache:
         entry.buffer.set_res(0, memoryview(x))
         entry.buffer.set_res(1, memoryview(cost))
         self.calls += 1
-        with _quiet(plugin in _CHATTY_CALLS):
+        entry.called = True
+        ok, status = True, "SUCCESS"
+        with _quiet(plugin in _CHATTY_CALLS and not self.silenced):
+            t0 = time.perf_counter()
             try:
                 entry.trigger()
             except RuntimeError as err:
-                return SolveOutcome(np.full(nc, np.nan), False, str(err).splitlines()[0], np.nan,
-                                    0.0)
-        st = entry.buffer.stats()
-        total = float(st.get("t_wall_solver", 0.0))  # the buffer's memory adds up its calls
-        seconds, entry.t_solver = total - entry.t_solver, total
+                ok, status = False, str(err).splitlines()[0]
+            seconds = time.perf_counter() - t0
         self.seconds += seconds
-        return SolveOutcome(x, bool(st.get("success")), str(st.get("return_status")),
-                            float(cost[0]), seconds)
+        if not ok:
+            if "process failed" not in status:  # not the solver's verdict: an error
+                return SolveOutcome(np.full(nc, np.nan), False, status, np.nan, seconds)
+            status = str(entry.buffer.stats().get("return_status"))
+        return SolveOutcome(x, ok, status, float(cost[0]), seconds)
+
+    @contextlib.contextmanager
+    def quiet(self):
+        """Silence the chatty solvers once for a whole loop of calls (their output is
+        redirected per call otherwise, about 40 us each)."""
+        if self.silenced:
+            yield
+            return
+        with _quiet(True):
+            self.silenced = True
+            try:
+                yield
+            finally:
+                self.silenced = False
 
 
 class _Entry:
@@ -171,11 +199,18 @@ class _Entry:
         self.solver, self.sp_a, self.sp_h = solver, sp_a, sp_h
         with _quiet(plugin in _CHATTY_BUILD):  # the buffer's memory is a new solver instance
             self.buffer, self.trigger = solver.buffer()
-        self.t_solver = 0.0  # the buffer's stats add up: seconds inside the solver so far
         names = solver.name_in()
+        self.called = False
         # "h" is set only for a QP: an LP's Hessian has no nonzeros
         self.names = [n for n in self.INPUTS if n != "h" or sp_h.nnz() > 0]
         self.slots = [names.index(n) for n in self.names]
+
+
+    def inside(self) -> float:
+        """Seconds inside the solver over all calls of this object."""
+        if not self.called:
+            return 0.0
+        return float(self.buffer.stats().get("t_wall_solver", 0.0))
 
 
 def _build(plugin: str, sp_a, sp_h):
@@ -226,7 +261,8 @@ class CellResult:
 
 
 def _tight(prob: CellProblem, theta: np.ndarray):
-    """Replace the slack variables by the worst value of their constraint at ``theta``."""
+    """Replace the slack variables by the worst value of their constraint at ``theta`` (each
+    slack is its own row's: it enters that row alone, as ``- S``)."""
     t = theta.copy()
     slack_idx = np.zeros(len(t), dtype=bool)
     for b in prob.slack_blocks:
@@ -234,10 +270,9 @@ def _tight(prob: CellProblem, theta: np.ndarray):
     t[slack_idx] = 0.0
     worst = worst_values(prob.sets, t)
     for s, (vals, _) in zip(prob.sets, worst, strict=True):
-        for k in range(s.K):
-            j = np.flatnonzero(slack_idx & (s.D[k] == -1.0))
-            if len(j):
-                t[j[0]] = vals[k]
+        own = slack_idx & (s.D == -1.0)  # (K, n): row k's own slack
+        has = own.any(axis=1)
+        t[own.argmax(axis=1)[has]] = vals[has]
     return t, worst
 
 
