@@ -6,6 +6,7 @@ their keys are a contract that later stages and other tools read.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,24 @@ from .geometry.decompose import Anchor, Decomposition, quality
 from .geometry.polygon import Environment
 from .planning import CellPlan, Plan
 from .vocab import FAMILIES
+
+
+def json_bytes(data) -> bytes:
+    """An artifact's JSON text: a top-level object one key per line, and a list of objects
+    under a key (the cells, the trajectories...) one object per line, each written compactly
+    by the json module's C encoder (``indent`` would make it use its pure-Python encoder,
+    five times slower: seconds on a 10,000-cell map's ``check.json``)."""
+    if not isinstance(data, dict) or not data:
+        return (json.dumps(data) + "\n").encode()
+    lines = []
+    for key, value in data.items():
+        head = f" {json.dumps(key)}: "
+        if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            items = ",\n".join("  " + json.dumps(v) for v in value)
+            lines.append(f"{head}[\n{items}\n ]")
+        else:
+            lines.append(head + json.dumps(value))
+    return ("{\n" + ",\n".join(lines) + "\n}\n").encode()
 
 
 def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:

@@ -145,6 +145,21 @@ def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
                   float(velocity_sensitivity), detail)
 
 
+def _margins(family: list, index: list, values: np.ndarray, mags: np.ndarray, points, sensitivity,
+             offset, velocity_sensitivity) -> list[Margin]:
+    """:func:`_margin` of every row ``k`` of ``values`` and ``mags`` (K, number of points) at
+    once."""
+    j = np.argmax(values, axis=1)
+    rows = np.arange(len(values))
+    worst = -values[rows, j]
+    tols = CERT_TOL * (1.0 + np.max(mags, axis=1))
+    where = np.array(points, dtype=float)[j]
+    where[:, :2] += offset
+    return [Margin(f, i, float(m), w, float(t), float(sv), float(vs))
+            for f, i, m, w, t, sv, vs in zip(family, index, worst, where.tolist(), tols,
+                                             sensitivity, velocity_sensitivity, strict=True)]
+
+
 def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
     """The cell in coordinates centred on its vertices: the constraint values do not
     depend on the origin, so neither may the round-off tolerance built from their terms."""
@@ -242,30 +257,35 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     U = Yk[None, :] - sk * P  # u at each vertex
     Umag = np.abs(cell.landmarks.T)[None] @ np.abs(k) + abs(sk) * np.abs(P)
     V = P @ cell.n + cell.v0
-    margins = []
     nu = U @ cell.n
-    k1 = float(np.abs(k).sum())
-
-    def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j k_j delta_j
-        return k1 * float(np.abs(w).sum())
-
-    def l1(w):
-        return float(np.abs(w).sum())
-
+    k1 = float(np.abs(k).sum())  # max over |delta_j|_inf <= 1 of w . sum_j k_j delta_j: k1 ||w||_1
     drop = _drop_goal(cell, P, practical)
+    umag = Umag.sum(1)
+    family, index, rows = [], [], []  # rows: (direction w, values, magnitudes) at the vertices
     if drop is None:
-        margins.append(_margin("progress", None, nu, Umag.sum(1), P, sens(cell.n), off,
-                               l1(cell.n)))
-        margins.append(_margin("clf", None, nu + c_V * V, Umag.sum(1) + c_V * np.abs(V), P,
-                               sens(cell.n), off, l1(cell.n)))
-    for i in cell.barrier_faces:
-        a = cell.A[i]
-        h = cell.b[i] - P @ a
-        margins.append(_margin("barrier", i, _mask(U @ a - c_h * h, drop, cell, i),
-                               Umag.sum(1) + c_h * np.abs(h), P, sens(a), off, l1(a)))
+        family += ["progress", "clf"]
+        index += [None, None]
+        rows += [(cell.n, nu, umag), (cell.n, nu + c_V * V, umag + c_V * np.abs(V))]
+    bf = list(cell.barrier_faces)
+    if bf:
+        Ab = cell.A[bf]
+        PA = np.matmul(P[None], Ab[:, :, None])[:, :, 0]  # (nb, d): P @ a, face by face
+        H = cell.b[bf][:, None] - PA
+        UA = np.matmul(U[None], Ab[:, :, None])[:, :, 0]
+        for r, i in enumerate(bf):
+            family.append("barrier")
+            index.append(i)
+            rows.append((Ab[r], _mask(UA[r] - c_h * H[r], drop, cell, i),
+                         umag + c_h * np.abs(H[r])))
     for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-        margins.append(_margin("input", r, U @ a - bu, Umag.sum(1) + abs(bu), P,
-                               sens(a), off, l1(a)))
+        family.append("input")
+        index.append(r)
+        rows.append((a, U @ a - bu, umag + abs(bu)))
+    Wr = np.array([w for w, _, _ in rows], dtype=float).reshape(-1, 2)
+    w1 = np.abs(Wr).sum(axis=1)  # ||w||_1: a unit velocity error's worst effect
+    margins = _margins(family, index, np.array([v for _, v, _ in rows]).reshape(len(rows), -1),
+                       np.array([m for _, _, m in rows]).reshape(len(rows), -1), P, k1 * w1,
+                       off, w1)
     A_cl = -sk * np.eye(2)
     eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
@@ -569,11 +589,10 @@ def structure_failures(ctrl) -> dict[int, list[str]]:
                       f"(next cell {s.next_cell})")
             continue
         p, q = s.vertices[s.exit_face], s.vertices[(s.exit_face + 1) % d]
-        dn = len(nxt.vertices)
-        shared = [i for i in range(dn)
-                  if np.allclose(nxt.vertices[i], q, atol=tol)
-                  and np.allclose(nxt.vertices[(i + 1) % dn], p, atol=tol)]
-        if not shared:
+        nv = nxt.vertices  # the faces (i, i + 1) of the next cell that run from q to p
+        shared = np.flatnonzero(np.isclose(nv, q, atol=tol).all(axis=1)
+                                & np.isclose(np.roll(nv, -1, axis=0), p, atol=tol).all(axis=1))
+        if not len(shared):
             bad(s.id, f"its exit face is not a face of the next cell {nxt.id}")
         elif nxt.mode == EXIT and nxt.exit_face == shared[0]:
             bad(s.id, f"the next cell {nxt.id} exits back through the same face")

@@ -268,7 +268,9 @@ def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,
     if controllers_json is None:
         raise ConfigError("the json format needs the design's controllers", where="format")
     path = out / "controllers.json"
-    path.write_text(json.dumps(controllers_json, indent=1) + "\n", encoding="utf-8")
+    from .artifacts import json_bytes
+
+    path.write_bytes(json_bytes(controllers_json))
     schema = out / "controllers.schema.json"
     shutil.copyfile(SCHEMA_PATH, schema)
     return [path, schema]

@@ -124,7 +124,7 @@ def register(stage: Stage) -> Stage:
 
 
 def _json_bytes(data) -> bytes:
-    return (json.dumps(data, indent=1, sort_keys=False) + "\n").encode()
+    return artifacts.json_bytes(data)
 
 
 def _read_json(path: Path):

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from polyplan import pipeline
 from polyplan.cli import main
@@ -156,3 +158,32 @@ def test_every_map_runs_the_whole_default_pipeline(tmp_path, path):
     assert "cells certified" in text and "![trajectories](simulate/trajectories.png)" in text
     summary = json.loads((d / "simulate" / "summary.json").read_text())
     assert summary["all_ok"] and summary["trajectories"]
+
+
+_json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**12, 10**12)
+    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
+                                                                max_size=4),
+    max_leaves=20)
+
+
+@given(st.dictionaries(st.text(max_size=8), _json_values | st.lists(
+    st.dictionaries(st.text(max_size=6), _json_values, max_size=4), min_size=1, max_size=5),
+    max_size=6))
+@settings(max_examples=200, deadline=None)
+def test_artifact_json_text_reads_back_equal(data):
+    # the artifacts' writer (one key per line, one object of a list per line) is JSON that
+    # reads back to the same value, key order included
+    from polyplan.artifacts import json_bytes
+
+    text = json_bytes(data)
+    assert text.endswith(b"\n")
+    back = json.loads(text)
+    assert back == data and list(back) == list(data)
+    lists = [v for v in data.values()
+             if isinstance(v, list) and v and all(isinstance(x, dict) for x in v)]
+    lines = text.splitlines()
+    assert sum(ln.startswith(b"  {") for ln in lines) == sum(len(v) for v in lists)
+    # "{", a line per key, the objects' lines and a closing line per list of objects, "}"
+    assert len(lines) == (2 + len(data) + sum(len(v) + 1 for v in lists) if data else 1)
