@@ -192,3 +192,19 @@ def test_goal_on_a_shared_edge_in_the_full_decomposition():
     assert_valid_partition(env.polygon, split.vertices, split.cells, env.tol)
     around = [c for c in split.cells if split.goal_vertex in c]
     assert len(around) == len(split.cells) >= 4  # both cells were split, each in >= 2
+
+
+@given(environments(max_holes=3))
+def test_cell_angles_and_diameters_at_once_equal_cell_by_cell(data):
+    # min_angles / diameters group the cells by vertex count and compute each group at
+    # once; cell by cell (polygon.interior_angles, polygon.diameter) gives the same numbers
+    from polyplan.geometry.decompose import diameters, min_angles
+    from polyplan.geometry.polygon import diameter, interior_angles
+
+    env = _env(data)
+    dec = decompose(env, "auto")
+    one = [np.degrees(interior_angles(dec.cell_vertices(c)).min()) for c in range(len(dec.cells))]
+    assert np.allclose(min_angles(dec.vertices, dec.cells), one, rtol=0, atol=1e-9)
+    assert np.allclose(diameters(dec.vertices, dec.cells),
+                       [diameter(dec.cell_vertices(c))[0] for c in range(len(dec.cells))],
+                       rtol=1e-12, atol=0)

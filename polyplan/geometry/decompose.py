@@ -26,7 +26,6 @@ from .polygon import (
     fmt_num,
     fmt_point,
     halfspaces,
-    interior_angles,
     signed_area,
     snap_across,
 )
@@ -238,9 +237,37 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
 # ---------------------------------------------------------------------- sliver repair
 
 
+def _by_size(cells) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The cells grouped by vertex count: ``{n: (positions in cells, (G, n) vertex ids)}``."""
+    groups: dict[int, list[int]] = {}
+    for i, c in enumerate(cells):
+        groups.setdefault(len(c), []).append(i)
+    return {n: (np.array(idx), np.array([cells[i] for i in idx], dtype=int))
+            for n, idx in groups.items()}
+
+
 def min_angles(vertices: np.ndarray, cells) -> np.ndarray:
-    """The smallest interior angle of every cell, in degrees."""
-    return np.array([np.degrees(interior_angles(vertices[list(cell)]).min()) for cell in cells])
+    """The smallest interior angle of every cell, in degrees (the interior angles of all
+    cells with as many vertices at once)."""
+    out = np.empty(len(cells))
+    for pos, ids in _by_size(cells).values():
+        P = vertices[ids]  # (G, n, 2)
+        a = np.roll(P, 1, axis=1) - P
+        b = np.roll(P, -1, axis=1) - P
+        cos = np.einsum("gij,gij->gi", a, b) / np.maximum(
+            np.hypot(a[..., 0], a[..., 1]) * np.hypot(b[..., 0], b[..., 1]), 1e-300)
+        out[pos] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)).min(axis=1))
+    return out
+
+
+def diameters(vertices: np.ndarray, cells) -> np.ndarray:
+    """The longest distance between two vertices of every cell."""
+    out = np.empty(len(cells))
+    for pos, ids in _by_size(cells).values():
+        P = vertices[ids]  # (G, n, 2)
+        d = P[:, :, None, :] - P[:, None, :, :]
+        out[pos] = np.hypot(d[..., 0], d[..., 1]).max(axis=(1, 2))
+    return out
 
 
 def _ring_ids(env: Environment, index: dict) -> list[tuple[np.ndarray, list[int]]]:
@@ -296,22 +323,22 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
         pw = vertices[w]
         # a wall nearer than the sliver's far end (the partner the fan gave w)
         cand = tree.query(shapely.points(pw), predicate="dwithin", distance=reach[w])
+        cand = cand[(E[cand, 0] != w) & (E[cand, 1] != w)]
+        if not len(cand):
+            continue
+        # the nearest point of each candidate edge's line, all at once (in the order of
+        # the candidates: the first of equally near ones wins, as one by one)
+        d = B[cand] - A[cand]
+        L2 = np.einsum("ij,ij->i", d, d)
+        t = np.einsum("ij,ij->i", pw - A[cand], d) / L2
+        P = A[cand] + t[:, None] * d
+        dist = np.hypot(*(pw - P).T)
+        ok = ((snap < t) & (t < 1 - snap) & (dist > 10 * tol)
+              & (np.minimum(t, 1 - t) * np.sqrt(L2) > dist))
         best = None
-        for e in cand:
-            a, b = edges[e]
-            if w in (a, b):
-                continue
-            d = B[e] - A[e]
-            L2 = float(d @ d)
-            t = float((pw - A[e]) @ d) / L2
-            if not snap < t < 1 - snap:
-                continue
-            p = A[e] + t * d
-            dist = float(np.hypot(*(pw - p)))
-            if dist <= 10 * tol or min(t, 1 - t) * np.sqrt(L2) <= dist:
-                continue
-            if best is None or dist < best[0] - tol:
-                best = (dist, e, t, p)
+        for i in np.flatnonzero(ok):
+            if best is None or dist[i] < best[0] - tol:
+                best = (float(dist[i]), int(cand[i]), float(t[i]), P[i])
         if best is None:
             continue
         dist, e, t, p = best
@@ -576,10 +603,8 @@ def quality(env: Environment, dec: Decomposition) -> dict:
     count against the lower bound of convex partitions by diagonals (Hertel-Mehlhorn
     guarantees at most 4 times the optimum without Steiner points)."""
     mins = min_angles(dec.vertices, dec.cells)
-    aspect = []
-    for c in range(len(dec.cells)):
-        diam = diameter(dec.cell_vertices(c))[0]
-        aspect.append(diam * diam / max(float(dec.areas[c]), 1e-300))
+    diam = diameters(dec.vertices, dec.cells)
+    aspect = diam * diam / np.maximum(np.asarray(dec.areas, dtype=float), 1e-300)
     r = reflex_vertices(env)
     bound = cell_count_lower_bound(env)
     return {"cells": len(dec.cells), "min_angle_deg": float(mins.min()),
