@@ -599,13 +599,43 @@ def structure_failures(ctrl) -> dict[int, list[str]]:
     return out
 
 
-def check_controllers(ctrl) -> CheckReport:
-    """The check stage (pure): gain poles, the certificate of every cell and, for order 2,
-    the handoff of every exit cell to its next cell (FORMULATION 5b): a cell whose leaving
-    states may enter the next cell outside its certified set is not certified."""
+#: Below this many cells the check runs serially whatever ``jobs`` says.
+PARALLEL_MIN_CELLS = 512
+
+_CTRL = None  # the Controllers being checked, in a worker process
+
+
+def _init_worker(ctrl) -> None:
+    global _CTRL
+    _CTRL = ctrl
+
+
+def _certify_block(cells: range) -> list[Certificate]:
+    return [certify_cell(_CTRL, _CTRL.cells[i]) for i in cells]
+
+
+def certify_cells(ctrl, jobs: int = 1) -> list[Certificate]:
+    """Every cell's certificate, on ``jobs`` processes for large maps (the same
+    certificates, in cell order, whatever ``jobs`` is: each is a function of its cell)."""
+    n = len(ctrl.cells)
+    if jobs <= 1 or n < PARALLEL_MIN_CELLS:
+        return [certify_cell(ctrl, c) for c in ctrl.cells]
+    from .executor import TASKS_PER_WORKER, run_tasks, split
+
+    blocks = split(n, jobs * TASKS_PER_WORKER)
+    done = run_tasks(_certify_block, blocks, jobs, _init_worker, (ctrl,), label="check",
+                     who="a check worker")
+    return [c for block in done for c in block]
+
+
+def check_controllers(ctrl, jobs: int = 1) -> CheckReport:
+    """The check stage (pure): gain poles, the certificate of every cell (on ``jobs``
+    processes for large maps) and, for order 2, the handoff of every exit cell to its next
+    cell (FORMULATION 5b): a cell whose leaving states may enter the next cell outside its
+    certified set is not certified."""
     from .handoff import check_handoffs
 
-    certs = [certify_cell(ctrl, c) for c in ctrl.cells]
+    certs = certify_cells(ctrl, jobs)
     try:  # the stored gains, too, must have stable (order 2: real) transversal poles
         check_gains(ctrl.gains)
     except ConfigError as err:

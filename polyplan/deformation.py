@@ -207,10 +207,41 @@ def _curve(out: list[VariantResult], ok) -> list[tuple[float, float]]:
              / sum(1 for v in out if v.magnitude == r)) for r in radii]
 
 
+#: A jitter of fewer samples than this is evaluated serially whatever ``jobs`` says.
+PARALLEL_MIN_SAMPLES = 8
+
+_WORK: tuple | None = None  # (dec, plan, ctrl, tol, variants) in a worker process
+
+
+def _init_worker(dec, plan, ctrl, tol, vs) -> None:
+    global _WORK
+    _WORK = (dec, plan, ctrl, tol, vs)
+
+
+def _evaluate_block(idx: range) -> list[VariantResult]:
+    dec, plan, ctrl, tol, vs = _WORK
+    return [_evaluate(vs[i], dec, plan, ctrl, tol)[0] for i in idx]
+
+
+def _evaluate_samples(vs: list[Variant], dec, plan, ctrl, tol, jobs: int) -> list[VariantResult]:
+    """A jitter's samples (their results only: they are not simulated), on ``jobs``
+    processes when there are enough of them; the same results in the same order whatever
+    ``jobs`` is (each sample is a function of its own vertices)."""
+    if jobs <= 1 or len(vs) < PARALLEL_MIN_SAMPLES:
+        return [_evaluate(v, dec, plan, ctrl, tol)[0] for v in vs]
+    from .executor import TASKS_PER_WORKER, run_tasks, split
+
+    blocks = split(len(vs), jobs * TASKS_PER_WORKER)
+    done = run_tasks(_evaluate_block, blocks, jobs, _init_worker, (dec, plan, ctrl, tol, vs),
+                     label="deform", who="a deform worker")
+    return [r for block in done for r in block]
+
+
 def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
-                     progress=lambda it, n, label: it) -> DeformReport:
+                     progress=lambda it, n, label: it, jobs: int = 1) -> DeformReport:
     """Every deformation of the map; jitter of a margin design is also evaluated with the
-    paper's design on the same samples (the two curves side by side)."""
+    paper's design on the same samples (the two curves side by side). A jitter's samples
+    run on ``jobs`` processes (the results do not depend on it)."""
     env = cfg.environment
     tol = env.tol
     results = []
@@ -218,21 +249,22 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
     for i, d in enumerate(progress(cfg.spec.deformations, len(cfg.spec.deformations), "deform")):
         where = f"deformations[{i}] ({d.name})"
         vs = variants(d, env, dec, where)
-        out = []
-        for v in vs:
-            res, dctrl = _evaluate(v, dec, plan, ctrl, tol)
-            simulate_it = d.kind != "jitter" and (d.steps == 1 or v is vs[-1])
-            if simulate_it and not res.invalid:
-                res.simulation, res.skipped_starts = _simulate(cfg, dec, plan, dctrl, v)
-            out.append(res)
         curve, goal_curve, paper_curve = [], [], []
-        if d.kind == "jitter":
+        if d.kind == "jitter":  # Monte Carlo: many samples, none simulated
+            out = _evaluate_samples(vs, dec, plan, ctrl, tol, jobs)
             curve = _curve(out, lambda v: v.all_certified)
             goal_curve = _curve(out, lambda v: v.goals_ok)
             if ctrl.design == MARGIN:  # (a first-order design: config.py)
                 paper = paper or _paper_design(cfg, dec, plan)
-                paper_curve = _curve([_evaluate(v, dec, plan, paper, tol)[0] for v in vs],
+                paper_curve = _curve(_evaluate_samples(vs, dec, plan, paper, tol, jobs),
                                      lambda v: v.all_certified)
+        else:
+            out = []
+            for v in vs:
+                res, dctrl = _evaluate(v, dec, plan, ctrl, tol)
+                if (d.steps == 1 or v is vs[-1]) and not res.invalid:
+                    res.simulation, res.skipped_starts = _simulate(cfg, dec, plan, dctrl, v)
+                out.append(res)
         results.append(DeformationResult(d.name, d.kind, out, curve, goal_curve, paper_curve))
     return DeformReport(cfg.name, results)
 

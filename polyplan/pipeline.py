@@ -88,7 +88,7 @@ class RunContext:
     #: and its verdict is the one that counts
     refining: bool = False
     verbose: bool = False  # echo the stages' summaries (Markdown tables) too
-    jobs: int = 1  # processes for the synthesize stage (results do not depend on it)
+    jobs: int = 1  # processes for synthesize, check and jitter (results do not depend on it)
 
 
 @dataclass(frozen=True)
@@ -271,7 +271,7 @@ register(Stage(
     name="check",
     requires=("synthesize",),
     sections=lambda cfg: "",
-    compute=lambda cfg, up, ctx: check_controllers(up["synthesize"]),
+    compute=lambda cfg, up, ctx: check_controllers(up["synthesize"], ctx.jobs),
     files=lambda cfg, rep, up: {
         "check.json": _json_bytes(artifacts.check_to_json(cfg.name, rep)),
         "summary.md": summaries.check_summary(cfg.name, rep).encode(),
@@ -429,7 +429,7 @@ register(Stage(
     name="deform",
     requires=("refine", "simulate"),
     sections=lambda cfg: cfg.section_json("deformations", "simulation", "figures"),
-    compute=lambda cfg, up, ctx: run_deformations(cfg, *_final(up)[:3], ctx.progress),
+    compute=lambda cfg, up, ctx: run_deformations(cfg, *_final(up)[:3], ctx.progress, ctx.jobs),
     files=_deform_files,
     load=lambda d: artifacts.LoadedDeform(_read_json(d / "deform.json"),
                                           (d / "summary.md").read_text(encoding="utf-8")),

@@ -149,3 +149,35 @@ def test_a_dead_worker_is_one_error_line(tmp_path, monkeypatch):
     assert r.exit_code == 2, r.output
     assert "a synthesis worker process died" in r.output and "Traceback" not in r.output
     assert not (tmp_path / "o" / "hall" / "synthesize").exists()
+
+
+def test_parallel_check_gives_the_serial_certificates(tmp_path, monkeypatch):
+    """The check stage's certificates on a process pool: the same check.json as the serial
+    check, cell for cell, in the same order."""
+    from polyplan import artifacts, certify
+    from polyplan.api import load_map, synthesize
+
+    d = synthesize(load_map(_hall(tmp_path)), jobs=1)
+    monkeypatch.setattr(certify, "PARALLEL_MIN_CELLS", 16)  # a small hall is enough
+    serial = certify.check_controllers(d.controllers, jobs=1)
+    par = certify.check_controllers(d.controllers, jobs=2)
+    assert len(par.certificates) == len(d.controllers.cells) >= 16
+    assert artifacts.check_to_json("hall", par) == artifacts.check_to_json("hall", serial)
+
+
+def test_parallel_jitter_gives_the_serial_curves(tmp_path):
+    """fig2's jitter Monte Carlo (margin design and the paper design on the same samples) on
+    a process pool: the same deform.json as the serial run."""
+    from polyplan import artifacts, deformation
+    from polyplan.config import load_map as load_config
+    from polyplan.pipeline import RunContext, compute
+
+    cfg = load_config("maps/fig2.yaml")
+    up = compute(cfg, "simulate", RunContext(allow_infeasible=True))
+    final = up["refine"]
+    args = (cfg, final.decomposition, final.plan, final.controllers)
+    serial = deformation.run_deformations(*args, jobs=1)
+    par = deformation.run_deformations(*args, jobs=2)
+    jit = [r for r in par.results if r.kind == "jitter"]
+    assert jit and len(jit[0].variants) >= deformation.PARALLEL_MIN_SAMPLES
+    assert artifacts.deform_to_json(par) == artifacts.deform_to_json(serial)
