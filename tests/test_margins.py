@@ -24,16 +24,17 @@ SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
 BOX = BoxSet.box(1.0)
 
 
-def _problem(cell, rho=0.0, delta=0.0, K_V=0.02, progress_rho=None):
+def _problem(cell, rho=0.0, delta=0.0, K_V=0.02, progress_rho=None, error_form="norm"):
     off = cell.vertices.mean(axis=0)
     return first_order(cell.translated(off), off, [1.0], [K_V], BOX, W1, rho, delta,
-                       progress_rho)
+                       progress_rho, error_form=error_form)
 
 
 def _feasible(cell, rho, delta):
     """Feasibility of the dualized design LP (slacks <= 0) at the given radii: an
-    independent computation from the Charnes-Cooper LP on the vertex form."""
-    p = _problem(cell, rho, delta)
+    independent computation from the Charnes-Cooper LP on the vertex form (the errors as
+    the generic dualizer's box factors, not the closed form that the design uses)."""
+    p = _problem(cell, rho, delta, error_form="factors")
     return CACHE.solve("highs", dual_program(p.sets, p.lb, p.ub, p.cost)).ok
 
 
