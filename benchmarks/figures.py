@@ -67,10 +67,10 @@ def hall_config(k: int) -> MapConfig:
 def stages(cfg: MapConfig):
     ctx = RunContext(allow_infeasible=True)
     values, seconds = {}, {}
-    for name in ("decompose", "plan", "synthesize", "simulate", "deform"):
+    for name in ("decompose", "plan", "synthesize", "check", "refine", "simulate", "deform"):
         st = STAGES[name]
         t0 = time.perf_counter()
-        values[name] = st.compute(cfg, {r: values[r] for r in st.requires}, ctx)
+        values[name] = st.compute(st.settings(cfg), {r: values[r] for r in st.requires}, ctx)
         seconds[name] = time.perf_counter() - t0
         st.counts(values[name])  # as pipeline.run does after every stage
     return values, seconds

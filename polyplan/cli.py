@@ -178,79 +178,33 @@ def _synthesis_options(f):
     return f
 
 
-@main.command()
-@_map
-@_out
-@_force
-@_verbosity
-def decompose(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
-    """Partition the free space of MAP into strictly convex cells.
+def _stage_command(stage) -> None:
+    """The subcommand ``polyplan <stage>``: runs the stages up to ``stage`` (with the
+    synthesis options when the synthesize stage is among them); its help is the stage's
+    ``command``."""
+    from .pipeline.registry import stage_order
 
-    Writes decompose/cells.json (vertices, cells as CCW vertex ids, adjacency) and
-    decompose/cells.png.
-    """
-    _run(map_file, out, force, "decompose")
-
-
-@main.command()
-@_map
-@_out
-@_force
-@_verbosity
-def plan(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
-    """Give every cell of MAP one exit face (runs decompose first if needed).
-
-    Writes plan/plan.json (per cell: mode, exit face, next cell, goal vertex) and
-    plan/plan.png.
-    """
-    _run(map_file, out, force, "plan")
-
-
-def _stage_command(stage: str, doc: str) -> None:
-    """A subcommand that runs the stages up to ``stage`` (with the synthesis options)."""
-
-    def command(map_file: Path, out: Path, force: bool, solver: str | None,
-                formulation: str | None, allow_infeasible: bool, jobs: int | None,
-                quiet: bool, verbose: bool) -> None:
-        _run(map_file, out, force, stage, solver=solver, formulation=formulation,
+    def command(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool,
+                solver: str | None = None, formulation: str | None = None,
+                allow_infeasible: bool = False, jobs: int | None = None) -> None:
+        _run(map_file, out, force, stage.name, solver=solver, formulation=formulation,
              allow_infeasible=allow_infeasible, jobs=jobs)
 
-    command.__doc__ = doc
-    main.command(stage)(_map(_out(_force(_synthesis_options(_verbosity(command))))))
+    command.__doc__ = stage.command or stage.help
+    options = _synthesis_options if "synthesize" in stage_order(None, stage.name) else None
+    body = _verbosity(command)
+    main.command(stage.name)(_map(_out(_force(options(body) if options else body))))
 
 
-_stage_command("synthesize", """Solve the robust LP of every cell of MAP (runs decompose and plan if needed).
+def _stage_commands() -> None:
+    """One subcommand per registered stage (``polyplan/pipeline/registry.py``)."""
+    from .pipeline.registry import STAGES
 
-    Checks first that the gains stabilize their transversal dynamics. Writes
-    synthesize/controllers.json (FORMULATION 9) and synthesize/summary.md. Exits 1 if a
-    cell is infeasible (the summary says which constraint fails where, and what to change),
-    unless --allow-infeasible.
-    """)
-_stage_command("check", """Certify every cell's controller of MAP at the vertices, independently of the LP.
+    for stage in STAGES.values():
+        _stage_command(stage)
 
-    Writes check/check.json (the margin of every constraint, the landmark measurement-error
-    margins, closed-loop poles) and check/summary.md. Exits 1 if a cell is not certified.
-    """)
-_stage_command("refine", """Split the cells of MAP that are infeasible or not certified, and try again.
 
-    Runs decompose, plan, synthesize and check first (their failures are refine's input,
-    not errors). Only the cells that changed are solved again. Writes refine/refinement.json
-    (rounds, every split and why, what still fails), the final cells.json, plan.json,
-    controllers.json and check.json, summary.md and cells.png. Exits 1 if a cell is still
-    not certified. decomposition.refine: false turns it off.
-    """)
-_stage_command("simulate", """Simulate the switched closed loop of MAP exactly from every start.
-
-    Writes simulate/summary.json and summary.md (metrics per trajectory),
-    trajectories.npz and the figures trajectories.png, vector_field.png, states.png. Exits 1
-    if a trajectory crosses a barrier, leaves the velocity set or does not arrive.
-    """)
-_stage_command("deform", """Reuse the stored gains on MAP's deformations (its `deformations:` list).
-
-    Writes deform/deform.json, summary.md and a figure per deformation (original and
-    deformed side by side, jitter statistics, sweeps).
-    """)
-_stage_command("report", """Run every stage of MAP and write OUT/<map>/report.md (all results, one file).""")
+_stage_commands()
 
 
 @main.command("run")

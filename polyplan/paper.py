@@ -33,7 +33,7 @@ from .config import (
 )
 from .errors import PolyplanError
 from .models import model_for
-from .pipeline import RunContext, _inside, _os_error, locked, run, write_file_atomic
+from .pipeline import RunContext, inside, locked, os_error, run, write_file_atomic
 from .vocab import MARGIN
 
 PAPER_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate", "deform",
@@ -103,8 +103,8 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
     out = Path(out)
     root = out / "paper"
     for exp in spec.experiments:
-        _inside(out, root / exp.name)
-        _inside(out, root / f"{exp.name}-margin")
+        inside(out, root / exp.name)
+        inside(out, root / f"{exp.name}-margin")
     sections = []
     ctx = dataclasses.replace(ctx or RunContext(), keep_going=True)  # report every experiment
     with locked(root, echo):
@@ -125,7 +125,7 @@ def run_paper(path: str | Path, out: str | Path = "artifacts", force: bool = Fal
         try:
             write_file_atomic(root / "report.md", text.encode())
         except OSError as err:
-            raise _os_error(err, str(root)) from None
+            raise os_error(err, str(root)) from None
     echo(f"[paper] report -> {root / 'report.md'}")
     return root / "report.md"
 

@@ -55,9 +55,9 @@ from .errors import ConfigError, PolyplanError
 from .pipeline import (
     STAGES,
     RunContext,
-    _inside,
-    _os_error,
+    inside,
     locked,
+    os_error,
     run,
     stage_order,
     write_file_atomic,
@@ -543,9 +543,9 @@ def run_sweep(plan: SweepPlan, out: str | Path = "artifacts", jobs: int = 1,
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise _os_error(err, str(out)) from None
-    root = _inside(out, out / plan.name)
-    tasks = [Task(p, str(_inside(out, root / p.id)), tuple(plan.stages), force)
+        raise os_error(err, str(out)) from None
+    root = inside(out, out / plan.name)
+    tasks = [Task(p, str(inside(out, root / p.id)), tuple(plan.stages), force)
              for p in plan.points]
     with locked(root, echo):
         scratch = root / ".dask"
@@ -574,7 +574,7 @@ def run_sweep(plan: SweepPlan, out: str | Path = "artifacts", jobs: int = 1,
         }
         try:
             for fname, data in files.items():
-                write_file_atomic(_inside(out, root / fname), data)
+                write_file_atomic(inside(out, root / fname), data)
         except OSError as err:
-            raise _os_error(err, str(root)) from None
+            raise os_error(err, str(root)) from None
     return SweepResult(root, rows, front, best, plan.keys)

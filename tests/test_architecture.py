@@ -61,7 +61,8 @@ def test_every_stage_value_round_trips_through_its_files(tmp_path):
         if name == "deform":
             continue
         up = {r: values[r] for r in stage.requires}
-        files = stage.files(cfg, values[name], up)
+        settings = stage.settings(cfg)
+        files = stage.files(settings, values[name], up)
         folder = tmp_path / name
         folder.mkdir()
         for fname, content in files.items():
@@ -69,7 +70,7 @@ def test_every_stage_value_round_trips_through_its_files(tmp_path):
         if name == "report":
             (tmp_path / "report.md").write_bytes(values[name])
         back = stage.load(folder)
-        again = stage.files(cfg, back, up)
+        again = stage.files(settings, back, up)
         a, b = _data_files(files), _data_files(again)
         assert sorted(a) == sorted(b), name
         for fname in a:

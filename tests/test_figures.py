@@ -351,7 +351,8 @@ def test_run_writes_every_requested_format(tmp_path):
 def test_default_is_png_only_at_130_dpi(tmp_path):
     cfg = load_map(FIG2)
     assert cfg.spec.figures.format == ["png"] and cfg.spec.figures.dpi == 130
-    files = pipeline.STAGES["decompose"].files(cfg, pipeline.compute(cfg, "decompose")[
+    stage = pipeline.STAGES["decompose"]
+    files = stage.files(stage.settings(cfg), pipeline.compute(cfg, "decompose")[
         "decompose"], {})
     assert sorted(files) == ["cells.json", "cells.png", "summary.md"]
 

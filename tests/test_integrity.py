@@ -39,9 +39,9 @@ def _assert_whole(root: Path) -> None:
     assert sorted(d.name for d in stages) == sorted(pipeline.STAGES)
     for d in stages:
         m = json.loads((d / "manifest.json").read_text())
-        ok, why = pipeline._cache_problem(d, m["input_hash"])
+        ok, why = pipeline.cache_problem(d, m["input_hash"])
         assert ok, (d.name, why)
-    assert [p.name for p in root.iterdir() if pipeline._SCRATCH.fullmatch(p.name)] == []
+    assert [p.name for p in root.iterdir() if pipeline.SCRATCH.fullmatch(p.name)] == []
 
 
 def _mutate(path: Path, kind: str) -> None:
@@ -126,17 +126,17 @@ def test_interrupted_publish_is_detected(tmp_path, monkeypatch):
     text = m.read_text().replace("samples: 50", "samples: 60")
     m.write_text(text)
     cfg2 = load_map(m)
-    real = pipeline.write_atomic
+    real = pipeline.files.write_atomic  # what the runner calls
 
     def killed(folder, files):
         if folder.name == "report":
             raise KeyboardInterrupt
         return real(folder, files)
 
-    monkeypatch.setattr(pipeline, "write_atomic", killed)
+    monkeypatch.setattr(pipeline.files, "write_atomic", killed)
     with pytest.raises(KeyboardInterrupt):
         pipeline.run(cfg2, out=out)
-    monkeypatch.setattr(pipeline, "write_atomic", real)
+    monkeypatch.setattr(pipeline.files, "write_atomic", real)
     reports = pipeline.run(cfg2, out=out)
     assert [r.status for r in reports if r.stage == "report"] == ["ran"]
     _assert_whole(root)

@@ -1,0 +1,86 @@
+"""The check stage: every cell certified at the vertices (independent of the LP), poles."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ..errors import DesignError
+from ..pipeline.stage import RunContext, Stage, json_bytes, read_json, summaries
+from ..vocab import OPTIMAL
+
+if TYPE_CHECKING:
+    from ..certify import CheckReport
+    from ..config import MapConfig
+
+
+@dataclass(frozen=True)
+class Settings:
+    name: str  # the certificates read only the stored controllers
+
+    @classmethod
+    def from_map(cls, cfg: MapConfig) -> Settings:
+        return cls(cfg.name)
+
+
+def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> CheckReport:
+    from ..certify import check_controllers
+
+    return check_controllers(up["synthesize"])
+
+
+def files(s: Settings, rep: CheckReport, up: dict[str, Any]) -> dict[str, bytes]:
+    from .. import artifacts
+
+    return {
+        "check.json": json_bytes(artifacts.check_to_json(s.name, rep)),
+        "summary.md": summary(s, rep).encode(),
+    }
+
+
+def load(folder: Path) -> CheckReport:
+    from .. import artifacts
+
+    return artifacts.check_from_json(read_json(folder / "check.json"))
+
+
+def counts(rep: CheckReport) -> dict[str, Any]:
+    return {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
+
+
+def summary(s: Settings, rep: CheckReport) -> str:
+    return summaries.check_summary(s.name, rep)
+
+
+def uncertified(rep: CheckReport, ctx: RunContext) -> list:
+    """The certificates that fail the run (``--allow-infeasible`` excuses infeasible cells)."""
+    return [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
+            if not c.certified and not (ctx.allow_infeasible and st != OPTIMAL)]
+
+
+def verdict(s: Settings, rep: CheckReport, ctx: RunContext) -> None:
+    failed = uncertified(rep, ctx)
+    if failed and not ctx.refining:
+        c = failed[0]
+        raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
+                          f"{c.cell}: {c.failures[0]}", where=s.name)
+
+
+STAGE = Stage(
+    name="check",
+    requires=("synthesize",),
+    settings=Settings.from_map,
+    compute=compute,
+    files=files,
+    load=load,
+    counts=counts,
+    summary=summary,
+    verdict=verdict,
+    help="certify every cell at the vertices (independent of the LP) and report poles",
+    command="""Certify every cell's controller of MAP at the vertices, independently of the LP.
+
+    Writes check/check.json (the margin of every constraint, the landmark measurement-error
+    margins, closed-loop poles) and check/summary.md. Exits 1 if a cell is not certified.
+    """,
+)
