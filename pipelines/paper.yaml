@@ -11,7 +11,7 @@ experiments:
       - {name: shear, affine: [[1.0, 0.15], [0.0, 1.0]], offset: [0, 0]}
   - name: fig6
     title: "Fig. 6: moved vertices and a stretched map, second order"
-    map: ../maps/uncertified/fig2-order2.yaml
+    map: ../maps/fig2-order2.yaml
     deformations:
       - {name: moved-vertices, move: [{from: [70, 86], to: [68, 80]}, {from: [10, 14], to: [12, 18]}]}
       - {name: stretched, stretch: [1.2, 1.0]}

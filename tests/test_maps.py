@@ -48,3 +48,30 @@ def test_fig7_patrols_from_10_40():
     cfg = load_map(Path(__file__).resolve().parents[1] / "maps" / "fig7.yaml")
     assert len(cfg.environment.holes) == 1 and cfg.objective.kind == "patrol"
     assert tuple(cfg.spec.simulation.starts[0]) == (10, 40)
+
+
+PIPELINE_FILES = sorted((Path(__file__).resolve().parents[1] / "pipelines").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", PIPELINE_FILES, ids=[p.stem for p in PIPELINE_FILES])
+def test_shipped_pipeline_files_load(path):
+    # `make pipeline`, `make paper` and the docs' sweep read these: every stage they name
+    # exists, and every map (relative to the file) exists and validates, with an
+    # experiment's deformations (a map moved to another folder once broke `make paper`)
+    import yaml
+
+    from polyplan.paper import _experiment_config, load_paper
+    from polyplan.pipeline import load_pipeline
+    from polyplan.sweep import plan_sweep
+
+    data = yaml.safe_load(path.read_text())
+    if "maps" in data:  # a sweep file: its maps and grid make points
+        assert plan_sweep(path, [], []).points
+    elif "experiments" in data:
+        spec = load_paper(path)
+        assert spec.experiments
+        for i, exp in enumerate(spec.experiments):
+            cfg = _experiment_config(path, i, exp)
+            assert len(cfg.spec.deformations) == len(exp.deformations)
+    else:
+        assert load_pipeline(path)
