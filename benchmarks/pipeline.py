@@ -11,7 +11,8 @@ stage runs. Each run is a fresh process with a fresh output folder (nothing cach
 
 Columns: cells; wall s of the whole command (start-up, validation, every stage, figures,
 writing); each stage's own time from its manifest (figures and files excluded); in-solver
-s: the time inside the LP and QP solvers (summed over the workers with --jobs > 1);
+s: the time inside the LP and QP solvers, by their own clocks (CasADi's ``t_wall_solver``,
+summed over the workers with --jobs > 1);
 synthesize / solvers; other s: wall minus the stages (imports, reading and validating the
 map, figures, JSON, hashing); peak RSS of the command's main process (MB; the synthesis
 workers are separate processes of about the same size). The second table: ``polyplan
@@ -106,7 +107,7 @@ def main() -> None:
                     for s in STAGES}
             ctrl = json.loads((folder / "synthesize" / "controllers.json").read_text())
             n = len(ctrl["cells"])
-            solver = ctrl["stats"]["solver_time_s"] + ctrl["stats"]["tiebreak_time_s"]
+            solver = ctrl["stats"]["in_solver_s"]
             other = wall - sum(secs.values())
             print(f"{n:>6} {wall:>7.2f} " + " ".join(f"{secs[s]:>12.2f}" for s in STAGES)
                   + f" {solver:>11.2f} {secs['synthesize'] / solver:>12.2f} {other:>7.2f}"

@@ -1,18 +1,21 @@
 """Synthesis benchmark: wall time per cell against the time inside the solvers, and the
 same LPs solved through cvxpy, for generated maps of about 10, 100, 1,000 and 10,000 cells.
 
-    .venv/bin/python benchmarks/synthesize.py [--quick] [--order 1|2] [--design D] [--cvxpy-sample N]
+    .venv/bin/python benchmarks/synthesize.py [--quick] [--order 1|2] [--design D]
+        [--sizes 2,7,21,68] [--cvxpy-sample N]
 
-Maps: a rectangular hall with a jittered grid of square pillars (first order, the default
-gains of maps/fig2.yaml). Columns: cells; wall ms per cell (whole synthesize stage:
-building the LP, HiGHS, tie-break, tight slacks); ms per cell inside HiGHS (the LP) and
-inside the tie-break QP solver; wall / (HiGHS + QP); cvxpy: the same dual LPs (without
-tie-break) solved with cvxpy + HiGHS on a sample of cells, wall ms per cell and ms inside
-its solver. Aim: <= 1 ms per first-order cell and within 2x of the time inside the solvers.
-First order runs both designs (FORMULATION 4d): ``paper`` (one LP and the tie-break) and
-``margin`` (the radius LPs rho* and delta*, the robust LP and its tie-break); the margin
-design's aim is the paper design's cost plus at most 50 %. "HiGHS ms" counts every LP.
-"""
+Maps: a rectangular hall with a jittered grid of square pillars (first order: the default
+gains of maps/fig2.yaml; second order: K_h 0.06, 0.5, K_V 0.01, 0.5, bounds 1). Serial (one
+process). Columns: cells; wall ms per cell (the whole synthesize stage: building the LPs,
+the solvers, the tie-break, tight slacks; the handoff design's sets included); ms per cell
+in the LP solver calls and in the tie-break QP calls (perf_counter around each call,
+CasADi's call included); in-solver ms: the solvers' own clocks (CasADi's t_wall_solver,
+every LP and QP); wall / in-solver (the issue's aim: at most 1.5); cvxpy: the same dual LPs
+(without tie-break) solved with cvxpy + HiGHS on a sample of cells, wall ms per cell and ms
+inside its solver. First order runs ``paper`` (one LP and the tie-break) and ``margin``
+(the radius LPs rho* and delta*, the robust LP and its tie-break; FORMULATION 4d); second
+order ``paper`` (4b) and ``handoff`` (5b: its certified sets, the best ECLF slack, the LP
+and the tie-break)."""
 
 from __future__ import annotations
 
@@ -94,16 +97,21 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="only the ~10 and ~100 cell maps")
     ap.add_argument("--order", type=int, default=1, choices=[1, 2])
     ap.add_argument("--cvxpy-sample", type=int, default=200)
-    ap.add_argument("--design", choices=["margin", "paper", "both"], default="both",
-                    help="first order: which design(s) to time (order 2: paper)")
+    ap.add_argument("--design", choices=["margin", "paper", "handoff", "both"], default="both",
+                    help="which design(s) to time (both: paper and margin for order 1, paper "
+                         "and handoff for order 2)")
+    ap.add_argument("--sizes", default=None, help="pillar grid sizes k (default 2,7,21,68)")
     args = ap.parse_args()
     ks = [2, 7, 21, 68]  # about 10, 100, 1,000 and 10,000 cells
+    if args.sizes:
+        ks = [int(k) for k in args.sizes.split(",")]
     if args.quick:
         ks = ks[:2]
-    designs = ["paper"] if args.order == 2 else (
-        ["paper", "margin"] if args.design == "both" else [args.design])
-    head = (f"{'design':>6} {'cells':>6} {'wall ms/cell':>12} {'HiGHS ms':>9} {'QP ms':>7} "
-            f"{'wall/solvers':>12} {'builds':>6} {'cvxpy ms/cell':>13} {'cvxpy solver ms':>15}")
+    both = ["paper", "margin"] if args.order == 1 else ["paper", "handoff"]
+    designs = both if args.design == "both" else [args.design]
+    head = (f"{'design':>7} {'cells':>6} {'wall ms/cell':>12} {'LP calls ms':>11} "
+            f"{'QP calls ms':>11} {'in-solver ms':>12} {'wall/in-solver':>14} {'builds':>6} "
+            f"{'cvxpy ms/cell':>13} {'cvxpy solver ms':>15}")
     print(f"order {args.order}")
     print(head)
     print("-" * len(head))
@@ -123,8 +131,10 @@ def main() -> None:
             cv_txt = ("not installed" if d == "paper" else "—") if cv is None else \
                 f"{1e3 * cv[0]:>13.2f} {1e3 * cv[1]:>15.3f}"
             bad = f"  ({len(ctrl.infeasible)} infeasible)" if ctrl.infeasible else ""
-            print(f"{d:>6} {n:>6} {1e3 * wall / n:>12.3f} {1e3 * lp:>9.3f} {1e3 * qp:>7.3f} "
-                  f"{wall / n / (lp + qp):>12.2f} {ctrl.stats['solver_builds']:>6} {cv_txt}{bad}")
+            inside = ctrl.stats["in_solver_s"] / n
+            print(f"{d:>7} {n:>6} {1e3 * wall / n:>12.3f} {1e3 * lp:>11.3f} {1e3 * qp:>11.3f} "
+                  f"{1e3 * inside:>12.3f} {wall / n / inside:>14.2f} "
+                  f"{ctrl.stats['solver_builds']:>6} {cv_txt}{bad}", flush=True)
 
 
 if __name__ == "__main__":

@@ -186,12 +186,13 @@ def _handoff_cell(model: Model, local: CellSpec, offset, entry: EntrySet, walls:
         return model.problem(local, offset, gains, input_set, velocity_set, w, Q=Q,
                              walls=carried)
 
-    def solve(prob):
-        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
+    def solve(prob, tiebreak=True):
+        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation,
+                          tiebreak)
 
     if local.mode == GOAL:
         return solve(build(weights))
-    best = solve(build({"S_l": 1.0}))
+    best = solve(build({"S_l": 1.0}), tiebreak=False)  # its optimum is wanted, not its gains
     s_star = float(best.block("S_l")[0])
     if best.status != OPTIMAL or not s_star < 0:
         return best

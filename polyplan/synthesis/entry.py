@@ -38,7 +38,6 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from ..cellspec import CellSpec
 from ..entry_set import EntrySet
@@ -105,24 +104,31 @@ def entry_sets(specs: list[CellSpec], walls: dict[int, list[Wall]], vel_A, vel_b
     return {s.id: entry_set(s, walls[s.id], vel_A, vel_b, K_h, K_vel) for s in specs}
 
 
-def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray) -> np.ndarray:
+def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarray:
     """``max G_r . s`` over the leaving states ``{s in E : n . x + v0 = 0, n . v <= 0}`` for
-    every row of ``rows`` (-inf when nothing leaves)."""
+    every row of ``rows`` (-inf when nothing leaves): one small LP per row, through the
+    synthesis's cached CasADi HiGHS solvers (``cache``, a ``ConicCache``)."""
+    from .robust import LinearProgram
+    from .solve import ConicCache
+
+    cache = cache or ConicCache()
     n = spec.n
-    A_eq = np.array([[n[0], n[1], 0.0, 0.0]])
-    A_ub = np.vstack([G, [[0.0, 0.0, n[0], n[1]]]])
-    b_ub = np.concatenate([h, [0.0]])
+    A = np.vstack([G, [[0.0, 0.0, n[0], n[1]]], [[n[0], n[1], 0.0, 0.0]]])
+    uba = np.concatenate([h, [0.0, -spec.v0]])
+    lba = np.concatenate([np.full(len(h) + 1, -np.inf), [-spec.v0]])
+    free = np.full(4, np.inf)
+    pattern = np.ones(A.shape, dtype=bool)  # dense: the cells of one size share a solver
     out = np.empty(len(rows))
     for k, r in enumerate(rows):
-        lp = linprog(-r, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[-spec.v0],
-                     bounds=[(None, None)] * 4, method="highs")
-        if lp.status == 2:
-            out[:] = -np.inf
-            return out
-        if lp.status != 0:
+        res = cache.solve("highs", LinearProgram(A, lba, uba, -free, free, -np.asarray(r, float),
+                                                 4, pattern))
+        if not res.ok:
+            if "nfeasible" in res.status:  # nothing leaves
+                out[:] = -np.inf
+                return out
             raise DesignError(f"cell {spec.id}: the LP over the states leaving the cell failed "
-                              f"({lp.message})", where="synthesis")
-        out[k] = -lp.fun
+                              f"({res.status})", where="synthesis")
+        out[k] = -res.cost
     return out
 
 
@@ -146,6 +152,13 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
     walls = {s.id: [Wall(s.A[i].copy(), float(s.b[i]), (s.id, i), False)
                     for i in s.barrier_faces] for s in specs}
     passes = max_passes or 2 * len(specs) + 2
+    # walls are only ever added, and a cell's own carried walls only shrink its leaving
+    # states: its decisions change only when its next cell's walls did (``seen``: how many
+    # the next cell had when this cell was last decided)
+    seen: dict[int, int] = {}
+    from .solve import ConicCache
+
+    cache = ConicCache()
     for _ in range(passes):
         changed = False
         for cid in order:
@@ -153,6 +166,9 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
             if s.mode != EXIT or s.next_cell is None or cid in skip or s.next_cell in skip:
                 continue
             nxt = walls[s.next_cell]
+            if seen.get(cid) == len(nxt):
+                continue
+            seen[cid] = len(nxt)
             G, h, _, _ = _rows(s, walls[cid], vel_A, vel_b, p1)
             cand = []
             for w in nxt:
@@ -162,7 +178,7 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
                 continue
             rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
             cand = np.array(cand)
-            top = _leaving_max(s, G, h, cand)
+            top = _leaving_max(s, G, h, cand, cache)
             # carry on any violation above round-off: a wall too many is always sound, a
             # wall too few leaves the handoff to the certificate's tolerance
             tol = ENTRY_TOL * _scale(s, vmax, p1)

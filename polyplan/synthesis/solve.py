@@ -338,8 +338,11 @@ def _elastic(lp: LinearProgram, prob: CellProblem) -> LinearProgram:
 
 
 def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
-               tiebreak_solver: str = "qpoases", formulation: str = "dual") -> CellResult:
-    """Solve the cell's LP, break ties, and report tight slacks (FORMULATION 4, 4c)."""
+               tiebreak_solver: str = "qpoases", formulation: str = "dual",
+               tiebreak: bool = True) -> CellResult:
+    """Solve the cell's LP, break ties, and report tight slacks (FORMULATION 4, 4c).
+    ``tiebreak=False``: the LP's own solution (for an LP whose optimum alone is wanted, not
+    its gains: the handoff design's best ECLF slack)."""
     t0 = time.perf_counter()
     vertex_lp = vertex_program(prob.sets, prob.lb, prob.ub, prob.cost)
     lp = vertex_lp if formulation == "vertex" else dual_program(prob.sets, prob.lb, prob.ub,
@@ -375,6 +378,11 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     level = j_star
     if status == OPTIMAL:
         level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
+    if not tiebreak:
+        theta, worst = _tight(prob, out.x[:prob.layout.size])
+        return CellResult(prob, status, theta, j_star, float(prob.cost @ theta),
+                          time.perf_counter() - t0, solver_time, 0.0,
+                          _violations(prob, worst) if status == INFEASIBLE else [])
     tlp = vertex_lp
     hess = np.zeros(len(tlp.cost))
     hess[:tlp.n_theta][prob.gain_mask] = 2.0
