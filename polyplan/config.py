@@ -1,10 +1,14 @@
 """Map files (YAML) -> a typed, validated :class:`MapConfig`.
 
 The schema is a set of pydantic models with ``extra`` keys rejected (a typo must not be
-ignored). Every error becomes one :class:`ConfigError` line that names the file and the
-YAML path, e.g. ``maps/office.yaml: objective.goal: point (120, 4) is outside the free
-space``. Geometric checks (valid rings, goal inside the free space, the patrol hole
-exists) run here too, so a bad map is rejected before any stage writes anything.
+ignored), built from pydantic's strict types (``true`` is not a number, NaN is refused);
+the objective and the deformations are tagged unions, one model per kind. Every error
+becomes one :class:`ConfigError` line that names the file and the YAML path, e.g.
+``maps/office.yaml: objective.goal: point (120, 4) is outside the free space``; the
+wording of pydantic's errors lives in one place, :func:`first_error`. Every YAML file
+(map, pipeline, sweep, paper) and every ``--grid`` value goes through one loader,
+:func:`load_model`. Geometric checks (valid rings, goal inside the free space, the patrol
+hole exists) run here too, so a bad map is rejected before any stage writes anything.
 See ``docs/map-format.md`` for every key.
 """
 
@@ -13,21 +17,42 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
-import math
 import re
 import stat
+import types
+import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
 
+import annotated_types
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Strict,
+    StrictBool,
+    StrictInt,
+    StrictStr,
+    Tag,
+    ValidationError,
+    model_validator,
+)
+from pydantic.fields import FieldInfo
+from pydantic_core import PydanticKnownError
 
 from .errors import ConfigError, GeometryError, PolyplanError
 from .geometry.polygon import Environment, RingInput, build_environment, fmt_point
 
 # ----------------------------------------------------------------------- value types
+#
+# pydantic's strict types with constraints. Their messages are worded by first_error from
+# the type declared at the error's path (``must be in (0, 1]`` comes from the bounds
+# declared here), so a check and its message cannot disagree.
 
 
 #: Largest magnitude of any number in a map file: beyond it the LPs and the geometry lose
@@ -35,82 +60,78 @@ from .geometry.polygon import Environment, RingInput, build_environment, fmt_poi
 MAX_MAGNITUDE = 1e9
 
 
-def _number(x: Any) -> float:
-    if isinstance(x, bool) or not isinstance(x, int | float):
-        raise ValueError(f"expected a number, got {_clip(x)}")
-    try:
-        v = float(x)
-    except OverflowError:
-        raise ValueError(f"the number {_clip(x)} is too large") from None
-    if not math.isfinite(v):
-        raise ValueError(f"expected a finite number, got {_clip(x)}")
-    if abs(v) > MAX_MAGNITUDE:
-        raise ValueError(f"{_clip(x)} is too large: numbers must lie within "
-                         f"+-{MAX_MAGNITUDE:g}")
-    return v
+@dataclass(frozen=True)
+class Unit:
+    """The unit of a bounded number, for its message (``must be in [0, 60) degrees``)."""
+
+    text: str
 
 
-def _point(x: Any) -> tuple[float, float]:
-    if not isinstance(x, list | tuple) or len(x) != 2:
-        raise ValueError(f"a point is [x, y], got {_clip(x)}")
-    return (_number(x[0]), _number(x[1]))
-
-
-def _positive(x: Any) -> float:
-    v = _number(x)
-    if v <= 0:
-        raise ValueError(f"must be positive, got {_clip(x)}")
-    return v
-
-
-def _numbers(x: Any) -> tuple[float, ...]:
+def _list_or_tuple(x: Any) -> Any:
+    """A point or a list of numbers is a list (YAML) or a tuple (Python). Checked here
+    because pydantic's strict tuple refuses lists and its lax one takes any iterable,
+    e.g. a set (YAML ``!!set``, unordered); the message is first_error's."""
     if not isinstance(x, list | tuple):
-        raise ValueError(f"expected a list of numbers, got {_clip(x)}")
-    return tuple(_number(v) for v in x)
-
-
-def _string(x: Any) -> str:
-    if not isinstance(x, str):
-        raise ValueError(f"expected a string, got {_clip(x)}")
+        raise PydanticKnownError("tuple_type")
     return x
 
 
-def _int(x: Any) -> int:
-    if isinstance(x, bool) or not isinstance(x, int):
-        raise ValueError(f"expected an integer, got {_clip(x)}")
+def _list(x: Any) -> list:
+    """A list, not a tuple or a set (the lists of the pipeline file, pipeline.py)."""
+    if not isinstance(x, list):
+        raise PydanticKnownError("list_type")
     return x
 
 
-def _count(x: Any) -> int:
-    v = _int(x)
-    if v < 0:
-        raise ValueError(f"must be 0 or more, got {_clip(x)}")
-    return v
+#: A number (an integer or a float; ``true`` is not one), finite, within +-MAX_MAGNITUDE.
+Number = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-MAX_MAGNITUDE,
+                                          le=MAX_MAGNITUDE)]
+Positive = Annotated[Number, Field(gt=0)]
+NonNegative = Annotated[Number, Field(ge=0.0)]
+Fraction = Annotated[Number, Field(gt=0, le=1)]
+Angle = Annotated[Number, Field(ge=0, lt=60), Unit("degrees")]
+Point = Annotated[tuple[Number, Number], BeforeValidator(_list_or_tuple)]
+Numbers = Annotated[tuple[Number, ...], BeforeValidator(_list_or_tuple)]
+Matrix = Annotated[tuple[Point, Point], BeforeValidator(_list_or_tuple)]
+Str = StrictStr
+Bool = StrictBool
+#: An integer (``true`` is not 1, ``1.0`` is not an integer).
+Int = StrictInt
+Count = Annotated[StrictInt, Field(ge=0)]
+Order = Annotated[StrictInt, Field(ge=1, le=2)]
+
+_T = TypeVar("_T")
 
 
-def _bounded(limit: int):
+def List(item: Any) -> Any:  # noqa: N802 - a type
+    """A list of ``item`` (a list: not a tuple, a set or a string)."""
+    return Annotated[list[item], Strict()]
+
+
+def Bounded(limit: int) -> Any:  # noqa: N802 - a type
     """A count of at most ``limit`` (a huge count is a run that never ends)."""
-
-    def check(x: Any) -> int:
-        v = _count(x)
-        if v > limit:
-            raise ValueError(f"must be at most {limit:,}, got {_clip(x)}")
-        return v
-
-    return check
+    return Annotated[StrictInt, Field(ge=0, le=limit)]
 
 
-def _order(x: Any) -> int:
-    v = _int(x)  # true is not 1
-    if v not in (1, 2):
-        raise ValueError(f"must be 1 or 2, got {_clip(x)}")
-    return v
+Seed = Bounded(2**63 - 1)
+Points = List(Point)
 
 
-def _bool(x: Any) -> bool:
-    if not isinstance(x, bool):
-        raise ValueError(f"expected true or false, got {_clip(x)}")
+def _auto_or_radius(x: Any) -> Any:
+    """``auto`` or a number >= 0: the one value of two types, so one message names both
+    (pydantic's would name each type's failure on its own). The number's own checks are
+    the union's below."""
+    if isinstance(x, str) and x != "auto":
+        raise ValueError(f"expected 'auto' or a number >= 0, got {_clip(x)}")
+    if isinstance(x, int | float) and not isinstance(x, bool) and -MAX_MAGNITUDE <= x < 0:
+        raise ValueError(f"must be 'auto' or >= 0, got {_clip(x)}")
     return x
+
+
+Radius = Annotated[
+    Union[Annotated[Literal["auto"], Tag("auto")], Annotated[NonNegative, Tag("number")]],  # noqa: UP007
+    Discriminator(lambda x: "auto" if isinstance(x, str) else "number"),
+    BeforeValidator(_auto_or_radius)]
 
 
 #: Longest echo of a user's value in a message (a huge value must not become a huge line).
@@ -125,22 +146,6 @@ def _clip(x: Any) -> str:
         text = f"<{type(x).__name__}>"
     return text if len(text) <= ECHO_LIMIT else text[:ECHO_LIMIT - 3] + "..."
 
-
-def _list(x: Any) -> list:
-    if not isinstance(x, list):
-        raise ValueError(f"expected a list, got {_clip(x)}")
-    return x
-
-
-Number = Annotated[float, BeforeValidator(_number)]
-Positive = Annotated[float, BeforeValidator(_positive)]
-Point = Annotated[tuple[float, float], BeforeValidator(_point)]
-Numbers = Annotated[tuple[float, ...], BeforeValidator(_numbers)]
-Str = Annotated[str, BeforeValidator(_string)]
-Int = Annotated[int, BeforeValidator(_int)]
-Count = Annotated[int, BeforeValidator(_count)]
-Seed = Annotated[int, BeforeValidator(_bounded(2**63 - 1))]
-Points = Annotated[list[Point], BeforeValidator(_list)]
 
 #: Names that become file or folder names (map, hole, deformation, experiment): a safe slug.
 _NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
@@ -159,22 +164,52 @@ def slugify(text: str) -> str:
 
 
 class _Strict(BaseModel):
-    """Base of every section: frozen, unknown keys rejected with a did-you-mean hint."""
+    """Base of every section: frozen, unknown keys rejected with a did-you-mean hint.
+
+    The keys are checked before the values (as a reader checks them), here rather than by
+    pydantic's ``extra="forbid"`` (a safety net) because the message lists the allowed
+    keys and, for a member of a tagged union, says which kind a key belongs to."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
+
+    #: what the value is, for the error when it is not a mapping
+    shape: ClassVar[str] = "a mapping of keys to values"
+    #: keys of the union's other members: key -> why it is wrong here
+    elsewhere: ClassVar[dict[str, str]] = {}
+    #: keys of ``elsewhere`` for which ``key: null`` means "not given" (as it does for an
+    #: optional key): they are dropped
+    null_elsewhere: ClassVar[frozenset[str]] = frozenset()
+    #: required keys whose absence (or null) deserves more than "missing required key"
+    needs: ClassVar[dict[str, str]] = {}
 
     @model_validator(mode="before")
     @classmethod
     def _known_keys(cls, data: Any) -> Any:
         if not isinstance(data, dict):
-            raise ValueError(f"expected a mapping of keys to values, got {_clip(data)}")
-        allowed = list(cls.model_fields)
+            raise ValueError(f"expected {cls.shape}, got {_clip(data)}")
+        fields = cls.model_fields
+        allowed = [f.alias or n for n, f in fields.items()]
+        by_name = cls.model_config.get("populate_by_name", False)
+        dropped = []
         for key in data:
-            if key not in allowed:
-                close = difflib.get_close_matches(str(key), allowed, n=1)
-                hint = f"; did you mean '{close[0]}'?" if close else ""
-                raise ValueError(f"unknown key {_clip(key)} (allowed: {', '.join(allowed)}){hint}")
-        return data
+            if key in allowed or (by_name and key in fields):
+                continue
+            if key in cls.null_elsewhere and data[key] is None:
+                dropped.append(key)
+                continue
+            if key in cls.elsewhere:
+                raise ValueError(cls.elsewhere[key])
+            raise _unknown_key(key, allowed)
+        for key, why in cls.needs.items():
+            if data.get(key) is None:
+                raise ValueError(why)
+        return {k: v for k, v in data.items() if k not in dropped} if dropped else data
+
+
+def _unknown_key(key: Any, allowed: list[str]) -> ValueError:
+    close = difflib.get_close_matches(str(key), allowed, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return ValueError(f"unknown key {_clip(key)} (allowed: {', '.join(allowed)}){hint}")
 
 
 # -------------------------------------------------------------------------- sections
@@ -187,7 +222,7 @@ class HoleSpec(_Strict):
 
 class EnvironmentSpec(_Strict):
     boundary: Points | None = None
-    holes: Annotated[list[HoleSpec], BeforeValidator(_list)] = []
+    holes: List(HoleSpec) = []
     geometry: Str | None = None
 
     @model_validator(mode="after")
@@ -207,33 +242,43 @@ class EnvironmentSpec(_Strict):
         return self
 
 
-class ObjectiveSpec(_Strict):
-    kind: Literal["stabilize", "patrol"]
-    goal: Point | None = None
+_PATROL_KEYS = ("around", "waypoints", "direction")
+
+
+class StabilizeObjective(_Strict):
+    """``kind: stabilize``: reach ``goal`` and stay there."""
+
+    elsewhere = {k: f"'{k}' is only used with kind 'patrol'" for k in _PATROL_KEYS}
+    null_elsewhere = frozenset(_PATROL_KEYS)
+    needs = {"goal": "kind 'stabilize' needs 'goal: [x, y]'"}
+
+    kind: Literal["stabilize"] = "stabilize"
+    goal: Point
+
+
+class PatrolObjective(_Strict):
+    """``kind: patrol``: circle the hole ``around`` or visit ``waypoints`` in order."""
+
+    elsewhere = {"goal": "'goal' is only used with kind 'stabilize'"}
+    null_elsewhere = frozenset({"goal"})
+
+    kind: Literal["patrol"] = "patrol"
     around: Str | None = None
     waypoints: Points | None = None
     direction: Literal["ccw", "cw"] | None = None
 
     @model_validator(mode="after")
-    def _by_kind(self) -> ObjectiveSpec:
-        if self.kind == "stabilize":
-            if self.goal is None:
-                raise ValueError("kind 'stabilize' needs 'goal: [x, y]'")
-            extra = [k for k in ("around", "waypoints", "direction") if getattr(self, k) is not None]
-            if extra:
-                raise ValueError(f"'{extra[0]}' is only used with kind 'patrol'")
-        else:
-            if self.goal is not None:
-                raise ValueError("'goal' is only used with kind 'stabilize'")
-            if (self.around is None) == (self.waypoints is None):
-                raise ValueError("kind 'patrol' needs exactly one of 'around: <hole name>' "
-                                 "or 'waypoints: [[x, y], ...]'")
-            if self.waypoints is not None:
-                if self.direction is not None:
-                    raise ValueError("'direction' is only used with 'around'; the order of "
-                                     "'waypoints' gives the direction")
-                if len(self.waypoints) < 2:
-                    raise ValueError("'waypoints' needs at least 2 points")
+    def _one_target(self) -> PatrolObjective:
+        # one of two keys: a rule across keys, not a type
+        if (self.around is None) == (self.waypoints is None):
+            raise ValueError("kind 'patrol' needs exactly one of 'around: <hole name>' "
+                             "or 'waypoints: [[x, y], ...]'")
+        if self.waypoints is not None:
+            if self.direction is not None:
+                raise ValueError("'direction' is only used with 'around'; the order of "
+                                 "'waypoints' gives the direction")
+            if len(self.waypoints) < 2:
+                raise ValueError("'waypoints' needs at least 2 points")
         return self
 
     @property
@@ -241,8 +286,12 @@ class ObjectiveSpec(_Strict):
         return self.direction or "ccw"
 
 
+#: ``objective``: one model per ``kind``.
+ObjectiveSpec = Annotated[StabilizeObjective | PatrolObjective, Field(discriminator="kind")]
+
+
 class DynamicsSpec(_Strict):
-    order: Annotated[int, BeforeValidator(_order)] = 1
+    order: Order = 1
     input_bound: Positive | None = 1.0
     velocity_bound: Positive | None = None
 
@@ -264,41 +313,27 @@ class GainsSpec(_Strict):
     K_vel: Numbers | None = None
 
 
-def _nonnegative(x: Any) -> float:
-    v = _number(x)
-    if v < 0:
-        raise ValueError(f"must be >= 0, got {_clip(x)}")
-    return v
-
-
-def _angle(x: Any) -> float:
-    v = _number(x)
-    if not 0 <= v < 60:
-        raise ValueError(f"must be in [0, 60) degrees, got {_clip(x)}")
-    return v
-
-
 class RobotSpec(_Strict):
     #: the robot is a disc of this radius: walls and obstacles grow by it (0: a point)
-    radius: Annotated[float, BeforeValidator(_nonnegative)] = 0.0
+    radius: NonNegative = 0.0
 
 
 class DecompositionSpec(_Strict):
     method: Literal["auto", "triangles", "cells"] = "auto"
-    cells: Annotated[list[Points], BeforeValidator(_list)] | None = None
+    cells: List(Points) | None = None
     #: a cell with a smaller angle (degrees) makes the decomposition add points on the
     #: walls and triangulate again (sliver repair); 0 turns it off
-    min_angle: Annotated[float, BeforeValidator(_angle)] = 5.0
+    min_angle: Angle = 5.0
     #: cells with a longer diagonal are halved before synthesis (none by default)
     max_cell_diameter: Positive | None = None
     #: split the cells that are infeasible or not certified, and try again (refine stage)
-    refine: Annotated[bool, BeforeValidator(_bool)] = True
+    refine: Bool = True
     #: at most this many refinement rounds
-    max_rounds: Annotated[int, BeforeValidator(_bounded(50))] = 8
+    max_rounds: Bounded(50) = 8
     #: cells with a longest diagonal below this are not split (default: 1e-3 x map scale)
     min_cell_size: Positive | None = None
     #: no refinement round starts with this many cells or more
-    max_cells: Annotated[int, BeforeValidator(_bounded(10_000_000))] = 100_000
+    max_cells: Bounded(10_000_000) = 100_000
 
     @model_validator(mode="after")
     def _cells(self) -> DecompositionSpec:
@@ -311,14 +346,14 @@ class DecompositionSpec(_Strict):
 
 class SimulationSpec(_Strict):
     starts: Points = []
-    random_starts: Annotated[int, BeforeValidator(_bounded(10_000))] = 0
+    random_starts: Bounded(10_000) = 0
     seed: Seed = 0
     start_velocity: Point = (0.0, 0.0)
-    random_velocity: Annotated[bool, BeforeValidator(_bool)] = False
+    random_velocity: Bool = False
     time_limit: Positive | None = None
     arrival_tol: Positive | None = None
-    laps: Annotated[int, BeforeValidator(_bounded(1_000))] = 5
-    samples: Annotated[int, BeforeValidator(_bounded(1_000_000))] = 2000
+    laps: Bounded(1_000) = 5
+    samples: Bounded(1_000_000) = 2000
 
     @model_validator(mode="after")
     def _samples(self) -> SimulationSpec:
@@ -341,28 +376,6 @@ class WeightsSpec(_Strict):
 LP_SOLVERS = ("highs", "clp")
 TIEBREAK_SOLVERS = ("qpoases", "highs")
 _SOLVERS = {"solver": LP_SOLVERS, "tiebreak_solver": TIEBREAK_SOLVERS}
-
-
-def _radius(x: Any) -> float | str:
-    if x == "auto":
-        return "auto"
-    if isinstance(x, str):
-        raise ValueError(f"expected 'auto' or a number >= 0, got {x!r}")
-    v = _number(x)
-    if v < 0:
-        raise ValueError(f"must be 'auto' or >= 0, got {x!r}")
-    return v
-
-
-def _fraction(x: Any) -> float:
-    v = _number(x)
-    if not 0 < v <= 1:
-        raise ValueError(f"must be in (0, 1], got {x!r}")
-    return v
-
-
-Radius = Annotated[float | str, BeforeValidator(_radius)]
-Fraction = Annotated[float, BeforeValidator(_fraction)]
 
 DESIGNS = ("margin", "paper", "handoff")
 
@@ -389,6 +402,7 @@ class SynthesisSpec(_Strict):
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
+        # an allow-list, not a type: the message lists the supported plugins
         for key, allowed in _SOLVERS.items():
             name = getattr(self, key)
             if name not in allowed:
@@ -398,78 +412,122 @@ class SynthesisSpec(_Strict):
 
 
 class MoveSpec(_Strict):
+    shape = "{from: [x, y], to: [x, y]}"
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
     from_: Point = Field(alias="from")
     to: Point
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
-    @model_validator(mode="before")
-    @classmethod
-    def _known_keys(cls, data: Any) -> Any:
-        if not isinstance(data, dict):
-            raise ValueError(f"expected {{from: [x, y], to: [x, y]}}, got {_clip(data)}")
-        for key in data:
-            if key not in ("from", "from_", "to"):
-                raise ValueError(f"unknown key {_clip(key)} (allowed: from, to)")
-        return data
-
+# ------------------------------------------------------------------- deformations
+#
+# One model per kind (FORMULATION 8). A deformation has no kind key: its kind is the one
+# key of _DEFORM_KINDS it gives, which the discriminator of DeformationSpec finds.
 
 _DEFORM_KINDS = ("move", "hole", "stretch", "affine", "jitter")
+_HOLE_OPS = ("scale", "rotate_deg", "translate")
 
 
-class DeformationSpec(_Strict):
-    """One named deformation (FORMULATION 8); exactly one of the kinds below."""
+class _Deformation(_Strict):
+    """What every kind has: a safe ``name`` (it names figures), and the kind's checks."""
+
+    kind: ClassVar[str]
+    elsewhere = {**{k: "give exactly one of " + ", ".join(_DEFORM_KINDS) for k in _DEFORM_KINDS},
+                 **{k: f"'{k}' is only used with 'hole'" for k in _HOLE_OPS},
+                 "offset": "'offset' is only used with 'affine'",
+                 "seed": "'seed' is only used with 'jitter'",
+                 "samples": "'samples' is only used with 'jitter'",
+                 "steps": "'steps' does not apply to 'jitter' (it already sweeps the radius)"}
+    null_elsewhere = frozenset({*_DEFORM_KINDS, *_HOLE_OPS, "offset"})
 
     name: Str
-    move: Annotated[list[MoveSpec], BeforeValidator(_list)] | None = None
-    hole: Str | None = None
+
+    @model_validator(mode="after")
+    def _checks(self) -> _Deformation:
+        if not is_name(self.name):  # a rule with its own message (it names the rule)
+            raise ValueError(f"name {_clip(self.name)} must be {NAME_RULE}")
+        self._check_kind()
+        if getattr(self, "steps", 1) < 1:
+            raise ValueError("'steps' must be at least 1")
+        return self
+
+    def _check_kind(self) -> None:
+        """The kind's rules across its keys (none by default)."""
+
+
+#: ``steps: N`` turns a deformation (not jitter) into a sweep of N (at most 1,000)
+Steps = Bounded(1_000)
+
+
+class MoveDeformation(_Deformation):
+    kind = "move"
+    move: List(MoveSpec)
+    steps: Steps = 1
+
+
+class HoleDeformation(_Deformation):
+    kind = "hole"
+    hole: Str
     scale: Positive | None = None
     rotate_deg: Number | None = None
     translate: Point | None = None
-    stretch: Point | None = None
-    affine: Annotated[tuple[Point, Point], BeforeValidator(_list)] | None = None
+    steps: Steps = 1
+
+    def _check_kind(self) -> None:
+        if sum(getattr(self, k) is not None for k in _HOLE_OPS) != 1:
+            raise ValueError("'hole' needs exactly one of scale, rotate_deg, translate")
+
+
+class StretchDeformation(_Deformation):
+    kind = "stretch"
+    stretch: Point
+    steps: Steps = 1
+
+
+class AffineDeformation(_Deformation):
+    kind = "affine"
+    affine: Matrix
     offset: Point | None = None
-    jitter: Positive | None = None
-    seed: Seed = 0
-    samples: Annotated[int, BeforeValidator(_bounded(10_000))] = 100
-    steps: Annotated[int, BeforeValidator(_bounded(1_000))] = 1
+    steps: Steps = 1
 
-    @model_validator(mode="after")
-    def _one_kind(self) -> DeformationSpec:
-        kinds = [k for k in _DEFORM_KINDS if getattr(self, k) is not None]
-        if len(kinds) != 1:
-            raise ValueError(f"give exactly one of {', '.join(_DEFORM_KINDS)} "
-                             f"(got {', '.join(kinds) or 'none'})")
-        kind = kinds[0]
-        if not is_name(self.name):
-            raise ValueError(f"name {_clip(self.name)} must be {NAME_RULE}")
-        if kind == "hole":
-            ops = [k for k in ("scale", "rotate_deg", "translate") if getattr(self, k) is not None]
-            if len(ops) != 1:
-                raise ValueError("'hole' needs exactly one of scale, rotate_deg, translate")
-        else:
-            for k in ("scale", "rotate_deg", "translate"):
-                if getattr(self, k) is not None:
-                    raise ValueError(f"'{k}' is only used with 'hole'")
-        if self.offset is not None and kind != "affine":
-            raise ValueError("'offset' is only used with 'affine'")
-        if kind == "affine" and abs(np.linalg.det(np.array(self.affine))) < 1e-12:
+    def _check_kind(self) -> None:
+        if abs(np.linalg.det(np.array(self.affine))) < 1e-12:
             raise ValueError("the affine matrix is singular")
-        if self.steps < 1:
-            raise ValueError("'steps' must be at least 1")
-        if kind == "jitter" and self.steps != 1:
-            raise ValueError("'steps' does not apply to 'jitter' (it already sweeps the radius)")
-        return self
 
-    @property
-    def kind(self) -> str:
-        return next(k for k in _DEFORM_KINDS if getattr(self, k) is not None)
+
+class JitterDeformation(_Deformation):
+    kind = "jitter"
+    jitter: Positive
+    seed: Seed = 0
+    samples: Bounded(10_000) = 100
+
+
+_DEFORMATIONS = (MoveDeformation, HoleDeformation, StretchDeformation, AffineDeformation,
+                 JitterDeformation)
+
+
+def _deformation_kind(data: Any) -> str | None:
+    """The kind of a deformation: the one kind key it gives (None: not exactly one)."""
+    if isinstance(data, _Deformation):
+        return data.kind
+    if not isinstance(data, dict):
+        return None
+    kinds = [k for k in _DEFORM_KINDS if data.get(k) is not None]
+    return kinds[0] if len(kinds) == 1 else None
+
+
+#: One entry of ``deformations``: one model per kind (worded by first_error when the
+#: kind is not exactly one).
+DeformationSpec = Annotated[
+    Union[tuple(Annotated[m, Tag(m.kind)] for m in _DEFORMATIONS)],  # noqa: UP007
+    Discriminator(_deformation_kind, custom_error_type="deformation_kind",
+                  custom_error_message="give exactly one of " + ", ".join(_DEFORM_KINDS))]
 
 
 class FiguresSpec(_Strict):
     """``figures``: the file formats of every figure and the resolution of raster ones."""
 
-    format: Annotated[list[Literal["png", "svg", "pdf"]], BeforeValidator(_list)] = ["png"]
+    format: List(Literal["png", "svg", "pdf"]) = ["png"]
     dpi: Int = 130
 
     @model_validator(mode="after")
@@ -495,7 +553,7 @@ class MapSpec(_Strict):
     decomposition: DecompositionSpec = DecompositionSpec()
     synthesis: SynthesisSpec = SynthesisSpec()
     simulation: SimulationSpec = SimulationSpec()
-    deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)] = []
+    deformations: List(DeformationSpec) = []
     figures: FiguresSpec = FiguresSpec()
 
     @model_validator(mode="after")
@@ -555,6 +613,7 @@ class _PathError(ValueError):
         super().__init__(message)
 
 
+
 # ------------------------------------------------------------------------ the result
 
 
@@ -570,7 +629,7 @@ class MapConfig:
     name_note: str | None = None
 
     @property
-    def objective(self) -> ObjectiveSpec:
+    def objective(self) -> StabilizeObjective | PatrolObjective:
         return self.spec.objective
 
     def with_synthesis(self, **changes) -> MapConfig:
@@ -581,10 +640,7 @@ class MapConfig:
             return self
         data = self.spec.model_dump(mode="json")
         data["synthesis"].update(changes)
-        try:
-            spec = MapSpec.model_validate(data)
-        except ValidationError as err:
-            raise first_error(err).located("command line") from None
+        spec = load_model(MapSpec, "command line", data=data)
         return MapConfig(path=self.path, name=self.name, spec=spec, environment=self.environment,
                          name_note=self.name_note)
 
@@ -809,16 +865,47 @@ def read_yaml(path: Path) -> Any:
     return read_yaml_text(text, where)
 
 
-def read_model(path: Path, model: type[BaseModel], contents: str) -> Any:
-    """A YAML mapping file validated as ``model``; ``contents`` says what the mapping holds
-    (for the error when it is not one)."""
-    data = read_yaml(path)
+_M = TypeVar("_M", bound=BaseModel)
+_NO_DATA: Any = object()
+
+
+def load_model(model: type[_M] | None, where: str | None = None, *, path: Path | None = None,
+               text: str | None = None, data: Any = _NO_DATA,
+               not_mapping: str | None = None) -> _M | Any:
+    """The one way from YAML to a validated model: for map, pipeline, sweep and paper files,
+    ``--grid`` values, and maps given as data (the API) or rewritten (a command line, a
+    sweep point, a paper experiment).
+
+    The document is a file (``path``), YAML ``text`` (a command-line value) or ``data``
+    already parsed; files and text are read within the limits above. It is validated as
+    ``model`` (``None``: the YAML value is returned as it is). Every problem is one
+    :class:`ConfigError` line located at ``where`` (default: the file), ``not_mapping``
+    the message when the document is not a mapping."""
+    if (path is not None) + (text is not None) + (data is not _NO_DATA) != 1:
+        raise TypeError("load_model takes exactly one of path, text and data")
+    if path is not None:
+        where = where or str(path)
+        data = read_yaml(path)
+    elif text is not None:
+        data = read_yaml_text(text, where or "<text>")
+    where = where or "<data>"
+    if model is None:
+        return data
     if not isinstance(data, dict):
-        raise ConfigError(f"the file must be a YAML mapping with {contents}", where=str(path))
+        raise ConfigError(not_mapping or ("the file must be a YAML mapping" if path is not None
+                                          else "expected a mapping of keys to values"),
+                          where=where)
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise first_error(err).located(str(path)) from None
+        raise first_error(err, model).located(where) from None
+
+
+def read_model(path: Path, model: type[_M], contents: str) -> _M:
+    """A YAML mapping file validated as ``model``; ``contents`` says what the mapping holds
+    (for the error when it is not one)."""
+    return load_model(model, path=path, not_mapping=f"the file must be a YAML mapping with "
+                      f"{contents}")
 
 
 def read_yaml_text(text: str, where: str) -> Any:
@@ -853,21 +940,217 @@ def format_loc(loc) -> str:
     return out or "(top level)"
 
 
-def first_error(err: ValidationError) -> ConfigError:
-    e = err.errors(include_url=False)[0]
-    loc = tuple(e["loc"])
+# ------------------------------------------------------------------- the messages
+#
+# pydantic's errors, worded for a map's author. The wording comes from the type declared at
+# the error's path (found by _resolve), so that a point says "a point is [x, y]" and a
+# bounded number names its bounds, and the path is the one the author wrote: without the
+# tags of tagged unions, and a point (a tuple of numbers) is one value.
+
+
+def _strip(tp: Any, meta: list) -> Any:
+    """``tp`` without ``Annotated`` (its metadata goes to ``meta``) and ``| None``."""
+    while True:
+        if typing.get_origin(tp) is Annotated:
+            base, *extra = typing.get_args(tp)
+            for m in extra:
+                meta.extend(m.metadata if isinstance(m, FieldInfo) else [m])
+            tp = base
+        elif typing.get_origin(tp) in (Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(args) != 1:
+                return tp
+            tp = args[0]
+        else:
+            return tp
+
+
+def _is_model(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def _members(union: Any) -> dict[str, Any]:
+    """A tagged union's members by tag (a ``Tag``, or the member's ``kind`` literal)."""
+    out = {}
+    for member in typing.get_args(union):
+        meta: list = []
+        tp = _strip(member, meta)
+        tags = [m.tag for m in meta if isinstance(m, Tag)]
+        if not tags and _is_model(tp) and "kind" in tp.model_fields:
+            tags = list(typing.get_args(tp.model_fields["kind"].annotation))
+        out.update(dict.fromkeys(tags, member))
+    return out
+
+
+def _is_numbers(tp: Any) -> bool:
+    """A tuple of numbers: a point or a list of numbers (one value in a message)."""
+    return typing.get_origin(tp) is tuple and all(
+        a is Ellipsis or _strip(a, []) is float for a in typing.get_args(tp))
+
+
+def _resolve(model: type[BaseModel], loc: tuple) -> tuple[tuple, Any, list, Any]:
+    """(the path shown for ``loc``, the type declared there, its metadata, the tuple of
+    numbers that holds it or None); the type is None when ``loc`` leaves the schema."""
+    shown: list = []
+    tp: Any = model
+    meta: list = []
+    within = None
+    for i, part in enumerate(loc):
+        meta = []
+        tp = _strip(tp, meta)
+        origin = typing.get_origin(tp)
+        if origin in (Union, types.UnionType):  # a tagged union: the part is a tag
+            tp = _members(tp).get(part)
+        elif _is_model(tp):
+            field = tp.model_fields.get(part) or next(
+                (f for f in tp.model_fields.values() if f.alias == part), None)
+            tp = None if field is None else field.rebuild_annotation()
+            shown.append(part)
+        elif origin is tuple and isinstance(part, int):
+            args = typing.get_args(tp)
+            if _is_numbers(tp):
+                within = within or tp
+            elif within is None:
+                shown.append(part)
+            tp = args[0] if args[-1] is Ellipsis else (args[part] if part < len(args) else None)
+        elif origin in (list, dict):
+            shown.append(part)
+            tp = typing.get_args(tp)[-1]
+        else:
+            tp = None
+        if tp is None:
+            return (*shown, *loc[i + 1:]), None, [], within
+    meta = []
+    return tuple(shown), _strip(tp, meta), meta, within
+
+
+def _or(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def _tuple_words(tp: Any) -> str:
+    args = typing.get_args(tp)
+    if args and args[-1] is Ellipsis:
+        return "expected a list of numbers"
+    if _is_numbers(tp):
+        return "a point is [x, y]"
+    return "a matrix is [[a, b], [c, d]]"
+
+
+_MAGNITUDE_BOUNDS = (-MAX_MAGNITUDE, MAX_MAGNITUDE)
+
+
+def _bounds_words(tp: Any, meta: list, x: Any) -> str:
+    """``must be ...`` from the bounds declared for a number or a count."""
+    if tp is float and isinstance(x, int | float) and abs(x) > MAX_MAGNITUDE:
+        return f"{_clip(x)} is too large: numbers must lie within +-{MAX_MAGNITUDE:g}"
+    lo = next((m for m in meta if isinstance(m, annotated_types.Gt | annotated_types.Ge)
+               and getattr(m, "ge", None) not in _MAGNITUDE_BOUNDS), None)
+    hi = next((m for m in meta if isinstance(m, annotated_types.Lt | annotated_types.Le)
+               and getattr(m, "le", None) not in _MAGNITUDE_BOUNDS), None)
+    low = None if lo is None else getattr(lo, "gt", getattr(lo, "ge", None))
+    high = None if hi is None else getattr(hi, "lt", getattr(hi, "le", None))
+    unit = next((f" {m.text}" for m in meta if isinstance(m, Unit)), "")
+    if tp is int:  # integers: [low, high] (Ge and Le)
+        if low is not None and high is not None and low > 0:
+            words = f"{low} or {high}" if high == low + 1 else f"an integer from {low:,} to {high:,}"
+        elif low is not None and x < low:
+            words = "0 or more" if low == 0 else f"at least {low:,}"
+        else:
+            words = f"at most {high:,}"
+    elif lo is not None and hi is not None:
+        words = (f"in {'(' if isinstance(lo, annotated_types.Gt) else '['}{low:g}, {high:g}"
+                 f"{']' if isinstance(hi, annotated_types.Le) else ')'}")
+    elif lo is not None:
+        strict = isinstance(lo, annotated_types.Gt)
+        words = "positive" if strict and low == 0 else f"{'>' if strict else '>='} {low:g}"
+    else:
+        words = f"{'<' if isinstance(hi, annotated_types.Lt) else '<='} {high:g}"
+    return f"must be {words}{unit}, got {_clip(x)}"
+
+
+_TYPE_WORDS = {
+    "float_type": "expected a number",
+    "finite_number": "expected a finite number",
+    "int_type": "expected an integer",
+    "bool_type": "expected true or false",
+    "string_type": "expected a string",
+    "list_type": "expected a list",
+    "model_type": "expected a mapping of keys to values",
+    "model_attributes_type": "expected a mapping of keys to values",
+    "dict_type": "expected a mapping of keys to values",
+}
+_BOUND_ERRORS = ("greater_than", "greater_than_equal", "less_than", "less_than_equal")
+_TUPLE_ERRORS = ("tuple_type", "too_long", "too_short")
+
+
+def first_error(err: ValidationError, model: type[BaseModel] | None = None) -> ConfigError:
+    """The first of pydantic's errors as one line that names the YAML path and what is
+    wrong (``model``: the model validated, whose declared types word the message)."""
+    errors = err.errors(include_url=False)
+    e = errors[0]
     ctx = e.get("ctx") or {}
     cause = ctx.get("error")
     if isinstance(cause, _PathError):
         return ConfigError(str(cause), where=format_loc(cause.loc))
-    msg = str(cause) if cause is not None else e["msg"]
-    if e["type"] == "missing":
+    resolve = (lambda loc: _resolve(model, tuple(loc))) if model is not None else (
+        lambda loc: (tuple(loc), None, [], None))
+    shown, tp, meta, within = resolve(e["loc"])
+    if within is not None:  # a point's length before its numbers (as a reader checks)
+        for other in errors[1:]:
+            if other["type"] in ("missing", "too_long", "too_short") and \
+                    resolve(other["loc"])[0] == shown:
+                e = other
+                shown, tp, meta, within = resolve(e["loc"])
+                break
+    kind, x = e["type"], e["input"]
+    if cause is not None:  # a ValueError of a validator: its message is the line
+        msg = str(cause)
+    elif kind in ("union_tag_invalid", "union_tag_not_found", "deformation_kind"):
+        return _union_error(e, shown, tp)
+    elif kind == "missing" and within is None:
         msg = "missing required key"
-    elif e["type"] == "literal_error":
-        msg = f"{e['msg'].replace('Input should be', 'must be')} (got {_clip(e['input'])})"
-    elif e["type"] == "extra_forbidden":
+    elif kind in (*_TUPLE_ERRORS, "missing") and (within or tp) is not None:
+        msg = f"{_tuple_words(within or tp)}, got {_clip(x)}"
+    elif kind == "float_type" and isinstance(x, int) and not isinstance(x, bool):
+        msg = f"the number {_clip(x)} is too large"  # beyond a float
+    elif kind in _BOUND_ERRORS and tp is not None:
+        msg = _bounds_words(tp, meta, x)
+    elif kind in _TYPE_WORDS:
+        msg = f"{_TYPE_WORDS[kind]}, got {_clip(x)}"
+    elif kind == "literal_error":
+        msg = f"{e['msg'].replace('Input should be', 'must be')} (got {_clip(x)})"
+    elif kind == "extra_forbidden":
         msg = "unknown key"
-    return ConfigError(msg, where=format_loc(loc))
+    else:
+        msg = e["msg"]
+    return ConfigError(msg, where=format_loc(shown))
+
+
+def _union_error(e: dict, shown: tuple, union: Any) -> ConfigError:
+    """A tagged union's value whose kind is missing or unknown."""
+    x = e["input"]
+    where = format_loc(shown)
+    if not isinstance(x, dict):
+        return ConfigError(f"expected a mapping of keys to values, got {_clip(x)}", where=where)
+    allowed: dict[str, None] = {}  # every member's keys, in order
+    for member in (_members(union).values() if union is not None else ()):
+        tp = _strip(member, [])
+        if _is_model(tp):
+            allowed.update(dict.fromkeys(f.alias or n for n, f in tp.model_fields.items()))
+    unknown = [k for k in x if k not in allowed]
+    if allowed and unknown:  # keys first, as in a section (_Strict._known_keys)
+        return ConfigError(str(_unknown_key(unknown[0], list(allowed))), where=where)
+    if e["type"] == "deformation_kind":
+        kinds = [k for k in _DEFORM_KINDS if x.get(k) is not None]
+        return ConfigError(f"{e['msg']} (got {', '.join(kinds) or 'none'})", where=where)
+    key = str((e.get("ctx") or {}).get("discriminator", "'kind'")).strip("'")
+    where = format_loc((*shown, key))
+    if key not in x:
+        return ConfigError("missing required key", where=where)
+    tags = list(_members(union)) if union is not None else []
+    return ConfigError(f"must be {_or([repr(t) for t in tags])} (got {_clip(x[key])})",
+                       where=where)
 
 
 def _load_geometry_file(base: Path, rel: str, allow_outside: bool = False):
@@ -922,7 +1205,7 @@ def check_objective(spec: MapSpec, env: Environment) -> None:
     if obj.kind == "stabilize":
         known = np.vstack([known, np.asarray(obj.goal, dtype=float)])
     for i, d in enumerate(spec.deformations):
-        for j, mv in enumerate(d.move or []):
+        for j, mv in enumerate(d.move if isinstance(d, MoveDeformation) else []):
             dist = np.hypot(*(known - np.asarray(mv.from_)).T)
             if dist.min() > 1e-6 * env.scale:
                 near = known[int(np.argmin(dist))]
@@ -931,7 +1214,7 @@ def check_objective(spec: MapSpec, env: Environment) -> None:
                 raise GeometryError(f"no vertex at {fmt_point(mv.from_)} (nearest: "
                                     f"{fmt_point(near)}, {dist.min():.3g} away){note}",
                                     where=f"deformations[{i}] ({d.name}).move[{j}].from")
-        if d.hole is not None and env.hole(d.hole) is None:
+        if isinstance(d, HoleDeformation) and env.hole(d.hole) is None:
             names = ", ".join(h.name for h in env.holes) or "none: the map has no holes"
             if env.original is not None:
                 names += "; with robot.radius, holes that grew into each other are named "\
@@ -986,26 +1269,27 @@ def load_map(path: str | Path, *, allow_geometry_outside: bool = False) -> MapCo
     (one line, file and YAML path in the message) on any problem. ``environment.geometry``
     must lie in the map file's folder unless ``allow_geometry_outside``."""
     path = Path(path)
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError("the file must be a YAML mapping (keys such as environment, "
-                          "objective, gains)", where=str(path))
-    return map_from_data(data, path, allow_geometry_outside=allow_geometry_outside)
+    spec = load_model(MapSpec, path=path, not_mapping=f"the file must be a YAML mapping "
+                      f"{_MAP_KEYS}")
+    return _map_config(spec, path, path.parent, allow_geometry_outside)
 
 
 def map_from_data(data: Any, path: Path, *, base: Path | None = None,
                   allow_geometry_outside: bool = False) -> MapConfig:
     """Validate an already parsed map document; errors are located at ``path``, and
     ``environment.geometry`` is relative to ``base`` (default: ``path``'s folder)."""
-    if not isinstance(data, dict):
-        raise ConfigError("a map is a mapping (keys such as environment, objective, gains)",
-                          where=str(path))
+    spec = load_model(MapSpec, str(path), data=data, not_mapping=f"a map is a mapping "
+                      f"{_MAP_KEYS}")
+    return _map_config(spec, path, path.parent if base is None else base, allow_geometry_outside)
+
+
+_MAP_KEYS = "(keys such as environment, objective, gains)"
+
+
+def _map_config(spec: MapSpec, path: Path, base: Path, allow_geometry_outside: bool) -> MapConfig:
+    """The geometric checks of a valid spec (errors located at ``path``), and its name."""
     try:
-        spec = MapSpec.model_validate(data)
-    except ValidationError as err:
-        raise first_error(err).located(str(path)) from None
-    try:
-        env = _environment(spec, path.parent if base is None else base, allow_geometry_outside)
+        env = _environment(spec, base, allow_geometry_outside)
         _check_extent(env)
         check_objective(spec, env)
         check_design(spec, env)

@@ -12,23 +12,22 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Annotated
 
-from pydantic import BeforeValidator, ValidationError, model_validator
+from pydantic import model_validator
 
 from .config import (
     NAME_RULE,
     DeformationSpec,
+    List,
     MapConfig,
     MapSpec,
     Str,
     _clip,
-    _list,
     _Strict,
     check_objective,
-    first_error,
     is_name,
     load_map,
+    load_model,
     read_model,
 )
 from .errors import PolyplanError
@@ -44,7 +43,7 @@ class ExperimentSpec(_Strict):
     name: Str
     title: Str
     map: Str
-    deformations: Annotated[list[DeformationSpec], BeforeValidator(_list)]
+    deformations: List(DeformationSpec)
 
     @model_validator(mode="after")
     def _safe_name(self) -> ExperimentSpec:
@@ -56,7 +55,7 @@ class ExperimentSpec(_Strict):
 
 class PaperSpec(_Strict):
     description: Str | None = None
-    experiments: Annotated[list[ExperimentSpec], BeforeValidator(_list)]
+    experiments: List(ExperimentSpec)
 
     @model_validator(mode="after")
     def _unique(self) -> PaperSpec:
@@ -83,11 +82,9 @@ def _experiment_config(path: Path, i: int, exp: ExperimentSpec) -> MapConfig:
     # the paper's cells: its experiments deform the decomposition it drew, unrefined (a
     # cell that fails shows the design's limits instead of being split away)
     data.setdefault("decomposition", {})["refine"] = False
+    spec = load_model(MapSpec, where, data=data)
     try:
-        spec = MapSpec.model_validate(data)
         check_objective(spec, cfg.environment)
-    except ValidationError as err:
-        raise first_error(err).located(where) from None
     except PolyplanError as err:
         raise err.located(where) from None
     return MapConfig(cfg.path, cfg.name, spec, cfg.environment, cfg.name_note)

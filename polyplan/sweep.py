@@ -33,23 +33,20 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
-
-from pydantic import BeforeValidator, ValidationError
+from typing import Any
 
 from .config import (
+    List,
     MapConfig,
     MapSpec,
     Str,
     _clip,
-    _list,
     _Strict,
     check_design,
-    first_error,
     is_name,
     load_map,
+    load_model,
     read_model,
-    read_yaml_text,
 )
 from .errors import ConfigError, PolyplanError
 from .pipeline import (
@@ -83,9 +80,9 @@ class SweepSpec(_Strict):
 
     description: Str | None = None
     name: Str | None = None
-    maps: Annotated[list[Str], BeforeValidator(_list)] = []
-    stages: Annotated[list[Str], BeforeValidator(_list)] | None = None
-    grid: dict[str, Annotated[list[Any], BeforeValidator(_list)]] = {}
+    maps: List(Str) = []
+    stages: List(Str) | None = None
+    grid: dict[str, List(Any)] = {}
 
 
 @dataclass(frozen=True)
@@ -141,7 +138,7 @@ def parse_grid_option(text: str) -> tuple[str, list[Any]]:
         if not v:
             raise ConfigError("an empty value", where=f"--grid {key}")
         try:
-            out.append(read_yaml_text(v, f"--grid {_clip(key)}"))
+            out.append(load_model(None, f"--grid {_clip(key)}", text=v))
         except ConfigError as err:
             raise ConfigError(f"cannot read the value {_clip(v)}: {_clip(err.detail)}",
                               where=f"--grid {_clip(key)}") from None
@@ -208,13 +205,12 @@ def make_points(cfgs: list[MapConfig], grid: dict[str, tuple[list[Any], str]]) -
                 settings.append((k, v))
             where = grid[keys[0]][1] if keys else "sweep"
             label = ", ".join(f"{k}={_fmt(v)}" for k, v in settings)
+            at = f"{where}: {cfg.name} with {label}"
+            spec = load_model(MapSpec, at, data=data)
             try:
-                spec = MapSpec.model_validate(data)
                 check_design(spec, cfg.environment)
-            except ValidationError as err:
-                raise first_error(err).located(f"{where}: {cfg.name} with {label}") from None
             except PolyplanError as err:
-                raise err.located(f"{where}: {cfg.name} with {label}") from None
+                raise err.located(at) from None
             points.append(Point(f"{cfg.name}-{i:03d}", cfg.name, tuple(settings),
                                 MapConfig(cfg.path, cfg.name, spec, cfg.environment, cfg.name_note)))
     return points

@@ -8,7 +8,7 @@ from shapely.geometry import Polygon
 from synth_helpers import controllers_for, problem, random_cell, solve
 
 from polyplan.certify import certify_cell
-from polyplan.config import DeformationSpec, load_map
+from polyplan.config import AffineDeformation, JitterDeformation, MoveDeformation, load_map
 from polyplan.deformation import deformed_controllers, run_deformations
 from polyplan.errors import GeometryError
 from polyplan.geometry.deform import invalid_cells, variants
@@ -29,9 +29,9 @@ def test_zero_deformation_changes_no_margin():
     cfg, dec, plan, ctrl = _fig2()
     same = deformed_controllers(ctrl, dec, plan, dec.vertices.copy())
     np.testing.assert_allclose(_margins(same), _margins(ctrl), rtol=0, atol=1e-12)
-    for spec in (DeformationSpec(name="z", move=[{"from": list(dec.vertices[0]),
+    for spec in (MoveDeformation(name="z", move=[{"from": list(dec.vertices[0]),
                                                    "to": list(dec.vertices[0])}]),
-                 DeformationSpec(name="z", affine=[[1, 0], [0, 1]], offset=[0, 0])):
+                 AffineDeformation(name="z", affine=[[1, 0], [0, 1]], offset=[0, 0])):
         (v,) = variants(spec, cfg.environment, dec, "d")
         np.testing.assert_allclose(_margins(deformed_controllers(ctrl, dec, plan, v.vertices)),
                                    _margins(ctrl), rtol=0, atol=1e-12)
@@ -74,20 +74,20 @@ def test_a_vertex_pushed_through_a_face_is_an_invalid_deformation_of_that_cell()
 
 def test_unknown_vertex_is_an_error_naming_it():
     cfg, dec, plan, ctrl = _fig2()
-    spec = DeformationSpec(name="m", move=[{"from": [55.5, 1.0], "to": [56, 2]}])
+    spec = MoveDeformation(name="m", move=[{"from": [55.5, 1.0], "to": [56, 2]}])
     with pytest.raises(GeometryError, match=r"d.move\[0\].from: no vertex at \(55.5, 1\)"):
         variants(spec, cfg.environment, dec, "d")
 
 
 def test_jitter_is_reproducible_and_sweeps_radii():
     cfg, dec, plan, ctrl = _fig2()
-    spec = DeformationSpec(name="j", jitter=1.0, seed=5, samples=4)
+    spec = JitterDeformation(name="j", jitter=1.0, seed=5, samples=4)
     a = variants(spec, cfg.environment, dec, "d")
     b = variants(spec, cfg.environment, dec, "d")
     assert len(a) == 16 and all(np.array_equal(x.vertices, y.vertices) for x, y in zip(a, b, strict=True))
     for v in a:
         assert np.hypot(*(v.vertices - dec.vertices).T).max() <= v.magnitude + 1e-12
-    c = variants(DeformationSpec(name="j", jitter=1.0, seed=6, samples=4), cfg.environment,
+    c = variants(JitterDeformation(name="j", jitter=1.0, seed=6, samples=4), cfg.environment,
                  dec, "d")
     assert not np.array_equal(a[0].vertices, c[0].vertices)
 
@@ -109,7 +109,7 @@ def test_sweep_reports_where_it_stops_working():
     # move the top end of cell 0's exit face outwards step by step
     cell0 = next(c for c in ctrl.cells if c.spec.mode == "exit")
     p = cell0.spec.vertices[cell0.spec.exit_face]
-    spec = DeformationSpec(name="sweep", move=[{"from": list(p), "to": [p[0] + 15, p[1]]}],
+    spec = MoveDeformation(name="sweep", move=[{"from": list(p), "to": [p[0] + 15, p[1]]}],
                            steps=5)
     cfg2 = cfg.__class__(cfg.path, cfg.name, cfg.spec.model_copy(update={"deformations": [spec]}),
                          cfg.environment)

@@ -12,7 +12,7 @@ from strategies import environment_and_goal, environments
 from synth_helpers import CACHE, W1, controllers_for, random_cell, solve, spec
 
 from polyplan.certify import certify_cell, certify_first_order
-from polyplan.config import DeformationSpec, load_map
+from polyplan.config import JitterDeformation, load_map
 from polyplan.deformation import run_deformations
 from polyplan.pipeline import compute
 from polyplan.synthesis import BoxSet, first_order
@@ -189,7 +189,7 @@ def _fig2(design=None):
 
 
 def _jitter_fraction(cfg, dec, plan, ctrl, radius, samples=25):
-    spec_ = DeformationSpec(name="j", jitter=radius, seed=3, samples=samples)
+    spec_ = JitterDeformation(name="j", jitter=radius, seed=3, samples=samples)
     cfg2 = cfg.__class__(cfg.path, cfg.name, cfg.spec.model_copy(update={"deformations": [spec_]}),
                          cfg.environment)
     (res,) = run_deformations(cfg2, dec, plan, ctrl).results

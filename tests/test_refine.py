@@ -140,8 +140,8 @@ def test_refinement_certifies_cells_too_deep_for_the_gains(data, goal_s, seed):
     deep = [c for c in ctrl.cells
             if (c.spec.vertices @ c.spec.n + c.spec.v0).max() * K_V > 0.5 * u_max]
     assume(deep)
-    from polyplan.config import ObjectiveSpec
-    ref = refine("random", env, ObjectiveSpec(kind="stabilize", goal=tuple(goal)), spec, dec,
+    from polyplan.config import StabilizeObjective
+    ref = refine("random", env, StabilizeObjective(goal=tuple(goal)), spec, dec,
                  plan, ctrl, rep, min_cell_size=1e-3 * env.scale)  # the default 8 rounds
     new = ref.decomposition
     assert_valid_partition(env.polygon, new.vertices, new.cells, env.tol)
@@ -193,7 +193,7 @@ def test_the_maps_keep_their_decomposition(path):
 def test_deformations_carry_split_vertices_along_their_walls():
     """A vertex made on a wall by a cut follows the wall when a deformation moves the
     wall's end points (moved hole, moved vertex), so the moved cells stay valid."""
-    from polyplan.config import DeformationSpec
+    from polyplan.config import HoleDeformation, MoveDeformation
     from polyplan.geometry.deform import invalid_cells, variants
 
     cfg = load_map(ROOT / "maps" / "fig7.yaml")
@@ -211,8 +211,8 @@ def test_deformations_carry_split_vertices_along_their_walls():
                 if any(np.allclose(p, q) for q in env.hole("obstacle").vertices)}
     on_hole = [a for a in new.anchors if a.a in hole_ids and a.b in hole_ids]
     assert on_hole, "the cuts should put vertices on the obstacle's edges"
-    for spec in [DeformationSpec(name="big", hole="obstacle", scale=1.2),
-                 DeformationSpec(name="mv", move=[{"from": [70, 80], "to": [72, 83]}])]:
+    for spec in [HoleDeformation(name="big", hole="obstacle", scale=1.2),
+                 MoveDeformation(name="mv", move=[{"from": [70, 80], "to": [72, 83]}])]:
         for v in variants(spec, env, new, "deformations[0]"):
             for a in new.anchors:
                 p, q, x = v.vertices[a.a], v.vertices[a.b], v.vertices[a.vertex]
