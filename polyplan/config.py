@@ -100,8 +100,6 @@ Int = StrictInt
 Count = Annotated[StrictInt, Field(ge=0)]
 Order = Annotated[StrictInt, Field(ge=1, le=2)]
 
-_T = TypeVar("_T")
-
 
 def List(item: Any) -> Any:  # noqa: N802 - a type
     """A list of ``item`` (a list: not a tuple, a set or a string)."""
