@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from synthesize import pillar_hall  # noqa: E402
 
 from polyplan import plots  # noqa: E402
-from polyplan.config import MapConfig, MapSpec  # noqa: E402
+from polyplan.config import MapConfig, MapSpec, load_model  # noqa: E402
 from polyplan.pipeline import STAGES, RunContext  # noqa: E402
 from polyplan.simulate import cell_loop  # noqa: E402
 
@@ -61,7 +61,7 @@ def hall_config(k: int) -> MapConfig:
             "deformations": [{"name": "shear", "affine": [[1.0, 0.002], [0.0, 1.0]],
                               "offset": [0, 0]}]}
     return MapConfig(path=Path(f"hall{k}.yaml"), name=f"hall{k}",
-                     spec=MapSpec.model_validate(data), environment=env)
+                     spec=load_model(MapSpec, f"hall{k}", data=data), environment=env)
 
 
 def stages(cfg: MapConfig):

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from falsify import random_environment  # noqa: E402
 
 from polyplan.certify import check_controllers  # noqa: E402
-from polyplan.config import ObjectiveSpec, load_map  # noqa: E402
+from polyplan.config import StabilizeObjective, load_map  # noqa: E402
 from polyplan.errors import PolyplanError  # noqa: E402
 from polyplan.falsify import falsify  # noqa: E402
 from polyplan.geometry import decompose, triangulate  # noqa: E402
@@ -55,7 +55,7 @@ def one(rng, depth: float, rounds: int):
     ctrl = design("random", dec, plan, spec)
     rep = check_controllers(ctrl)
     t0 = time.perf_counter()
-    ref = refine("random", env, ObjectiveSpec(kind="stabilize", goal=tuple(goal)), spec, dec,
+    ref = refine("random", env, StabilizeObjective(goal=tuple(goal)), spec, dec,
                  plan, ctrl, rep, max_rounds=rounds, min_cell_size=1e-3 * env.scale)
     seconds = time.perf_counter() - t0
     fz = falsify(ref.decomposition, ref.plan, ref.controllers, 8, rng, env.scale)

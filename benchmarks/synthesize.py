@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from polyplan.config import MapSpec
+from polyplan.config import MapSpec, load_model
 from polyplan.geometry import RingInput, build_environment, decompose
 from polyplan.planning import plan_stabilize
 from polyplan.synthesis.design import design
@@ -53,7 +53,7 @@ def spec(order: int, design: str | None = None) -> MapSpec:
         data["gains"] = {"K_h": [0.06, 0.5], "K_V": [0.01, 0.5], "K_vel": [1.0]}
     if design is not None:
         data["synthesis"] = {"design": design}
-    return MapSpec.model_validate(data)
+    return load_model(MapSpec, "benchmark", data=data)
 
 
 def cvxpy_times(dec, plan, sp, sample: int):

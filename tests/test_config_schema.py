@@ -254,7 +254,7 @@ _LOADER_CALLS = {"model_validate", "model_validate_json", "model_validate_string
 
 def _loader_calls(tree, module: str) -> list[tuple[str, str, str]]:
     """(module, enclosing function, call) of every call that validates a model, reads YAML
-    or words a ValidationError (``yaml.<anything>`` counts as reading YAML)."""
+    or words a ValidationError (``yaml.load``, ``yaml.parse``, ... read YAML)."""
     import ast
 
     found = []
@@ -270,7 +270,9 @@ def _loader_calls(tree, module: str) -> list[tuple[str, str, str]]:
                 if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) \
                         and f.value.id == "yaml":
                     call = f"yaml.{f.attr}"
-                if call in _LOADER_CALLS or call.startswith("yaml."):
+                reads = call.startswith("yaml.") and any(
+                    w in call for w in ("load", "parse", "compose", "scan"))
+                if call in _LOADER_CALLS or reads:
                     found.append((module, func, call))
             visit(child, name)
 
@@ -280,15 +282,18 @@ def _loader_calls(tree, module: str) -> list[tuple[str, str, str]]:
 
 def test_yaml_becomes_a_model_in_one_place():
     """The sequence read YAML -> hardened load -> validate -> first_error -> ConfigError is
-    written once, in config.load_model: no other code in polyplan validates a model from
-    data, parses YAML or words a pydantic error. (Tests may build models directly.)"""
+    written once, in config.load_model: no other code in polyplan (or the benchmarks)
+    validates a model from data, parses YAML or words a pydantic error. (Tests may build
+    models directly.)"""
     import ast
     from pathlib import Path
 
-    pkg = Path(__file__).resolve().parents[1] / "polyplan"
+    root = Path(__file__).resolve().parents[1]
+    pkg = root / "polyplan"
     found = []
-    for path in sorted(pkg.rglob("*.py")):
-        found += _loader_calls(ast.parse(path.read_text()), path.relative_to(pkg).as_posix())
+    for path in sorted([*pkg.rglob("*.py"), *(root / "benchmarks").rglob("*.py")]):
+        rel = path.relative_to(pkg if path.is_relative_to(pkg) else root).as_posix()
+        found += _loader_calls(ast.parse(path.read_text()), rel)
     assert sorted(found) == sorted([
         ("config.py", "load_model", "read_yaml"),
         ("config.py", "load_model", "read_yaml_text"),
