@@ -1146,9 +1146,9 @@ def _union_error(e: dict, shown: tuple, union: Any) -> ConfigError:
     where = format_loc((*shown, key))
     if key not in x:
         return ConfigError("missing required key", where=where)
-    tags = list(_members(union)) if union is not None else []
-    return ConfigError(f"must be {_or([repr(t) for t in tags])} (got {_clip(x[key])})",
-                       where=where)
+    tags = [repr(t) for t in _members(union)] if union is not None else []
+    return ConfigError(f"must be {_or(tags) if tags else 'a known kind'} (got "
+                       f"{_clip(x[key])})", where=where)
 
 
 def _load_geometry_file(base: Path, rel: str, allow_outside: bool = False):
