@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from .certify import CheckReport
+from typing import TYPE_CHECKING
+
 from .poles import fmt_poles
 from .vocab import EXIT, GOAL, MARGIN, OPTIMAL
+
+if TYPE_CHECKING:  # (the certificates import scipy.optimize: not for a decompose summary)
+    from .certify import CheckReport
 
 
 def _f(x, digits=4) -> str:

@@ -53,3 +53,26 @@ def test_halfspaces_outward_unit_normals(cx, cy, r, data):
     # outward: the centroid is strictly inside
     c = hull.mean(axis=0)
     assert np.all(b - a @ c > 0)
+
+
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=2, max_size=60),
+       st.sampled_from([0.5, 1.0, 1.5]))
+def test_snap_across_joins_exactly_the_points_within_tol(raw, tol):
+    # snap_across against brute force: two points end up identical iff a chain of pairs at
+    # most tol apart joins them, and each group takes its first point's coordinates
+    from polyplan.geometry.polygon import snap_across
+
+    pts = np.array(raw, dtype=float) * 0.5
+    rings = [pts[: len(pts) // 2], pts[len(pts) // 2:]]
+    out = np.concatenate(snap_across(rings, tol))
+    n = len(pts)
+    d = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    group = list(range(n))
+    for i in range(n):  # brute-force components: the smallest index of each
+        for j in range(n):
+            if d[i, j] <= tol:
+                gi, gj = group[i], group[j]
+                if gi != gj:
+                    lo, hi = min(gi, gj), max(gi, gj)
+                    group = [lo if g == hi else g for g in group]
+    assert np.array_equal(out, pts[group])

@@ -14,7 +14,6 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Point, Polygon
 
 from ..errors import GeometryError
@@ -118,7 +117,10 @@ def _drop_duplicates(ring: np.ndarray, tol: float) -> np.ndarray:
 def snap_across(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
     """Make points of different rings that are within ``tol`` of each other identical."""
     pts = np.concatenate(rings)
-    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
+    # the pairs within tol (shapely's tree: scipy.spatial would cost 0.4 s to import)
+    geoms = shapely.points(pts)
+    i, j = shapely.STRtree(geoms).query(geoms, predicate="dwithin", distance=tol)
+    pairs = np.column_stack([i[i < j], j[i < j]])
     if len(pairs) == 0:
         return rings
     parent = np.arange(len(pts))
