@@ -27,7 +27,7 @@ def json_bytes(data) -> bytes:
         return (json.dumps(data) + "\n").encode()
     lines = []
     for key, value in data.items():
-        head = f" {json.dumps(key)}: "
+        head = f" {json.dumps({key: 0})[1:-4]}: "  # the key as json writes one (1 -> "1")
         if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
             items = ",\n".join("  " + json.dumps(v) for v in value)
             lines.append(f"{head}[\n{items}\n ]")

@@ -181,3 +181,36 @@ def test_parallel_jitter_gives_the_serial_curves(tmp_path):
     jit = [r for r in par.results if r.kind == "jitter"]
     assert jit and len(jit[0].variants) >= deformation.PARALLEL_MIN_SAMPLES
     assert artifacts.deform_to_json(par) == artifacts.deform_to_json(serial)
+
+
+def test_designs_in_threads_leave_stdout_as_it_was():
+    """The chatty solvers' silencing redirects the process's file descriptor 1 and
+    sys.stdout: designs running in several threads share one redirection (the last one out
+    restores it), so stdout is never left on /dev/null or on a stale buffer (found by
+    review: 2 of 3 runs lost stdout for good)."""
+    import os
+    import sys
+    import threading
+
+    from polyplan.api import load_map, synthesize
+
+    m = load_map("maps/fig2.yaml")
+    before_fd, before_obj = os.fstat(1), sys.stdout
+    errors = []
+
+    def run():
+        try:
+            synthesize(m, jobs=1)
+        except Exception as err:  # noqa: BLE001
+            errors.append(err)
+
+    for _ in range(3):
+        threads = [threading.Thread(target=run) for _ in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert errors == []
+        after = os.fstat(1)
+        assert (after.st_dev, after.st_ino) == (before_fd.st_dev, before_fd.st_ino)
+        assert sys.stdout is before_obj

@@ -187,3 +187,10 @@ def test_artifact_json_text_reads_back_equal(data):
     assert sum(ln.startswith(b"  {") for ln in lines) == sum(len(v) for v in lists)
     # "{", a line per key, the objects' lines and a closing line per list of objects, "}"
     assert len(lines) == (2 + len(data) + sum(len(v) + 1 for v in lists) if data else 1)
+
+
+def test_artifact_json_text_writes_keys_as_json_does():
+    from polyplan.artifacts import json_bytes
+
+    data = {1: [{"a": 1}], False: 2, None: "x", 1.5: []}
+    assert json.loads(json_bytes(data)) == json.loads(json.dumps(data))

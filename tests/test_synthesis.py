@@ -169,3 +169,41 @@ def test_infeasible_first_order_cell_is_diagnosed_with_a_hint():
     assert "needs speed 5 towards the exit" in worst.hint
     assert "input bound allows 1" in worst.hint and "lower K_V" in worst.hint
     assert worst.line(0).startswith("cell 0: CLF decrease fails by")
+
+
+def test_highs_tiebreak_on_a_near_degenerate_cell_returns(tmp_path):
+    """HiGHS's QP solver cycled for ever on this margin tie-break (a square with a corner
+    1.6e-3 off straight; found by review): its iterations are capped, so the design
+    returns, optimal, with gains that satisfy the cell's rows. Run in a subprocess with a
+    time limit, so that a regression fails instead of hanging the suite."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "hang.py"
+    script.write_text('''
+import numpy as np
+from polyplan.cellspec import cell_spec
+from polyplan.models.single_integrator import with_errors
+from polyplan.synthesis import BoxSet, first_order
+from polyplan.synthesis.margins import rho_max
+from polyplan.synthesis.robust import worst_values
+from polyplan.synthesis.solve import ConicCache, solve_cell
+ring = np.array([[100.0, 100.0], [109.68030873108847, 99.9983835927867],
+                 [119.36061746217695, 100.0], [119.36061746217695, 119.36061746217695],
+                 [100.0, 119.36061746217695]])
+cell = cell_spec(0, ring, "exit", 3, None, 1)
+off = cell.vertices.mean(0)
+nom = first_order(cell.translated(off), off, [1.0], [0.02], BoxSet.box(1.0),
+                  {"beta": 1.0, "S_l": 1.0, "S_b": 1.0})
+r = rho_max(nom, 0.0, ConicCache())
+prob = with_errors(nom, 0.5 * r, 0.01, 0.75 * r)
+res = solve_cell(prob, ConicCache(), tiebreak_solver="highs")
+(vals, _), = worst_values(prob.sets, res.theta)
+slacks = np.concatenate([res.block(b) for b in prob.slack_blocks])
+print(res.status, max(float(np.max(vals)), float(np.max(slacks))))
+''')
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    status, worst = out.stdout.split()
+    assert status == "optimal" and float(worst) <= 1e-9

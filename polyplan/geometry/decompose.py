@@ -330,6 +330,7 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
         # the candidates: the first of equally near ones wins, as one by one)
         d = B[cand] - A[cand]
         L2 = np.einsum("ij,ij->i", d, d)
+        cand, d, L2 = cand[L2 > 0], d[L2 > 0], L2[L2 > 0]  # (cleaned rings have no such edge)
         t = np.einsum("ij,ij->i", pw - A[cand], d) / L2
         P = A[cand] + t[:, None] * d
         dist = np.hypot(*(pw - P).T)

@@ -159,6 +159,12 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
     from .solve import ConicCache
 
     cache = ConicCache()
+    with cache.quiet():  # HiGHS may print to fd 1 whatever its options say
+        return _carry(order, by_id, walls, vel_A, vel_b, p1, vmax, skip, passes, seen, cache)
+
+
+def _carry(order, by_id, walls, vel_A, vel_b, p1, vmax, skip, passes, seen, cache):
+    """:func:`carry_walls`'s passes."""
     for _ in range(passes):
         changed = False
         for cid in order:

@@ -17,6 +17,7 @@ import ctypes
 import io
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -29,6 +30,9 @@ from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL
 from ..vocab import EXIT, INFEASIBLE, OPTIMAL
 from .problem import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
+
+#: Iterations of HiGHS's QP solver at most (a tie-break QP needs tens).
+QP_ITERATION_LIMIT = 10_000
 
 # plugins that print to stdout whatever their options say: when solving, when built
 _CHATTY_CALLS = {"clp", "cbc", "qpoases"}  # qpOASES: its error chains ignore printLevel
@@ -48,25 +52,44 @@ def _libc_flush() -> None:
         pass
 
 
+_QUIET_LOCK = threading.Lock()
+_QUIET_USERS = 0  # threads inside _quiet(True): fd 1 is redirected while this is above 0
+_QUIET_SAVED: tuple | None = None
+
+
 @contextlib.contextmanager
 def _quiet(enabled: bool):
-    """Silence C-level stdout (file descriptor 1) for solvers that cannot be told to."""
+    """Silence C-level stdout (file descriptor 1) for solvers that cannot be told to. The
+    redirection is process-wide, so it is shared: the first thread in redirects, the last
+    one out restores (threads of an API user, or of a Dask worker, each running a design;
+    what other threads print meanwhile is lost too)."""
+    global _QUIET_USERS, _QUIET_SAVED
     if not enabled:
         yield
         return
-    sys.stdout.flush()
-    _libc_flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
+    with _QUIET_LOCK:
+        if _QUIET_USERS == 0:
+            sys.stdout.flush()
+            _libc_flush()
+            saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            redirect = contextlib.redirect_stdout(io.StringIO())  # CasADi may print via Python
+            redirect.__enter__()
+            _QUIET_SAVED = (saved, devnull, redirect)
+        _QUIET_USERS += 1
     try:
-        os.dup2(devnull, 1)
-        with contextlib.redirect_stdout(io.StringIO()):  # CasADi may print through Python
-            yield
+        yield
     finally:
-        _libc_flush()  # C/C++ buffers must empty into /dev/null, not after the restore
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
+        with _QUIET_LOCK:
+            _QUIET_USERS -= 1
+            if _QUIET_USERS == 0:
+                saved, devnull, redirect = _QUIET_SAVED
+                _QUIET_SAVED = None
+                _libc_flush()  # C/C++ buffers must empty into /dev/null, not after the restore
+                redirect.__exit__(None, None, None)
+                os.dup2(saved, 1)
+                os.close(saved)
+                os.close(devnull)
 
 
 def _options(plugin: str) -> dict:
@@ -74,9 +97,13 @@ def _options(plugin: str) -> dict:
     # some 30 entries built for every call, 60 us: a fifth of a small LP's solve)
     opts = {"error_on_fail": True}
     if plugin == "highs":
-        # presolve costs more than it saves on these small LPs
+        # presolve costs more than it saves on these small LPs; HiGHS's QP solver can cycle
+        # on a near-degenerate tie-break QP (a cell with an almost straight corner ran for
+        # ever): its iterations are capped, and a capped tie-break falls back to the LP's
+        # gains (solve_cell)
         opts["highs"] = {"output_flag": False, "presolve": "off",
-                         "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+                         "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
+                         "qp_iteration_limit": QP_ITERATION_LIMIT}
     elif plugin == "qrqp":
         opts["print_iter"] = False
         opts["print_header"] = False
