@@ -29,6 +29,7 @@ import annotated_types
 import numpy as np
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -98,7 +99,20 @@ Bool = StrictBool
 #: An integer (``true`` is not 1, ``1.0`` is not an integer).
 Int = StrictInt
 Count = Annotated[StrictInt, Field(ge=0)]
-Order = Annotated[StrictInt, Field(ge=1, le=2)]
+def _orders(orders) -> str:
+    return " or ".join(str(o) for o in sorted(orders))
+
+
+def _known_order(x: int) -> int:
+    """A ``dynamics.order`` with a robot model (``polyplan.models.MODELS``)."""
+    from .models import MODELS
+
+    if x not in MODELS:
+        raise ValueError(f"must be {_orders(MODELS)}, got {x}")
+    return x
+
+
+Order = Annotated[StrictInt, AfterValidator(_known_order)]
 
 
 def List(item: Any) -> Any:  # noqa: N802 - a type
@@ -294,14 +308,18 @@ class DynamicsSpec(_Strict):
     velocity_bound: Positive | None = None
 
     @model_validator(mode="after")
-    def _by_order(self) -> DynamicsSpec:
-        if self.order == 2 and self.velocity_bound is None:
-            raise ValueError("order 2 needs 'velocity_bound'")
-        if self.order == 1 and self.velocity_bound is not None:
-            raise ValueError("'velocity_bound' is only used with order 2")
-        if self.order == 1 and self.input_bound is None:
-            raise ValueError("order 1 needs 'input_bound' (without it the LP is unbounded: "
-                             "the controller could be scaled up without limit)")
+    def _by_model(self) -> DynamicsSpec:
+        """The bounds the order's robot model needs, and no bound it does not read."""
+        from .models import MODELS, model_for
+
+        model = model_for(self.order)
+        for bound in ("velocity_bound", "input_bound"):
+            given = getattr(self, bound) is not None
+            if bound in model.needs_bounds and not given:
+                raise ValueError(f"order {self.order} needs '{bound}'{model.needs_bounds[bound]}")
+            if bound not in model.uses_bounds and given:
+                users = [m.order for m in MODELS.values() if bound in m.uses_bounds]
+                raise ValueError(f"'{bound}' is only used with order {_orders(users)}")
         return self
 
 
@@ -396,7 +414,10 @@ class SynthesisSpec(_Strict):
     velocity_error: Radius = 0.0
 
     def design_for(self, order: int) -> str:
-        return self.design or ("margin" if order == 1 else "handoff")
+        """The design of the map's cells: the one it names, or its robot model's default."""
+        from .models import model_for
+
+        return self.design or model_for(order).default_design
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
@@ -556,34 +577,43 @@ class MapSpec(_Strict):
 
     @model_validator(mode="after")
     def _gain_lengths(self) -> MapSpec:
+        """What the order's robot model needs from the map (``polyplan.models``): each gain
+        with its number of values and no other, start velocities only for a model with a
+        velocity (inside its velocity set), and one of its designs."""
+        from .models import MODELS, model_for
+
         order = self.dynamics.order
-        want = {"K_h": order, "K_V": order, "K_vel": 1 if order == 2 else None}
-        for key, n in want.items():
-            value = getattr(self.gains, key)
+        model = model_for(order)
+        for key in GainsSpec.model_fields:
+            value, n = getattr(self.gains, key), model.gain_lengths.get(key)
             if n is None:
                 if value is not None:
-                    raise _PathError(("gains", key), "is only used with dynamics.order 2")
+                    users = [m.order for m in MODELS.values() if key in m.gain_lengths]
+                    raise _PathError(("gains", key),
+                                     f"is only used with dynamics.order {_orders(users)}")
             elif value is None:
                 raise _PathError(("gains", key), f"missing (order {order} needs {n} value(s))")
             elif len(value) != n:
                 raise _PathError(("gains", key),
                                  f"order {order} needs {n} value(s), got {len(value)}")
         sim = self.simulation
-        if order == 1 and (sim.random_velocity or any(sim.start_velocity)):
+        if model.velocity is None and (sim.random_velocity or any(sim.start_velocity)):
+            users = [m.order for m in MODELS.values() if m.velocity is not None]
             raise _PathError(("simulation",), "'start_velocity' and 'random_velocity' are only "
-                             "used with dynamics.order 2")
-        if order == 2 and max(abs(v) for v in sim.start_velocity) > self.dynamics.velocity_bound:
+                             f"used with dynamics.order {_orders(users)}")
+        if model.velocity is not None and \
+                max(abs(v) for v in sim.start_velocity) > self.dynamics.velocity_bound:
             raise _PathError(("simulation", "start_velocity"),
                              f"{list(sim.start_velocity)} is outside the velocity set "
                              f"|v_i| <= {self.dynamics.velocity_bound}")
         syn = self.synthesis
         design = syn.design_for(order)
-        if design == "handoff" and order == 1:
-            raise _PathError(("synthesis", "design"), "the handoff design is for dynamics.order "
-                             "2; order 1 uses 'margin' (the default) or 'paper'")
-        if design == "margin" and order == 2:
-            raise _PathError(("synthesis", "design"), "the margin design is for dynamics.order 1; "
-                             "order 2 uses 'handoff' (the default) or 'paper'")
+        if design not in model.designs:
+            users = [m.order for m in MODELS.values() if design in m.designs]
+            others = "".join(f" or '{d}'" for d in model.designs if d != model.default_design)
+            raise _PathError(("synthesis", "design"), f"the {design} design is for dynamics.order "
+                             f"{_orders(users)}; order {order} uses '{model.default_design}' "
+                             f"(the default){others}")
         if design in ("paper", "handoff"):
             keys = ("landmark_error", "velocity_error") + (
                 ("margin_fraction",) if design == "paper" else ())
@@ -1246,14 +1276,11 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     checks exactly what those stages check; it says nothing about LP feasibility."""
     from .geometry.decompose import decompose
     from .memo import once
+    from .models import model_for
     from .planning import make_plan
     from .poles import check_gains
 
-    g = spec.gains
-    gains = {"K_h": list(g.K_h), "K_V": list(g.K_V)}
-    if spec.dynamics.order == 2:
-        gains["K_vel"] = list(g.K_vel)
-    check_gains(gains)
+    check_gains(model_for(spec.dynamics.order).design_gains(spec.gains))
     cells = spec.decomposition.cells
     user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
     goal = spec.objective.goal if spec.objective.kind == "stabilize" else None

@@ -88,16 +88,16 @@ def test_every_stage_value_round_trips_through_its_files(tmp_path):
 #: A comparison of the dynamics order with a number (``order == 1``, ``["order"] != 2``,
 #: ``2 == order``): a fork on the model that should be a lookup in ``polyplan.models``.
 ORDER_FORK = re.compile(r"""\border\b["'\]]*\s*[!=]=\s*\d|\d\s*[!=]=\s*[\w.\[\]"']*\border\b""")
-#: Where a fork on the order may stay: the models themselves, and ``config.py``, which
-#: validates the YAML (which keys each order needs) before any model is looked up.
-ORDER_FORKS_ALLOWED = ("models/", "config.py")
+#: Where a fork on the order may stay: the models themselves (``config.py`` asks the model
+#: what the map must give: its gains, bounds, designs).
+ORDER_FORKS_ALLOWED = ("models/",)
 #: Forks left elsewhere (none).
 ORDER_FORKS_LEFT = 0
 
 
 def test_no_module_outside_the_models_forks_on_the_dynamics_order():
-    """Issue 8: outside ``polyplan/models/`` (and the YAML validation in ``config.py``) no
-    module branches on ``order == 1 / 2``; it asks the model (``model_for(order)``)."""
+    """Issue 8: outside ``polyplan/models/`` no module branches on ``order == 1 / 2`` (the
+    map validation included); it asks the model (``model_for(order)``)."""
     found = []
     for path in sorted(PKG.rglob("*.py")):
         rel = path.relative_to(PKG).as_posix()
@@ -238,3 +238,48 @@ def test_the_models_import_neither_casadi_nor_matplotlib():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=PKG.parent)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_a_new_model_needs_no_change_to_the_map_validation(monkeypatch):
+    """Issue 8: the map's rules for a model (its gains and their lengths, its bounds, its
+    designs and default design) are the model's attributes: registering a model of a new
+    order is all the validation needs (here a copy of the single integrator as order 3)."""
+    from pydantic import ValidationError
+
+    from polyplan import models
+    from polyplan.config import MapSpec
+    from polyplan.models.single_integrator import SingleIntegrator
+
+    class Third(SingleIntegrator):
+        order = 3
+        name = "test model"
+        gain_lengths = {"K_h": 1, "K_V": 1, "K_vel": 2}
+        uses_bounds = ("input_bound", "velocity_bound")
+        needs_bounds = {"velocity_bound": " (test)"}
+
+    base = {"environment": {"boundary": [[0, 0], [1, 0], [1, 1]]},
+            "objective": {"kind": "stabilize", "goal": [0.5, 0.2]},
+            "gains": {"K_h": [1.0], "K_V": [0.02], "K_vel": [1.0, 2.0]}}
+
+    def check(data):
+        try:
+            MapSpec.model_validate(data)
+            return None
+        except ValidationError as err:
+            from polyplan.config import first_error
+
+            return str(first_error(err, MapSpec))
+
+    assert "dynamics.order: must be 1 or 2, got 3" in check({**base, "dynamics": {"order": 3}})
+    monkeypatch.setitem(models.MODELS, 3, Third())
+    assert "order 3 needs 'velocity_bound' (test)" in check({**base, "dynamics": {"order": 3}})
+    ok = {**base, "dynamics": {"order": 3, "velocity_bound": 1.0}}
+    assert check(ok) is None
+    assert MapSpec.model_validate(ok).synthesis.design_for(3) == "margin"
+    assert "gains.K_vel: order 3 needs 2 value(s), got 1" in check(
+        {**ok, "gains": {**base["gains"], "K_vel": [1.0]}})
+    assert "gains.K_vel: is only used with dynamics.order 2 or 3" in check(
+        {**base, "gains": {**base["gains"], "K_vel": [1.0]}})
+    assert "the handoff design is for dynamics.order 2; order 3 uses 'margin'" in check(
+        {**ok, "synthesis": {"design": "handoff"}})
+    assert "dynamics.order: must be 1 or 2 or 3, got 4" in check({**base, "dynamics": {"order": 4}})

@@ -67,6 +67,17 @@ class Model(ABC):
 
     #: the designs of FORMULATION 4 written for this model (``config.py`` checks the map's)
     designs: ClassVar[tuple[str, ...]]
+    #: the design of a map that names none
+    default_design: ClassVar[str]
+
+    # ------------------------------------------------- what the map must give (config.py)
+
+    #: how many values each of the map's gains needs (a gain not listed is refused)
+    gain_lengths: ClassVar[dict[str, int]]
+    #: the ``dynamics`` bounds this model reads (another bound given is refused)
+    uses_bounds: ClassVar[tuple[str, ...]]
+    #: the bounds it cannot do without, each with why (appended to the error)
+    needs_bounds: ClassVar[dict[str, str]]
     #: the closed loop is ``zdot = -s z + c`` (``M = -s I``): ``simulate.py`` propagates it
     #: in closed form and its face crossings are formulas (else: matrix exponential and the
     #: bracketing search)

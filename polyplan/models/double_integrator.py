@@ -125,6 +125,10 @@ class DoubleIntegrator(Model):
     design_gain_names = ("K_h", "K_V", "K_vel")
     gain_keys = ("K1", "K2")
     designs = ("paper", "handoff")
+    default_design = "handoff"
+    gain_lengths = {"K_h": 2, "K_V": 2, "K_vel": 1}
+    uses_bounds = ("input_bound", "velocity_bound")
+    needs_bounds = {"velocity_bound": ""}
     closed_form = False
     hands_off = True
     radii = False

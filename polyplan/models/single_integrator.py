@@ -120,6 +120,11 @@ class SingleIntegrator(Model):
     design_gain_names = ("K_h", "K_V")
     gain_keys = ("k",)
     designs = ("paper", "margin")
+    default_design = "margin"
+    gain_lengths = {"K_h": 1, "K_V": 1}
+    uses_bounds = ("input_bound",)
+    needs_bounds = {"input_bound": " (without it the LP is unbounded: the controller could be "
+                                   "scaled up without limit)"}
     closed_form = True
     hands_off = False
     radii = True

@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import block_diag
 
 
 @dataclass(frozen=True)
@@ -51,6 +50,8 @@ class Polytope:
 
     def product(self, other: Polytope) -> Polytope:
         """``self x other``: block-diagonal ``G``, vertices = all pairs."""
+        from scipy.linalg import block_diag
+
         va = np.repeat(self.vertices, len(other.vertices), axis=0)
         vb = np.tile(other.vertices, (len(self.vertices), 1))
         pattern = block_diag(np.ones(self.G.shape), np.ones(other.G.shape)) > 0
