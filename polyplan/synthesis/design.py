@@ -1,13 +1,14 @@
 """The synthesize stage (pure): decomposition + plan + map options -> :class:`Controllers`.
 
 Gains are checked for stable transversal dynamics before any LP is built (FORMULATION
-6). The first-order default is the margin design of FORMULATION 4d: every exit cell is
-solved robustly to the landmark and velocity errors at its design radii (a fraction of the
-largest radii ``rho*``/``delta*`` the cell admits, or absolute radii from the map); goal
-cells keep the nominal design and report how far their equilibrium moves per unit error.
-Each cell is solved in coordinates centred on its centroid (the controllers depend
-only on relative displacements, so the gains are the same and the LP is better
-conditioned); everything stored is in map coordinates.
+6). The map's design (``synthesis.design``, or its model's default) solves each cell: one
+file each in ``synthesis/designs/`` (the paper design, the margin design of 4d, the first-
+order default, and the handoff design of 5b, the second-order default); this module loops
+over the cells, starts the hot-starting solvers cold every :data:`BLOCK` cells, reuses
+refinement's unchanged cells and stores the results. Each cell is solved in coordinates
+centred on its centroid (the controllers depend only on relative displacements, so the
+gains are the same and the LP is better conditioned); everything stored is in map
+coordinates.
 """
 
 from __future__ import annotations
@@ -20,18 +21,15 @@ import numpy as np
 
 from ..cellspec import CellSpec, cell_specs
 from ..entry_set import EntrySet
-from ..errors import DesignError
 from ..geometry.decompose import Decomposition
 from ..models import Model, model_for
 from ..planning import Plan
 from ..poles import check_gains
-from ..tolerances import RADIUS_TOL
-from ..vocab import GOAL, HANDOFF, INFEASIBLE, OPTIMAL, PAPER, DesignKind, Status
-from .entry import Wall, carry_walls, entry_sets, propagation_order, vertices
-from .margins import delta_max, rho_max
+from ..vocab import OPTIMAL, DesignKind, Status
+from .designs import DESIGNS, Setup
+from .entry import Wall
 from .problem import BoxSet
-from .robust import Polytope
-from .solve import CellResult, ConicCache, solve_cell
+from .solve import CellResult, ConicCache
 
 #: Every this many cells (by index) the hot-starting solvers start cold, so that the gains
 #: of a cell depend only on its block, not on the cells before: a parallel run that gives
@@ -75,19 +73,6 @@ def cell_key(spec: CellSpec, entry: EntrySet | None = None) -> tuple:
 
 
 @dataclass
-class Margins:
-    """The radii of one cell (FORMULATION 4d)."""
-
-    rho_max: float | None = None
-    rho_design: float = 0.0
-    delta_max: float | None = None
-    delta_design: float = 0.0
-    goal_offset_per_error: float | None = None
-    violations: list[dict] = field(default_factory=list)
-    goal_offset_per_velocity_error: float | None = None
-
-
-@dataclass
 class Controllers:
     map: str
     order: int
@@ -115,92 +100,6 @@ def _identity(it: Iterable, length: int, label: str) -> Iterable:
     return it
 
 
-def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str) -> dict:
-    what = "landmark-error" if key == "landmark_error" else "velocity-error"
-    msg = (f"cell {cell_id}: synthesis.{key} {asked:.4g} exceeds the largest {what} radius this "
-           f"cell admits ({best:.4g} {at}): lower synthesis.{key}, use 'auto', or split the cell")
-    return {"family": key, "index": None, "amount": asked - best, "vertex": None,
-            "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
-
-
-def _radii_cell(model: Model, local, offset, gains, input_set, velocity_set, weights, syn,
-                design: str, cache: ConicCache) -> tuple[CellResult, Margins]:
-    """FORMULATION 4a (``paper``) or 4d (``margin``) for one cell of a model with
-    :attr:`~polyplan.models.base.Model.radii` (the single integrator: the radii of
-    ``margins.py`` and the goal offsets below are written for its rows, ``u = Y k -
-    (1^T k) x``), in local coordinates."""
-
-    def solve(prob):
-        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
-
-    nominal = model.problem(local, offset, gains, input_set, velocity_set, weights)
-    if local.mode == GOAL:
-        # rho* = 0 exactly: at g the two barriers through g and the CLF force u(g) = 0
-        res = solve(nominal)
-        k = res.block("k")
-        off = float(np.abs(k).sum() / k.sum()) if k.sum() > 0 else None
-        voff = float(1.0 / k.sum()) if k.sum() > 0 else None
-        return res, Margins(0.0, 0.0, 0.0, 0.0, off, goal_offset_per_velocity_error=voff)
-    if design == PAPER:
-        return solve(nominal), Margins(rho_max(nominal, 0.0, cache, syn.solver), 0.0,
-                                       delta_max(nominal, 0.0, cache, syn.solver), 0.0)
-    f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
-    if ve == "auto":
-        rho_d = f * rho_max(nominal, 0.0, cache, syn.solver) if le == "auto" else float(le)
-        d_star = delta_max(nominal, rho_d, cache, syn.solver)
-        delta_d = f * d_star
-        r_star = rho_max(nominal, delta_d, cache, syn.solver)
-    else:
-        delta_d = float(ve)
-        r_star = rho_max(nominal, delta_d, cache, syn.solver)
-        rho_d = f * r_star if le == "auto" else float(le)
-        d_star = delta_max(nominal, rho_d, cache, syn.solver)
-    bad = []
-    if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
-        bad.append(_radius_violation(local.id, "landmark_error", rho_d, r_star,
-                                     f"at velocity_error {delta_d:.4g}"))
-    elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
-        bad.append(_radius_violation(local.id, "velocity_error", delta_d, d_star,
-                                     f"at landmark_error {rho_d:.4g}"))
-    # progress gets room beyond the design radius (half-way to rho*), so that it stays
-    # strictly positive under every error of the design radii, the worst one included
-    res = solve(model.with_errors(nominal, rho_d, delta_d, max(rho_d, 0.5 * (rho_d + r_star))))
-    if bad:
-        res.status = "infeasible"
-    return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
-
-
-def _handoff_cell(model: Model, local: CellSpec, offset, entry: EntrySet, walls: list[Wall],
-                  gains, input_set, velocity_set, weights, syn, cache: ConicCache) -> CellResult:
-    """The handoff design of one cell (FORMULATION 5b), in local coordinates: the rows of
-    4b over the cell's certified set, with an ECBF row per carried wall. Progress first:
-    an exit cell's best ECLF slack ``S_l*`` is found alone, and the design keeps
-    ``S_l <= margin_fraction * S_l*`` (strictly negative, so the exit is reached in finite
-    time) while it minimizes the usual objective."""
-    o4 = np.concatenate([offset, np.zeros(2)])
-    G, h = entry.G, entry.h - entry.G @ o4
-    Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
-    carried = tuple((w.a, w.b - float(w.a @ offset)) for w in walls if w.carried)
-
-    def build(w):
-        return model.problem(local, offset, gains, input_set, velocity_set, w, Q=Q,
-                             walls=carried)
-
-    def solve(prob, tiebreak=True):
-        return solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation,
-                          tiebreak)
-
-    if local.mode == GOAL:
-        return solve(build(weights))
-    best = solve(build({"S_l": 1.0}), tiebreak=False)  # its optimum is wanted, not its gains
-    s_star = float(best.block("S_l")[0])
-    if best.status != OPTIMAL or not s_star < 0:
-        return best
-    prob = build(weights)
-    prob.ub[prob.layout.blocks["S_l"]] = syn.margin_fraction * s_star
-    return solve(prob)
-
-
 def _slacks(res: CellResult, handoff: bool) -> dict:
     """The tight slacks as ``controllers.json`` stores them: ``beta`` (None without a
     progress row), ``S_l``, ``S_b`` and ``S_w`` (empty without velocity rows); the handoff
@@ -214,19 +113,10 @@ def _slacks(res: CellResult, handoff: bool) -> dict:
     return out
 
 
-def design_walls(dec: Decomposition, plan: Plan, spec) -> dict[int, list[Wall]] | None:
-    """The walls of every cell for the handoff design (None for the other designs; the
-    handoff design is for models that hand off, ``config.py`` checks)."""
-    if spec.synthesis.design_for(spec.dynamics.order) != HANDOFF:
-        return None
-    vel = model_for(spec.dynamics.order).velocity_set(spec.dynamics)
-    walls, done = carry_walls(cell_specs(dec, plan), propagation_order(plan), vel.A, vel.b,
-                              spec.gains.K_h)
-    if not done:
-        raise DesignError("the handoff design's walls did not settle around the patrol cycle: "
-                          "the cycle's corners need more room; add cells to it or lower "
-                          "dynamics.velocity_bound", where="synthesis")
-    return walls
+def design_walls(dec: Decomposition, plan: Plan, spec):
+    """What the map's design computes once for the whole map before any cell (the handoff
+    design's walls), or None; a parallel run computes it once for all its workers."""
+    return DESIGNS[spec.synthesis.design_for(spec.dynamics.order)].shared(dec, plan, spec)
 
 
 def design(name: str, dec: Decomposition, plan: Plan, spec,
@@ -251,11 +141,10 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     cache = cache or ConicCache()
     t0, inside0 = time.perf_counter(), cache.inside_seconds()
     specs = cell_specs(dec, plan)
-    entries: dict[int, EntrySet] = {}
-    if kind == HANDOFF:
-        walls = walls if walls is not None else design_walls(dec, plan, spec)
-        entries = entry_sets(specs, walls, velocity_set.A, velocity_set.b, gains["K_h"],
-                             gains["K_vel"])
+    how = DESIGNS[kind]
+    setup = Setup(model, gains, input_set, velocity_set, weights, syn, cache)
+    shared = walls if walls is not None else how.shared(dec, plan, spec)
+    prepared = how.prepare(setup, specs, shared)
     index = range(len(specs)) if cells is None else cells
     cells = []
     reused = 0
@@ -264,7 +153,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
             if i % BLOCK == 0:
                 cache.cold_start()
             cell = specs[i]
-            entry = entries.get(cell.id)
+            entry = how.entry(prepared, cell.id)
             old = None if reuse is None else reuse.get(cell_key(cell, entry))
             if old is not None:
                 cells.append(replace(old, spec=cell))
@@ -273,24 +162,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
             offset = dec.centroids[cell.id]
             local = cell.translated(offset)
             t_cell, s_cell = time.perf_counter(), cache.seconds
-            if model.radii:  # the paper and margin designs, with the radii (4d)
-                res, mg = _radii_cell(model, local, offset, gains, input_set, velocity_set, weights,
-                                      syn, kind, cache)
-            elif entry is not None:  # the handoff design (5b)
-                res, mg = _handoff_cell(model, local, offset, entry, walls[cell.id], gains,
-                                        input_set, velocity_set, weights, syn, cache), Margins()
-                if len(res.problem.sets[0].Q.vertices) <= 4:  # no interior in (x, v)
-                    res.status = INFEASIBLE
-                    mg.violations.append({
-                        "family": "handoff", "index": None, "amount": 0.0, "vertex": None,
-                        "hint": "lower dynamics.velocity_bound or split the cell",
-                        "message": f"cell {cell.id}: its certified set is empty or flat (the "
-                                   "walls carried from the cells after it leave it no states): "
-                                   "lower dynamics.velocity_bound or split the cell"})
-            else:  # the paper design
-                prob = model.problem(local, offset, gains, input_set, velocity_set, weights)
-                res = solve_cell(prob, cache, syn.solver, syn.tiebreak_solver, syn.formulation)
-                mg = Margins()
+            res, mg = how.solve(setup, cell, local, offset, prepared)
             cg = model.stored_gains(res.block)
             slacks = _slacks(res, entry is not None)
             violations = mg.violations + [

@@ -20,12 +20,37 @@ tests cross-check ``rho*`` against bisection on the feasibility of the dual desi
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from ..errors import DesignError
 from .problem import CellProblem
 from .robust import LinearProgram
 from .solve import ConicCache
+
+
+@dataclass
+class Margins:
+    """The radii of one cell (FORMULATION 4d), as the synthesize stage stores them."""
+
+    rho_max: float | None = None
+    rho_design: float = 0.0
+    delta_max: float | None = None
+    delta_design: float = 0.0
+    goal_offset_per_error: float | None = None
+    violations: list[dict] = field(default_factory=list)
+    goal_offset_per_velocity_error: float | None = None
+
+
+def goal_margins(res) -> Margins:
+    """A goal cell's radii: ``rho* = 0`` exactly (at the goal the two barriers through it and
+    the CLF force ``u(g) = 0``), and how far its equilibrium moves per unit landmark error
+    (``||k||_1 / (1^T k)``) and per unit velocity error (``1 / (1^T k)``)."""
+    k = res.block("k")
+    off = float(np.abs(k).sum() / k.sum()) if k.sum() > 0 else None
+    voff = float(1.0 / k.sum()) if k.sum() > 0 else None
+    return Margins(0.0, 0.0, 0.0, 0.0, off, goal_offset_per_velocity_error=voff)
 
 
 def _rows(prob: CellProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

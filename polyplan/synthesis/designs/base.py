@@ -1,0 +1,64 @@
+"""What a design is (:class:`Design`) and what it is given (:class:`Setup`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...cellspec import CellSpec
+from ...entry_set import EntrySet
+from ...models import Model
+from ..margins import Margins
+from ..problem import BoxSet
+from ..solve import CellResult, ConicCache, solve_cell
+
+
+@dataclass
+class Setup:
+    """Everything a design's cells share: the model, the design gains, the input and
+    velocity sets, the cost weights, the map's ``synthesis`` options and the solver cache."""
+
+    model: Model
+    gains: dict[str, list[float]]
+    input_set: BoxSet | None
+    velocity_set: BoxSet | None
+    weights: dict[str, float]
+    syn: Any  # the map's synthesis section
+    cache: ConicCache
+
+    def nominal(self, local: CellSpec, offset: np.ndarray, **options):
+        """The model's rows of the cell (its generator), in local coordinates."""
+        return self.model.problem(local, offset, self.gains, self.input_set, self.velocity_set,
+                                  options.pop("weights", self.weights), **options)
+
+    def solve(self, prob, tiebreak: bool = True) -> CellResult:
+        syn = self.syn
+        return solve_cell(prob, self.cache, syn.solver, syn.tiebreak_solver, syn.formulation,
+                          tiebreak)
+
+
+class Design:
+    """One design of FORMULATION 4."""
+
+    name: str
+
+    def shared(self, dec, plan, spec) -> Any:
+        """What the design computes once for the whole map before any cell, and hands to
+        every worker of a parallel run (None: nothing)."""
+        return None
+
+    def prepare(self, setup: Setup, specs: list[CellSpec], shared: Any) -> Any:
+        """What the cells need, from :meth:`shared`'s value (in each process)."""
+        return None
+
+    def entry(self, prepared: Any, cell_id: int) -> EntrySet | None:
+        """The cell's certified set (FORMULATION 5b), or None."""
+        return None
+
+    def solve(self, setup: Setup, cell: CellSpec, local: CellSpec, offset: np.ndarray,
+              prepared: Any) -> tuple[CellResult, Margins]:
+        """One cell's LP and tie-break, in coordinates centred on ``offset`` (``cell`` in map
+        coordinates, ``local`` translated)."""
+        raise NotImplementedError

@@ -1,0 +1,27 @@
+"""The paper's design (FORMULATION 4a / 4b): one LP per cell and its tie-break. For a model
+with radii (the single integrator) every exit cell also reports its largest error radii
+``rho*``, ``delta*`` (4d), and every goal cell how far its equilibrium moves per error."""
+
+from __future__ import annotations
+
+from ...vocab import GOAL, PAPER
+from ..margins import delta_max, goal_margins, rho_max
+from .base import Design, Margins
+
+
+class PaperDesign(Design):
+    name = PAPER
+
+    def solve(self, setup, cell, local, offset, prepared):
+        nominal = setup.nominal(local, offset)
+        res = setup.solve(nominal)
+        if not setup.model.radii:
+            return res, Margins()
+        if local.mode == GOAL:
+            return res, goal_margins(res)
+        cache, solver = setup.cache, setup.syn.solver
+        return res, Margins(rho_max(nominal, 0.0, cache, solver), 0.0,
+                            delta_max(nominal, 0.0, cache, solver), 0.0)
+
+
+PAPER_DESIGN = PaperDesign()
