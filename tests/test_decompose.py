@@ -208,3 +208,27 @@ def test_cell_angles_and_diameters_at_once_equal_cell_by_cell(data):
     assert np.allclose(diameters(dec.vertices, dec.cells),
                        [diameter(dec.cell_vertices(c))[0] for c in range(len(dec.cells))],
                        rtol=1e-12, atol=0)
+
+
+def test_centroid_far_from_the_origin():
+    # at 1e9 the shoelace products of a 10-unit square cancel to 0 (a division by zero
+    # before): the centroid is then taken about a vertex
+    from polyplan.geometry.decompose import Decomposition
+
+    sq = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], dtype=float) + 1e9
+    dec = Decomposition(sq, ((0, 1, 2, 3),), "cells", None)
+    assert np.allclose(dec.centroids[0], [1e9 + 5, 1e9 + 5], rtol=0, atol=1e-6)
+
+
+@given(environments(max_holes=2), st.sampled_from([1e3, 1e6, 1e8]))
+def test_centroids_move_with_the_map(data, shift):
+    # the cells' centroids (synthesis's local origins, the patrol path's way points) of a
+    # map moved far from the origin are the moved centroids, to round-off of the coordinates
+    from polyplan.geometry.decompose import Decomposition
+
+    env = _env(data)
+    dec = decompose(env, "auto")
+    moved = Decomposition(dec.vertices + shift, dec.cells, dec.method, dec.goal_vertex)
+    size = float(np.ptp(dec.vertices, axis=0).max())
+    assert np.allclose(moved.centroids - shift, dec.centroids, rtol=0,
+                       atol=1e-12 * (shift + size) * 10)

@@ -87,8 +87,12 @@ class Decomposition:
         for c in range(len(self.cells)):
             p = self.cell_vertices(c)
             q = np.roll(p, -1, axis=0)
+            # about a vertex: far from the origin the shoelace products cancel (a 10-unit
+            # square at 1e9 had its centroid 7e7 away, or a division by zero)
+            o = p[0]
+            p, q = p - o, q - o
             w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
-            out[c] = ((p + q) * w[:, None]).sum(axis=0) / (3.0 * w.sum())
+            out[c] = o + ((p + q) * w[:, None]).sum(axis=0) / (3.0 * w.sum())
         return out
 
     def face_midpoint(self, c: int, f: int) -> np.ndarray:
