@@ -15,7 +15,7 @@ from scipy.spatial import HalfspaceIntersection
 
 from polyplan.cellspec import cell_spec
 from polyplan.config import load_map
-from polyplan.synthesis.entry import MU, carry_walls, entry_set, psi_roots, vertices
+from polyplan.synthesis.entry import MU, carry_walls, entry_set, propagation_order, psi_roots, vertices
 from polyplan.synthesis.models import BoxSet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -376,3 +376,40 @@ def test_a_moved_goal_is_not_certified_at_second_order():
     ddec = Decomposition(V, dec.cells, dec.method, dec.goal_vertex)
     f = falsify(ddec, plan, dctrl, 60, np.random.default_rng(0), env.scale, 1.0)
     assert f.crashes > 0 and f.guaranteed_crashes == 0  # the crashes are where it says so
+
+
+def test_a_cell_without_progress_keeps_the_tie_broken_gains():
+    """An exit cell whose progress-first LP finds no progress (here: fig2-order2 with a
+    K_V its cells cannot meet) is reported with that LP's gains after the tie-break (4c:
+    the unique minimum-norm gains), not with whatever vertex the LP solver stopped at
+    (found by review)."""
+    from polyplan.config import load_map
+    from polyplan.geometry import decompose
+    from polyplan.planning import make_plan
+    from polyplan.synthesis.design import design
+    from polyplan.synthesis.designs import Setup
+    from polyplan.synthesis.robust import Polytope
+    from polyplan.synthesis.solve import ConicCache
+
+    cfg = load_map(ROOT / "maps" / "fig2-order2.yaml")
+    spec = cfg.spec.model_copy(update={"gains": cfg.spec.gains.model_copy(
+        update={"K_V": (0.06, 0.5)})})
+    dec = decompose(cfg.environment, "auto", goal=spec.objective.goal)
+    plan = make_plan(dec, cfg.environment, spec.objective)
+    ctrl = design("x", dec, plan, spec)
+    stuck = [c for c in ctrl.cells if c.spec.mode == "exit" and c.status != "optimal"]
+    assert stuck
+    model = ctrl.model
+    setup = Setup(model, model.design_gains(spec.gains), ctrl.input_set, ctrl.velocity_set,
+                  {"S_l": 1.0}, spec.synthesis, ConicCache())
+    walls, _ = carry_walls([c.spec for c in ctrl.cells], propagation_order(plan),
+                           ctrl.velocity_set.A, ctrl.velocity_set.b, spec.gains.K_h)
+    for c in stuck:
+        off = dec.centroids[c.spec.id]
+        e = c.entry_set
+        G, h = e.G, e.h - e.G @ np.concatenate([off, np.zeros(2)])
+        Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
+        carried = tuple((w.a, w.b - float(w.a @ off)) for w in walls[c.spec.id] if w.carried)
+        tied = setup.solve(setup.nominal(c.spec.translated(off), off, Q=Q, walls=carried))
+        assert np.allclose(c.gains["K1"], tied.block("K1").reshape(2, -1), atol=1e-9)
+        assert np.allclose(c.gains["K2"], tied.block("K2").reshape(2, 2), atol=1e-9)

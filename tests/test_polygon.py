@@ -76,3 +76,13 @@ def test_snap_across_joins_exactly_the_points_within_tol(raw, tol):
                     lo, hi = min(gi, gj), max(gi, gj)
                     group = [lo if g == hi else g for g in group]
     assert np.array_equal(out, pts[group])
+
+
+@given(st.sampled_from([0.0, 1e6, 1e9]), st.floats(0.5, 50))
+def test_signed_area_far_from_the_origin(shift, side):
+    # a square of any side, anywhere: its area and orientation (found by review: at 1e9 a
+    # 10-unit square had area 0 about the origin)
+    sq = np.array([[0, 0], [side, 0], [side, side], [0, side]], dtype=float) + shift
+    area = (sq[1, 0] - sq[0, 0]) * (sq[2, 1] - sq[1, 1])  # of the rounded square, exact
+    assert signed_area(sq) == pytest.approx(area, rel=1e-12)
+    assert signed_area(sq[::-1]) == pytest.approx(-area, rel=1e-12)

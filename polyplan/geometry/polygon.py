@@ -217,7 +217,12 @@ def is_collinear_run(u: np.ndarray, v: np.ndarray, w: np.ndarray, tol: float) ->
 
 
 def signed_area(ring: np.ndarray) -> float:
-    x, y = ring[:, 0], ring[:, 1]
+    """The shoelace area (positive counter-clockwise), about the ring's first vertex: far
+    from the origin the products about the origin cancel (a 10-unit square at 1e9 had area
+    0)."""
+    r = np.asarray(ring, dtype=float)
+    r = r - r[0]
+    x, y = r[:, 0], r[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 

@@ -27,7 +27,8 @@ the cell before (around a fan of cells at one reflex vertex), and is carried on 
 is; everything here is geometry, so the sets are computed once, before any LP, from the
 goal (or the patrol cycle) backwards, and a cycle is iterated to its fixed point.
 
-Whether a row is implied is an LP over the leaving states (SciPy's HiGHS). The vertices of
+Whether a row is implied is an LP over the leaving states (HiGHS through the synthesis's
+cached CasADi solvers; the certificate's own check, ``handoff.py``, uses SciPy's). The vertices of
 a set (for the vertex form of the robust LP) are enumerated by brute force over 4-row
 combinations; the certificate enumerates them its own way.
 """
@@ -123,9 +124,12 @@ def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarr
         res = cache.solve("highs", LinearProgram(A, lba, uba, -free, free, -np.asarray(r, float),
                                                  4, pattern))
         if not res.ok:
-            if "nfeasible" in res.status:  # nothing leaves
+            if "nfeasible" in res.status and k == 0:  # nothing leaves (the set, not the row)
                 out[:] = -np.inf
                 return out
+            if "nfeasible" in res.status:  # the solver contradicts itself: carry the wall
+                out[k] = np.inf  # (a wall too many is sound, one too few is not)
+                continue
             raise DesignError(f"cell {spec.id}: the LP over the states leaving the cell failed "
                               f"({res.status})", where="synthesis")
         out[k] = -res.cost

@@ -58,8 +58,8 @@ class HandoffDesign(Design):
         else:
             best = setup.solve(build({"S_l": 1.0}), tiebreak=False)  # its optimum, not gains
             s_star = float(best.block("S_l")[0])
-            if best.status != OPTIMAL or not s_star < 0:
-                res = best
+            if best.status != OPTIMAL or not s_star < 0:  # no progress: its gains are the
+                res = setup.solve(build({"S_l": 1.0}))  # answer, unique (the tie-break, 4c)
             else:
                 prob = build(setup.weights)
                 prob.ub[prob.layout.blocks["S_l"]] = setup.syn.margin_fraction * s_star
