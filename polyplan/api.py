@@ -139,7 +139,7 @@ class Map:
 
     def __repr__(self) -> str:
         env = self.config.environment
-        from .config import describe_objective
+        from .planning import describe_objective
 
         return (f"Map({self.name!r}: {len(env.boundary)} boundary vertices, "
                 f"{len(env.holes)} hole(s), order {self.order}, "

@@ -1329,16 +1329,10 @@ def _map_config(spec: MapSpec, path: Path, base: Path, allow_geometry_outside: b
     return MapConfig(path=path, name=name, spec=spec, environment=env, name_note=note)
 
 
-def describe_objective(obj: ObjectiveSpec) -> str:
-    if obj.kind == "stabilize":
-        return f"stabilize at {fmt_point(obj.goal)}"
-    if obj.around is not None:
-        return f"patrol {obj.patrol_direction} around '{obj.around}'"
-    return f"patrol through {len(obj.waypoints)} waypoints"
-
-
 def describe(cfg: MapConfig) -> str:
     """One line that says what the map is, for ``polyplan validate``."""
+    from .planning import describe_objective
+
     env = cfg.environment
     what = describe_objective(cfg.objective)
     return (f"{cfg.path}: ok — map '{cfg.name}', boundary of {len(env.boundary)} vertices, "

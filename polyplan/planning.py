@@ -264,3 +264,12 @@ def follow(plan: Plan, start: int, steps: int | None = None) -> list[int]:
             break
         out.append(n)
     return out
+
+
+def describe_objective(obj) -> str:
+    """The map's objective in words (``stabilize at (x, y)``, ``patrol ccw around 'h'``)."""
+    if obj.kind == STABILIZE:
+        return f"stabilize at {fmt_point(obj.goal)}"
+    if obj.around is not None:
+        return f"patrol {obj.patrol_direction} around '{obj.around}'"
+    return f"patrol through {len(obj.waypoints)} waypoints"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from . import summaries
-from .config import describe_objective
+from .planning import describe_objective
 from .poles import fmt_poles
 
 

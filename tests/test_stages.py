@@ -286,7 +286,7 @@ def test_the_package_exports_what_it_names():
 MATH = ["geometry.decompose", "geometry.split", "geometry.deform", "geometry.polygon",
         "planning", "cellspec", "poles", "polytope", "entry_set", "handoff", "models",
         "synthesis.design", "synthesis.parallel", "synthesis.entry", "certify", "refine",
-        "simulate", "trajectories", "deformation", "artifacts", "summaries"]
+        "simulate", "trajectories", "deformation", "artifacts", "summaries", "report"]
 
 
 def test_math_modules_import_neither_click_yaml_nor_matplotlib():
