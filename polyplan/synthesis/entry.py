@@ -164,52 +164,47 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
 
     cache = ConicCache()
     with cache.quiet():  # HiGHS may print to fd 1 whatever its options say
-        return _carry(order, by_id, walls, vel_A, vel_b, p1, vmax, skip, passes, seen, cache)
-
-
-def _carry(order, by_id, walls, vel_A, vel_b, p1, vmax, skip, passes, seen, cache):
-    """:func:`carry_walls`'s passes."""
-    for _ in range(passes):
-        changed = False
-        for cid in order:
-            s = by_id[cid]
-            if s.mode != EXIT or s.next_cell is None or cid in skip or s.next_cell in skip:
-                continue
-            nxt = walls[s.next_cell]
-            if seen.get(cid) == len(nxt):
-                continue
-            seen[cid] = len(nxt)
-            G, h, _, _ = _rows(s, walls[cid], vel_A, vel_b, p1)
-            cand = []
-            for w in nxt:
-                cand.append([w.a[0], w.a[1], 0.0, 0.0])
-                cand.append([p1 * w.a[0], p1 * w.a[1], w.a[0], w.a[1]])
-            if not cand:
-                continue
-            rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
-            cand = np.array(cand)
-            top = _leaving_max(s, G, h, cand, cache)
-            # carry on any violation above round-off: a wall too many is always sound, a
-            # wall too few leaves the handoff to the certificate's tolerance
-            tol = ENTRY_TOL * _scale(s, vmax, p1)
-            excess = (top - rhs) / np.linalg.norm(cand, axis=1)
-            bad = excess.reshape(-1, 2).max(axis=1) > tol
-            have = {(w.a.tobytes(), w.b) for w in walls[cid]}
-            for w, fails in zip(nxt, bad, strict=True):
-                if not fails:
+        for _ in range(passes):
+            changed = False
+            for cid in order:
+                s = by_id[cid]
+                if s.mode != EXIT or s.next_cell is None or cid in skip or s.next_cell in skip:
                     continue
-                na = float(np.linalg.norm(w.a))
-                a2 = w.a - MU * na * s.n
-                b2 = w.b + MU * na * s.v0
-                key = (a2.tobytes(), float(b2))
-                if key in have:
+                nxt = walls[s.next_cell]
+                if seen.get(cid) == len(nxt):
                     continue
-                walls[cid].append(Wall(a2, float(b2), w.source, True))
-                have.add(key)
-                changed = True
-        if not changed:
-            return walls, True
-    return walls, False
+                seen[cid] = len(nxt)
+                G, h, _, _ = _rows(s, walls[cid], vel_A, vel_b, p1)
+                cand = []
+                for w in nxt:
+                    cand.append([w.a[0], w.a[1], 0.0, 0.0])
+                    cand.append([p1 * w.a[0], p1 * w.a[1], w.a[0], w.a[1]])
+                if not cand:
+                    continue
+                rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
+                cand = np.array(cand)
+                top = _leaving_max(s, G, h, cand, cache)
+                # carry on any violation above round-off: a wall too many is always sound, a
+                # wall too few leaves the handoff to the certificate's tolerance
+                tol = ENTRY_TOL * _scale(s, vmax, p1)
+                excess = (top - rhs) / np.linalg.norm(cand, axis=1)
+                bad = excess.reshape(-1, 2).max(axis=1) > tol
+                have = {(w.a.tobytes(), w.b) for w in walls[cid]}
+                for w, fails in zip(nxt, bad, strict=True):
+                    if not fails:
+                        continue
+                    na = float(np.linalg.norm(w.a))
+                    a2 = w.a - MU * na * s.n
+                    b2 = w.b + MU * na * s.v0
+                    key = (a2.tobytes(), float(b2))
+                    if key in have:
+                        continue
+                    walls[cid].append(Wall(a2, float(b2), w.source, True))
+                    have.add(key)
+                    changed = True
+            if not changed:
+                return walls, True
+        return walls, False
 
 
 def propagation_order(plan) -> list[int]:

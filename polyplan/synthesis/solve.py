@@ -371,23 +371,28 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     ``tiebreak=False``: the LP's own solution (for an LP whose optimum alone is wanted, not
     its gains: the handoff design's best ECLF slack)."""
     t0 = time.perf_counter()
-    vertex_lp = vertex_program(prob.sets, prob.lb, prob.ub, prob.cost)
-    lp = vertex_lp if formulation == "vertex" else dual_program(prob.sets, prob.lb, prob.ub,
-                                                                 prob.cost)
+    built: dict[str, LinearProgram] = {}
+
+    def vertex_form() -> LinearProgram:  # built once, and only when needed
+        if "vertex" not in built:
+            built["vertex"] = vertex_program(prob.sets, prob.lb, prob.ub, prob.cost)
+        return built["vertex"]
+
+    lp = vertex_form() if formulation == "vertex" else dual_program(prob.sets, prob.lb, prob.ub,
+                                                                    prob.cost)
     out = cache.solve(solver, lp)
     solver_time = out.solver_time
     status = "optimal"
     if not out.ok:
         status = "infeasible"
         lp = _elastic(lp, prob)
-        vertex_lp = _elastic(vertex_lp, prob)
         out = cache.solve(solver, lp)
         solver_time += out.solver_time
-        if not out.ok and lp is not vertex_lp:
+        if not out.ok and formulation != "vertex":
             # the dual relaxation can defeat a solver (CasADi's HiGHS has called one
             # "unbounded", which a sum of non-negative excesses cannot be): the vertex form
             # of the same relaxation has the same theta and optimum
-            lp = vertex_lp
+            lp = _elastic(vertex_form(), prob)
             out = cache.solve(solver, lp)
             solver_time += out.solver_time
         if not out.ok:
@@ -396,21 +401,21 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
                               "for it: bring the gains, the input bound and the map size "
                               "closer to 1", where="synthesis")
     j_star = float(lp.cost @ out.x)
-    # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
-    # constraints on theta are the same in both formulations; the vertex form has no
-    # lambdas, so its QP is several times smaller and faster. The level is one that the
-    # LP's gains reach with their tight slacks: a solver whose J* sits a little below the
-    # exact optimum (within its feasibility tolerance) must not make the QP infeasible, or
-    # the gains would depend on the solver.
-    level = j_star
-    if status == OPTIMAL:
-        level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
     if not tiebreak:
         theta, worst = _tight(prob, out.x[:prob.layout.size])
         return CellResult(prob, status, theta, j_star, float(prob.cost @ theta),
                           time.perf_counter() - t0, solver_time, 0.0,
                           _violations(prob, worst) if status == INFEASIBLE else [])
-    tlp = vertex_lp
+    # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
+    # constraints on theta are the same in both formulations; the vertex form has no
+    # lambdas, so its QP is several times smaller and faster (an infeasible cell's: of the
+    # relaxation). The level is one that the LP's gains reach with their tight slacks: a
+    # solver whose J* sits a little below the exact optimum (within its feasibility
+    # tolerance) must not make the QP infeasible, or the gains would depend on the solver.
+    level = j_star
+    if status == OPTIMAL:
+        level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
+    tlp = vertex_form() if status == OPTIMAL else _elastic(vertex_form(), prob)
     hess = np.zeros(len(tlp.cost))
     hess[:tlp.n_theta][prob.gain_mask] = 2.0
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
