@@ -7,6 +7,7 @@ LP code. ``V(x) = n . x + v0`` and ``h_i(x) = b_i - a_i . x``.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +74,10 @@ def cell_spec(c: int, vertices: np.ndarray, mode: str, exit_face: int | None,
                     mode, exit_face, goal_vertex, next_cell, n, v0, barrier)
 
 
-def cell_specs(dec: Decomposition, plan: Plan) -> list[CellSpec]:
-    """The control problem of every cell; landmarks are the cell's own vertices."""
+def cell_specs(dec: Decomposition, plan: Plan,
+               index: Iterable[int] | None = None) -> list[CellSpec]:
+    """The control problem of every cell (or of the cells at positions ``index`` of the
+    plan, in that order); landmarks are the cell's own vertices."""
+    cells = plan.cells if index is None else [plan.cells[i] for i in index]
     return [cell_spec(p.cell, dec.cell_vertices(p.cell), p.mode, p.exit_face, p.goal_vertex,
-                      p.next_cell) for p in plan.cells]
+                      p.next_cell) for p in cells]

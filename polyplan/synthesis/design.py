@@ -140,19 +140,18 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     weights = syn.weights.model_dump()
     cache = cache or ConicCache()
     t0, inside0 = time.perf_counter(), cache.inside_seconds()
-    specs = cell_specs(dec, plan)
+    index = range(len(plan.cells)) if cells is None else cells
+    specs = cell_specs(dec, plan, index)  # of the cells solved here only (a worker's block)
     how = DESIGNS[kind]
     setup = Setup(model, gains, input_set, velocity_set, weights, syn, cache)
     shared = walls if walls is not None else how.shared(dec, plan, spec)
     prepared = how.prepare(setup, specs, shared)
-    index = range(len(specs)) if cells is None else cells
     cells = []
     reused = 0
     with cache.quiet():  # the chatty solvers, silenced once for the loop
-        for i in progress(index, len(index), "synthesize"):
+        for i, cell in progress(zip(index, specs, strict=True), len(index), "synthesize"):
             if i % BLOCK == 0:
                 cache.cold_start()
-            cell = specs[i]
             entry = how.entry(prepared, cell.id)
             old = None if reuse is None else reuse.get(cell_key(cell, entry))
             if old is not None:

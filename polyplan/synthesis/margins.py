@@ -20,6 +20,7 @@ tests cross-check ``rho*`` against bisection on the feasibility of the dual desi
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,66 +72,105 @@ def _rows(prob: CellProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _abs_bound_rows(m: int, n_before: int, n_total: int, t0: int) -> np.ndarray:
     """``+-k_j - t_j <= 0`` for the gains in columns ``n_before..`` and ``t`` from ``t0``."""
     A = np.zeros((2 * m, n_total))
-    for j in range(m):
-        A[2 * j, n_before + j] = 1.0
-        A[2 * j + 1, n_before + j] = -1.0
-        A[2 * j:2 * j + 2, t0 + j] = -1.0
+    j = np.arange(m)
+    A[2 * j, n_before + j] = 1.0
+    A[2 * j + 1, n_before + j] = -1.0
+    A[2 * j, t0 + j] = A[2 * j + 1, t0 + j] = -1.0
     return A
 
 
-def _pattern(A: np.ndarray, n_rows: int, n_cols: int) -> np.ndarray:
-    """Structural non-zeros: the vertex rows are dense in their first ``n_cols`` columns
-    whatever this cell's numbers, so cells of one shape share one solver."""
+def _frozen(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
+
+
+@functools.lru_cache(maxsize=256)
+def _rho_template(R: int, m: int) -> tuple[np.ndarray, ...]:
+    """What the ``rho*`` LP of ``R`` vertex rows and ``m`` gains has whatever the cell's
+    numbers (built once per shape, read-only): ``A`` without the vertex rows, its
+    structural pattern (the vertex rows dense in ``k', sigma, z``: cells of one shape share
+    one solver), ``uba``, ``lbx``, ``ubx`` and the cost. Columns: ``k'`` (m), ``sigma``,
+    ``z``, ``t`` (m)."""
+    n = 2 * m + 2
+    A = np.zeros((R + 2 * m + 1, n))
+    A[R:R + 2 * m] = _abs_bound_rows(m, 0, n, m + 2)
+    A[-1, m + 2:] = 1.0
     P = A != 0
-    P[:n_rows, :n_cols] = True
-    return P
+    P[:R, :m + 2] = True
+    uba = np.zeros(len(A))
+    uba[-1] = 1.0
+    lbx = np.r_[np.full(m, -np.inf), 0.0, 0.0, np.zeros(m)]
+    cost = np.zeros(n)
+    cost[m + 1] = -1.0
+    return _frozen(A, P, np.full(len(A), -np.inf), uba, lbx, np.full(n, np.inf), cost)
+
+
+@functools.lru_cache(maxsize=256)
+def _delta_template(R: int, m: int) -> tuple[np.ndarray, ...]:
+    """The same for the ``delta*`` LP; columns ``k`` (m), ``t`` (m), ``delta``."""
+    n = 2 * m + 1
+    A = np.zeros((R + 2 * m, n))
+    A[R:] = _abs_bound_rows(m, 0, n, m)
+    P = A != 0
+    P[:R] = True
+    lbx = np.r_[np.full(m, -np.inf), np.zeros(m), 0.0]
+    cost = np.zeros(n)
+    cost[-1] = -1.0
+    return _frozen(A, P, np.full(len(A), -np.inf), lbx, np.full(n, np.inf), cost)
+
+
+class Radii:
+    """The radius LPs of one cell's nominal problem: its rows at the vertices are computed
+    once, for every ``rho*`` and ``delta*`` asked of it."""
+
+    def __init__(self, prob: CellProblem, cache: ConicCache, solver: str = "highs"):
+        self.prob, self.cache, self.solver = prob, cache, solver
+        self.G, self.g0, self.w1 = _rows(prob)
+
+    def rho_max(self, delta: float) -> float:
+        """``rho*`` at the velocity-error radius ``delta`` (one LP, Charnes-Cooper). 0 when
+        even ``rho = 0`` is infeasible or has no room. The LP is always feasible (the zero
+        point), so a solver failure raises :class:`DesignError`."""
+        G, g0, w1 = self.G, self.g0, self.w1
+        R, m = G.shape
+        A0, P, lba, uba, lbx, ubx, cost = _rho_template(R, m)
+        A = A0.copy()
+        A[:R, :m] = G
+        A[:R, m] = g0 + w1 * delta
+        A[:R, m + 1] = w1
+        out = self.cache.solve(self.solver, LinearProgram(A, lba, uba, lbx, ubx, cost,
+                                                          A.shape[1], P))
+        if not out.ok:  # the zero point is feasible and the input rows bound it: a failure
+            raise DesignError(f"the LP of the largest landmark-error radius failed "
+                              f"({out.status})", where=f"cell {self.prob.cell.id}")
+        return max(float(out.x[m + 1]), 0.0) + 0.0  # + 0.0: no -0
+
+    def delta_max(self, rho: float) -> float:
+        """``delta*`` at the landmark-error radius ``rho`` (one LP). 0 when none is."""
+        G, g0, w1 = self.G, self.g0, self.w1
+        R, m = G.shape
+        A0, P, lba, lbx, ubx, cost = _delta_template(R, m)
+        A = A0.copy()
+        A[:R, :m] = G
+        A[:R, m:2 * m] = (rho * w1)[:, None]
+        A[:R, 2 * m] = w1
+        uba = np.zeros(len(A))
+        uba[:R] = -g0
+        out = self.cache.solve(self.solver, LinearProgram(A, lba, uba, lbx, ubx, cost,
+                                                          A.shape[1], P))
+        if not out.ok:
+            return 0.0
+        return max(float(out.x[-1]), 0.0) + 0.0
 
 
 def rho_max(prob: CellProblem, delta: float, cache: ConicCache, solver: str = "highs") -> float:
     """``rho*``: the largest landmark-error radius for which the cell's rows are feasible at
-    the velocity-error radius ``delta`` (one LP, Charnes-Cooper). 0 when even ``rho = 0`` is
-    infeasible or has no room. The LP is always feasible (the zero point), so a solver
-    failure raises :class:`DesignError`."""
-    G, g0, w1 = _rows(prob)
-    m = G.shape[1]
-    # columns: k' (m), sigma, z, t (m)
-    n = 2 * m + 2
-    rows = np.zeros((len(g0), n))
-    rows[:, :m] = G
-    rows[:, m] = g0 + w1 * delta
-    rows[:, m + 1] = w1
-    A = np.vstack([rows, _abs_bound_rows(m, 0, n, m + 2), np.r_[np.zeros(m + 2), np.ones(m)]])
-    uba = np.r_[np.zeros(len(g0) + 2 * m), 1.0]
-    lbx = np.r_[np.full(m, -np.inf), 0.0, 0.0, np.zeros(m)]
-    ubx = np.full(n, np.inf)
-    cost = np.zeros(n)
-    cost[m + 1] = -1.0
-    out = cache.solve(solver, LinearProgram(A, np.full(len(uba), -np.inf), uba, lbx, ubx, cost, n,
-                                            _pattern(A, len(g0), m + 2)))
-    if not out.ok:  # the zero point is feasible and the input rows bound it: a solver failure
-        raise DesignError(f"the LP of the largest landmark-error radius failed ({out.status})",
-                          where=f"cell {prob.cell.id}")
-    return max(float(out.x[m + 1]), 0.0) + 0.0  # + 0.0: no -0
+    the velocity-error radius ``delta`` (:meth:`Radii.rho_max`)."""
+    return Radii(prob, cache, solver).rho_max(delta)
 
 
 def delta_max(prob: CellProblem, rho: float, cache: ConicCache, solver: str = "highs") -> float:
     """``delta*``: the largest velocity-error radius for which the cell's rows are feasible
-    at the landmark-error radius ``rho`` (one LP). 0 when none is."""
-    G, g0, w1 = _rows(prob)
-    m = G.shape[1]
-    # columns: k (m), t (m), delta
-    n = 2 * m + 1
-    rows = np.zeros((len(g0), n))
-    rows[:, :m] = G
-    rows[:, m:2 * m] = (rho * w1)[:, None]
-    rows[:, 2 * m] = w1
-    A = np.vstack([rows, _abs_bound_rows(m, 0, n, m)])
-    uba = np.r_[-g0, np.zeros(2 * m)]
-    lbx = np.r_[np.full(m, -np.inf), np.zeros(m), 0.0]
-    cost = np.zeros(n)
-    cost[-1] = -1.0
-    out = cache.solve(solver, LinearProgram(A, np.full(len(uba), -np.inf), uba, lbx,
-                                            np.full(n, np.inf), cost, n, _pattern(A, len(g0), n)))
-    if not out.ok:
-        return 0.0
-    return max(float(out.x[-1]), 0.0) + 0.0
+    at the landmark-error radius ``rho`` (:meth:`Radii.delta_max`)."""
+    return Radii(prob, cache, solver).delta_max(rho)

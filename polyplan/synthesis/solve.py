@@ -156,27 +156,29 @@ class ConicCache:
             lba = np.append(lba, -np.inf)
             uba = np.append(uba, extra_row[1])
         nr, nc = A.shape
-        cols, rows = np.nonzero(P.T)  # column-major order = CasADi's storage order
-        h_idx = np.array([], dtype=int) if hess_diag is None else np.flatnonzero(hess_diag)
-        key = (plugin, nr, nc, rows.tobytes(), cols.tobytes(), h_idx.tobytes())
+        hess = None if hess_diag is None else hess_diag != 0
+        # the pattern's bytes are the key (hashing them costs less than listing them)
+        key = (plugin, nr, nc, P.tobytes(), None if hess is None else hess.tobytes())
         entry = self._solvers.get(key)
         if entry is None:
+            cols, rows = np.nonzero(P.T)  # column-major order = CasADi's storage order
+            h_idx = np.array([], dtype=int) if hess is None else np.flatnonzero(hess)
             sp_a = ca.Sparsity.triplet(nr, nc, rows.tolist(), cols.tolist())
             sp_h = ca.Sparsity.triplet(nc, nc, h_idx.tolist(), h_idx.tolist())
-            entry = _Entry(plugin, _build(plugin, sp_a, sp_h), sp_a, sp_h)
+            entry = _Entry(plugin, _build(plugin, sp_a, sp_h), sp_a, sp_h, rows, cols, h_idx)
             self._solvers[key] = entry
             self.builds += 1
         elif key in self._cold:  # forget the hot-start state: a fresh solver object
             self._retired += entry.inside()
-            entry = _Entry(plugin, _build(plugin, entry.sp_a, entry.sp_h), entry.sp_a, entry.sp_h)
+            entry = entry.fresh(_build(plugin, entry.sp_a, entry.sp_h), plugin)
             self._solvers[key] = entry
             self._cold.discard(key)
         # The solver's buffer takes the numpy arrays as they are (no casadi.DM per input
         # and per call): the nonzeros of A in CasADi's (column-major) order, the vectors.
-        args = {"a": A[rows, cols], "g": lp.cost, "lba": lba, "uba": uba, "lbx": lp.lbx,
-                "ubx": lp.ubx}
+        args = {"a": A[entry.rows, entry.cols], "g": lp.cost, "lba": lba, "uba": uba,
+                "lbx": lp.lbx, "ubx": lp.ubx}
         if hess_diag is not None:
-            args["h"] = hess_diag[h_idx]
+            args["h"] = hess_diag[entry.h_idx]
         x, cost = np.empty(nc), np.empty(1)
         keep = [np.ascontiguousarray(args[n], dtype=float) for n in entry.names]
         for i, arr in zip(entry.slots, keep, strict=True):
@@ -222,8 +224,10 @@ class _Entry:
 
     INPUTS = ("h", "g", "a", "lba", "uba", "lbx", "ubx")
 
-    def __init__(self, plugin: str, solver, sp_a, sp_h):
+    def __init__(self, plugin: str, solver, sp_a, sp_h, rows: np.ndarray, cols: np.ndarray,
+                 h_idx: np.ndarray):
         self.solver, self.sp_a, self.sp_h = solver, sp_a, sp_h
+        self.rows, self.cols, self.h_idx = rows, cols, h_idx  # the patterns' nonzeros
         with _quiet(plugin in _CHATTY_BUILD):  # the buffer's memory is a new solver instance
             self.buffer, self.trigger = solver.buffer()
         names = solver.name_in()
@@ -232,6 +236,9 @@ class _Entry:
         self.names = [n for n in self.INPUTS if n != "h" or sp_h.nnz() > 0]
         self.slots = [names.index(n) for n in self.names]
 
+    def fresh(self, solver, plugin: str) -> _Entry:
+        """The same patterns with a new solver object (a cold start)."""
+        return _Entry(plugin, solver, self.sp_a, self.sp_h, self.rows, self.cols, self.h_idx)
 
     def inside(self) -> float:
         """Seconds inside the solver over all calls of this object."""

@@ -50,7 +50,8 @@ class Design:
         return None
 
     def prepare(self, setup: Setup, specs: list[CellSpec], shared: Any) -> Any:
-        """What the cells need, from :meth:`shared`'s value (in each process)."""
+        """What the cells ``specs`` (those this call solves: all, or a worker's block) need,
+        from :meth:`shared`'s value (in each process)."""
         return None
 
     def entry(self, prepared: Any, cell_id: int) -> EntrySet | None:

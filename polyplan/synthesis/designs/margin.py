@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from ...tolerances import RADIUS_TOL
 from ...vocab import GOAL, MARGIN
-from ..margins import Margins, delta_max, goal_margins, rho_max
+from ..margins import Margins, Radii, goal_margins
 from .base import Design
 
 
@@ -28,18 +28,19 @@ class MarginDesign(Design):
         nominal = setup.nominal(local, offset)
         if local.mode == GOAL:
             return (res := setup.solve(nominal)), goal_margins(res)
-        syn, cache = setup.syn, setup.cache
+        syn = setup.syn
+        radii = Radii(nominal, setup.cache, syn.solver)
         f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
         if ve == "auto":
-            rho_d = f * rho_max(nominal, 0.0, cache, syn.solver) if le == "auto" else float(le)
-            d_star = delta_max(nominal, rho_d, cache, syn.solver)
+            rho_d = f * radii.rho_max(0.0) if le == "auto" else float(le)
+            d_star = radii.delta_max(rho_d)
             delta_d = f * d_star
-            r_star = rho_max(nominal, delta_d, cache, syn.solver)
+            r_star = radii.rho_max(delta_d)
         else:
             delta_d = float(ve)
-            r_star = rho_max(nominal, delta_d, cache, syn.solver)
+            r_star = radii.rho_max(delta_d)
             rho_d = f * r_star if le == "auto" else float(le)
-            d_star = delta_max(nominal, rho_d, cache, syn.solver)
+            d_star = radii.delta_max(rho_d)
         bad = []
         if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
             bad.append(_radius_violation(local.id, "landmark_error", rho_d, r_star,

@@ -5,7 +5,7 @@ with radii (the single integrator) every exit cell also reports its largest erro
 from __future__ import annotations
 
 from ...vocab import GOAL, PAPER
-from ..margins import delta_max, goal_margins, rho_max
+from ..margins import Radii, goal_margins
 from .base import Design, Margins
 
 
@@ -19,9 +19,8 @@ class PaperDesign(Design):
             return res, Margins()
         if local.mode == GOAL:
             return res, goal_margins(res)
-        cache, solver = setup.cache, setup.syn.solver
-        return res, Margins(rho_max(nominal, 0.0, cache, solver), 0.0,
-                            delta_max(nominal, 0.0, cache, solver), 0.0)
+        radii = Radii(nominal, setup.cache, setup.syn.solver)
+        return res, Margins(radii.rho_max(0.0), 0.0, radii.delta_max(0.0), 0.0)
 
 
 PAPER_DESIGN = PaperDesign()
