@@ -54,6 +54,20 @@ def test_first_order_goal_cell_has_its_equilibrium_at_the_goal():
         assert certify_cell(ctrl, cc).certified
 
 
+def test_a_vertex_a_billionth_from_another_keeps_its_lp():
+    # hypothesis found it: HiGHS drops matrix entries below its small_matrix_value (1e-9 by
+    # default), and this cell's order-2 LP has hundreds in [5e-19, 1e-9]; with them dropped
+    # HiGHS called the dual LP infeasible and failed on the vertex LP ("Not Set")
+    ring = np.array([[2.0, 0.0], [0.0, 1e-9], [0.0, -1.0]])
+    for order in (1, 2):
+        prob = problem(spec(ring, "goal", 0), order)
+        dual, vert = solve(prob, formulation="dual"), solve(prob, formulation="vertex")
+        assert dual.status == vert.status == "optimal", order
+        assert dual.lp_objective == pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9)
+        clp = solve(prob, formulation="vertex", solver="clp")
+        assert dual.lp_objective == pytest.approx(clp.lp_objective, rel=1e-7, abs=1e-9)
+
+
 @given(random_cell(), st.sampled_from([1, 2]))
 def test_dual_and_vertex_formulations_agree(cell, order):
     prob = problem(cell, order)

@@ -16,7 +16,7 @@ solving and the tie-break are shared (``robust.py``, ``solve.py``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -81,6 +81,23 @@ class CellProblem:
     u_dirs: np.ndarray | None = None  # (K, 2): row k's term in u is u_dirs[k] . u
     rho: float = 0.0  # landmark measurement-error radius the rows are robust to (4d)
     delta: float = 0.0  # velocity-error radius the rows are robust to (4d)
+    _slack_rows: list | None = field(default=None, init=False, repr=False, compare=False)
+
+    def slack_rows(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """Which entries of theta are slacks, and per set the rows that have their own slack
+        with that slack's index (each slack enters its row alone, as ``- S``). Computed
+        once per problem: every tight-slack evaluation reads it."""
+        if self._slack_rows is None:
+            slack = np.zeros(self.layout.size, dtype=bool)
+            for b in self.slack_blocks:
+                slack[self.layout.blocks[b]] = True
+            per_set = []
+            for s in self.sets:
+                own = slack & (s.D == -1.0)  # (K, n): row k's own slack
+                has = own.any(axis=1)
+                per_set.append((has, own.argmax(axis=1)[has]))
+            self._slack_rows = [slack, per_set]
+        return self._slack_rows[0], self._slack_rows[1]
 
     @property
     def model(self):

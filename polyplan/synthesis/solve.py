@@ -100,10 +100,13 @@ def _options(plugin: str) -> dict:
         # presolve costs more than it saves on these small LPs; HiGHS's QP solver can cycle
         # on a near-degenerate tie-break QP (a cell with an almost straight corner ran for
         # ever): its iterations are capped, and a capped tie-break falls back to the LP's
-        # gains (solve_cell)
+        # gains (solve_cell). HiGHS drops matrix entries below small_matrix_value (1e-9 by
+        # default): in these cell-local, unit-scaled LPs such entries are real (a vertex
+        # 1e-9 from another), and dropping them made HiGHS call a feasible LP infeasible
+        # or fail ("Not Set"); 1e-12 is the smallest value it accepts
         opts["highs"] = {"output_flag": False, "presolve": "off",
                          "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
-                         "qp_iteration_limit": QP_ITERATION_LIMIT}
+                         "qp_iteration_limit": QP_ITERATION_LIMIT, "small_matrix_value": 1e-12}
     elif plugin == "qrqp":
         opts["print_iter"] = False
         opts["print_header"] = False
@@ -298,15 +301,11 @@ def _tight(prob: CellProblem, theta: np.ndarray):
     """Replace the slack variables by the worst value of their constraint at ``theta`` (each
     slack is its own row's: it enters that row alone, as ``- S``)."""
     t = theta.copy()
-    slack_idx = np.zeros(len(t), dtype=bool)
-    for b in prob.slack_blocks:
-        slack_idx[prob.layout.blocks[b]] = True
+    slack_idx, own = prob.slack_rows()
     t[slack_idx] = 0.0
     worst = worst_values(prob.sets, t)
-    for s, (vals, _) in zip(prob.sets, worst, strict=True):
-        own = slack_idx & (s.D == -1.0)  # (K, n): row k's own slack
-        has = own.any(axis=1)
-        t[own.argmax(axis=1)[has]] = vals[has]
+    for (has, col), (vals, _) in zip(own, worst, strict=True):
+        t[col] = vals[has]
     return t, worst
 
 
