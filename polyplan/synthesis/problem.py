@@ -16,6 +16,7 @@ solving and the tie-break are shared (``robust.py``, ``solve.py``).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,8 +58,9 @@ class Layout:
             start += size
         return Layout(out)
 
-    @property
+    @functools.cached_property
     def size(self) -> int:
+        """The length of theta (the blocks are fixed once laid out; read for every LP)."""
         return max(s.stop for s in self.blocks.values())
 
     def index(self, name: str, i: int = 0) -> int:

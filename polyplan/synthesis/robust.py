@@ -108,9 +108,10 @@ def _norm_rows(sets: list[RobustSet], n_cols: int, t0: int):
             continue
         m = len(s.norm.cols)
         A = np.zeros((2 * m, n_cols))
-        for j, c in enumerate(s.norm.cols):
-            A[2 * j, c], A[2 * j + 1, c] = 1.0, -1.0
-            A[2 * j:2 * j + 2, col + j] = -1.0
+        j = np.arange(m)
+        A[2 * j, s.norm.cols] = 1.0
+        A[2 * j + 1, s.norm.cols] = -1.0
+        A[2 * j, col + j] = A[2 * j + 1, col + j] = -1.0
         blocks.append(A)
         col += m
     if not blocks:

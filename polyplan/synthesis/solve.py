@@ -191,7 +191,8 @@ class ConicCache:
         self.calls += 1
         entry.called = True
         ok, status = True, "SUCCESS"
-        with _quiet(plugin in _CHATTY_CALLS and not self.silenced):
+        chatty = plugin in _CHATTY_CALLS and not self.silenced
+        with _quiet(True) if chatty else contextlib.nullcontext():
             t0 = time.perf_counter()
             try:
                 entry.trigger()
