@@ -78,6 +78,9 @@ TIEBREAK_TOL = 1e-10
 TIEBREAK_RETRY_TOL = 1e-8
 #: A slack above this (relative to the problem's magnitudes) means a constraint fails.
 SLACK_TOL = 1e-9
+#: A row left out of the tie-break QP's working set joins it when the QP's answer violates
+#: it by more than this (relative to ``1 + |its bound|``): the full QP's own accuracy.
+WORKING_SET_TOL = 1e-10
 
 # ---- design radii (synthesis/design.py)
 

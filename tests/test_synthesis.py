@@ -3,11 +3,13 @@ solvers, infeasibility diagnostics."""
 
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from synth_helpers import controllers_for, problem, random_cell, solve, spec
 
 from polyplan.certify import certify_cell
+from polyplan.synthesis import ConicCache
+from polyplan.synthesis.solve import WORKING_SET_ROWS
 
 SQUARE = np.array([(0, 0), (10, 0), (10, 10), (0, 10)], dtype=float)
 
@@ -221,3 +223,46 @@ print(res.status, max(float(np.max(vals)), float(np.max(slacks))))
     assert out.returncode == 0, out.stderr[-2000:]
     status, worst = out.stdout.split()
     assert status == "optimal" and float(worst) <= 1e-9
+
+
+def _full_and_working_set(prob):
+    """The tie-break QP of an optimal cell solved whole and on a working set."""
+    from polyplan.synthesis.robust import LinearProgram, dual_program, vertex_program
+    from polyplan.synthesis.solve import _tiebreak_qp, _tight
+
+    cache = ConicCache()
+    out = cache.solve("highs", dual_program(prob.sets, prob.lb, prob.ub, prob.cost))
+    assume(out.ok)
+    start = out.x[:prob.layout.size]
+    level = max(float(prob.cost @ out.x[:prob.layout.size]),
+                float(prob.cost @ _tight(prob, start)[0])) + 1e-10
+    tlp = vertex_program(prob.sets, prob.lb, prob.ub, prob.cost)
+    hess = np.zeros(len(tlp.cost))
+    hess[:tlp.n_theta][prob.gain_mask] = 2.0
+    qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
+                       tlp.n_theta, tlp.pattern)
+    full = cache.solve("highs", qp, hess_diag=hess, extra_row=(tlp.cost, level))
+    ws = _tiebreak_qp(cache, "highs", qp, hess, (tlp.cost, level), start)
+    return qp, hess, (tlp.cost, level), full, ws, cache
+
+
+@settings(max_examples=25, deadline=None)
+@given(random_cell())
+def test_the_working_set_tie_break_is_the_whole_qp(cell):
+    # second order's vertex form has some 200-700 rows: the working set solves a few dozen;
+    # HiGHS (no hot start) on both, so that the comparison is of the method alone
+    prob = problem(cell, 2)
+    qp, hess, (c, level), full, ws, cache = _full_and_working_set(prob)
+    assert len(qp.A) > WORKING_SET_ROWS
+    assume(full.ok)
+    assert ws.ok
+    scale = 1.0 + np.abs(qp.uba)
+    assert np.max((qp.A @ ws.x - qp.uba) / scale) <= 1e-9  # every row, not only its own
+    assert c @ ws.x <= level + 1e-9 * (1 + abs(level))
+    g = prob.gain_mask
+    assert ws.x[g] @ ws.x[g] == pytest.approx(full.x[g] @ full.x[g], rel=1e-7, abs=1e-10)
+    np.testing.assert_allclose(ws.x[g], full.x[g], atol=1e-5)
+    # and it is a working set: no solver of the whole QP's size was built for it
+    sizes = {key[1] for key in cache._solvers if key[0] == "highs"}
+    assert sum(n >= len(qp.A) for n in sizes) == 1  # the whole QP's own (for the reference)
+

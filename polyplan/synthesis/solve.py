@@ -26,13 +26,18 @@ import numpy as np
 
 from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
-from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL
+from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL, WORKING_SET_TOL
 from ..vocab import EXIT, INFEASIBLE, OPTIMAL
 from .problem import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
 
 #: Iterations of HiGHS's QP solver at most (a tie-break QP needs tens).
 QP_ITERATION_LIMIT = 10_000
+
+#: A tie-break QP of more rows than this is solved on a working set of them
+#: (:func:`_tiebreak_qp`): second order's vertex form enumerates every vertex of the
+#: certified set or of cell x velocity box, some 500 rows for 31 variables.
+WORKING_SET_ROWS = 128
 
 # plugins that print to stdout whatever their options say: when solving, when built
 _CHATTY_CALLS = {"clp", "cbc", "qpoases"}  # qpOASES: its error chains ignore printLevel
@@ -201,6 +206,11 @@ class ConicCache:
             seconds = time.perf_counter() - t0
         self.seconds += seconds
         if not ok:
+            if plugin in _HOTSTARTING:
+                # qpOASES hot-starts from the failed call's state and fails again ("Unable
+                # to perform homotopy as previous QP is not solved"): its next call starts
+                # cold (decided by this call alone: the same in a serial and a parallel run)
+                self._cold.add(key)
             if "process failed" not in status:  # not the solver's verdict: an error
                 return SolveOutcome(np.full(nc, np.nan), False, status, np.nan, seconds)
             status = str(entry.buffer.stats().get("return_status"))
@@ -428,10 +438,16 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
     qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
                        tlp.n_theta, tlp.pattern)
-    tb = cache.solve(tiebreak_solver, qp, hess_diag=hess, extra_row=(tlp.cost, level + tol))
+    start = out.x[:prob.layout.size]
+    tb = _tiebreak_qp(cache, tiebreak_solver, qp, hess, (tlp.cost, level + tol), start)
     if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
-        tb = cache.solve(tiebreak_solver, qp, hess_diag=hess,
-                         extra_row=(tlp.cost, level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))))
+        tb = _tiebreak_qp(cache, tiebreak_solver, qp, hess,
+                          (tlp.cost, level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))), start)
+    if not tb.ok and tiebreak_solver != "highs":
+        # qpOASES fails now and then on second order's semidefinite QPs (its initialisation,
+        # its Cholesky or TQ factorisation); HiGHS's QP solver is the second opinion before
+        # the gains fall back to the LP's own (not tie-broken)
+        tb = _tiebreak_qp(cache, "highs", qp, hess, (tlp.cost, level + tol), start)
     x = tb.x if tb.ok else out.x
     theta, worst = _tight(prob, x[:prob.layout.size])
     objective = float(prob.cost @ theta)
@@ -440,6 +456,55 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
         violations = _violations(prob, worst)
     return CellResult(prob, status, theta, j_star, objective, time.perf_counter() - t0,
                       solver_time, tb.solver_time, violations)
+
+
+def _tiebreak_qp(cache: ConicCache, plugin: str, qp: LinearProgram, hess: np.ndarray,
+                 extra_row: tuple[np.ndarray, float], start: np.ndarray) -> SolveOutcome:
+    """The tie-break QP ``qp`` (with ``extra_row``, the objective's level). One of more than
+    :data:`WORKING_SET_ROWS` rows, whose variables are theta alone, is solved on a working
+    set of its rows: first the ``2 n`` rows tightest at the LP's solution ``start`` and,
+    for every slack, its tightest row (so that no slack is free to run off); then every row
+    that the answer violates joins, until it violates none. A relaxation's optimum that
+    satisfies every row is the optimum of the whole QP (convex; unique in the gains,
+    strictly convex there), so the gains are the same to the solver's accuracy at a
+    fraction of the cost (second order: some 500 rows, 8 ms in qpOASES; a working set of
+    some 60, about 1 ms). An answer that misses a row of its own working set (the solver's
+    fault) falls back to the whole QP. The working sets are chosen from the cell's own
+    numbers, so the gains do not depend on the other cells or on how a parallel run splits
+    them."""
+    A, uba = qp.A, qp.uba
+    rows, nx = A.shape
+    if rows <= WORKING_SET_ROWS or nx != len(start) or np.isfinite(qp.lba).any():
+        return cache.solve(plugin, qp, hess_diag=hess, extra_row=extra_row)
+    scale = 1.0 + np.abs(uba)
+    tight = (uba - A @ start) / scale
+    keep = np.zeros(rows, dtype=bool)
+    keep[np.argsort(tight, kind="stable")[:2 * nx]] = True
+    for j in np.flatnonzero(np.isfinite(qp.ubx) & ~np.isfinite(qp.lbx)):  # the slacks
+        mine = np.flatnonzero(A[:, j] != 0)
+        if len(mine):
+            keep[mine[np.argmin(tight[mine])]] = True
+    seconds = 0.0
+    while True:
+        k = int(keep.sum())
+        # dense: a working set of k rows shares one solver with every other of k rows
+        sub = LinearProgram(A[keep], qp.lba[keep], uba[keep], qp.lbx, qp.ubx, qp.cost,
+                            qp.n_theta, np.ones((k, nx), dtype=bool))
+        res = cache.solve(plugin, sub, hess_diag=hess, extra_row=extra_row)
+        seconds += res.solver_time
+        if not res.ok:
+            break
+        bad = (A @ res.x - uba) / scale > WORKING_SET_TOL
+        own = float(extra_row[0] @ res.x) - extra_row[1]
+        if (bad & keep).any() or own > WORKING_SET_TOL * (1.0 + abs(extra_row[1])):
+            break  # the solver missed a row it was given
+        if not bad.any():
+            res.solver_time = seconds
+            return res
+        keep |= bad
+    full = cache.solve(plugin, qp, hess_diag=hess, extra_row=extra_row)
+    full.solver_time += seconds
+    return full
 
 
 def _violations(prob: CellProblem, worst) -> list[Violation]:
