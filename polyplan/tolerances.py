@@ -81,6 +81,11 @@ SLACK_TOL = 1e-9
 #: A row left out of the tie-break QP's working set joins it when the QP's answer violates
 #: it by more than this (relative to ``1 + |its bound|``): the full QP's own accuracy.
 WORKING_SET_TOL = 1e-10
+#: A tie-break QP that qpOASES cannot initialise is tried again without its entries below
+#: this fraction of their row's largest: round-off of exact zeros (a landmark minus the
+#: vertex of the certified set at that landmark, some 1e-17), on which its initialisation
+#: fails; they move a row by less than this times ``|x|_1`` times the row's largest entry.
+ROUNDOFF_TOL = 1e-14
 
 # ---- design radii (synthesis/design.py)
 

@@ -266,3 +266,40 @@ def test_the_working_set_tie_break_is_the_whole_qp(cell):
     sizes = {key[1] for key in cache._solvers if key[0] == "highs"}
     assert sum(n >= len(qp.A) for n in sizes) == 1  # the whole QP's own (for the reference)
 
+
+
+def test_a_tie_break_qpoases_cannot_initialise_is_solved_without_its_round_off():
+    # benchmarks/synthesize.py's pillar hall (k = 7), handoff design, cell 15: its vertex form
+    # has 828 entries in [1e-17, 1e-12] (round-off of exact zeros); qpOASES's initialisation
+    # failed on them at both levels and HiGHS's QP solver gave 'Not Set', so the cell kept
+    # the LP's gains (|g|^2 0.51071); without them qpOASES solves it (|g|^2 0.50174)
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from synthesize import pillar_hall
+    from synthesize import spec as hall_spec
+
+    from polyplan.geometry import decompose
+    from polyplan.planning import plan_stabilize
+    from polyplan.synthesis.design import design, design_walls
+    from polyplan.synthesis.robust import LinearProgram
+    from polyplan.synthesis.solve import _without_roundoff
+
+    env, goal = pillar_hall(7)
+    dec = decompose(env, "auto", goal)
+    plan = plan_stabilize(dec)
+    sp = hall_spec(2, "handoff")
+    ctrl = design("hall", dec, plan, sp, cells=range(15, 16), walls=design_walls(dec, plan, sp))
+    (cc,) = ctrl.cells
+    g = np.concatenate([cc.gains["K1"].ravel(), cc.gains["K2"].ravel()])
+    assert cc.status == "optimal" and certify_cell(ctrl, cc).certified
+    assert g @ g == pytest.approx(0.5017369216, rel=1e-7)  # tie-broken, not the LP's 0.51071
+    # only round-off goes: entries of 1e-14 of their row's largest and below
+    A = np.array([[1.0, 1e-15, 0.5], [5e-15, 1.0, -1e-13]])
+    qp = LinearProgram(A, np.full(2, -np.inf), np.ones(2), np.zeros(3), np.ones(3), np.zeros(3),
+                       3)
+    clean = _without_roundoff(qp)
+    assert clean.A.tolist() == [[1.0, 0.0, 0.5], [0.0, 1.0, -1e-13]]
+    assert clean.pattern.tolist() == (A != 0).tolist()  # the same solver as the QP's own
+    assert _without_roundoff(clean) is None

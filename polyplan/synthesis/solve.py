@@ -26,7 +26,13 @@ import numpy as np
 
 from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
-from ..tolerances import SLACK_TOL, TIEBREAK_RETRY_TOL, TIEBREAK_TOL, WORKING_SET_TOL
+from ..tolerances import (
+    ROUNDOFF_TOL,
+    SLACK_TOL,
+    TIEBREAK_RETRY_TOL,
+    TIEBREAK_TOL,
+    WORKING_SET_TOL,
+)
 from ..vocab import EXIT, INFEASIBLE, OPTIMAL
 from .problem import CellProblem
 from .robust import LinearProgram, dual_program, vertex_program, worst_values
@@ -443,6 +449,12 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
         tb = _tiebreak_qp(cache, tiebreak_solver, qp, hess,
                           (tlp.cost, level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))), start)
+    clean = None if tb.ok else _without_roundoff(qp)
+    if clean is not None:
+        # qpOASES's initialisation fails on round-off entries (some 1e-17: a landmark minus
+        # the certified set's vertex at that landmark) where HiGHS drops them: the QP
+        # without them, a function of the cell alone (serial = parallel)
+        tb = _tiebreak_qp(cache, tiebreak_solver, clean, hess, (tlp.cost, level + tol), start)
     if not tb.ok and tiebreak_solver != "highs":
         # qpOASES fails now and then on second order's semidefinite QPs (its initialisation,
         # its Cholesky or TQ factorisation); HiGHS's QP solver is the second opinion before
@@ -456,6 +468,17 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
         violations = _violations(prob, worst)
     return CellResult(prob, status, theta, j_star, objective, time.perf_counter() - t0,
                       solver_time, tb.solver_time, violations)
+
+
+def _without_roundoff(qp: LinearProgram) -> LinearProgram | None:
+    """``qp`` with the entries of ``A`` below :data:`ROUNDOFF_TOL` of their row's largest
+    set to zero (the pattern kept), or None if it has none."""
+    A = qp.A
+    tiny = (np.abs(A) <= ROUNDOFF_TOL * np.abs(A).max(axis=1, keepdims=True)) & (A != 0)
+    if not tiny.any():
+        return None
+    return LinearProgram(np.where(tiny, 0.0, A), qp.lba, qp.uba, qp.lbx, qp.ubx, qp.cost,
+                         qp.n_theta, A != 0 if qp.pattern is None else qp.pattern | (A != 0))
 
 
 def _tiebreak_qp(cache: ConicCache, plugin: str, qp: LinearProgram, hess: np.ndarray,
