@@ -303,3 +303,16 @@ def test_a_tie_break_qpoases_cannot_initialise_is_solved_without_its_round_off()
     assert clean.A.tolist() == [[1.0, 0.0, 0.5], [0.0, 1.0, -1e-13]]
     assert clean.pattern.tolist() == (A != 0).tolist()  # the same solver as the QP's own
     assert _without_roundoff(clean) is None
+
+
+@pytest.mark.xfail(strict=True, reason="HiGHS (primal feasibility 1e-10) calls this feasible "
+                   "dual LP infeasible; the elastic LP then needs no excess (J* = 0) and the "
+                   "cell is reported infeasible with no violation. Its neighbour at 1e-9 is "
+                   "test_a_vertex_a_billionth_from_another_keeps_its_lp; with HiGHS's old "
+                   "small_matrix_value (1e-9) this one passed and that one failed")
+def test_a_vertex_a_tenth_of_a_billionth_from_another_keeps_its_lp():
+    ring = np.array([[2.0, 0.0], [0.0, 1e-10], [0.0, -1.0]])
+    prob = problem(spec(ring, "goal", 0), 2)
+    dual, vert = solve(prob, formulation="dual"), solve(prob, formulation="vertex")
+    assert vert.status == "optimal" and vert.lp_objective == pytest.approx(-1.99, rel=1e-7)
+    assert dual.status == "optimal", (dual.status, dual.lp_objective, dual.violations)
