@@ -243,7 +243,7 @@ def _full_and_working_set(prob):
                        tlp.n_theta, tlp.pattern)
     full = cache.solve("highs", qp, hess_diag=hess, extra_row=(tlp.cost, level))
     ws = _tiebreak_qp(cache, "highs", qp, hess, (tlp.cost, level), start)
-    return qp, hess, (tlp.cost, level), full, ws, cache
+    return qp, hess, (tlp.cost, level), full, ws, cache, start
 
 
 @settings(max_examples=25, deadline=None)
@@ -252,7 +252,7 @@ def test_the_working_set_tie_break_is_the_whole_qp(cell):
     # second order's vertex form has some 200-700 rows: the working set solves a few dozen;
     # HiGHS (no hot start) on both, so that the comparison is of the method alone
     prob = problem(cell, 2)
-    qp, hess, (c, level), full, ws, cache = _full_and_working_set(prob)
+    qp, hess, (c, level), full, ws, cache, start = _full_and_working_set(prob)
     assert len(qp.A) > WORKING_SET_ROWS
     assume(full.ok)
     assert ws.ok
@@ -265,6 +265,14 @@ def test_the_working_set_tie_break_is_the_whole_qp(cell):
     # and it is a working set: no solver of the whole QP's size was built for it
     sizes = {key[1] for key in cache._solvers if key[0] == "highs"}
     assert sum(n >= len(qp.A) for n in sizes) == 1  # the whole QP's own (for the reference)
+    # the production path: qpOASES on the working set, against HiGHS on the whole QP
+    from polyplan.synthesis.solve import _tiebreak_qp
+
+    with cache.quiet():
+        qpo = _tiebreak_qp(cache, "qpoases", qp, hess, (c, level), start)
+    if qpo.ok:
+        assert np.max((qp.A @ qpo.x - qp.uba) / scale) <= 1e-9
+        assert qpo.x[g] @ qpo.x[g] == pytest.approx(full.x[g] @ full.x[g], rel=1e-6, abs=1e-10)
 
 
 
@@ -305,14 +313,13 @@ def test_a_tie_break_qpoases_cannot_initialise_is_solved_without_its_round_off()
     assert _without_roundoff(clean) is None
 
 
-@pytest.mark.xfail(strict=True, reason="HiGHS (primal feasibility 1e-10) calls this feasible "
-                   "dual LP infeasible; the elastic LP then needs no excess (J* = 0) and the "
-                   "cell is reported infeasible with no violation. Its neighbour at 1e-9 is "
-                   "test_a_vertex_a_billionth_from_another_keeps_its_lp; with HiGHS's old "
-                   "small_matrix_value (1e-9) this one passed and that one failed")
 def test_a_vertex_a_tenth_of_a_billionth_from_another_keeps_its_lp():
+    # HiGHS (primal feasibility 1e-10) calls this feasible dual LP infeasible; its relaxation
+    # needs no excess, so the LP is solved again with HiGHS's own tolerances (the review
+    # found it: at 1e-9 the old small_matrix_value failed, here the new one did)
     ring = np.array([[2.0, 0.0], [0.0, 1e-10], [0.0, -1.0]])
     prob = problem(spec(ring, "goal", 0), 2)
     dual, vert = solve(prob, formulation="dual"), solve(prob, formulation="vertex")
     assert vert.status == "optimal" and vert.lp_objective == pytest.approx(-1.99, rel=1e-7)
     assert dual.status == "optimal", (dual.status, dual.lp_objective, dual.violations)
+    assert dual.lp_objective == pytest.approx(-1.99, rel=1e-6)

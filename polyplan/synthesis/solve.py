@@ -103,10 +103,18 @@ def _quiet(enabled: bool):
                 os.close(devnull)
 
 
+#: Appended to a plugin's name: the solver with its own default feasibility tolerances
+#: (HiGHS: 1e-7 instead of polyplan's 1e-10), for an LP the strict one calls infeasible
+#: although its relaxation needs no excess (:func:`solve_cell`).
+LOOSE = "/loose"
+
+
 def _options(plugin: str) -> dict:
     # a failed solve raises: success is then known without the call's stats (a dict of
     # some 30 entries built for every call, 60 us: a fifth of a small LP's solve)
     opts = {"error_on_fail": True}
+    loose = plugin.endswith(LOOSE)
+    plugin = plugin.removesuffix(LOOSE)
     if plugin == "highs":
         # presolve costs more than it saves on these small LPs; HiGHS's QP solver can cycle
         # on a near-degenerate tie-break QP (a cell with an almost straight corner ran for
@@ -118,6 +126,9 @@ def _options(plugin: str) -> dict:
         opts["highs"] = {"output_flag": False, "presolve": "off",
                          "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
                          "qp_iteration_limit": QP_ITERATION_LIMIT, "small_matrix_value": 1e-12}
+        if loose:
+            del opts["highs"]["primal_feasibility_tolerance"]
+            del opts["highs"]["dual_feasibility_tolerance"]
     elif plugin == "qrqp":
         opts["print_iter"] = False
         opts["print_header"] = False
@@ -270,7 +281,8 @@ class _Entry:
 def _build(plugin: str, sp_a, sp_h):
     try:
         with _quiet(plugin in _CHATTY_BUILD):
-            return ca.conic("cell", plugin, {"a": sp_a, "h": sp_h}, _options(plugin))
+            return ca.conic("cell", plugin.removesuffix(LOOSE), {"a": sp_a, "h": sp_h},
+                            _options(plugin))
     except RuntimeError as err:
         first = str(err).strip().splitlines()[-1][:200]
         raise ConfigError(f"CasADi cannot create a '{plugin}' solver for this problem "
@@ -408,7 +420,7 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     status = "optimal"
     if not out.ok:
         status = "infeasible"
-        lp = _elastic(lp, prob)
+        base, lp = lp, _elastic(lp, prob)
         out = cache.solve(solver, lp)
         solver_time += out.solver_time
         if not out.ok and formulation != "vertex":
@@ -423,6 +435,15 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
                               f"its relaxation ({out.status}); the problem is too badly scaled "
                               "for it: bring the gains, the input bound and the map size "
                               "closer to 1", where="synthesis")
+        if not _violations(prob, _tight(prob, out.x[:prob.layout.size])[1]):
+            # the relaxation needs no excess: the LP is feasible, and the verdict came from
+            # the solver's tight feasibility tolerance (HiGHS at 1e-10 on a cell with a vertex
+            # 1e-10 from another). Solved again with the solver's own tolerances; its gains
+            # count only if their tight slacks hold (the tie-break then makes them exact)
+            again = cache.solve(solver + LOOSE, base)
+            solver_time += again.solver_time
+            if again.ok and not _violations(prob, _tight(prob, again.x[:prob.layout.size])[1]):
+                lp, out, status = base, again, OPTIMAL
     j_star = float(lp.cost @ out.x)
     if not tiebreak:
         theta, worst = _tight(prob, out.x[:prob.layout.size])
@@ -445,21 +466,34 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
                        tlp.n_theta, tlp.pattern)
     start = out.x[:prob.layout.size]
-    tb = _tiebreak_qp(cache, tiebreak_solver, qp, hess, (tlp.cost, level + tol), start)
+    retry = level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))
+    spent = 0.0
+
+    def attempt(plugin: str, q: LinearProgram, lvl: float, check: bool) -> SolveOutcome:
+        nonlocal spent
+        res = _tiebreak_qp(cache, plugin, q, hess, (tlp.cost, lvl), start)
+        spent += res.solver_time
+        if res.ok and check and not _satisfies(qp, (tlp.cost, lvl), res.x, SLACK_TOL):
+            res.ok = False  # a fallback's answer counts only if it keeps every row
+        return res
+
+    tb = attempt(tiebreak_solver, qp, level + tol, False)
     if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
-        tb = _tiebreak_qp(cache, tiebreak_solver, qp, hess,
-                          (tlp.cost, level + TIEBREAK_RETRY_TOL * max(1.0, abs(j_star))), start)
+        tb = attempt(tiebreak_solver, qp, retry, False)
     clean = None if tb.ok else _without_roundoff(qp)
     if clean is not None:
         # qpOASES's initialisation fails on round-off entries (some 1e-17: a landmark minus
         # the certified set's vertex at that landmark) where HiGHS drops them: the QP
         # without them, a function of the cell alone (serial = parallel)
-        tb = _tiebreak_qp(cache, tiebreak_solver, clean, hess, (tlp.cost, level + tol), start)
+        tb = attempt(tiebreak_solver, clean, level + tol, True)
     if not tb.ok and tiebreak_solver != "highs":
         # qpOASES fails now and then on second order's semidefinite QPs (its initialisation,
         # its Cholesky or TQ factorisation); HiGHS's QP solver is the second opinion before
         # the gains fall back to the LP's own (not tie-broken)
-        tb = _tiebreak_qp(cache, "highs", qp, hess, (tlp.cost, level + tol), start)
+        tb = attempt("highs", qp, level + tol, True)
+        if not tb.ok:
+            tb = attempt("highs", qp, retry, True)
+    tb.solver_time = spent
     x = tb.x if tb.ok else out.x
     theta, worst = _tight(prob, x[:prob.layout.size])
     objective = float(prob.cost @ theta)
@@ -517,9 +551,9 @@ def _tiebreak_qp(cache: ConicCache, plugin: str, qp: LinearProgram, hess: np.nda
         seconds += res.solver_time
         if not res.ok:
             break
-        bad = (A @ res.x - uba) / scale > WORKING_SET_TOL
+        bad = ~((A @ res.x - uba) / scale <= WORKING_SET_TOL)  # NaN counts as violated
         own = float(extra_row[0] @ res.x) - extra_row[1]
-        if (bad & keep).any() or own > WORKING_SET_TOL * (1.0 + abs(extra_row[1])):
+        if (bad & keep).any() or not own <= WORKING_SET_TOL * (1.0 + abs(extra_row[1])):
             break  # the solver missed a row it was given
         if not bad.any():
             res.solver_time = seconds
@@ -528,6 +562,18 @@ def _tiebreak_qp(cache: ConicCache, plugin: str, qp: LinearProgram, hess: np.nda
     full = cache.solve(plugin, qp, hess_diag=hess, extra_row=extra_row)
     full.solver_time += seconds
     return full
+
+
+def _satisfies(qp: LinearProgram, extra_row: tuple[np.ndarray, float], x: np.ndarray,
+               tol: float) -> bool:
+    """Whether ``x`` keeps every row and bound of ``qp`` and ``extra_row`` within ``tol``
+    (relative to ``1 +`` the bound's size; NaN keeps nothing)."""
+    rows = np.vstack([qp.A, extra_row[0]]) @ x
+    hi, lo = np.append(qp.uba, extra_row[1]), np.append(qp.lba, -np.inf)
+    return bool(np.all(rows - hi <= tol * (1.0 + np.abs(hi)))
+                and np.all(lo - rows <= tol * (1.0 + np.abs(lo)))
+                and np.all(x - qp.ubx <= tol * (1.0 + np.abs(qp.ubx)))
+                and np.all(qp.lbx - x <= tol * (1.0 + np.abs(qp.lbx))))
 
 
 def _violations(prob: CellProblem, worst) -> list[Violation]:
