@@ -1293,19 +1293,26 @@ def load_map(path: str | Path, *, allow_geometry_outside: bool = False) -> MapCo
     """Read, validate and clean a map file; raise :class:`ConfigError`/:class:`GeometryError`
     (one line, file and YAML path in the message) on any problem. ``environment.geometry``
     must lie in the map file's folder unless ``allow_geometry_outside``."""
+    from .gcpause import paused
+
     path = Path(path)
-    spec = load_model(MapSpec, path=path, not_mapping=f"the file must be a YAML mapping "
-                      f"{_MAP_KEYS}")
-    return _map_config(spec, path, path.parent, allow_geometry_outside)
+    with paused():  # ~0.3 s of collections on a 6,000-cell map that free nothing
+        spec = load_model(MapSpec, path=path, not_mapping=f"the file must be a YAML mapping "
+                          f"{_MAP_KEYS}")
+        return _map_config(spec, path, path.parent, allow_geometry_outside)
 
 
 def map_from_data(data: Any, path: Path, *, base: Path | None = None,
                   allow_geometry_outside: bool = False) -> MapConfig:
     """Validate an already parsed map document; errors are located at ``path``, and
     ``environment.geometry`` is relative to ``base`` (default: ``path``'s folder)."""
-    spec = load_model(MapSpec, str(path), data=data, not_mapping=f"a map is a mapping "
-                      f"{_MAP_KEYS}")
-    return _map_config(spec, path, path.parent if base is None else base, allow_geometry_outside)
+    from .gcpause import paused
+
+    with paused():
+        spec = load_model(MapSpec, str(path), data=data, not_mapping=f"a map is a mapping "
+                          f"{_MAP_KEYS}")
+        return _map_config(spec, path, path.parent if base is None else base,
+                           allow_geometry_outside)
 
 
 _MAP_KEYS = "(keys such as environment, objective, gains)"

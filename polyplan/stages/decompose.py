@@ -48,12 +48,14 @@ def compute(s: Settings, up: dict[str, Any], ctx) -> Decomposition:
 
 def files(s: Settings, dec: Decomposition, up: dict[str, Any]) -> dict[str, bytes]:
     from .. import artifacts
+    from ..gcpause import paused
 
-    return {
-        "cells.json": json_bytes(artifacts.decomposition_to_json(dec, s.environment)),
-        "summary.md": summary(s, dec).encode(),
-        **figure(s, "cells", lambda: plots.cells_figure(s.environment, dec, s.name)),
-    }
+    with paused():  # the figure's objects on top of the map's: collections that free nothing
+        return {
+            "cells.json": json_bytes(artifacts.decomposition_to_json(dec, s.environment)),
+            "summary.md": summary(s, dec).encode(),
+            **figure(s, "cells", lambda: plots.cells_figure(s.environment, dec, s.name)),
+        }
 
 
 def load(folder: Path) -> Decomposition:

@@ -37,12 +37,14 @@ def compute(s: Settings, up: dict[str, Any], ctx) -> Plan:
 
 def files(s: Settings, plan: Plan, up: dict[str, Any]) -> dict[str, bytes]:
     from .. import artifacts
+    from ..gcpause import paused
 
     dec = up["decompose"]
-    return {
-        "plan.json": json_bytes(artifacts.plan_to_json(plan, dec)),
-        **figure(s, "plan", lambda: plots.plan_figure(s.environment, dec, plan, s.name)),
-    }
+    with paused():  # the figure's objects on top of the map's: collections that free nothing
+        return {
+            "plan.json": json_bytes(artifacts.plan_to_json(plan, dec)),
+            **figure(s, "plan", lambda: plots.plan_figure(s.environment, dec, plan, s.name)),
+        }
 
 
 def load(folder: Path) -> Plan:

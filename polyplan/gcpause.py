@@ -1,0 +1,40 @@
+"""Pause Python's cyclic garbage collector while a map is read and checked.
+
+Reading a large map allocates a few hundred thousand small objects that all stay alive
+(the YAML values, the rings, the triangles, the cells' vertex lists, the merge's edge
+table). Each allocation burst triggers collections, and the full ones walk every live
+object again: on a 6,000-cell map they took ~0.3 s of the 1.6 s of reading and
+validating it, and freed nothing (these objects hold no reference cycles; what they
+drop, reference counting frees at once). :func:`paused` switches the collector off for
+such a phase and back on after it; it changes no result, only when cycles are reclaimed.
+"""
+
+from __future__ import annotations
+
+import gc
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+_LOCK = threading.Lock()
+_depth = 0  # phases in progress (nested, or in several threads)
+_was_enabled = False  # the collector's state when the first of them began
+
+
+@contextmanager
+def paused() -> Iterator[None]:
+    """No cyclic collection inside the ``with`` block (nested blocks and threads are
+    counted: the collector is switched back on, if it was on, when the last one ends)."""
+    global _depth, _was_enabled
+    with _LOCK:
+        if _depth == 0:
+            _was_enabled = gc.isenabled()
+            gc.disable()
+        _depth += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _depth -= 1
+            if _depth == 0 and _was_enabled:
+                gc.enable()
