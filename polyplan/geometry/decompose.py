@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from itertools import chain, repeat
 from math import hypot
 from typing import NamedTuple
 
@@ -174,27 +175,39 @@ def _turn(pu, pv, pw) -> float:
     return -(dx * (pv[1] - pu[1]) - dy * (pv[0] - pu[0])) / length
 
 
-def _reflex_corners(pts, cells, owner, tol) -> set[int]:
+def _reflex_corners(pts, owner, tol, only: set[int] | None = None) -> set[int]:
     """Vertices whose total angle in the free space exceeds pi (within ``tol``): walk the
-    boundary edges (those without a twin) and test the turn at each end."""
-    nxt = {}
+    boundary edges (those without a twin) and test the turn at each end. ``only``: test
+    just these vertices (the others are left out of the answer)."""
+    nxt: dict[int, list[int]] = {}
+    prv: dict[int, list[int]] = {}
     for (u, v) in owner:
         if (v, u) not in owner:
             nxt.setdefault(u, []).append(v)
-    prv = {}
-    for u, vs in nxt.items():
-        for v in vs:
             prv.setdefault(v, []).append(u)
     out = set()
     for v, ws in nxt.items():
         # a touch point has several boundary chains through it; pair each incoming edge with
         # the outgoing one that turns least to the right is overkill here: any reflex pairing
         # marks the vertex, which only affects the merge order, never correctness
+        if only is not None and v not in only:
+            continue
+        pv = pts[v]
         for u in prv.get(v, ()):
+            pu = pts[u]
             for w in ws:
-                if _turn(pts[u], pts[v], pts[w]) < -tol:
+                if _turn(pu, pv, pts[w]) < -tol:
                     out.add(v)
     return out
+
+
+def _edge_owners(cells) -> dict[tuple[int, int], int]:
+    """``{(u, v): cell}`` for every directed edge of every cell, in cell then face order
+    (built in one ``dict(zip(...))``: this is the merge's set-up on ~25,000 triangles)."""
+    tails = list(chain.from_iterable(cells))
+    heads = list(chain.from_iterable(c[1:] + c[:1] for c in cells))
+    ids = list(chain.from_iterable(repeat(ci, len(c)) for ci, c in enumerate(cells)))
+    return dict(zip(zip(tails, heads), ids))
 
 
 def merge_convex(vertices: np.ndarray, cells, tol: float,
@@ -207,34 +220,50 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
     resolve both, so edges with fewer reflex end points are removed first (longest first
     among equals). ``candidates`` (undirected ``(min, max)`` pairs) restricts which shared
     edges may be removed.
+
+    The turn tests are :func:`_turn`'s arithmetic written out in the loop (the same
+    operations in the same order, so the same floats): this loop runs once per shared edge,
+    ~35,000 times on a 6,000-cell map, and a call per test was half of its time.
     """
-    pts = [(float(x), float(y)) for x, y in vertices]
+    pts = np.asarray(vertices, dtype=float).tolist()  # the same floats as float(x), indexed without numpy scalars
     cells = [list(c) for c in cells]
     alive = [True] * len(cells)
-    owner: dict[tuple[int, int], int] = {}
-    for ci, c in enumerate(cells):
-        for k in range(len(c)):
-            owner[(c[k], c[(k + 1) % len(c)])] = ci
+    owner = _edge_owners(cells)
     diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
                  and (candidates is None or (u, v) in candidates)]
-    reflex = _reflex_corners(pts, cells, owner, tol)
+    ends = None if candidates is None else set(chain.from_iterable(diagonals))
+    reflex = _reflex_corners(pts, owner, tol, ends)
     diagonals.sort(key=lambda e: ((e[0] in reflex) + (e[1] in reflex),
                                   -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1])))
+    get = owner.get
     for u, v in diagonals:
-        a, b = owner.get((u, v)), owner.get((v, u))
+        a, b = get((u, v)), get((v, u))
         if a is None or b is None or a == b:
             continue
         ca, cb = cells[a], cells[b]
         ia, ib = ca.index(v), cb.index(u)
+        # ca runs ... u v ..., cb runs ... v u ...: the merged cell turns at u from ca's
+        # vertex before u to cb's vertex after u, and at v from cb's before v to ca's after v
+        pu, pv = pts[u], pts[v]
+        p, w = pts[ca[ia - 2]], pts[cb[(ib + 1) % len(cb)]]
+        dx, dy = w[0] - p[0], w[1] - p[1]
+        length = hypot(dx, dy)
+        if not (-(dx * (pu[1] - p[1]) - dy * (pu[0] - p[0])) / length if length != 0.0
+                else 0.0) > tol:
+            continue
+        p, w = pts[cb[ib - 2]], pts[ca[(ia + 1) % len(ca)]]
+        dx, dy = w[0] - p[0], w[1] - p[1]
+        length = hypot(dx, dy)
+        if not (-(dx * (pv[1] - p[1]) - dy * (pv[0] - p[0])) / length if length != 0.0
+                else 0.0) > tol:
+            continue
         ra = ca[ia:] + ca[:ia]  # v ... u
         rb = cb[ib:] + cb[:ib]  # u ... v
-        if (_turn(pts[ra[-2]], pts[u], pts[rb[1]]) > tol
-                and _turn(pts[rb[-2]], pts[v], pts[ra[1]]) > tol):
-            cells[a] = ra + rb[1:-1]
-            alive[b] = False
-            del owner[(u, v)], owner[(v, u)]
-            for k in range(len(rb) - 1):
-                owner[(rb[k], rb[k + 1])] = a
+        cells[a] = ra + rb[1:-1]
+        alive[b] = False
+        del owner[(u, v)], owner[(v, u)]
+        for k in range(len(rb) - 1):
+            owner[(rb[k], rb[k + 1])] = a
     return [tuple(c) for c, keep in zip(cells, alive, strict=True) if keep]
 
 
