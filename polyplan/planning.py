@@ -42,13 +42,25 @@ class Plan:
 
 
 def adjacency_graph(dec: Decomposition) -> nx.Graph:
+    """The cells' graph; an edge's weight is the length of centroid -> face midpoint ->
+    centroid, computed for all shared faces at once (elementwise, the same floats as face
+    by face) and added in the order of ``dec.adjacency``, which the shortest paths' ties
+    follow."""
     g = nx.Graph()
     g.add_nodes_from(range(len(dec.cells)))
+    adj = dec.adjacency
+    if not adj:
+        return g
     cen = dec.centroids
-    for a in dec.adjacency:
-        m = dec.face_midpoint(a.i, a.face_i)
-        w = float(np.hypot(*(cen[a.i] - m)) + np.hypot(*(cen[a.j] - m)))
-        g.add_edge(a.i, a.j, weight=w, face={a.i: a.face_i, a.j: a.face_j})
+    i, j, fi, fj = (list(col) for col in zip(*adj, strict=True))
+    cells = dec.cells
+    a = [cells[c][f] for c, f in zip(i, fi, strict=True)]
+    b = [cells[c][(f + 1) % len(cells[c])] for c, f in zip(i, fi, strict=True)]
+    m = 0.5 * (dec.vertices[a] + dec.vertices[b])
+    di, dj = cen[i] - m, cen[j] - m
+    w = (np.hypot(di[:, 0], di[:, 1]) + np.hypot(dj[:, 0], dj[:, 1])).tolist()
+    g.add_edges_from((u, v, {"weight": wt, "face": {u: f, v: h}})
+                     for u, v, f, h, wt in zip(i, j, fi, fj, w, strict=True))
     return g
 
 

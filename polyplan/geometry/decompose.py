@@ -80,20 +80,35 @@ class Decomposition:
 
     @cached_property
     def areas(self) -> np.ndarray:
-        return np.array([signed_area(self.cell_vertices(c)) for c in range(len(self.cells))])
+        """:func:`signed_area` of every cell, all cells with as many vertices at once: the
+        same products about the first vertex, each sum a ``matmul`` of a row by a column,
+        which numpy computes with the dot product ``signed_area`` uses, so the same floats
+        (a test compares them on random cells of 3 to 200 vertices)."""
+        out = np.empty(len(self.cells))
+        for pos, ids in _by_size(self.cells).values():
+            r = self.vertices[ids]  # (G, n, 2)
+            r = r - r[:, :1]
+            x, y = r[..., 0], r[..., 1]
+            xy = (x[:, None, :] @ np.roll(y, -1, axis=1)[:, :, None])[:, 0, 0]
+            yx = (np.roll(x, -1, axis=1)[:, None, :] @ y[:, :, None])[:, 0, 0]
+            out[pos] = 0.5 * (xy - yx)
+        return out
 
     @cached_property
     def centroids(self) -> np.ndarray:
+        """The area centroid of every cell, all cells with as many vertices at once (the
+        sums run over each cell's vertices in order, as they would cell by cell: a test
+        compares them with :func:`cell_centroid`)."""
         out = np.empty((len(self.cells), 2))
-        for c in range(len(self.cells)):
-            p = self.cell_vertices(c)
-            q = np.roll(p, -1, axis=0)
+        for pos, ids in _by_size(self.cells).values():
+            p = self.vertices[ids]  # (G, n, 2)
             # about a vertex: far from the origin the shoelace products cancel (a 10-unit
             # square at 1e9 had its centroid 7e7 away, or a division by zero)
-            o = p[0]
-            p, q = p - o, q - o
-            w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
-            out[c] = o + ((p + q) * w[:, None]).sum(axis=0) / (3.0 * w.sum())
+            o = p[:, :1]
+            q = np.roll(p, -1, axis=1) - o
+            p = p - o
+            w = p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1]
+            out[pos] = o[:, 0] + ((p + q) * w[..., None]).sum(axis=1) / (3.0 * w.sum(axis=1))[:, None]
         return out
 
     def face_midpoint(self, c: int, f: int) -> np.ndarray:
@@ -114,15 +129,26 @@ def adjacency(cells) -> tuple[Adjacency, ...]:
     return tuple(sorted(out))
 
 
+def cell_centroid(p: np.ndarray) -> np.ndarray:
+    """The area centroid of one polygon ``(n, 2)`` (what :attr:`Decomposition.centroids`
+    computes for all cells at once)."""
+    q = np.roll(p, -1, axis=0)
+    o = p[0]
+    p, q = p - o, q - o
+    w = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+    return o + ((p + q) * w[:, None]).sum(axis=0) / (3.0 * w.sum())
+
+
 # ----------------------------------------------------------------------- triangulation
 
 
 def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float], int]]:
-    index: dict[tuple[float, float], int] = {}
-    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
-        for p in ring:
-            index.setdefault((float(p[0]), float(p[1])), len(index))
-    return np.array(list(index), dtype=float).reshape(-1, 2), index
+    """The rings' distinct points in ring order (a touch point once, where it first comes)
+    and their ids by ``(x, y)``."""
+    pts = np.concatenate([env.boundary, *(h.vertices for h in env.holes)]).tolist()
+    keys = dict.fromkeys(map(tuple, pts))  # first occurrences, in order
+    index = {k: i for i, k in enumerate(keys)}
+    return np.array(list(keys), dtype=float).reshape(-1, 2), index
 
 
 def triangulate(env: Environment, steiner: dict | None = None
@@ -175,39 +201,65 @@ def _turn(pu, pv, pw) -> float:
     return -(dx * (pv[1] - pu[1]) - dy * (pv[0] - pu[0])) / length
 
 
-def _reflex_corners(pts, owner, tol, only: set[int] | None = None) -> set[int]:
-    """Vertices whose total angle in the free space exceeds pi (within ``tol``): walk the
-    boundary edges (those without a twin) and test the turn at each end. ``only``: test
-    just these vertices (the others are left out of the answer)."""
-    nxt: dict[int, list[int]] = {}
-    prv: dict[int, list[int]] = {}
-    for (u, v) in owner:
-        if (v, u) not in owner:
-            nxt.setdefault(u, []).append(v)
-            prv.setdefault(v, []).append(u)
-    out = set()
-    for v, ws in nxt.items():
-        # a touch point has several boundary chains through it; pair each incoming edge with
-        # the outgoing one that turns least to the right is overkill here: any reflex pairing
-        # marks the vertex, which only affects the merge order, never correctness
-        if only is not None and v not in only:
-            continue
-        pv = pts[v]
-        for u in prv.get(v, ()):
-            pu = pts[u]
-            for w in ws:
-                if _turn(pu, pv, pts[w]) < -tol:
-                    out.add(v)
+def _reflex_corners(vertices: np.ndarray, tails: np.ndarray, heads: np.ndarray, tol: float,
+                    only: set[int] | None = None) -> set[int]:
+    """Vertices whose total angle in the free space exceeds pi (within ``tol``): the
+    boundary edges are the directed edges ``tails -> heads`` without a twin, and a vertex is
+    reflex when the turn from an incoming to an outgoing boundary edge is below ``-tol``.
+    ``only``: test just these vertices (the others are left out of the answer).
+
+    All at once where a vertex has one boundary edge in and one out (nearly all); the turn
+    is :func:`_turn`'s arithmetic, but numpy's ``hypot`` may differ from ``math.hypot`` in
+    the last bit, so a turn within a relative 1e-12 of ``-tol`` is decided by
+    :func:`_turn` itself. Touch points (several boundary chains) are tested pair by pair."""
+    n = len(vertices)
+    bnd = ~np.isin(heads * n + tails, tails * n + heads)
+    bt, bh = tails[bnd], heads[bnd]  # boundary edges bt -> bh
+    n_in, n_out = np.bincount(bh, minlength=n), np.bincount(bt, minlength=n)
+    test = (n_in > 0) & (n_out > 0)
+    if only is not None:
+        mask = np.zeros(n, dtype=bool)
+        mask[np.fromiter(only, dtype=np.int64, count=len(only))] = True
+        test &= mask
+    single = test & (n_in == 1) & (n_out == 1)
+    prev, succ = np.full(n, -1), np.full(n, -1)
+    prev[bh], succ[bt] = bt, bh  # unique at the single vertices
+    V = np.flatnonzero(single)
+    pu, pv, pw = vertices[prev[V]], vertices[V], vertices[succ[V]]
+    dx, dy = pw[:, 0] - pu[:, 0], pw[:, 1] - pu[:, 1]
+    length = np.hypot(dx, dy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        turn = np.where(length == 0.0, 0.0,
+                        -(dx * (pv[:, 1] - pu[:, 1]) - dy * (pv[:, 0] - pu[:, 0])) / length)
+    close = np.abs(turn + tol) <= 1e-12 * (np.abs(turn) + tol)
+    out = set(V[(turn < -tol) & ~close].tolist())
+    pts = vertices.tolist()
+    for v in V[close].tolist():
+        if _turn(pts[prev[v]], pts[v], pts[succ[v]]) < -tol:
+            out.add(v)
+    multi = np.flatnonzero(test & ~single)
+    if len(multi):
+        ins: dict[int, list[int]] = {}
+        outs: dict[int, list[int]] = {}
+        for u, v in zip(bt.tolist(), bh.tolist(), strict=True):
+            outs.setdefault(u, []).append(v)
+            ins.setdefault(v, []).append(u)
+        # a touch point has several boundary chains through it; pairing each incoming edge
+        # with the outgoing one that turns least to the right is overkill here: any reflex
+        # pairing marks the vertex, which only affects the merge order, never correctness
+        for v in multi.tolist():
+            if any(_turn(pts[u], pts[v], pts[w]) < -tol for u in ins[v] for w in outs[v]):
+                out.add(v)
     return out
 
 
-def _edge_owners(cells) -> dict[tuple[int, int], int]:
-    """``{(u, v): cell}`` for every directed edge of every cell, in cell then face order
-    (built in one ``dict(zip(...))``: this is the merge's set-up on ~25,000 triangles)."""
+def _edge_lists(cells) -> tuple[list[int], list[int], list[int]]:
+    """Tails, heads and cells of every directed edge of every cell, in cell then face
+    order."""
     tails = list(chain.from_iterable(cells))
     heads = list(chain.from_iterable(c[1:] + c[:1] for c in cells))
     ids = list(chain.from_iterable(repeat(ci, len(c)) for ci, c in enumerate(cells)))
-    return dict(zip(zip(tails, heads), ids))
+    return tails, heads, ids
 
 
 def merge_convex(vertices: np.ndarray, cells, tol: float,
@@ -225,14 +277,17 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
     operations in the same order, so the same floats): this loop runs once per shared edge,
     ~35,000 times on a 6,000-cell map, and a call per test was half of its time.
     """
-    pts = np.asarray(vertices, dtype=float).tolist()  # the same floats as float(x), indexed without numpy scalars
+    pts = np.asarray(vertices, dtype=float).tolist()  # the floats of float(x), no numpy scalars
     cells = [list(c) for c in cells]
     alive = [True] * len(cells)
-    owner = _edge_owners(cells)
+    tails, heads, ids = _edge_lists(cells)
+    # in one call: ~70,000 edges on 6,000 cells
+    owner = dict(zip(zip(tails, heads, strict=True), ids, strict=True))
     diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
                  and (candidates is None or (u, v) in candidates)]
     ends = None if candidates is None else set(chain.from_iterable(diagonals))
-    reflex = _reflex_corners(pts, owner, tol, ends)
+    reflex = _reflex_corners(np.asarray(vertices, dtype=float), np.array(tails, dtype=np.int64),
+                             np.array(heads, dtype=np.int64), tol, ends)
     diagonals.sort(key=lambda e: ((e[0] in reflex) + (e[1] in reflex),
                                   -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1])))
     get = owner.get
@@ -306,7 +361,7 @@ def diameters(vertices: np.ndarray, cells) -> np.ndarray:
 def _ring_ids(env: Environment, index: dict) -> list[tuple[np.ndarray, list[int]]]:
     """Every ring with the vertex-table ids of its vertices (a touch point, shared by two
     rings, has one id)."""
-    return [(ring, [index[(float(x), float(y))] for x, y in ring])
+    return [(ring, [index[p] for p in map(tuple, ring.tolist())])
             for ring in [env.boundary, *(h.vertices for h in env.holes)]]
 
 
@@ -330,8 +385,6 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
     has a good partner for ``w``), and the segment ``w p`` runs in the free space. The
     triangulation then joins ``w`` to ``p`` by a short edge across the gap instead of a
     long fan to a far corner."""
-    from shapely.geometry import LineString
-
     ring_ids = len(_vertex_table(env)[0])
     bad = np.nonzero(min_angles(vertices, cells) < min_angle)[0]
     reach: dict[int, float] = {}  # ring vertex -> how far its slivers reach
@@ -348,37 +401,44 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
     E = np.array(edges)
     A, B = vertices[E[:, 0]], vertices[E[:, 1]]
     tree = shapely.STRtree(shapely.linestrings(np.stack([A, B], axis=1)))
+    tol = env.tol
+    # For every w at once: the walls nearer than its slivers' far end (the partner the fan
+    # gave w). A query of many points returns, point by point, what a query of each
+    # point alone returns (shapely runs the same query per point), in the same order.
+    W = np.array(wanted)
+    at, cand = tree.query(shapely.points(vertices[W]), predicate="dwithin",
+                          distance=np.array([reach[w] for w in wanted]))
+    keep = (E[cand, 0] != W[at]) & (E[cand, 1] != W[at])
+    at, cand = at[keep], cand[keep]
+    # the nearest point of each candidate edge's line, all pairs at once (the same
+    # arithmetic, pair by pair, as one point at a time)
+    d = B[cand] - A[cand]
+    L2 = np.einsum("ij,ij->i", d, d)
+    keep = L2 > 0  # (cleaned rings have no such edge)
+    at, cand, d, L2 = at[keep], cand[keep], d[keep], L2[keep]
+    pw = vertices[W[at]]
+    t = np.einsum("ij,ij->i", pw - A[cand], d) / L2
+    P = A[cand] + t[:, None] * d
+    dist = np.hypot(*(pw - P).T)
+    ok = ((snap < t) & (t < 1 - snap) & (dist > 10 * tol)
+          & (np.minimum(t, 1 - t) * np.sqrt(L2) > dist))
+    best: dict[int, tuple] = {}  # position in wanted -> the nearest (the first of equals)
+    for i in np.flatnonzero(ok).tolist():
+        k = int(at[i])
+        if k not in best or dist[i] < best[k][0] - tol:
+            best[k] = (float(dist[i]), int(cand[i]), float(t[i]), P[i])
+    if not best:
+        return {}
+    order = sorted(best)  # in the order of wanted, as one by one
     free = env.polygon
     shapely.prepare(free)
-    tol = env.tol
+    segs = shapely.linestrings(np.stack([vertices[W[order]], [best[k][3] for k in order]], axis=1))
     found: dict[tuple[int, int], list[tuple[float, tuple[float, float]]]] = {}
-    for w in wanted:
-        pw = vertices[w]
-        # a wall nearer than the sliver's far end (the partner the fan gave w)
-        cand = tree.query(shapely.points(pw), predicate="dwithin", distance=reach[w])
-        cand = cand[(E[cand, 0] != w) & (E[cand, 1] != w)]
-        if not len(cand):
+    for k, inside in zip(order, shapely.covers(free, segs).tolist(), strict=True):
+        if not inside:
             continue
-        # the nearest point of each candidate edge's line, all at once (in the order of
-        # the candidates: the first of equally near ones wins, as one by one)
-        d = B[cand] - A[cand]
-        L2 = np.einsum("ij,ij->i", d, d)
-        cand, d, L2 = cand[L2 > 0], d[L2 > 0], L2[L2 > 0]  # (cleaned rings have no such edge)
-        t = np.einsum("ij,ij->i", pw - A[cand], d) / L2
-        P = A[cand] + t[:, None] * d
-        dist = np.hypot(*(pw - P).T)
-        ok = ((snap < t) & (t < 1 - snap) & (dist > 10 * tol)
-              & (np.minimum(t, 1 - t) * np.sqrt(L2) > dist))
-        best = None
-        for i in np.flatnonzero(ok):
-            if best is None or dist[i] < best[0] - tol:
-                best = (float(dist[i]), int(cand[i]), float(t[i]), P[i])
-        if best is None:
-            continue
-        dist, e, t, p = best
-        if not free.covers(LineString([pw, p])):
-            continue
-        found.setdefault(edges[e], []).append((t, (float(p[0]), float(p[1]))))
+        _, e, t_k, p = best[k]
+        found.setdefault(edges[e], []).append((t_k, (float(p[0]), float(p[1]))))
     out = {}
     for edge, pts in found.items():
         pts.sort()
@@ -393,6 +453,24 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
 
 
 # ------------------------------------------------------------------------ goal split
+
+
+def _may_contain(vertices: np.ndarray, cells, g: np.ndarray, tol: float) -> np.ndarray:
+    """Per cell: can ``g`` lie within ``tol`` of it, by :func:`halfspaces`' test
+    ``b - a @ g >= -tol`` on every face? All cells with as many vertices at once, with a
+    margin far above the rounding of either computation: only the cells it keeps are
+    tested face by face, exactly as before, so the split does not depend on it (a NaN,
+    from a zero-length face, keeps the cell too)."""
+    out = np.ones(len(cells), dtype=bool)
+    margin = tol + 1e-9 * (1.0 + float(np.abs(vertices).max(initial=0.0)) + float(np.abs(g).max()))
+    for pos, ids in _by_size(cells).values():
+        P = vertices[ids]  # (G, n, 2)
+        d = np.roll(P, -1, axis=1) - P
+        rel = g - P
+        # outward normal (d_y, -d_x) of each face: b - a.g = -(normal . (g - p)) / |normal|
+        slack = -(d[..., 1] * rel[..., 0] - d[..., 0] * rel[..., 1]) / np.hypot(d[..., 0], d[..., 1])
+        out[pos] = ~(slack.min(axis=1) < -margin)
+    return out
 
 
 def split_at_goal(vertices: np.ndarray, cells, goal, tol: float, merge: bool = True,
@@ -411,7 +489,10 @@ def split_at_goal(vertices: np.ndarray, cells, goal, tol: float, merge: bool = T
         return vertices, [tuple(c) for c in cells], nearest
     gid = len(vertices)
     out, fan_edges, touched = [], set(), False
-    for c in cells:
+    for c, maybe in zip(cells, _may_contain(vertices, cells, g, tol), strict=True):
+        if not maybe:  # the goal is farther than tol outside one of its faces
+            out.append(tuple(c))
+            continue
         a, b = halfspaces(vertices[list(c)])
         slack = b - a @ g
         if slack.min() < -tol:

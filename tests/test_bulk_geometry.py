@@ -1,0 +1,125 @@
+"""The bulk (vectorized, batched) geometry gives exactly what the simple one-at-a-time
+code gives (``reference_geometry.py``): the same cells in the same order, the same
+Steiner points, the same floats. A speed-up that changed any of them would change a
+map's ``cells.json`` or ``plan.json``."""
+
+import numpy as np
+import pytest
+import reference_geometry as ref
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import environment_and_goal, environments
+
+from polyplan.geometry import RingInput, build_environment
+from polyplan.geometry import decompose as decompose_fn
+from polyplan.geometry.decompose import (
+    Decomposition,
+    _edge_lists,
+    _reflex_corners,
+    merge_convex,
+    sliver_steiner_points,
+    split_at_goal,
+    triangulate,
+)
+from polyplan.planning import adjacency_graph
+
+
+def pillar_hall(k: int, seed: int = 0, jitter: float = 2.0):
+    """A square hall with a jittered k x k grid of square pillars (the benchmarks' maps)."""
+    rng = np.random.default_rng(seed)
+    side = 10.0 * (k + 1)
+    outer = np.array([(0, 0), (side, 0), (side, side), (0, side)], dtype=float)
+    holes = []
+    for i in range(k):
+        for j in range(k):
+            x = 10 * (i + 1) - 1.5 + rng.uniform(-jitter, jitter)
+            y = 10 * (j + 1) - 1.5 + rng.uniform(-jitter, jitter)
+            holes.append(np.array([(x, y), (x + 3, y), (x + 3, y + 3), (x, y + 3)]))
+    env = build_environment(RingInput("b", outer),
+                            [RingInput(f"h{i}", h, f"p{i}") for i, h in enumerate(holes)])
+    return env, (side - 4.0, side - 4.0)
+
+
+def reference_decompose(env, goal, min_angle):
+    """decompose(env, 'auto', goal, min_angle=...) from the simple functions."""
+    vertices, cells = triangulate(env)
+    cells = ref.merge_convex(vertices, cells, env.tol)
+    steiner = ref.sliver_steiner_points(env, vertices, cells, min_angle) if min_angle else {}
+    if steiner:
+        vertices, cells = triangulate(env, steiner)
+        cells = ref.merge_convex(vertices, cells, env.tol)
+    return ref.split_at_goal(vertices, cells, goal, env.tol)
+
+
+def _same_plan_graph(dec):
+    a, b = adjacency_graph(dec), ref.adjacency_graph(dec)
+    assert list(a.nodes) == list(b.nodes)
+    assert list(a.edges(data=True)) == list(b.edges(data=True))  # order, weights, faces
+    for u in a:  # the neighbour order the shortest paths' ties follow
+        assert list(a.adj[u]) == list(b.adj[u])
+
+
+def _check_bulk(env, goal, min_angle=5.0):
+    vertices, tris = triangulate(env)
+    cells = merge_convex(vertices, tris, env.tol)
+    assert cells == ref.merge_convex(vertices, tris, env.tol)
+    for angle in (min_angle, 20.0):
+        assert sliver_steiner_points(env, vertices, cells, angle) == \
+            ref.sliver_steiner_points(env, vertices, cells, angle)
+    owner = {}
+    for ci, c in enumerate(tris):
+        for k in range(3):
+            owner[(c[k], c[(k + 1) % 3])] = ci
+    tails, heads, _ = _edge_lists(tris)
+    for tol in (env.tol, 0.0, 1e-3 * env.scale):
+        assert _reflex_corners(vertices, np.array(tails), np.array(heads), tol) == \
+            ref.reflex_corners([tuple(p) for p in vertices.tolist()], owner, tol)
+    v, c, g = split_at_goal(vertices, cells, goal, env.tol)
+    rv, rc, rg = ref.split_at_goal(vertices, cells, goal, env.tol)
+    assert (c, g) == (rc, rg) and np.array_equal(v, rv)
+    dec = decompose_fn(env, "auto", goal=goal, min_angle=min_angle)
+    rv, rc, rg = reference_decompose(env, goal, min_angle)
+    assert dec.cells == tuple(tuple(x) for x in rc) and dec.goal_vertex == rg
+    assert np.array_equal(dec.vertices, rv)
+    assert np.array_equal(dec.areas, ref.areas(dec))
+    assert np.array_equal(dec.centroids, ref.centroids(dec))
+    _same_plan_graph(dec)
+
+
+@settings(max_examples=60, deadline=None)
+@given(environments(max_holes=4), st.floats(0, 1))
+def test_bulk_geometry_equals_the_simple_code_on_random_maps(data, s):
+    env, goal = environment_and_goal(data, s)
+    _check_bulk(env, goal)
+
+
+@pytest.mark.parametrize("k, seed, jitter", [(6, 0, 2.0), (9, 3, 3.2), (12, 7, 2.0)])
+def test_bulk_geometry_equals_the_simple_code_on_pillar_halls(k, seed, jitter):
+    # the benchmark maps: hundreds of cells, slivers between near pillars (Steiner points)
+    env, goal = pillar_hall(k, seed, jitter)
+    _check_bulk(env, goal)
+
+
+@pytest.mark.parametrize("goal", [(0.0, 0.0), (35.0, 0.0), (20.0, 20.0), (35.0, 35.0)])
+def test_split_at_the_goal_on_a_vertex_an_edge_and_inside(goal):
+    env, _ = pillar_hall(3, 1)
+    vertices, tris = triangulate(env)
+    for cells in (tris, merge_convex(vertices, tris, env.tol)):
+        v, c, g = split_at_goal(vertices, cells, goal, env.tol)
+        rv, rc, rg = ref.split_at_goal(vertices, cells, goal, env.tol)
+        assert (c, g) == (rc, rg) and np.array_equal(v, rv)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(3, 200), st.integers(1, 30), st.sampled_from([0.0, 1e3, -3e6, 1e9]),
+       st.sampled_from([1e-3, 1.0, 1e4]), st.integers(0, 2**32 - 1))
+def test_areas_and_centroids_of_many_cells_equal_cell_by_cell(n, count, shift, size, seed):
+    # random (not even convex) polygons: the products and their sums, in bulk, are the
+    # same floats as cell by cell
+    rng = np.random.default_rng(seed)
+    vertices = rng.normal(size=(n * count, 2)) * size + shift
+    cells = tuple(tuple(range(i * n, (i + 1) * n)) for i in range(count))
+    cells += ((0, 1, 2),)  # and a group of another size
+    dec = Decomposition(vertices, cells, "cells")
+    assert np.array_equal(dec.areas, ref.areas(dec))
+    assert np.array_equal(dec.centroids, ref.centroids(dec))
