@@ -203,3 +203,51 @@ def adjacency_graph(dec) -> nx.Graph:
         w = float(np.hypot(*(cen[a.i] - m)) + np.hypot(*(cen[a.j] - m)))
         g.add_edge(a.i, a.j, weight=w, face={a.i: a.face_i, a.j: a.face_j})
     return g
+
+
+def node_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """Insert into each ring the vertices of *other* rings that lie inside one of its edges,
+    so that rings which touch at a point share that point as a vertex."""
+    segs, owner = [], []
+    for r_id, r in enumerate(rings):
+        nxt = np.roll(r, -1, axis=0)
+        for e in range(len(r)):
+            segs.append((r[e], nxt[e]))
+            owner.append((r_id, e))
+    if not segs:
+        return rings
+    seg_arr = np.array(segs)
+    lines = shapely.linestrings(seg_arr)
+    tree = shapely.STRtree(lines)
+    all_pts = [(r_id, p) for r_id, r in enumerate(rings) for p in r]
+    pts = shapely.points(np.array([p for _, p in all_pts]))
+    p_idx, s_idx = tree.query(pts, predicate="dwithin", distance=tol)
+    inserts: dict[tuple[int, int], list[np.ndarray]] = {}
+    for pi, si in zip(p_idx, s_idx, strict=True):
+        r_id, p = all_pts[pi]
+        sr, se = owner[si]
+        if sr == r_id:
+            continue
+        a, b = seg_arr[si]
+        if np.hypot(*(p - a)) <= tol or np.hypot(*(p - b)) <= tol:
+            continue
+        inserts.setdefault((sr, se), []).append(p)
+    if not inserts:
+        return rings
+    out = []
+    for r_id, r in enumerate(rings):
+        new = []
+        for e in range(len(r)):
+            new.append(r[e])
+            extra = inserts.get((r_id, e))
+            if extra:
+                a = r[e]
+                d = r[(e + 1) % len(r)] - a
+                extra = sorted({tuple(p) for p in extra}, key=lambda p: np.dot(np.subtract(p, a), d))
+                new.extend(np.array(extra))
+        out.append(np.array(new))
+    return out
+
+
+def signed_area_of(ring) -> float:
+    return signed_area(ring)

@@ -123,3 +123,90 @@ def test_areas_and_centroids_of_many_cells_equal_cell_by_cell(n, count, shift, s
     dec = Decomposition(vertices, cells, "cells")
     assert np.array_equal(dec.areas, ref.areas(dec))
     assert np.array_equal(dec.centroids, ref.centroids(dec))
+
+
+# ------------------------------------------------------------------- ring cleaning
+
+
+def _raw_rings(data):
+    b, holes = data
+    return [np.asarray(r.vertices, dtype=float) for r in [b, *holes]]
+
+
+@settings(max_examples=80, deadline=None)
+@given(environments(max_holes=4))
+def test_ring_cleaning_in_bulk_equals_ring_by_ring(data):
+    # noisy rings (duplicates, closing points, collinear runs, touch points): every bulk
+    # step gives the arrays the ring-by-ring walk gives
+    from polyplan.geometry.polygon import (
+        _drop_all_collinear,
+        _drop_all_duplicates,
+        _drop_collinear,
+        _drop_duplicates,
+        _node_rings,
+        map_scale,
+        ring_areas,
+        snap_across,
+    )
+    from polyplan.tolerances import geom_tol
+
+    rings = _raw_rings(data)
+    tol = geom_tol(map_scale(rings[0]))
+    for r in (_drop_all_duplicates(rings, tol), [_drop_duplicates(x, tol) for x in rings]):
+        assert all(x.shape[1:] == (2,) for x in r)
+    a, b = _drop_all_duplicates(rings, tol), [_drop_duplicates(x, tol) for x in rings]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    rings = _drop_all_duplicates(snap_across(a, tol), tol)
+    noded, ref_noded = _node_rings(rings, tol), ref.node_rings(rings, tol)
+    assert all(np.array_equal(x, y) for x, y in zip(noded, ref_noded, strict=True))
+    count: dict = {}
+    for i, ring in enumerate(noded):
+        for p in ring:
+            count.setdefault(tuple(p), set()).add(i)
+    shared = {p for p, ids in count.items() if len(ids) > 1}
+    a = _drop_all_collinear(noded, tol)
+    b = [_drop_collinear(x, tol, shared) for x in noded]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert ring_areas(a) == [ref.signed_area_of(x) for x in a]
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.lists(st.tuples(st.integers(-4, 4), st.integers(-4, 4)), min_size=3,
+                         max_size=7), min_size=1, max_size=5),
+       st.sampled_from([1e-9, 0.5, 2.0]))
+def test_ring_checks_at_once_agree_with_ring_by_ring(raw, tol):
+    # small integer rings: self-intersecting, collinear, degenerate, valid; the bulk check
+    # passes exactly when every ring passes check by check (which then says why not)
+    from polyplan.errors import GeometryError
+    from polyplan.geometry.polygon import RingInput, _check_ring, _rings_pass
+
+    rings = [np.array(r, dtype=float) for r in raw]
+    ok = True
+    for i, ring in enumerate(rings):
+        try:
+            _check_ring(RingInput(f"r{i}", ring), ring, tol)
+        except GeometryError:
+            ok = False
+    assert _rings_pass(rings, tol) == ok
+
+
+@settings(max_examples=40, deadline=None)
+@given(environments(max_holes=4))
+def test_the_free_space_polygon_is_the_one_from_its_rings(data):
+    from shapely.geometry import Polygon
+
+    env = build_environment(*data) if _builds(data) else None
+    if env is None:
+        return
+    direct = Polygon(env.boundary, [h.vertices for h in env.holes])
+    assert env.polygon.wkb == direct.wkb
+
+
+def _builds(data) -> bool:
+    from polyplan.errors import GeometryError
+
+    try:
+        build_environment(*data)
+    except GeometryError:
+        return False
+    return True

@@ -28,6 +28,7 @@ from .polygon import (
     fmt_point,
     halfspaces,
     signed_area,
+    signed_areas,
     snap_across,
 )
 
@@ -80,18 +81,11 @@ class Decomposition:
 
     @cached_property
     def areas(self) -> np.ndarray:
-        """:func:`signed_area` of every cell, all cells with as many vertices at once: the
-        same products about the first vertex, each sum a ``matmul`` of a row by a column,
-        which numpy computes with the dot product ``signed_area`` uses, so the same floats
-        (a test compares them on random cells of 3 to 200 vertices)."""
+        """:func:`signed_area` of every cell (:func:`signed_areas`: the cells with as many
+        vertices at once, the same floats)."""
         out = np.empty(len(self.cells))
         for pos, ids in _by_size(self.cells).values():
-            r = self.vertices[ids]  # (G, n, 2)
-            r = r - r[:, :1]
-            x, y = r[..., 0], r[..., 1]
-            xy = (x[:, None, :] @ np.roll(y, -1, axis=1)[:, :, None])[:, 0, 0]
-            yx = (np.roll(x, -1, axis=1)[:, None, :] @ y[:, :, None])[:, 0, 0]
-            out[pos] = 0.5 * (xy - yx)
+            out[pos] = signed_areas(self.vertices[ids])
         return out
 
     @cached_property

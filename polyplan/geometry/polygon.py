@@ -55,7 +55,12 @@ class Environment:
 
     @cached_property
     def polygon(self) -> Polygon:
-        return Polygon(self.boundary, [h.vertices for h in self.holes])
+        """The free space (the holes' rings made in one call: the same polygon as
+        ``Polygon(boundary, holes)``, without a ring object built per hole)."""
+        if not self.holes:
+            return Polygon(self.boundary)
+        holes = _linearrings([h.vertices for h in self.holes])
+        return shapely.polygons(shapely.linearrings(self.boundary), holes=holes)
 
     @property
     def area(self) -> float:
@@ -146,30 +151,25 @@ def snap_across(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
 def _node_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
     """Insert into each ring the vertices of *other* rings that lie inside one of its edges,
     so that rings which touch at a point share that point as a vertex."""
-    segs, owner = [], []
-    for r_id, r in enumerate(rings):
-        nxt = np.roll(r, -1, axis=0)
-        for e in range(len(r)):
-            segs.append((r[e], nxt[e]))
-            owner.append((r_id, e))
-    if not segs:
+    if not rings or not sum(len(r) for r in rings):
         return rings
-    seg_arr = np.array(segs)
-    lines = shapely.linestrings(seg_arr)
-    tree = shapely.STRtree(lines)
-    all_pts = [(r_id, p) for r_id, r in enumerate(rings) for p in r]
-    pts = shapely.points(np.array([p for _, p in all_pts]))
-    p_idx, s_idx = tree.query(pts, predicate="dwithin", distance=tol)
+    sizes = [len(r) for r in rings]
+    ring_of = np.repeat(np.arange(len(rings)), sizes)  # the ring of each point and edge
+    edge_of = np.concatenate([np.arange(n) for n in sizes])
+    seg_arr = np.concatenate([np.stack([r, np.roll(r, -1, axis=0)], axis=1) for r in rings])
+    all_pts = np.concatenate(rings)
+    tree = shapely.STRtree(shapely.linestrings(seg_arr))
+    p_idx, s_idx = tree.query(shapely.points(all_pts), predicate="dwithin", distance=tol)
+    # every point is within tol of its own ring's two edges: only the others can be a
+    # touch (in query order, as the loop over all pairs met them)
+    other = ring_of[p_idx] != ring_of[s_idx]
     inserts: dict[tuple[int, int], list[np.ndarray]] = {}
-    for pi, si in zip(p_idx, s_idx, strict=True):
-        r_id, p = all_pts[pi]
-        sr, se = owner[si]
-        if sr == r_id:
-            continue
+    for pi, si in zip(p_idx[other].tolist(), s_idx[other].tolist(), strict=True):
+        p = all_pts[pi]
         a, b = seg_arr[si]
         if np.hypot(*(p - a)) <= tol or np.hypot(*(p - b)) <= tol:
             continue
-        inserts.setdefault((sr, se), []).append(p)
+        inserts.setdefault((int(ring_of[si]), int(edge_of[si])), []).append(p)
     if not inserts:
         return rings
     out = []
@@ -204,6 +204,62 @@ def _drop_collinear(ring: np.ndarray, tol: float, keep: set[tuple[float, float]]
             else:
                 i += 1
     return np.array(pts, dtype=float)
+
+
+def _neighbours(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All rings' points in one array, with each point's ring and the positions of its
+    predecessor and successor in its ring (cyclic): the per-vertex tests of all rings at
+    once, with no numpy call per ring."""
+    sizes = np.array([len(r) for r in rings], dtype=np.int64)
+    pts = np.concatenate(rings).reshape(-1, 2).astype(float, copy=False)
+    ring_of = np.repeat(np.arange(len(rings)), sizes)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    pos = np.arange(len(pts))
+    nxt, prv = pos + 1, pos - 1
+    nonempty = sizes > 0
+    first, last = starts[nonempty], (starts + sizes - 1)[nonempty]
+    nxt[last], prv[first] = first, last
+    return pts, ring_of, prv, nxt
+
+
+def _drop_all_duplicates(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """:func:`_drop_duplicates` of every ring. Most rings have no closing point and no
+    repeated one: the distances it tests (to the next point, and last to first) are computed
+    for all rings at once, and only the rings where one is within ``tol`` are walked."""
+    if not rings:
+        return []
+    pts, ring_of, _, nxt = _neighbours(rings)
+    step = np.hypot(*(pts[nxt] - pts).T)
+    walk = np.zeros(len(rings), dtype=bool)
+    walk[ring_of[~(step > tol)]] = True  # (a NaN is walked too)
+    return [_drop_duplicates(r, tol) if walk[i] or len(r) < 2
+            else np.array(r, dtype=float).reshape(-1, 2) for i, r in enumerate(rings)]
+
+
+def _drop_all_collinear(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """:func:`_drop_collinear` of every ring, the touch points kept. The distance test of
+    :func:`is_collinear_run` is computed for every vertex of every ring at once (the same
+    arithmetic); only the rings with a vertex that passes it are walked."""
+    if not rings:
+        return []
+    pts, ring_of, prv, nxt = _neighbours(rings)
+    u, w = pts[prv], pts[nxt]
+    d = w - u
+    length = np.hypot(d[:, 0], d[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dist = np.abs(d[:, 0] * (pts[:, 1] - u[:, 1]) - d[:, 1] * (pts[:, 0] - u[:, 0])) / length
+    walk = np.zeros(len(rings), dtype=bool)
+    walk[ring_of[~(length <= tol) & ~(dist > tol)]] = True  # (a NaN is walked too)
+    if not walk.any():
+        return [np.array(r, dtype=float) for r in rings]
+    # Touch points (a vertex shared by two rings) must survive collinear-vertex removal.
+    count: dict[tuple[float, float], set[int]] = {}
+    for r_id, ring in enumerate(rings):
+        for p in map(tuple, ring.tolist()):  # the floats of tuple(p), as dict keys
+            count.setdefault(p, set()).add(r_id)
+    shared = {p for p, ids in count.items() if len(ids) > 1}
+    return [_drop_collinear(r, tol, shared) if walk[i] else np.array(r, dtype=float)
+            for i, r in enumerate(rings)]
 
 
 def is_collinear_run(u: np.ndarray, v: np.ndarray, w: np.ndarray, tol: float) -> bool:
@@ -266,6 +322,70 @@ def _check_ring(r: RingInput, ring: np.ndarray, tol: float) -> None:
                         where=r.where)
 
 
+def _linearrings(rings: list[np.ndarray]) -> np.ndarray:
+    """``[LinearRing(r) for r in rings]`` in one call (the same coordinates)."""
+    if not rings:
+        return np.empty(0, dtype=object)
+    coords = np.concatenate(rings)
+    index = np.repeat(np.arange(len(rings)), [len(r) for r in rings])
+    return shapely.linearrings(coords, indices=index)
+
+
+def _polygons(rings: list[np.ndarray]) -> np.ndarray:
+    """``[Polygon(r) for r in rings]`` in one call (the same coordinates, so the same
+    polygons)."""
+    return shapely.polygons(_linearrings(rings))
+
+
+def _by_size(rings: list[np.ndarray]) -> dict[int, list[int]]:
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rings):
+        groups.setdefault(len(r), []).append(i)
+    return groups
+
+
+def signed_areas(P: np.ndarray) -> np.ndarray:
+    """:func:`signed_area` of ``G`` polygons of ``n`` vertices each, ``P`` of shape
+    ``(G, n, 2)``, at once: the same products about the first vertex, each sum a ``matmul``
+    of a row by a column, which numpy computes with the dot product ``signed_area`` uses,
+    so the same floats (a test compares them on random polygons of 3 to 200 vertices)."""
+    r = np.asarray(P, dtype=float)
+    r = r - r[:, :1]
+    x, y = r[..., 0], r[..., 1]
+    xy = (x[:, None, :] @ np.roll(y, -1, axis=1)[:, :, None])[:, 0, 0]
+    yx = (np.roll(x, -1, axis=1)[:, None, :] @ y[:, :, None])[:, 0, 0]
+    return 0.5 * (xy - yx)
+
+
+def ring_areas(rings: list[np.ndarray]) -> list[float]:
+    """:func:`signed_area` of every ring (:func:`signed_areas`, rings of a size at once)."""
+    out = [0.0] * len(rings)
+    for ids in _by_size(rings).values():
+        for i, a in zip(ids, signed_areas(np.stack([rings[i] for i in ids])).tolist(),
+                        strict=True):
+            out[i] = a
+    return out
+
+
+def _rings_pass(rings: list[np.ndarray], tol: float) -> bool:
+    """Would :func:`_check_ring` pass every ring? Its tests for all rings at once (the
+    same arithmetic, rings with as many vertices together, and GEOS's validity of the
+    same polygons): when one fails, the rings are checked one by one for the message."""
+    if any(len(r) < 3 for r in rings):
+        return False
+    for ids in _by_size(rings).values():
+        rel = np.stack([rings[i] for i in ids])
+        rel = rel - rel[:, :1]  # (G, n, 2)
+        far = rel[np.arange(len(ids)), np.argmax(np.hypot(rel[..., 0], rel[..., 1]), axis=1)]
+        length = np.hypot(far[:, 0], far[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            spread = np.max(np.abs(far[:, :1] * rel[..., 1] - far[:, 1:] * rel[..., 0]),
+                            axis=1) / length
+        if bool(((length <= tol) | (spread <= tol)).any()):  # _all_collinear
+            return False
+    return bool(shapely.is_valid(_polygons(rings)).all())
+
+
 def _shared_span(a: Polygon, b: Polygon, tol: float) -> str | None:
     """``"from (x, y) to (x, y)"`` where the two boundaries share a segment, else None."""
     inter = a.boundary.intersection(b.boundary)
@@ -287,28 +407,23 @@ def build_environment(boundary: RingInput, holes: list[RingInput]) -> Environmen
     scale = map_scale(boundary.vertices)
     tol = geom_tol(scale)
     inputs = [boundary, *holes]
-    rings = [_drop_duplicates(np.asarray(r.vertices, dtype=float), tol) for r in inputs]
+    rings = _drop_all_duplicates([np.asarray(r.vertices, dtype=float) for r in inputs], tol)
     for r, ring in zip(inputs, rings, strict=True):
         if len(ring) < 3:
             raise GeometryError(f"needs at least 3 distinct vertices, got {len(ring)}", where=r.where)
     rings = snap_across(rings, tol)
-    rings = [_drop_duplicates(ring, tol) for ring in rings]
+    rings = _drop_all_duplicates(rings, tol)
     rings = _node_rings(rings, tol)
-    # Touch points (a vertex shared by two rings) must survive collinear-vertex removal.
-    count: dict[tuple[float, float], set[int]] = {}
-    for r_id, ring in enumerate(rings):
-        for p in ring:
-            count.setdefault(tuple(p), set()).add(r_id)
-    shared = {p for p, ids in count.items() if len(ids) > 1}
-    rings = [_drop_collinear(ring, tol, shared) for ring in rings]
-    for r, ring in zip(inputs, rings, strict=True):
-        _check_ring(r, ring, tol)
+    rings = _drop_all_collinear(rings, tol)
+    if not _rings_pass(rings, tol):  # then one of them fails: say which, and why
+        for r, ring in zip(inputs, rings, strict=True):
+            _check_ring(r, ring, tol)
     # Orientation: boundary CCW, holes CW.
-    rings = [ring if (signed_area(ring) > 0) == (i == 0) else ring[::-1].copy()
-             for i, ring in enumerate(rings)]
+    rings = [ring if (area > 0) == (i == 0) else ring[::-1].copy()
+             for i, (ring, area) in enumerate(zip(rings, ring_areas(rings), strict=True))]
 
     outer = Polygon(rings[0])
-    hole_polys = [Polygon(r) for r in rings[1:]]
+    hole_polys = list(_polygons(rings[1:]))
     area_eps = AREA_TOL * outer.area
     shapely.prepare(outer)
     # most holes lie properly inside: only the others need the detailed (slower) checks
