@@ -26,6 +26,7 @@ from .polygon import (
     diameter,
     fmt_num,
     fmt_point,
+    free_space_polygon,
     halfspaces,
     signed_area,
     signed_areas,
@@ -159,13 +160,17 @@ def triangulate(env: Environment, steiner: dict | None = None
         vertices = np.vstack([vertices, np.asarray(extra, dtype=float)])
         rings = []
         for ring, ids in _ring_ids(env, index):
-            out = []
             n = len(ring)
+            edges = [(ids[k], ids[(k + 1) % n]) for k in range(n)]
+            if not any(e in steiner for e in edges):
+                rings.append(ring)
+                continue
+            out = []
             for k in range(n):
                 out.append(ring[k])
-                out.extend(steiner.get((ids[k], ids[(k + 1) % n]), ()))
+                out.extend(steiner.get(edges[k], ()))
             rings.append(np.asarray(out))
-        polygon = Polygon(rings[0], rings[1:])
+        polygon = free_space_polygon(rings[0], rings[1:])
     tris = shapely.constrained_delaunay_triangles(polygon)
     coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
     # GEOS returns the input coordinates exactly: look them up in the sorted vertex table.
@@ -381,16 +386,21 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
     long fan to a far corner."""
     ring_ids = len(_vertex_table(env)[0])
     bad = np.nonzero(min_angles(vertices, cells) < min_angle)[0]
-    reach: dict[int, float] = {}  # ring vertex -> how far its slivers reach
-    for c in bad:
-        P = vertices[list(cells[c])]
-        for v in cells[c]:
-            if v < ring_ids:
-                far = float(np.hypot(*(P - vertices[v]).T).max())
-                reach[v] = max(reach.get(v, 0.0), far)
-    wanted = sorted(reach)
+    # ring vertex -> how far its slivers reach: the farthest vertex of a bad cell from it,
+    # the bad cells with as many vertices at once (a maximum does not depend on the order)
+    far_of = np.zeros(ring_ids)
+    seen = np.zeros(ring_ids, dtype=bool)
+    for _, ids in _by_size([cells[c] for c in bad]).values():
+        P = vertices[ids]  # (G, n, 2)
+        d = P[:, None, :, :] - P[:, :, None, :]  # [g, k, j] = P[g, j] - P[g, k]
+        far = np.hypot(d[..., 0], d[..., 1]).max(axis=2)  # (G, n): from vertex k
+        ring = ids < ring_ids
+        np.maximum.at(far_of, ids[ring], far[ring])
+        seen[ids[ring]] = True
+    wanted = np.flatnonzero(seen).tolist()
     if not wanted:
         return {}
+    reach = {w: float(far_of[w]) for w in wanted}
     edges = _ring_edges(env)
     E = np.array(edges)
     A, B = vertices[E[:, 0]], vertices[E[:, 1]]
