@@ -37,9 +37,10 @@ def json_bytes(data) -> bytes:
 
 
 def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
+    areas = dec.areas.tolist()  # the floats float(dec.areas[c]) gives, without numpy scalars
     return {
         "vertices": dec.vertices.tolist(),
-        "cells": [{"id": c, "vertex_ids": list(cell), "area": float(dec.areas[c])}
+        "cells": [{"id": c, "vertex_ids": list(cell), "area": areas[c]}
                   for c, cell in enumerate(dec.cells)],
         "adjacency": [list(a) for a in dec.adjacency],
         "method": dec.method,

@@ -251,3 +251,13 @@ def node_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
 
 def signed_area_of(ring) -> float:
     return signed_area(ring)
+
+
+def reflex_vertices(env) -> int:
+    count = 0
+    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
+        n = len(ring)
+        for k in range(n):
+            if turn(ring[k - 1], ring[k], ring[(k + 1) % n]) < -env.tol:
+                count += 1
+    return count

@@ -17,6 +17,7 @@ from polyplan.geometry.decompose import (
     _edge_lists,
     _reflex_corners,
     merge_convex,
+    reflex_vertices,
     sliver_steiner_points,
     split_at_goal,
     triangulate,
@@ -84,6 +85,7 @@ def _check_bulk(env, goal, min_angle=5.0):
     assert np.array_equal(dec.areas, ref.areas(dec))
     assert np.array_equal(dec.centroids, ref.centroids(dec))
     _same_plan_graph(dec)
+    assert reflex_vertices(env) == ref.reflex_vertices(env)
 
 
 @settings(max_examples=60, deadline=None)

@@ -699,14 +699,24 @@ def limit_diameter(dec: Decomposition, limit: float, tol: float) -> Decompositio
 
 def reflex_vertices(env: Environment) -> int:
     """Number of reflex corners of the free space (each ring is stored with the free space on
-    its left, so a right turn is reflex). A touch point counts once per ring through it."""
-    count = 0
-    for ring in [env.boundary, *(h.vertices for h in env.holes)]:
-        n = len(ring)
-        for k in range(n):
-            if _turn(ring[k - 1], ring[k], ring[(k + 1) % n]) < -env.tol:
-                count += 1
-    return count
+    its left, so a right turn is reflex). A touch point counts once per ring through it.
+
+    The turns of all rings at once (:func:`_turn`'s arithmetic with numpy's ``hypot``, which
+    may differ from ``math.hypot`` in the last bit: a turn within a relative 1e-12 of
+    ``-tol`` is decided by :func:`_turn` itself)."""
+    rings = [env.boundary, *(h.vertices for h in env.holes)]
+    pv = np.concatenate(rings)
+    pu = np.concatenate([np.roll(r, 1, axis=0) for r in rings])
+    pw = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    dx, dy = pw[:, 0] - pu[:, 0], pw[:, 1] - pu[:, 1]
+    length = np.hypot(dx, dy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        turn = np.where(length == 0.0, 0.0,
+                        -(dx * (pv[:, 1] - pu[:, 1]) - dy * (pv[:, 0] - pu[:, 0])) / length)
+    tol = env.tol
+    close = np.abs(turn + tol) <= 1e-12 * (np.abs(turn) + tol)
+    return int(((turn < -tol) & ~close).sum()) + sum(
+        _turn(pu[k], pv[k], pw[k]) < -tol for k in np.flatnonzero(close).tolist())
 
 
 def cell_count_lower_bound(env: Environment) -> int:
