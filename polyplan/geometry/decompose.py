@@ -261,6 +261,37 @@ def _edge_lists(cells) -> tuple[list[int], list[int], list[int]]:
     return tails, heads, ids
 
 
+def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
+                 candidates: set[tuple[int, int]] | None, tol: float) -> list[tuple[int, int]]:
+    """The shared edges ``(u, v)``, ``u < v``, that :func:`merge_convex` may remove, in the
+    order it tries them: fewer reflex end points first, then longer first, ties in the
+    order of the edge table (a stable sort).
+
+    Found and sorted at once (``T -> H``: the cells' directed edges, in the table's order):
+    the lengths are ``math.hypot`` of the same differences, as one by one; a table with a
+    directed edge twice (not a partition) is ordered edge by edge as the dict has it."""
+    n = len(V)
+    if len(owner) == len(T):  # every directed edge once: the dict's order is the table's
+        keys = T * n + H
+        shared = (T < H) & np.isin(H * n + T, keys)
+        if candidates is not None:
+            allowed = np.array([u * n + v for u, v in candidates], dtype=np.int64)
+            shared &= np.isin(keys, allowed)
+        du, dv = T[shared], H[shared]
+    else:
+        pairs = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
+                 and (candidates is None or (u, v) in candidates)]
+        du = np.array([u for u, _ in pairs], dtype=np.int64)
+        dv = np.array([v for _, v in pairs], dtype=np.int64)
+    ends = None if candidates is None else set(du.tolist()) | set(dv.tolist())
+    reflex = _reflex_corners(V, T, H, tol, ends)
+    marks = np.zeros(n, dtype=np.int64)
+    marks[list(reflex)] = 1
+    length = list(map(hypot, (V[du, 0] - V[dv, 0]).tolist(), (V[du, 1] - V[dv, 1]).tolist()))
+    order = np.lexsort((-np.array(length, dtype=float), marks[du] + marks[dv]))
+    return list(zip(du[order].tolist(), dv[order].tolist(), strict=True))
+
+
 def merge_convex(vertices: np.ndarray, cells, tol: float,
                  candidates: set[tuple[int, int]] | None = None) -> list[tuple[int, ...]]:
     """Hertel-Mehlhorn: remove shared edges while both cells merge into a strictly convex one.
@@ -276,19 +307,15 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
     operations in the same order, so the same floats): this loop runs once per shared edge,
     ~35,000 times on a 6,000-cell map, and a call per test was half of its time.
     """
-    pts = np.asarray(vertices, dtype=float).tolist()  # the floats of float(x), no numpy scalars
+    V = np.asarray(vertices, dtype=float)
+    pts = V.tolist()  # the floats of float(x), no numpy scalars
     cells = [list(c) for c in cells]
     alive = [True] * len(cells)
     tails, heads, ids = _edge_lists(cells)
     # in one call: ~70,000 edges on 6,000 cells
     owner = dict(zip(zip(tails, heads, strict=True), ids, strict=True))
-    diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
-                 and (candidates is None or (u, v) in candidates)]
-    ends = None if candidates is None else set(chain.from_iterable(diagonals))
-    reflex = _reflex_corners(np.asarray(vertices, dtype=float), np.array(tails, dtype=np.int64),
-                             np.array(heads, dtype=np.int64), tol, ends)
-    diagonals.sort(key=lambda e: ((e[0] in reflex) + (e[1] in reflex),
-                                  -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1])))
+    T, H = np.array(tails, dtype=np.int64), np.array(heads, dtype=np.int64)
+    diagonals = _merge_order(V, T, H, owner, candidates, tol)
     get = owner.get
     for u, v in diagonals:
         a, b = get((u, v)), get((v, u))
