@@ -28,6 +28,7 @@ from .polygon import (
     fmt_point,
     free_space_polygon,
     halfspaces,
+    ring_neighbours,
     signed_area,
     signed_areas,
     snap_across,
@@ -731,10 +732,8 @@ def reflex_vertices(env: Environment) -> int:
     The turns of all rings at once (:func:`_turn`'s arithmetic with numpy's ``hypot``, which
     may differ from ``math.hypot`` in the last bit: a turn within a relative 1e-12 of
     ``-tol`` is decided by :func:`_turn` itself)."""
-    rings = [env.boundary, *(h.vertices for h in env.holes)]
-    pv = np.concatenate(rings)
-    pu = np.concatenate([np.roll(r, 1, axis=0) for r in rings])
-    pw = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    pv, _, prv, nxt = ring_neighbours([env.boundary, *(h.vertices for h in env.holes)])
+    pu, pw = pv[prv], pv[nxt]
     dx, dy = pw[:, 0] - pu[:, 0], pw[:, 1] - pu[:, 1]
     length = np.hypot(dx, dy)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -148,11 +148,11 @@ def _node_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
     so that rings which touch at a point share that point as a vertex."""
     if not rings or not sum(len(r) for r in rings):
         return rings
-    sizes = [len(r) for r in rings]
-    ring_of = np.repeat(np.arange(len(rings)), sizes)  # the ring of each point and edge
-    edge_of = np.concatenate([np.arange(n) for n in sizes])
-    seg_arr = np.concatenate([np.stack([r, np.roll(r, -1, axis=0)], axis=1) for r in rings])
-    all_pts = np.concatenate(rings)
+    # the ring of each point and of the edge from it, the edge's number in its ring
+    all_pts, ring_of, _, nxt = ring_neighbours(rings)
+    starts = np.concatenate([[0], np.cumsum([len(r) for r in rings])[:-1]]).astype(np.int64)
+    edge_of = np.arange(len(all_pts)) - starts[ring_of]
+    seg_arr = np.stack([all_pts, all_pts[nxt]], axis=1)
     tree = shapely.STRtree(shapely.linestrings(seg_arr))
     p_idx, s_idx = tree.query(shapely.points(all_pts), predicate="dwithin", distance=tol)
     # every point is within tol of its own ring's two edges: only the others can be a
@@ -201,7 +201,7 @@ def _drop_collinear(ring: np.ndarray, tol: float, keep: set[tuple[float, float]]
     return np.array(pts, dtype=float)
 
 
-def _neighbours(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def ring_neighbours(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """All rings' points in one array, with each point's ring and the positions of its
     predecessor and successor in its ring (cyclic): the per-vertex tests of all rings at
     once, with no numpy call per ring."""
@@ -223,7 +223,7 @@ def _drop_all_duplicates(rings: list[np.ndarray], tol: float) -> list[np.ndarray
     for all rings at once, and only the rings where one is within ``tol`` are walked."""
     if not rings:
         return []
-    pts, ring_of, _, nxt = _neighbours(rings)
+    pts, ring_of, _, nxt = ring_neighbours(rings)
     step = np.hypot(*(pts[nxt] - pts).T)
     walk = np.zeros(len(rings), dtype=bool)
     walk[ring_of[~(step > tol)]] = True  # (a NaN is walked too)
@@ -237,7 +237,7 @@ def _drop_all_collinear(rings: list[np.ndarray], tol: float) -> list[np.ndarray]
     arithmetic); only the rings with a vertex that passes it are walked."""
     if not rings:
         return []
-    pts, ring_of, prv, nxt = _neighbours(rings)
+    pts, ring_of, prv, nxt = ring_neighbours(rings)
     u, w = pts[prv], pts[nxt]
     d = w - u
     length = np.hypot(d[:, 0], d[:, 1])
