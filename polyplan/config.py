@@ -703,8 +703,28 @@ _MERGE_TAG = "tag:yaml.org,2002:merge"
 _FLOAT_TAG = "tag:yaml.org,2002:float"
 
 
+#: A plain decimal number, the most common value of a map (``-12.5``): the YAML 1.1 float
+#: resolver, tried first for a leading digit or ``-``, takes it, and PyYAML's float
+#: constructor returns ``float(value)`` for it (``-1 * float('12.5')`` is
+#: ``float('-12.5')``). Tested against PyYAML's own loader in ``tests/test_yaml_loader.py``.
+_is_decimal = re.compile(r"-?[0-9]+\.[0-9]+").fullmatch
+_ScalarNode = yaml.ScalarNode
+
+
 class _Limits:
-    """The checks done while constructing (shared by both loaders)."""
+    """The checks done while constructing (shared by both loaders); and a short way for
+    plain decimal numbers through the resolver and the float constructor (tens of
+    thousands in a large map)."""
+
+    def resolve(self, kind, value, implicit):
+        if kind is _ScalarNode and implicit[0] and _is_decimal(value):
+            return _FLOAT_TAG
+        return super().resolve(kind, value, implicit)
+
+    def construct_yaml_float(self, node):
+        if isinstance(node, _ScalarNode) and _is_decimal(node.value):
+            return float(node.value)
+        return super().construct_yaml_float(node)
 
     def construct_document(self, node):
         _check_nodes(node)
@@ -749,11 +769,36 @@ class _UniqueKeyLoader(_Limits, yaml.SafeLoader):
 _CSafeLoader = getattr(yaml, "CSafeLoader", None)  # libyaml's parser, if PyYAML has it
 
 
+class _TooDeep(Exception):
+    """The libyaml composer reached a node deeper than :data:`MAX_DEPTH` (and stopped)."""
+
+
 if _CSafeLoader is not None:
     class _FastLoader(_Limits, _CSafeLoader):
         """The same loader on libyaml's parser (about 4x faster on a 3,000-hole map): the
-        constructors and checks are :class:`_Limits`; the nesting depth is checked on the
-        event stream first (:func:`_check_depth`), since libyaml composes in C."""
+        constructors and checks are :class:`_Limits`. libyaml composes in C, recursively:
+        it calls ``descend_resolver`` before every node but an alias, which counts the
+        depth and stops the composition past :data:`MAX_DEPTH` (:class:`_TooDeep`), so a
+        deep file cannot exhaust the stack; :func:`_load_text` then words the error."""
+
+        def __init__(self, stream):
+            super().__init__(stream)
+            self._depth = 0
+            self.deepest = 0  # the deepest node composed (aliases not counted)
+
+        def descend_resolver(self, parent, index):
+            depth = self._depth = self._depth + 1
+            if depth > self.deepest:
+                self.deepest = depth
+                if depth > MAX_DEPTH:
+                    raise _TooDeep
+            if self.yaml_path_resolvers:  # (none are added: PyYAML's would do nothing)
+                super().descend_resolver(parent, index)
+
+        def ascend_resolver(self):
+            self._depth -= 1
+            if self.yaml_path_resolvers:
+                super().ascend_resolver()
 else:  # pragma: no cover - PyYAML without libyaml
     _FastLoader = None
 
@@ -761,6 +806,7 @@ for _loader in (_UniqueKeyLoader, _FastLoader):
     if _loader is None:
         continue
     _loader.add_constructor("tag:yaml.org,2002:int", _loader.construct_yaml_int)
+    _loader.add_constructor(_FLOAT_TAG, _loader.construct_yaml_float)
     _loader.add_constructor("tag:yaml.org,2002:str", _loader.construct_yaml_str)
     # YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
     _loader.add_implicit_resolver(
@@ -785,10 +831,24 @@ def _check_depth(text: str) -> None:
 
 def _load_text(text: str):
     """libyaml first; on a syntax error the pure-Python loader reads the text again, so
-    that the message is worded as it always was."""
+    that the message is worded as it always was.
+
+    One pass when no node is nested as deep as :data:`MAX_DEPTH` (then no alias is deeper
+    either: its collection would be): composed with the depth counted, then constructed.
+    Otherwise (rare) the depth is checked on the event stream first (:func:`_check_depth`,
+    which words the error) and the text read again, as before."""
     if _FastLoader is not None and "\t" not in text:  # libyaml accepts tabs PyYAML refuses
         try:
-            _check_depth(text)
+            loader = _FastLoader(text)
+            try:
+                node = loader.get_single_node()  # stops past MAX_DEPTH (_TooDeep)
+                if loader.deepest < MAX_DEPTH:
+                    return None if node is None else loader.construct_document(node)
+            except _TooDeep:
+                pass
+            finally:
+                loader.dispose()
+            _check_depth(text)  # deep: word the error, or read the text again
             return yaml.load(text, Loader=_FastLoader)  # noqa: S506 - CSafeLoader subclass
         except yaml.YAMLError:
             pass
@@ -819,7 +879,9 @@ def _check_nodes(root) -> None:
                 n += size(v, (*loc, str(k.value)))
         elif isinstance(node, yaml.SequenceNode):
             for i, v in enumerate(node.value):
-                n += size(v, (*loc, i))
+                # a scalar counts 1 and contains nothing (no alias can loop through it):
+                # the points' coordinates are not walked one call each
+                n += 1 if type(v) is yaml.ScalarNode else size(v, (*loc, i))
         active.discard(key)
         if n > MAX_VALUES:
             raise ConfigError(f"the document expands to more than {MAX_VALUES:,} values "

@@ -3,6 +3,8 @@ error message, on every kind of input, hostile ones included."""
 
 import pytest
 import yaml
+from hypothesis import given
+from hypothesis import strategies as st
 
 from polyplan import config
 from polyplan.errors import ConfigError
@@ -37,6 +39,20 @@ CASES = {
     "tab before comment": "a: 1\t# c\n",
     "tab in flow list": "a: [1,\t2]\n",
     "tab in flow map": "a: {b:\t1}\n",
+    # the one-pass depth count (aliases are not composed): an alias at depth 41, at 40
+    "alias at depth 41": "a: &a 1\nb: " + "[" * 39 + "*a" + "]" * 39 + "\n",
+    "alias at depth 40": "a: &a 1\nb: " + "[" * 38 + "*a" + "]" * 38 + "\n",
+    "deep alias target": "a: &a " + "[" * 38 + "]" * 38 + "\nb: [*a]\n",
+    "deep then syntax error": "a: " + "[" * 45 + "]" * 45 + "\nb: c: d\n",
+    "syntax error then deep": "b: c: d\na: " + "[" * 45 + "]" * 45 + "\n",
+    "deep then long int": "a: " + "[" * 45 + "]" * 45 + "\nb: " + "9" * 31 + "\n",
+    "long int then deep": "b: " + "9" * 31 + "\na: " + "[" * 45 + "]" * 45 + "\n",
+    "deep key": "? " + "[" * 45 + "]" * 45 + "\n: 1\n",
+    "unknown tag": "a: !!python/object:os.system x\n",
+    # plain decimals take a short way through the resolver and the float constructor
+    "decimals": "a: [-0.0, 0.0, 00.5, -12.5, 1_000.5, +1.5, 1., .5, -.5, 1.5e3, 3.14159265358979323]\n",
+    "decimal keys": "1.5: a\n-2.25: b\n",
+    "tagged decimals": "a: [!!float 1.5, !!str 2.5, !!float '3.5', '4.5']\n",
 }
 
 
@@ -63,3 +79,19 @@ def test_the_fast_path_is_taken():
     with pytest.raises(ConfigError, match="line 1: nesting deeper than 40 levels"):
         config._check_depth("[" * 41 + "]" * 41)
     config._check_depth("[" * 39 + "1" + "]" * 39)
+
+
+@given(st.from_regex(r"-?[0-9]{1,25}\.[0-9]{1,25}", fullmatch=True)
+       | st.from_regex(r"[-+]?[0-9_.]{1,8}([eE][-+]?[0-9]{1,3})?", fullmatch=True)
+       | st.floats(allow_nan=False).map(repr))
+def test_numbers_read_as_pyyaml_reads_them(word):
+    # the short way for plain decimals (resolver and float constructor) gives PyYAML's own
+    # value, type and sign bit (repr tells -0.0 from 0.0); other words go the long way
+    text = f"a: [{word}, {word}]\nb: {word}\n{word}: c\n"
+    try:
+        plain = yaml.load(text, Loader=yaml.SafeLoader)  # noqa: S506 - PyYAML's own
+    except yaml.YAMLError:
+        return
+    if not isinstance(plain.get("b"), str):  # YAML 1.2 floats aside (1e3), PyYAML's values
+        assert repr(config._load_text(text)) == repr(plain)
+    assert repr(config._load_text(text)["a"]) == repr([config._load_text(text)["b"]] * 2)
