@@ -262,3 +262,15 @@ def test_the_stabilize_plan_is_the_networkx_plan(k, seed):
             n = succ[p.cell]
             assert (p.next_cell, p.exit_face, p.cost) == (n, g.edges[p.cell, n]["face"][p.cell],
                                                           float(dist[p.cell]))
+
+
+def test_merge_of_a_table_with_an_edge_twice_follows_the_dict_order():
+    # not a partition (a cell listed twice): the edge table has directed edges twice, and
+    # the merge order falls back to the dict's, as the simple code had it
+    env, _ = pillar_hall(3, 2)
+    vertices, tris = triangulate(env)
+    cells = [*tris[:5], tris[2], *tris[5:], tris[7]]
+    assert merge_convex(vertices, cells, env.tol) == ref.merge_convex(vertices, cells, env.tol)
+    fan = {(min(u, v), max(u, v)) for c in cells[:20] for u, v in zip(c, c[1:] + c[:1], strict=True)}
+    assert merge_convex(vertices, cells, env.tol, candidates=fan) == \
+        ref.merge_convex(vertices, cells, env.tol, candidates=fan)

@@ -266,7 +266,8 @@ def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
                  candidates: set[tuple[int, int]] | None, tol: float) -> list[tuple[int, int]]:
     """The shared edges ``(u, v)``, ``u < v``, that :func:`merge_convex` may remove, in the
     order it tries them: fewer reflex end points first, then longer first, ties in the
-    order of the edge table (a stable sort).
+    order of the edge table (a stable sort). ``owner``: the cell of each directed edge,
+    keyed ``u * n + v``.
 
     Found and sorted at once (``T -> H``: the cells' directed edges, in the table's order):
     the lengths are ``math.hypot`` of the same differences, as one by one; a table with a
@@ -280,7 +281,8 @@ def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
             shared &= np.isin(keys, allowed)
         du, dv = T[shared], H[shared]
     else:
-        pairs = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
+        pairs = [divmod(k, n) for k in owner]
+        pairs = [(u, v) for u, v in pairs if u < v and v * n + u in owner
                  and (candidates is None or (u, v) in candidates)]
         du = np.array([u for u, _ in pairs], dtype=np.int64)
         dv = np.array([v for _, v in pairs], dtype=np.int64)
@@ -313,13 +315,15 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
     cells = [list(c) for c in cells]
     alive = [True] * len(cells)
     tails, heads, ids = _edge_lists(cells)
-    # in one call: ~70,000 edges on 6,000 cells
-    owner = dict(zip(zip(tails, heads, strict=True), ids, strict=True))
     T, H = np.array(tails, dtype=np.int64), np.array(heads, dtype=np.int64)
+    # the cell of each directed edge u -> v, keyed u * n + v (an int hashes faster than a
+    # pair, and needs no tuple): in one call, ~70,000 edges on 6,000 cells
+    n = len(V)
+    owner = dict(zip((T * n + H).tolist(), ids, strict=True))
     diagonals = _merge_order(V, T, H, owner, candidates, tol)
     get = owner.get
     for u, v in diagonals:
-        a, b = get((u, v)), get((v, u))
+        a, b = get(u * n + v), get(v * n + u)
         if a is None or b is None or a == b:
             continue
         ca, cb = cells[a], cells[b]
@@ -343,9 +347,9 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
         rb = cb[ib:] + cb[:ib]  # u ... v
         cells[a] = ra + rb[1:-1]
         alive[b] = False
-        del owner[(u, v)], owner[(v, u)]
+        del owner[u * n + v], owner[v * n + u]
         for k in range(len(rb) - 1):
-            owner[(rb[k], rb[k + 1])] = a
+            owner[rb[k] * n + rb[k + 1]] = a
     return [tuple(c) for c, keep in zip(cells, alive, strict=True) if keep]
 
 
