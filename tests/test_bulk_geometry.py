@@ -274,3 +274,11 @@ def test_merge_of_a_table_with_an_edge_twice_follows_the_dict_order():
     fan = {(min(u, v), max(u, v)) for c in cells[:20] for u, v in zip(c, c[1:] + c[:1], strict=True)}
     assert merge_convex(vertices, cells, env.tol, candidates=fan) == \
         ref.merge_convex(vertices, cells, env.tol, candidates=fan)
+
+
+@given(st.lists(st.integers(-50, 50), max_size=60), st.lists(st.integers(-50, 50), max_size=60))
+def test_member_is_isin(x, table):
+    from polyplan.geometry.decompose import _member
+
+    x, table = np.array(x, dtype=np.int64), np.array(table, dtype=np.int64)
+    assert np.array_equal(_member(x, table), np.isin(x, table))

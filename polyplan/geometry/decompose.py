@@ -213,7 +213,7 @@ def _reflex_corners(vertices: np.ndarray, tails: np.ndarray, heads: np.ndarray, 
     the last bit, so a turn within a relative 1e-12 of ``-tol`` is decided by
     :func:`_turn` itself. Touch points (several boundary chains) are tested pair by pair."""
     n = len(vertices)
-    bnd = ~np.isin(heads * n + tails, tails * n + heads)
+    bnd = ~_member(heads * n + tails, tails * n + heads)
     bt, bh = tails[bnd], heads[bnd]  # boundary edges bt -> bh
     n_in, n_out = np.bincount(bh, minlength=n), np.bincount(bt, minlength=n)
     test = (n_in > 0) & (n_out > 0)
@@ -253,13 +253,29 @@ def _reflex_corners(vertices: np.ndarray, tails: np.ndarray, heads: np.ndarray, 
     return out
 
 
-def _edge_lists(cells) -> tuple[list[int], list[int], list[int]]:
+def _edge_lists(cells) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """Tails, heads and cells of every directed edge of every cell, in cell then face
-    order."""
+    order (for cells of one size, the triangles, from one array)."""
+    sizes = {len(c) for c in cells}
+    if len(sizes) == 1 and 0 not in sizes:
+        k = sizes.pop()
+        ring = np.array(cells, dtype=np.int64).reshape(-1, k)
+        tails, heads = ring.ravel(), np.roll(ring, -1, axis=1).ravel()
+        return tails, heads, np.repeat(np.arange(len(ring)), k).tolist()
     tails = list(chain.from_iterable(cells))
     heads = list(chain.from_iterable(c[1:] + c[:1] for c in cells))
     ids = list(chain.from_iterable(repeat(ci, len(c)) for ci, c in enumerate(cells)))
-    return tails, heads, ids
+    return np.array(tails, dtype=np.int64), np.array(heads, dtype=np.int64), ids
+
+
+def _member(x: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``np.isin(x, table)`` for integer arrays, by a sorted search (numpy's hashing isin
+    took 18 ms on the 70,000 edges of a 6,000-cell map)."""
+    if not len(table):
+        return np.zeros(len(x), dtype=bool)
+    s = np.sort(table)
+    i = np.minimum(np.searchsorted(s, x), len(s) - 1)
+    return s[i] == x
 
 
 def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
@@ -275,10 +291,10 @@ def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
     n = len(V)
     if len(owner) == len(T):  # every directed edge once: the dict's order is the table's
         keys = T * n + H
-        shared = (T < H) & np.isin(H * n + T, keys)
+        shared = (T < H) & _member(H * n + T, keys)
         if candidates is not None:
             allowed = np.array([u * n + v for u, v in candidates], dtype=np.int64)
-            shared &= np.isin(keys, allowed)
+            shared &= _member(keys, allowed)
         du, dv = T[shared], H[shared]
     else:
         pairs = [divmod(k, n) for k in owner]
@@ -314,8 +330,7 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
     pts = V.tolist()  # the floats of float(x), no numpy scalars
     cells = [list(c) for c in cells]
     alive = [True] * len(cells)
-    tails, heads, ids = _edge_lists(cells)
-    T, H = np.array(tails, dtype=np.int64), np.array(heads, dtype=np.int64)
+    T, H, ids = _edge_lists(cells)
     # the cell of each directed edge u -> v, keyed u * n + v (an int hashes faster than a
     # pair, and needs no tuple): in one call, ~70,000 edges on 6,000 cells
     n = len(V)
