@@ -202,9 +202,17 @@ def _rings(rings: list) -> MPath:
     if not rings:
         return MPath(np.zeros((0, 2)))
     sizes = np.fromiter((len(r) for r in rings), dtype=int, count=len(rings))
-    verts = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
-    codes = np.full(len(verts), MPath.LINETO, dtype=MPath.code_type)
     starts = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]])
+    if sizes.min() > 0:  # each ring and its first point again, no stack per ring
+        pts = np.concatenate(rings)
+        verts = np.empty((len(pts) + len(rings), 2))
+        closing = np.zeros(len(verts), dtype=bool)
+        closing[starts + sizes] = True
+        verts[~closing] = pts
+        verts[closing] = pts[np.concatenate([[0], np.cumsum(sizes)[:-1]])]
+    else:
+        verts = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
+    codes = np.full(len(verts), MPath.LINETO, dtype=MPath.code_type)
     codes[starts] = MPath.MOVETO
     codes[starts + sizes] = MPath.CLOSEPOLY
     return MPath(verts, codes)

@@ -282,3 +282,20 @@ def test_member_is_isin(x, table):
 
     x, table = np.array(x, dtype=np.int64), np.array(table, dtype=np.int64)
     assert np.array_equal(_member(x, table), np.isin(x, table))
+
+
+def test_the_holes_path_is_the_rings_stacked_one_by_one():
+    # plots._rings builds the holes' compound path without a stack per ring: the same
+    # vertices and codes, so the same figure bytes
+    from matplotlib.path import Path as MPath
+
+    from polyplan.plots import _rings
+
+    env, _ = pillar_hall(4, 5)
+    rings = [h.vertices for h in env.holes] + [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0],
+                                                         [0.5, 0.5], [0.2, 0.1]])]
+    path = _rings(rings)
+    verts = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
+    codes = np.concatenate([[MPath.MOVETO] + [MPath.LINETO] * (len(r) - 1) + [MPath.CLOSEPOLY]
+                            for r in rings])
+    assert np.array_equal(path.vertices, verts) and np.array_equal(path.codes, codes)
