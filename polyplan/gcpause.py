@@ -3,10 +3,11 @@
 Reading a large map allocates a few hundred thousand small objects that all stay alive
 (the YAML values, the rings, the triangles, the cells' vertex lists, the merge's edge
 table). Each allocation burst triggers collections, and the full ones walk every live
-object again: on a 6,000-cell map they took ~0.3 s of the 1.6 s of reading and
-validating it, and freed nothing (these objects hold no reference cycles; what they
-drop, reference counting frees at once). :func:`paused` switches the collector off for
-such a phase and back on after it; it changes no result, only when cycles are reclaimed.
+object again: reading and validating the 6,408-cell benchmark hall took 3.0 s of CPU
+with them and 2.3 s without (before the geometry was done in bulk), and they freed
+nothing (these objects hold no reference cycles; what they drop, reference counting
+frees at once). :func:`paused` switches the collector off for such a phase and back on
+after it; it changes no result, only when cycles are reclaimed.
 """
 
 from __future__ import annotations
