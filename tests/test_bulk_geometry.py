@@ -1,0 +1,301 @@
+"""The bulk (vectorized, batched) geometry gives exactly what the simple one-at-a-time
+code gives (``reference_geometry.py``): the same cells in the same order, the same
+Steiner points, the same floats. A speed-up that changed any of them would change a
+map's ``cells.json`` or ``plan.json``."""
+
+import numpy as np
+import pytest
+import reference_geometry as ref
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import environment_and_goal, environments
+
+from polyplan.geometry import RingInput, build_environment
+from polyplan.geometry import decompose as decompose_fn
+from polyplan.geometry.decompose import (
+    Decomposition,
+    _edge_lists,
+    _reflex_corners,
+    merge_convex,
+    reflex_vertices,
+    sliver_steiner_points,
+    split_at_goal,
+    triangulate,
+)
+from polyplan.planning import adjacency_graph
+
+
+def pillar_hall(k: int, seed: int = 0, jitter: float = 2.0):
+    """A square hall with a jittered k x k grid of square pillars (the benchmarks' maps)."""
+    rng = np.random.default_rng(seed)
+    side = 10.0 * (k + 1)
+    outer = np.array([(0, 0), (side, 0), (side, side), (0, side)], dtype=float)
+    holes = []
+    for i in range(k):
+        for j in range(k):
+            x = 10 * (i + 1) - 1.5 + rng.uniform(-jitter, jitter)
+            y = 10 * (j + 1) - 1.5 + rng.uniform(-jitter, jitter)
+            holes.append(np.array([(x, y), (x + 3, y), (x + 3, y + 3), (x, y + 3)]))
+    env = build_environment(RingInput("b", outer),
+                            [RingInput(f"h{i}", h, f"p{i}") for i, h in enumerate(holes)])
+    return env, (side - 4.0, side - 4.0)
+
+
+def reference_decompose(env, goal, min_angle):
+    """decompose(env, 'auto', goal, min_angle=...) from the simple functions."""
+    vertices, cells = triangulate(env)
+    cells = ref.merge_convex(vertices, cells, env.tol)
+    steiner = ref.sliver_steiner_points(env, vertices, cells, min_angle) if min_angle else {}
+    if steiner:
+        vertices, cells = triangulate(env, steiner)
+        cells = ref.merge_convex(vertices, cells, env.tol)
+    return ref.split_at_goal(vertices, cells, goal, env.tol)
+
+
+def _same_plan_graph(dec):
+    a, b = adjacency_graph(dec), ref.adjacency_graph(dec)
+    assert list(a.nodes) == list(b.nodes)
+    assert list(a.edges(data=True)) == list(b.edges(data=True))  # order, weights, faces
+    for u in a:  # the neighbour order the shortest paths' ties follow
+        assert list(a.adj[u]) == list(b.adj[u])
+
+
+def _check_bulk(env, goal, min_angle=5.0):
+    vertices, tris = triangulate(env)
+    cells = merge_convex(vertices, tris, env.tol)
+    assert cells == ref.merge_convex(vertices, tris, env.tol)
+    for angle in (min_angle, 20.0):
+        assert sliver_steiner_points(env, vertices, cells, angle) == \
+            ref.sliver_steiner_points(env, vertices, cells, angle)
+    owner = {}
+    for ci, c in enumerate(tris):
+        for k in range(3):
+            owner[(c[k], c[(k + 1) % 3])] = ci
+    tails, heads, _ = _edge_lists(tris)
+    for tol in (env.tol, 0.0, 1e-3 * env.scale):
+        assert _reflex_corners(vertices, np.array(tails), np.array(heads), tol) == \
+            ref.reflex_corners([tuple(p) for p in vertices.tolist()], owner, tol)
+    v, c, g = split_at_goal(vertices, cells, goal, env.tol)
+    rv, rc, rg = ref.split_at_goal(vertices, cells, goal, env.tol)
+    assert (c, g) == (rc, rg) and np.array_equal(v, rv)
+    dec = decompose_fn(env, "auto", goal=goal, min_angle=min_angle)
+    rv, rc, rg = reference_decompose(env, goal, min_angle)
+    assert dec.cells == tuple(tuple(x) for x in rc) and dec.goal_vertex == rg
+    assert np.array_equal(dec.vertices, rv)
+    assert np.array_equal(dec.areas, ref.areas(dec))
+    assert np.array_equal(dec.centroids, ref.centroids(dec))
+    _same_plan_graph(dec)
+    assert reflex_vertices(env) == ref.reflex_vertices(env)
+
+
+@settings(max_examples=60, deadline=None)
+@given(environments(max_holes=4), st.floats(0, 1))
+def test_bulk_geometry_equals_the_simple_code_on_random_maps(data, s):
+    env, goal = environment_and_goal(data, s)
+    _check_bulk(env, goal)
+
+
+@pytest.mark.parametrize("k, seed, jitter", [(6, 0, 2.0), (9, 3, 3.2), (12, 7, 2.0)])
+def test_bulk_geometry_equals_the_simple_code_on_pillar_halls(k, seed, jitter):
+    # the benchmark maps: hundreds of cells, slivers between near pillars (Steiner points)
+    env, goal = pillar_hall(k, seed, jitter)
+    _check_bulk(env, goal)
+
+
+@pytest.mark.parametrize("goal", [(0.0, 0.0), (35.0, 0.0), (20.0, 20.0), (35.0, 35.0)])
+def test_split_at_the_goal_on_a_vertex_an_edge_and_inside(goal):
+    env, _ = pillar_hall(3, 1)
+    vertices, tris = triangulate(env)
+    for cells in (tris, merge_convex(vertices, tris, env.tol)):
+        v, c, g = split_at_goal(vertices, cells, goal, env.tol)
+        rv, rc, rg = ref.split_at_goal(vertices, cells, goal, env.tol)
+        assert (c, g) == (rc, rg) and np.array_equal(v, rv)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(3, 200), st.integers(1, 30), st.sampled_from([0.0, 1e3, -3e6, 1e9]),
+       st.sampled_from([1e-3, 1.0, 1e4]), st.integers(0, 2**32 - 1))
+def test_areas_and_centroids_of_many_cells_equal_cell_by_cell(n, count, shift, size, seed):
+    # random (not even convex) polygons: the products and their sums, in bulk, are the
+    # same floats as cell by cell
+    rng = np.random.default_rng(seed)
+    vertices = rng.normal(size=(n * count, 2)) * size + shift
+    cells = tuple(tuple(range(i * n, (i + 1) * n)) for i in range(count))
+    cells += ((0, 1, 2),)  # and a group of another size
+    dec = Decomposition(vertices, cells, "cells")
+    assert np.array_equal(dec.areas, ref.areas(dec))
+    assert np.array_equal(dec.centroids, ref.centroids(dec))
+
+
+# ------------------------------------------------------------------- ring cleaning
+
+
+def _raw_rings(data):
+    b, holes = data
+    return [np.asarray(r.vertices, dtype=float) for r in [b, *holes]]
+
+
+@settings(max_examples=80, deadline=None)
+@given(environments(max_holes=4))
+def test_ring_cleaning_in_bulk_equals_ring_by_ring(data):
+    # noisy rings (duplicates, closing points, collinear runs, touch points): every bulk
+    # step gives the arrays the ring-by-ring walk gives
+    from polyplan.geometry.polygon import (
+        _drop_all_collinear,
+        _drop_all_duplicates,
+        _drop_collinear,
+        _drop_duplicates,
+        _node_rings,
+        map_scale,
+        ring_areas,
+        snap_across,
+    )
+    from polyplan.tolerances import geom_tol
+
+    rings = _raw_rings(data)
+    tol = geom_tol(map_scale(rings[0]))
+    for r in (_drop_all_duplicates(rings, tol), [_drop_duplicates(x, tol) for x in rings]):
+        assert all(x.shape[1:] == (2,) for x in r)
+    a, b = _drop_all_duplicates(rings, tol), [_drop_duplicates(x, tol) for x in rings]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    rings = _drop_all_duplicates(snap_across(a, tol), tol)
+    noded, ref_noded = _node_rings(rings, tol), ref.node_rings(rings, tol)
+    assert all(np.array_equal(x, y) for x, y in zip(noded, ref_noded, strict=True))
+    count: dict = {}
+    for i, ring in enumerate(noded):
+        for p in ring:
+            count.setdefault(tuple(p), set()).add(i)
+    shared = {p for p, ids in count.items() if len(ids) > 1}
+    a = _drop_all_collinear(noded, tol)
+    b = [_drop_collinear(x, tol, shared) for x in noded]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert ring_areas(a) == [ref.signed_area_of(x) for x in a]
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.lists(st.tuples(st.integers(-4, 4), st.integers(-4, 4)), min_size=3,
+                         max_size=7), min_size=1, max_size=5),
+       st.sampled_from([1e-9, 0.5, 2.0]))
+def test_ring_checks_at_once_agree_with_ring_by_ring(raw, tol):
+    # small integer rings: self-intersecting, collinear, degenerate, valid; the bulk check
+    # passes exactly when every ring passes check by check (which then says why not)
+    from polyplan.errors import GeometryError
+    from polyplan.geometry.polygon import RingInput, _check_ring, _rings_pass
+
+    rings = [np.array(r, dtype=float) for r in raw]
+    ok = True
+    for i, ring in enumerate(rings):
+        try:
+            _check_ring(RingInput(f"r{i}", ring), ring, tol)
+        except GeometryError:
+            ok = False
+    assert _rings_pass(rings, tol) == ok
+
+
+@settings(max_examples=40, deadline=None)
+@given(environments(max_holes=4))
+def test_the_free_space_polygon_is_the_one_from_its_rings(data):
+    from shapely.geometry import Polygon
+
+    env = build_environment(*data) if _builds(data) else None
+    if env is None:
+        return
+    direct = Polygon(env.boundary, [h.vertices for h in env.holes])
+    assert env.polygon.wkb == direct.wkb
+
+
+def _builds(data) -> bool:
+    from polyplan.errors import GeometryError
+
+    try:
+        build_environment(*data)
+    except GeometryError:
+        return False
+    return True
+
+
+# ----------------------------------------------------------------------- the plan
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 40), st.data())
+def test_shortest_exits_are_networkx_multi_source_dijkstra(n, data):
+    # small integer and repeated weights: many equal paths, whose ties must be broken as
+    # networkx breaks them (the plan's exits are artifacts)
+    import networkx as nx
+
+    from polyplan.planning import shortest_exits
+
+    pairs = data.draw(st.lists(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)),
+                               max_size=3 * n))
+    weights = data.draw(st.lists(st.sampled_from([1.0, 2.0, 3.0, 0.5, 0.1, 0.2, 0.3]),
+                                 min_size=len(pairs), max_size=len(pairs)))
+    edges, seen = [], set()
+    for (i, j), w in zip(pairs, weights, strict=True):
+        if i != j and (min(i, j), max(i, j)) not in seen:
+            seen.add((min(i, j), max(i, j)))
+            edges.append((i, j, w))
+    targets = data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=4))
+    g = nx.Graph()
+    g.add_nodes_from(range(n))
+    g.add_edges_from((i, j, {"weight": w}) for i, j, w in edges)
+    dist, paths = nx.multi_source_dijkstra(g, set(targets), weight="weight")
+    succ, mine = shortest_exits(n, edges, targets)
+    assert list(mine.items()) == list(dist.items())  # the same floats, in the same order
+    assert succ == {c: p[-2] for c, p in paths.items() if len(p) > 1}
+
+
+@pytest.mark.parametrize("k, seed", [(6, 0), (12, 7)])
+def test_the_stabilize_plan_is_the_networkx_plan(k, seed):
+    from polyplan.planning import _exits_towards, plan_stabilize
+
+    env, goal = pillar_hall(k, seed)
+    dec = decompose_fn(env, "auto", goal=goal, min_angle=5.0)
+    plan = plan_stabilize(dec)
+    g = ref.adjacency_graph(dec)
+    goal_cells = [c for c, cell in enumerate(dec.cells) if dec.goal_vertex in cell]
+    succ, dist = _exits_towards(g, goal_cells)
+    for p in plan.cells:
+        if p.mode == "goal":
+            assert p.cell in goal_cells and p.cost == 0.0
+        else:
+            n = succ[p.cell]
+            assert (p.next_cell, p.exit_face, p.cost) == (n, g.edges[p.cell, n]["face"][p.cell],
+                                                          float(dist[p.cell]))
+
+
+def test_merge_of_a_table_with_an_edge_twice_follows_the_dict_order():
+    # not a partition (a cell listed twice): the edge table has directed edges twice, and
+    # the merge order falls back to the dict's, as the simple code had it
+    env, _ = pillar_hall(3, 2)
+    vertices, tris = triangulate(env)
+    cells = [*tris[:5], tris[2], *tris[5:], tris[7]]
+    assert merge_convex(vertices, cells, env.tol) == ref.merge_convex(vertices, cells, env.tol)
+    fan = {(min(u, v), max(u, v)) for c in cells[:20] for u, v in zip(c, c[1:] + c[:1], strict=True)}
+    assert merge_convex(vertices, cells, env.tol, candidates=fan) == \
+        ref.merge_convex(vertices, cells, env.tol, candidates=fan)
+
+
+@given(st.lists(st.integers(-50, 50), max_size=60), st.lists(st.integers(-50, 50), max_size=60))
+def test_member_is_isin(x, table):
+    from polyplan.geometry.decompose import _member
+
+    x, table = np.array(x, dtype=np.int64), np.array(table, dtype=np.int64)
+    assert np.array_equal(_member(x, table), np.isin(x, table))
+
+
+def test_the_holes_path_is_the_rings_stacked_one_by_one():
+    # plots._rings builds the holes' compound path without a stack per ring: the same
+    # vertices and codes, so the same figure bytes
+    from matplotlib.path import Path as MPath
+
+    from polyplan.plots import _rings
+
+    env, _ = pillar_hall(4, 5)
+    rings = [h.vertices for h in env.holes] + [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0],
+                                                         [0.5, 0.5], [0.2, 0.1]])]
+    path = _rings(rings)
+    verts = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
+    codes = np.concatenate([[MPath.MOVETO] + [MPath.LINETO] * (len(r) - 1) + [MPath.CLOSEPOLY]
+                            for r in rings])
+    assert np.array_equal(path.vertices, verts) and np.array_equal(path.codes, codes)
