@@ -31,7 +31,8 @@ from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     transversal_poles,
 )
 from .polytope import vertices as polytope_vertices
-from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, EXIT_ROW_TOL, GEOM_TOL, STRUCTURE_TOL
+from .structure import structure_failures  # noqa: F401 - the check stage's, also from here
+from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, EXIT_ROW_TOL, GEOM_TOL
 from .vocab import EXIT, GOAL, MARGIN
 
 # ----------------------------------------------------------------------- poles (6)
@@ -531,72 +532,6 @@ def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
     the design's error radii (FORMULATION 4d), by its model's evaluator. ``practical``:
     see :func:`certify_first_order` (goal cells of deformed maps)."""
     return CERTIFICATES[model_for(ctrl.order)](ctrl, cell, practical)
-
-
-def structure_failures(ctrl) -> dict[int, list[str]]:
-    """What the certificates take from the stored cells and must not trust: every cell's
-    ``A, b`` are the faces of its vertices (CCW, strictly convex), its barrier faces are all
-    faces but the exit face, ``n, v0`` are FORMULATION 3's, and an exit cell hands off to
-    another cell through a face of that cell (the same two end points, reversed) that is
-    not its exit face. Otherwise a hand-edited ``controllers.json`` could, e.g., hand a cell
-    off to itself and be "certified" (FORMULATION 5, 5b)."""
-    from .cellspec import lyapunov
-    from .geometry.polygon import halfspaces
-
-    by_id = {c.spec.id: c.spec for c in ctrl.cells}
-    out: dict[int, list[str]] = {}
-
-    def bad(cid: int, what: str) -> None:
-        out.setdefault(cid, []).append(f"the stored cell is inconsistent: {what}")
-
-    for c in ctrl.cells:
-        s = c.spec
-        d = len(s.vertices)
-        scale = 1.0 + float(np.max(np.abs(s.vertices)))
-        tol = STRUCTURE_TOL * scale
-        A, b = halfspaces(s.vertices)
-        if s.A.shape != A.shape or not np.allclose(s.A, A, atol=STRUCTURE_TOL) \
-                or not np.allclose(s.b, b, atol=tol):
-            bad(s.id, "its faces A, b are not those of its vertices")
-            continue
-        e1 = np.roll(s.vertices, -1, axis=0) - s.vertices
-        e2 = np.roll(e1, -1, axis=0)
-        turn = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        if np.any(turn <= 0):
-            bad(s.id, "its vertices are not strictly convex and counter-clockwise")
-            continue
-        if s.mode == EXIT:
-            if s.exit_face is None or not 0 <= s.exit_face < d:
-                bad(s.id, f"exit face {s.exit_face} is not a face of the cell")
-                continue
-            want = tuple(i for i in range(d) if i != s.exit_face)
-        else:
-            if s.goal_vertex is None or not 0 <= s.goal_vertex < d:
-                bad(s.id, f"goal vertex {s.goal_vertex} is not a vertex of the cell")
-                continue
-            want = tuple(range(d))
-        if tuple(s.barrier_faces) != want:
-            bad(s.id, f"its barrier faces {list(s.barrier_faces)} are not every face but the "
-                      f"exit face ({list(want)})")
-        n, v0 = lyapunov(s.A, s.b, s.vertices, s.mode, s.exit_face, s.goal_vertex)
-        if not np.allclose(s.n, n, atol=STRUCTURE_TOL) or abs(s.v0 - v0) > tol:
-            bad(s.id, "its Lyapunov direction n, v0 is not FORMULATION 3's")
-        if s.mode != EXIT:
-            continue
-        nxt = by_id.get(s.next_cell)
-        if nxt is None or s.next_cell == s.id:
-            bad(s.id, f"it hands off to {'itself' if nxt is not None else 'no cell'} "
-                      f"(next cell {s.next_cell})")
-            continue
-        p, q = s.vertices[s.exit_face], s.vertices[(s.exit_face + 1) % d]
-        nv = nxt.vertices  # the faces (i, i + 1) of the next cell that run from q to p
-        shared = np.flatnonzero(np.isclose(nv, q, atol=tol).all(axis=1)
-                                & np.isclose(np.roll(nv, -1, axis=0), p, atol=tol).all(axis=1))
-        if not len(shared):
-            bad(s.id, f"its exit face is not a face of the next cell {nxt.id}")
-        elif nxt.mode == EXIT and nxt.exit_face == shared[0]:
-            bad(s.id, f"the next cell {nxt.id} exits back through the same face")
-    return out
 
 
 #: Below this many cells the check runs serially whatever ``jobs`` says.
