@@ -19,6 +19,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .cellspec import CellSpec
+from .collector import freeze_inherited, paused
 from .errors import ConfigError
 from .geometry.polygon import fmt_point
 from .handoff import describe_row
@@ -542,25 +543,35 @@ _CTRL = None  # the Controllers being checked, in a worker process
 
 def _init_worker(ctrl) -> None:
     global _CTRL
+    freeze_inherited()
     _CTRL = ctrl
 
 
 def _certify_block(cells: range) -> list[Certificate]:
-    return [certify_cell(_CTRL, _CTRL.cells[i]) for i in cells]
+    with paused():
+        return [certify_cell(_CTRL, _CTRL.cells[i]) for i in cells]
 
 
 def certify_cells(ctrl, jobs: int = 1) -> list[Certificate]:
     """Every cell's certificate, on ``jobs`` processes for large maps (the same
-    certificates, in cell order, whatever ``jobs`` is: each is a function of its cell)."""
-    n = len(ctrl.cells)
-    if jobs <= 1 or n < PARALLEL_MIN_CELLS:
-        return [certify_cell(ctrl, c) for c in ctrl.cells]
-    from .executor import TASKS_PER_WORKER, run_tasks, split
+    certificates, in cell order, whatever ``jobs`` is: each is a function of its cell).
 
-    blocks = split(n, jobs * TASKS_PER_WORKER)
-    done = run_tasks(_certify_block, blocks, jobs, _init_worker, (ctrl,), label="check",
-                     who="a check worker")
-    return [c for block in done for c in block]
+    python-control is imported here, once: forked workers inherit it instead of importing it
+    each (0.4 s to 1.2 s of a worker's time: it imports ``scipy.signal`` and matplotlib).
+    The collector is paused while the certificates are built and unpickled
+    (:mod:`polyplan.collector`)."""
+    import control  # noqa: F401 - see closed_loop_poles
+
+    n = len(ctrl.cells)
+    with paused():
+        if jobs <= 1 or n < PARALLEL_MIN_CELLS:
+            return [certify_cell(ctrl, c) for c in ctrl.cells]
+        from .executor import TASKS_PER_WORKER, run_tasks, split
+
+        blocks = split(n, jobs * TASKS_PER_WORKER)
+        done = run_tasks(_certify_block, blocks, jobs, _init_worker, (ctrl,), label="check",
+                         who="a check worker")
+        return [c for block in done for c in block]
 
 
 def check_controllers(ctrl, jobs: int = 1) -> CheckReport:

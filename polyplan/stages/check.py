@@ -31,18 +31,24 @@ def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> CheckReport:
 
 
 def files(s: Settings, rep: CheckReport, up: dict[str, Any]) -> dict[str, bytes]:
+    """``check.json`` and ``summary.md``, built with the collector paused (some ten dicts a
+    cell that are never cyclic garbage: :mod:`polyplan.collector`)."""
     from .. import artifacts
+    from ..collector import paused
 
-    return {
-        "check.json": json_bytes(artifacts.check_to_json(s.name, rep)),
-        "summary.md": summary(s, rep).encode(),
-    }
+    with paused():
+        return {
+            "check.json": json_bytes(artifacts.check_to_json(s.name, rep)),
+            "summary.md": summary(s, rep).encode(),
+        }
 
 
 def load(folder: Path) -> CheckReport:
     from .. import artifacts
+    from ..collector import paused
 
-    return artifacts.check_from_json(read_json(folder / "check.json"))
+    with paused():
+        return artifacts.check_from_json(read_json(folder / "check.json"))
 
 
 def counts(rep: CheckReport) -> dict[str, Any]:
