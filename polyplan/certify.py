@@ -295,6 +295,106 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     return _finish(cert, glob, "progress", drop is not None)
 
 
+def _plain(x, shape: tuple[int, ...]) -> bool:
+    """A C-contiguous float64 array of ``shape``: the layout the stacked evaluator copies to
+    (another layout could make numpy call BLAS differently, and round differently)."""
+    return isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == shape \
+        and x.flags.c_contiguous
+
+
+def stackable_first_order(cell: CellSpec, k: np.ndarray) -> tuple | None:
+    """The group key of a cell for :func:`certify_first_order_many` (vertices, landmarks and
+    barrier faces counted), or None when its arrays are not laid out as the stacked
+    evaluator assumes (then :func:`certify_first_order` evaluates it)."""
+    d, m = len(cell.vertices), len(cell.landmarks)
+    if not (_plain(cell.vertices, (d, 2)) and _plain(cell.A, (d, 2)) and _plain(cell.b, (d,))
+            and _plain(cell.landmarks, (m, 2)) and _plain(cell.n, (2,))
+            and _plain(k, (m,)) and d >= 1 and m >= 1):
+        return None
+    return d, m, len(cell.barrier_faces)
+
+
+def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K_V, input_A,
+                             input_b, rhos: list[float], deltas: list[float]) -> list[Certificate]:
+    """:func:`certify_first_order` (not practical) of cells of one shape (one key of
+    :func:`stackable_first_order`), on stacked arrays: the same certificates, number for
+    number, as the cell-by-cell evaluator, in a fifth of its time.
+
+    Why the numbers are the same: every step is the per-cell step on a stack: elementwise
+    operations round alike whatever the shape; the reductions (the mean of the vertices, the
+    sums of two terms or of the gains, max, argmax) run along the same axis in the same
+    order; and every product goes through ``np.matmul`` with the per-cell operands' shapes,
+    strides and layout, so that numpy calls the same BLAS routine (gemv, or dot) once per
+    cell, as the per-cell products do (a stacked ``(N, d, 2) @ (N, 2, 1)`` is a gemv per
+    cell, like ``(d, 2) @ (2,)``). ``tests/test_certify_many.py`` compares the two, and the
+    check stage's files are byte-identical either way. The poles are still python-control's,
+    cell by cell, and :func:`_finish` judges every certificate as before."""
+    (c_h,), (c_V,) = K_h, K_V
+    N = len(cells)
+    X = np.stack([c.vertices for c in cells])  # (N, d, 2)
+    o = X.mean(axis=1)  # _local: the centre of the vertices, cell by cell
+    P = X - o[:, None, :]
+    L = np.stack([c.landmarks for c in cells]) - o[:, None, :]  # (N, m, 2)
+    A = np.stack([c.A for c in cells])
+    b = np.stack([c.b for c in cells]) - np.matmul(A, o[:, :, None])[..., 0]  # translated
+    n = np.stack([c.n for c in cells])
+    v0 = np.array([c.v0 for c in cells]) + np.matmul(n[:, None, :], o[:, :, None])[:, 0, 0]
+    k = np.stack(ks)  # (N, m)
+    Lt = np.swapaxes(L, 1, 2)  # (N, 2, m): the layout of cell.landmarks.T
+    Yk = np.matmul(Lt, k[:, :, None])[..., 0]  # (N, 2)
+    sk = k.sum(axis=1)
+    U = Yk[:, None, :] - sk[:, None, None] * P
+    Umag = np.matmul(np.abs(Lt), np.abs(k)[:, :, None])[..., 0][:, None, :] \
+        + np.abs(sk)[:, None, None] * np.abs(P)
+    V = np.matmul(P, n[:, :, None])[..., 0] + v0[:, None]
+    nu = np.matmul(U, n[:, :, None])[..., 0]
+    k1 = np.abs(k).sum(axis=1)
+    umag = Umag.sum(axis=2)  # (N, d)
+    values = [nu, nu + c_V * V]
+    mags = [umag, umag + c_V * np.abs(V)]
+    W = [n, n]
+    bf = np.array([c.barrier_faces for c in cells], dtype=int).reshape(N, -1)
+    if bf.shape[1]:
+        rows = np.arange(N)[:, None]
+        Ab = A[rows, bf]  # (N, nb, 2)
+        PA = np.matmul(P[:, None], Ab[..., None])[..., 0]  # (N, nb, d): P @ a, face by face
+        H = b[rows, bf][..., None] - PA
+        UA = np.matmul(U[:, None], Ab[..., None])[..., 0]
+        for r in range(bf.shape[1]):
+            values.append(UA[:, r] - c_h * H[:, r])
+            mags.append(umag + c_h * np.abs(H[:, r]))
+            W.append(Ab[:, r])
+    for a, bu in zip(input_A, input_b, strict=True):
+        values.append(U @ a - bu)
+        mags.append(umag + abs(bu))
+        W.append(np.broadcast_to(a, (N, 2)))
+    vals = np.stack(values, axis=1)  # (N, K, d)
+    mag = np.stack(mags, axis=1)
+    w1 = np.abs(np.stack(W, axis=1)).sum(axis=2)  # (N, K): ||w||_1
+    sens = k1[:, None] * w1
+    # _margins, for every cell at once
+    j = np.argmax(vals, axis=2)
+    worst = -np.take_along_axis(vals, j[..., None], axis=2)[..., 0]
+    tols = CERT_TOL * (1.0 + np.max(mag, axis=2))
+    where = np.take_along_axis(P, j[..., None], axis=1) + o[:, None, :]  # (N, K, 2), map frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        eq = Yk / sk[:, None] + o  # goal cells' equilibrium, where sk != 0
+    family = ["progress", "clf"] + ["barrier"] * bf.shape[1] + ["input"] * len(input_b)
+    out = []
+    for c in range(N):
+        cell = cells[c]
+        index = [None, None] + bf[c].tolist() + list(range(len(input_b)))
+        margins = [Margin(f, i, float(mg), w, float(t), float(sv), float(vs))
+                   for f, i, mg, w, t, sv, vs in zip(family, index, worst[c], where[c].tolist(),
+                                                     tols[c], sens[c], w1[c], strict=True)]
+        s = float(sk[c])
+        equilibrium = eq[c].tolist() if cell.mode == GOAL and abs(s) > 1e-300 else None
+        cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(-s * np.eye(2)),
+                           equilibrium, rho=float(rhos[c]), delta=float(deltas[c]))
+        out.append(_finish(cert, cell, "progress", False))
+    return out
+
+
 def row_label(es, r: int) -> str:
     """``psi row 13 of face 1 of cell 6, rate 0.2``: one row of a certified set."""
     return describe_row(es.kind[r], r, es.source[r], float(es.rate[r]))
@@ -528,6 +628,43 @@ def _double_integrator(ctrl, cell, practical: bool) -> Certificate:
 CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator, DOUBLE_INTEGRATOR: _double_integrator}
 
 
+def _single_integrator_many(ctrl, cells: list) -> list[Certificate]:
+    """:func:`_single_integrator` of every cell of ``cells`` (not practical), the cells of
+    one shape stacked (:func:`certify_first_order_many`), the others one by one."""
+    g, inp = ctrl.gains, ctrl.input_set
+    ks = [np.asarray(SINGLE_INTEGRATOR.gains(c.gains).k, dtype=float) for c in cells]
+    out: list[Certificate | None] = [None] * len(cells)
+    groups: dict[tuple, list[int]] = {}
+    for i, (c, k) in enumerate(zip(cells, ks, strict=True)):
+        key = stackable_first_order(c.spec, k)
+        if key is None:
+            out[i] = _single_integrator(ctrl, c, False)
+        else:
+            groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        certs = certify_first_order_many(
+            [cells[i].spec for i in members], [ks[i] for i in members], g["K_h"], g["K_V"],
+            inp.A, inp.b, [cells[i].rho_design for i in members],
+            [cells[i].delta_design for i in members])
+        for i, cert in zip(members, certs, strict=True):
+            out[i] = cert
+    return out
+
+
+#: Models whose cells' certificates are also evaluated stacked (the same certificates as
+#: their :data:`CERTIFICATES` evaluator, cell for cell): ``fn(ctrl, cells)``.
+STACKED_CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator_many}
+
+
+def certify_many(ctrl, cells: list) -> list[Certificate]:
+    """:func:`certify_cell` (not practical) of every cell of ``cells``, in order: stacked
+    where the model has a stacked evaluator."""
+    many = STACKED_CERTIFICATES.get(model_for(ctrl.order))
+    if many is not None:
+        return many(ctrl, cells)
+    return [certify_cell(ctrl, c) for c in cells]
+
+
 def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
     """The certificate of one stored controller (``ctrl``: a Controllers value), covering
     the design's error radii (FORMULATION 4d), by its model's evaluator. ``practical``:
@@ -549,12 +686,17 @@ def _init_worker(ctrl) -> None:
 
 def _certify_block(cells: range) -> list[Certificate]:
     with paused():
-        return [certify_cell(_CTRL, _CTRL.cells[i]) for i in cells]
+        return certify_many(_CTRL, [_CTRL.cells[i] for i in cells])
 
 
 def certify_cells(ctrl, jobs: int = 1) -> list[Certificate]:
     """Every cell's certificate, on ``jobs`` processes for large maps (the same
     certificates, in cell order, whatever ``jobs`` is: each is a function of its cell).
+
+    A model whose cells are evaluated stacked (:data:`STACKED_CERTIFICATES`: first order) is
+    evaluated in this process whatever ``jobs`` is: unpickling a worker's certificates costs
+    the parent about half of what computing them stacked does (6,408-cell hall: 0.25 s of
+    CPU against 0.6 s), so two workers saved little on an idle machine and lost on a busy one.
 
     python-control is imported here, once: forked workers inherit it instead of importing it
     each (0.4 s to 1.2 s of a worker's time: it imports ``scipy.signal`` and matplotlib).
@@ -564,8 +706,8 @@ def certify_cells(ctrl, jobs: int = 1) -> list[Certificate]:
 
     n = len(ctrl.cells)
     with paused():
-        if jobs <= 1 or n < PARALLEL_MIN_CELLS:
-            return [certify_cell(ctrl, c) for c in ctrl.cells]
+        if jobs <= 1 or n < PARALLEL_MIN_CELLS or model_for(ctrl.order) in STACKED_CERTIFICATES:
+            return certify_many(ctrl, list(ctrl.cells))
         from .executor import TASKS_PER_WORKER, run_tasks, split
 
         blocks = split(n, jobs * TASKS_PER_WORKER)

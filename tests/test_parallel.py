@@ -153,13 +153,16 @@ def test_a_dead_worker_is_one_error_line(tmp_path, monkeypatch):
 
 def test_parallel_check_gives_the_serial_certificates(tmp_path, monkeypatch):
     """The check stage's certificates on a process pool: the same check.json as the serial
-    check, cell for cell, in the same order."""
+    check, cell for cell, in the same order. (First-order cells are evaluated stacked and in
+    the parent; here the pool gets them, evaluated one by one, against the stacked serial
+    check.)"""
     from polyplan import artifacts, certify
     from polyplan.api import load_map, synthesize
 
     d = synthesize(load_map(_hall(tmp_path)), jobs=1)
-    monkeypatch.setattr(certify, "PARALLEL_MIN_CELLS", 16)  # a small hall is enough
     serial = certify.check_controllers(d.controllers, jobs=1)
+    monkeypatch.setattr(certify, "PARALLEL_MIN_CELLS", 16)  # a small hall is enough
+    monkeypatch.setattr(certify, "STACKED_CERTIFICATES", {})
     par = certify.check_controllers(d.controllers, jobs=2)
     assert len(par.certificates) == len(d.controllers.cells) >= 16
     assert artifacts.check_to_json("hall", par) == artifacts.check_to_json("hall", serial)
