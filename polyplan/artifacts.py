@@ -223,14 +223,14 @@ def check_to_json(name: str, rep) -> dict:
         "cells": [{
             "id": c.cell, "mode": c.mode, "status": st, "certified": c.certified,
             "failures": c.failures,
-            "worst": {f: c.worst(f) for f in fams if c.worst(f) is not None},
+            "worst": {f: w[f] for f in fams if f in w},
             "measurement_margin": _finite(c.measurement_margin),
             "margins": [_margin_json(m) for m in c.margins],
             "closed_loop_poles": _poles_json(c.poles), "equilibrium": c.equilibrium,
             "rho_design": c.rho, "delta_design": c.delta, "robust_margin": c.robust_margin,
             "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
             **({"speed_limits": rep.speed_limits[c.cell]} if c.cell in rep.speed_limits else {}),
-        } for c, st in zip(rep.certificates, rep.statuses, strict=True)],
+        } for c, st in zip(rep.certificates, rep.statuses, strict=True) for w in (c.worsts(),)],
     }
 
 

@@ -118,6 +118,17 @@ class Certificate:
         ms = [m.margin for m in self.margins if m.family == family]
         return min(ms) if ms else None
 
+    def worsts(self) -> dict[str, float]:
+        """:meth:`worst` of every family that has a margin, in one pass over the margins (the
+        check's JSON and summary read five families of every cell): the same values,
+        ``min``'s first smallest included."""
+        out: dict[str, float] = {}
+        for m in self.margins:
+            w = out.get(m.family)
+            if w is None or m.margin < w:
+                out[m.family] = m.margin
+        return out
+
     @property
     def measurement_margin(self) -> float:
         """The smallest landmark error that can break one of this cell's constraints. In a

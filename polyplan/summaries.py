@@ -113,9 +113,10 @@ def check_summary(name: str, rep: CheckReport) -> str:
     ]
     for c, status in zip(rep.certificates, rep.statuses, strict=True):
         cert = "yes" if c.certified else ("no (infeasible)" if status != OPTIMAL else "**no**")
+        w = c.worsts()
         lines.append(
-            f"| {c.cell} | {c.mode} | {cert} | {_f(c.worst('progress'))} | {_f(c.worst('clf'))} | "
-            f"{_f(c.worst('barrier'))} | {_f(c.worst('input'))} | {_f(c.worst('velocity'))} | "
+            f"| {c.cell} | {c.mode} | {cert} | {_f(w.get('progress'))} | {_f(w.get('clf'))} | "
+            f"{_f(w.get('barrier'))} | {_f(w.get('input'))} | {_f(w.get('velocity'))} | "
             f"{_f(c.measurement_margin, 3)} | {_f(c.rho, 3)} | {_f(c.robust_margin, 3)} | "
             f"{fmt_poles(c.poles)} |")
     sets = any(h.row is not None for hs in rep.handoffs.values() for h in hs)

@@ -118,3 +118,16 @@ def test_a_cell_with_another_memory_layout_is_evaluated_cell_by_cell():
     k = np.asarray(c0.gains["k"], dtype=float)
     assert certify.stackable_first_order(spec, k) is None
     assert certify.stackable_first_order(c0.spec, k) is not None
+
+
+@given(st.lists(st.tuples(st.sampled_from(["progress", "clf", "barrier", "input", "velocity"]),
+                          st.floats(allow_nan=True) | st.sampled_from([0.0, -0.0, 1.0])),
+                max_size=12))
+def test_the_worst_margins_in_one_pass_are_worst_of_each_family(ms):
+    """Certificate.worsts (the JSON's and the summary's) is Certificate.worst of every family
+    present, bit for bit: NaN, ties and signed zeros where min puts them."""
+    margins = [certify.Margin(f, None, v, [0.0, 0.0], 1e-9) for f, v in ms]
+    c = certify.Certificate(0, EXIT, margins, np.zeros(2), None)
+    w = c.worsts()
+    assert sorted(w) == sorted({f for f, _ in ms})
+    assert all(repr(w[f]) == repr(c.worst(f)) for f in w)
