@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures bench-pipeline regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures bench-pipeline bench-check regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -23,6 +23,7 @@ help:
 	@echo "make bench-realworld                                  the Greek seas (GSHHG coastline): cells before/after refinement"
 	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
 	@echo "make bench-pipeline                                   end-to-end CLI times per stage (~1k to ~30k cells)"
+	@echo "make bench-check                                      the check stage by parts on stored halls (~1k, ~6k cells)"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -73,6 +74,9 @@ bench-figures: $(STAMP)
 
 bench-pipeline: $(STAMP)
 	$(BIN)/python benchmarks/pipeline.py
+
+bench-check: $(STAMP)
+	$(BIN)/python benchmarks/check.py
 
 # Only when a change is meant to change the stored gains; say why in the commit.
 regen-gains: $(STAMP)
