@@ -322,6 +322,9 @@ def stackable_first_order(cell: CellSpec, k: np.ndarray) -> tuple | None:
             and _plain(cell.landmarks, (m, 2)) and _plain(cell.n, (2,))
             and _plain(k, (m,)) and d >= 1 and m >= 1):
         return None
+    if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and -d <= i < d
+               for i in cell.barrier_faces):
+        return None  # (indexing decides what such a stored cell gives: the per-cell code's)
     return d, m, len(cell.barrier_faces)
 
 
@@ -329,7 +332,7 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
                              input_b, rhos: list[float], deltas: list[float]) -> list[Certificate]:
     """:func:`certify_first_order` (not practical) of cells of one shape (one key of
     :func:`stackable_first_order`), on stacked arrays: the same certificates, number for
-    number, as the cell-by-cell evaluator, in a fifth of its time.
+    number, as the cell-by-cell evaluator, in about a third of its time (the poles apart).
 
     Why the numbers are the same: every step is the per-cell step on a stack: elementwise
     operations round alike whatever the shape; the reductions (the mean of the vertices, the
@@ -364,7 +367,7 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
     values = [nu, nu + c_V * V]
     mags = [umag, umag + c_V * np.abs(V)]
     W = [n, n]
-    bf = np.array([c.barrier_faces for c in cells], dtype=int).reshape(N, -1)
+    bf = np.array([c.barrier_faces for c in cells], dtype=int).reshape(N, len(cells[0].barrier_faces))
     if bf.shape[1]:
         rows = np.arange(N)[:, None]
         Ab = A[rows, bf]  # (N, nb, 2)

@@ -131,3 +131,25 @@ def test_the_worst_margins_in_one_pass_are_worst_of_each_family(ms):
     w = c.worsts()
     assert sorted(w) == sorted({f for f, _ in ms})
     assert all(repr(w[f]) == repr(c.worst(f)) for f in w)
+
+
+@pytest.mark.parametrize("faces", [(), (1.0, 2.0), (-1, 0), (0, 0, 1), (True, 2), (99,)])
+def test_stored_barrier_faces_of_any_kind_give_what_the_per_cell_evaluator_gives(faces):
+    """A hand-edited file's barrier faces (none, floats, negative, repeated, out of range):
+    the stacked path gives the per-cell certificate, or the same error."""
+    import dataclasses
+
+    from design_cache import design
+
+    ctrl = design(str(ROOT / "maps" / "fig2.yaml")).controllers
+    cells = [dataclasses.replace(c, spec=dataclasses.replace(c.spec, barrier_faces=faces))
+             if i % 2 == 0 else c for i, c in enumerate(ctrl.cells)]
+
+    def outcome(fn):
+        try:
+            return [_key(c) for c in fn()]
+        except Exception as err:  # noqa: BLE001 - the same error either way
+            return type(err).__name__
+
+    assert outcome(lambda: certify.certify_many(ctrl, cells)) \
+        == outcome(lambda: [certify.certify_cell(ctrl, c) for c in cells])
