@@ -1,4 +1,7 @@
-"""Pause Python's cyclic garbage collector while a map is read and checked.
+"""Pause Python's cyclic garbage collector where many small objects that are never cyclic
+garbage are built: while a map is read and checked, and where the check stage builds its
+certificates (about ten margins a cell: some 60,000 objects on a 6,000-cell map), unpickles
+them from the process pool's workers and writes their JSON.
 
 Reading a large map allocates a few hundred thousand small objects that all stay alive
 (the YAML values, the rings, the triangles, the cells' vertex lists, the merge's edge
@@ -7,7 +10,9 @@ object again: reading and validating the 6,408-cell benchmark hall took 3.0 s of
 with them and 2.3 s without (before the geometry was done in bulk), and they freed
 nothing (these objects hold no reference cycles; what they drop, reference counting
 frees at once). :func:`paused` switches the collector off for such a phase and back on
-after it; it changes no result, only when cycles are reclaimed.
+after it; it changes no result, only when cycles are reclaimed. (In the check stage the
+collections walked the map, the controllers and the certificates built so far: 0.6 s of the
+1.0 s the parent spent unpickling the workers' certificates on the 6,408-cell hall.)
 """
 
 from __future__ import annotations
@@ -39,3 +44,10 @@ def paused() -> Iterator[None]:
             _depth -= 1
             if _depth == 0 and _was_enabled:
                 gc.enable()
+
+
+def freeze_inherited() -> None:
+    """In a forked worker: what it inherited from its parent (the inputs of its tasks) is
+    never garbage; moved to the permanent generation, no collection walks it again (nor
+    touches its pages, which fork shares copy-on-write)."""
+    gc.freeze()
