@@ -2,21 +2,17 @@
 
 The adjacency graph has a node per cell and an edge per shared face, weighted by the
 length of the path centroid -> face midpoint -> centroid. Stabilization runs a
-multi-source Dijkstra from the goal cells (:func:`shortest_exits`, networkx's algorithm
-step for step; networkx itself is imported for the patrol plans only). Patrol finds a
-simple cycle (>= 3 cells) that winds once around a named hole in the requested direction,
-or that visits the cells of the given waypoints in order; every other cell exits along its
-shortest path to the cycle.
+multi-source Dijkstra from the goal cells. Patrol finds a simple cycle (>= 3 cells) that
+winds once around a named hole in the requested direction, or that visits the cells of
+the given waypoints in order; every other cell exits along its shortest path to the cycle.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from heapq import heappop, heappush
-from itertools import count
 from math import atan2, cos, sin
-from typing import TYPE_CHECKING
 
+import networkx as nx
 import numpy as np
 from shapely.geometry import Polygon
 
@@ -24,9 +20,6 @@ from .errors import PlanError
 from .geometry.decompose import Decomposition
 from .geometry.polygon import Environment, fmt_point
 from .vocab import STABILIZE, Mode, ObjectiveKind
-
-if TYPE_CHECKING:
-    import networkx as nx
 
 
 @dataclass(frozen=True)
@@ -48,111 +41,54 @@ class Plan:
     around: str | None = None  # patrol: hole name
 
 
-def _face_weights(dec: Decomposition) -> list[float]:
-    """Per shared face (in the order of ``dec.adjacency``): the length of centroid -> face
-    midpoint -> centroid, for all faces at once (elementwise, the same floats as face by
-    face)."""
+def adjacency_graph(dec: Decomposition) -> nx.Graph:
+    """The cells' graph; an edge's weight is the length of centroid -> face midpoint ->
+    centroid, computed for all shared faces at once (elementwise, the same floats as face
+    by face) and added in the order of ``dec.adjacency``, which the shortest paths' ties
+    follow."""
+    g = nx.Graph()
+    g.add_nodes_from(range(len(dec.cells)))
     adj = dec.adjacency
     if not adj:
-        return []
+        return g
     cen = dec.centroids
-    i, j, fi = ([a[k] for a in adj] for k in range(3))
+    i, j, fi, fj = (list(col) for col in zip(*adj, strict=True))
     cells = dec.cells
     a = [cells[c][f] for c, f in zip(i, fi, strict=True)]
     b = [cells[c][(f + 1) % len(cells[c])] for c, f in zip(i, fi, strict=True)]
     m = 0.5 * (dec.vertices[a] + dec.vertices[b])
     di, dj = cen[i] - m, cen[j] - m
-    return (np.hypot(di[:, 0], di[:, 1]) + np.hypot(dj[:, 0], dj[:, 1])).tolist()
-
-
-def adjacency_graph(dec: Decomposition) -> nx.Graph:
-    """The cells' graph (:func:`_face_weights`), its edges added in the order of
-    ``dec.adjacency``, which the shortest paths' ties follow."""
-    import networkx as nx
-
-    g = nx.Graph()
-    g.add_nodes_from(range(len(dec.cells)))
-    g.add_edges_from((a.i, a.j, {"weight": w, "face": {a.i: a.face_i, a.j: a.face_j}})
-                     for a, w in zip(dec.adjacency, _face_weights(dec), strict=True))
+    w = (np.hypot(di[:, 0], di[:, 1]) + np.hypot(dj[:, 0], dj[:, 1])).tolist()
+    g.add_edges_from((u, v, {"weight": wt, "face": {u: f, v: h}})
+                     for u, v, f, h, wt in zip(i, j, fi, fj, w, strict=True))
     return g
-
-
-def shortest_exits(n: int, edges, targets) -> tuple[dict[int, int], dict[int, float]]:
-    """Multi-source Dijkstra on the cells ``0..n-1`` with the undirected weighted ``edges``
-    ``(i, j, w)``: the successor of every cell reached on a shortest path to the nearest
-    of ``targets``, and its distance.
-
-    It is networkx's ``multi_source_dijkstra(g, set(targets))`` step for step (the graph's
-    neighbour order, the heap's insertion counter, the same sums), so ties between equal
-    paths are broken as networkx breaks them, and a stabilize plan needs no networkx
-    (0.1 s to import). A test compares the two on graphs full of ties."""
-    if not targets:
-        raise ValueError("sources must not be empty")  # as networkx says
-    nbrs: list[list[tuple[int, float]]] = [[] for _ in range(n)]
-    for i, j, w in edges:
-        nbrs[i].append((j, w))
-        nbrs[j].append((i, w))
-    dist: dict[int, float] = {}
-    seen: dict[int, float] = {}
-    pred: dict[int, int] = {}
-    fringe: list = []
-    c = count()
-    for s in set(targets):  # in the order networkx iterates the same set
-        seen[s] = 0
-        heappush(fringe, (0, next(c), s))
-    while fringe:
-        d, _, v = heappop(fringe)
-        if v in dist:
-            continue
-        dist[v] = d
-        for u, w in nbrs[v]:
-            vu = d + w
-            if u in dist:
-                if vu < dist[u]:
-                    raise ValueError("Contradictory paths found:", "negative weights?")
-            elif u not in seen or vu < seen[u]:
-                seen[u] = vu
-                heappush(fringe, (vu, next(c), u))
-                pred[u] = v
-    return pred, dist
 
 
 def _exits_towards(g: nx.Graph, targets: list[int]) -> tuple[dict[int, int], dict[int, float]]:
     """Successor of every cell on a shortest path to the nearest of ``targets``."""
-    import networkx as nx
-
     dist, paths = nx.multi_source_dijkstra(g, set(targets), weight="weight")
-    _check_reached(len(g), dist)
+    missing = sorted(set(g.nodes) - set(dist))
+    if missing:
+        raise PlanError(f"cells {missing[:10]} cannot reach the target cells through shared faces",
+                        where="plan")
     # paths[c] runs from a target to c: the successor of c is the element before it.
     succ = {c: p[-2] for c, p in paths.items() if len(p) > 1}
     return succ, dist
 
 
-def _check_reached(n: int, dist: dict) -> None:
-    missing = sorted(set(range(n)) - set(dist))
-    if missing:
-        raise PlanError(f"cells {missing[:10]} cannot reach the target cells through shared faces",
-                        where="plan")
-
-
 def plan_stabilize(dec: Decomposition) -> Plan:
     if dec.goal_vertex is None:
         raise PlanError("the decomposition has no goal vertex", where="plan")
-    adj = dec.adjacency
+    g = adjacency_graph(dec)
     goal_cells = [c for c, cell in enumerate(dec.cells) if dec.goal_vertex in cell]
-    succ, dist = shortest_exits(len(dec.cells), ((a.i, a.j, w) for a, w in
-                                                 zip(adj, _face_weights(dec), strict=True)),
-                                goal_cells)
-    _check_reached(len(dec.cells), dist)
-    face = {(a.i, a.j): a.face_i for a in adj} | {(a.j, a.i): a.face_j for a in adj}
-    goal = set(goal_cells)
+    succ, dist = _exits_towards(g, goal_cells)
     cells = []
     for c, cell in enumerate(dec.cells):
-        if c in goal:
+        if c in goal_cells:
             cells.append(CellPlan(c, "goal", None, None, cell.index(dec.goal_vertex), 0.0))
         else:
             n = succ[c]
-            cells.append(CellPlan(c, "exit", face[c, n], n, None, float(dist[c])))
+            cells.append(CellPlan(c, "exit", g.edges[c, n]["face"][c], n, None, float(dist[c])))
     return Plan("stabilize", tuple(cells))
 
 
@@ -219,8 +155,6 @@ def _cycle_around(dec: Decomposition, g: nx.Graph, origin) -> list[int] | None:
     ``origin``. A closed walk winding once is a path (c, 0) -> (c, 1); only cells next to
     a crossing edge need to be tried as starts.
     """
-    import networkx as nx
-
     ang = 0.6180339887  # an arbitrary angle, so that the ray avoids special points
     cen = dec.centroids
     cross = {}
@@ -282,8 +216,6 @@ def locate_cell(dec: Decomposition, point, tol: float) -> int | None:
 
 
 def plan_patrol_waypoints(dec: Decomposition, waypoints, tol: float) -> Plan:
-    import networkx as nx
-
     g = adjacency_graph(dec)
     stops = []
     for i, w in enumerate(waypoints):

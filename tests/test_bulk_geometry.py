@@ -214,56 +214,6 @@ def _builds(data) -> bool:
     return True
 
 
-# ----------------------------------------------------------------------- the plan
-
-
-@settings(max_examples=150, deadline=None)
-@given(st.integers(1, 40), st.data())
-def test_shortest_exits_are_networkx_multi_source_dijkstra(n, data):
-    # small integer and repeated weights: many equal paths, whose ties must be broken as
-    # networkx breaks them (the plan's exits are artifacts)
-    import networkx as nx
-
-    from polyplan.planning import shortest_exits
-
-    pairs = data.draw(st.lists(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)),
-                               max_size=3 * n))
-    weights = data.draw(st.lists(st.sampled_from([1.0, 2.0, 3.0, 0.5, 0.1, 0.2, 0.3]),
-                                 min_size=len(pairs), max_size=len(pairs)))
-    edges, seen = [], set()
-    for (i, j), w in zip(pairs, weights, strict=True):
-        if i != j and (min(i, j), max(i, j)) not in seen:
-            seen.add((min(i, j), max(i, j)))
-            edges.append((i, j, w))
-    targets = data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=4))
-    g = nx.Graph()
-    g.add_nodes_from(range(n))
-    g.add_edges_from((i, j, {"weight": w}) for i, j, w in edges)
-    dist, paths = nx.multi_source_dijkstra(g, set(targets), weight="weight")
-    succ, mine = shortest_exits(n, edges, targets)
-    assert list(mine.items()) == list(dist.items())  # the same floats, in the same order
-    assert succ == {c: p[-2] for c, p in paths.items() if len(p) > 1}
-
-
-@pytest.mark.parametrize("k, seed", [(6, 0), (12, 7)])
-def test_the_stabilize_plan_is_the_networkx_plan(k, seed):
-    from polyplan.planning import _exits_towards, plan_stabilize
-
-    env, goal = pillar_hall(k, seed)
-    dec = decompose_fn(env, "auto", goal=goal, min_angle=5.0)
-    plan = plan_stabilize(dec)
-    g = ref.adjacency_graph(dec)
-    goal_cells = [c for c, cell in enumerate(dec.cells) if dec.goal_vertex in cell]
-    succ, dist = _exits_towards(g, goal_cells)
-    for p in plan.cells:
-        if p.mode == "goal":
-            assert p.cell in goal_cells and p.cost == 0.0
-        else:
-            n = succ[p.cell]
-            assert (p.next_cell, p.exit_face, p.cost) == (n, g.edges[p.cell, n]["face"][p.cell],
-                                                          float(dist[p.cell]))
-
-
 def test_merge_of_a_table_with_an_edge_twice_follows_the_dict_order():
     # not a partition (a cell listed twice): the edge table has directed edges twice, and
     # the merge order falls back to the dict's, as the simple code had it
