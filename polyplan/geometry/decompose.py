@@ -412,12 +412,11 @@ def _ring_ids(env: Environment, index: dict) -> list[tuple[np.ndarray, list[int]
 
 
 def _ring_edges(env: Environment) -> list[tuple[int, int]]:
-    """The wall edges as pairs of vertex-table ids, in ring order."""
-    edges = []
-    for ring, ids in _ring_ids(env, _vertex_table(env)[1]):
-        n = len(ring)
-        edges += [(ids[k], ids[(k + 1) % n]) for k in range(n)]
-    return edges
+    """The wall edges as pairs of vertex-table ids, in ring order (all rings at once)."""
+    pts, _, _, nxt = ring_neighbours([env.boundary, *(h.vertices for h in env.holes)])
+    index = _vertex_table(env)[1]
+    ids = [index[p] for p in map(tuple, pts.tolist())]
+    return list(zip(ids, [ids[k] for k in nxt.tolist()], strict=True))
 
 
 def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_angle: float,
@@ -462,11 +461,13 @@ def sliver_steiner_points(env: Environment, vertices: np.ndarray, cells, min_ang
     keep = (E[cand, 0] != W[at]) & (E[cand, 1] != W[at])
     at, cand = at[keep], cand[keep]
     # the nearest point of each candidate edge's line, all pairs at once (the same
-    # arithmetic, pair by pair, as one point at a time)
-    d = B[cand] - A[cand]
-    L2 = np.einsum("ij,ij->i", d, d)
-    keep = L2 > 0  # (cleaned rings have no such edge)
-    at, cand, d, L2 = at[keep], cand[keep], d[keep], L2[keep]
+    # arithmetic, pair by pair, as one point at a time; each edge's direction and squared
+    # length once, then gathered)
+    d_edge = B - A
+    L2_edge = np.einsum("ij,ij->i", d_edge, d_edge)
+    keep = L2_edge[cand] > 0  # (cleaned rings have no such edge)
+    at, cand = at[keep], cand[keep]
+    d, L2 = d_edge[cand], L2_edge[cand]
     pw = vertices[W[at]]
     t = np.einsum("ij,ij->i", pw - A[cand], d) / L2
     P = A[cand] + t[:, None] * d
