@@ -19,8 +19,8 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .cellspec import CellSpec
-from .gcpause import freeze_inherited, paused
 from .errors import ConfigError
+from .gcpause import freeze_inherited, paused
 from .geometry.polygon import fmt_point
 from .handoff import describe_row
 from .models import DOUBLE_INTEGRATOR, SINGLE_INTEGRATOR, model_for

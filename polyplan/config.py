@@ -802,16 +802,31 @@ if _CSafeLoader is not None:
 else:  # pragma: no cover - PyYAML without libyaml
     _FastLoader = None
 
+#: YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
+_FLOAT_12 = re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+
 for _loader in (_UniqueKeyLoader, _FastLoader):
     if _loader is None:
         continue
     _loader.add_constructor("tag:yaml.org,2002:int", _loader.construct_yaml_int)
     _loader.add_constructor(_FLOAT_TAG, _loader.construct_yaml_float)
     _loader.add_constructor("tag:yaml.org,2002:str", _loader.construct_yaml_str)
-    # YAML 1.2 floats without a dot (1e308, -2E-5); PyYAML (YAML 1.1) reads them as strings
-    _loader.add_implicit_resolver(
-        _FLOAT_TAG, re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-        list("-+0123456789"))
+    _loader.add_implicit_resolver(_FLOAT_TAG, _FLOAT_12, list("-+0123456789"))
+
+
+class YamlDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper, told that polyplan reads ``1e-3`` as a float: it quotes a string
+    such as ``"0E-1"`` (PyYAML's own dumper writes it plain, and polyplan would read the
+    number 0.0), so that what it writes, :func:`load_model` reads back the same."""
+
+
+YamlDumper.add_implicit_resolver(_FLOAT_TAG, _FLOAT_12, list("-+0123456789"))
+
+
+def dump_yaml(data: Any, **options) -> str:
+    """YAML text of ``data`` that polyplan reads back as ``data`` (:class:`YamlDumper`;
+    ``options`` as for ``yaml.dump``)."""
+    return yaml.dump(data, Dumper=YamlDumper, **options)
 
 
 def _check_depth(text: str) -> None:

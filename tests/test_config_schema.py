@@ -21,6 +21,7 @@ from polyplan.config import (
     PatrolObjective,
     StabilizeObjective,
     StretchDeformation,
+    dump_yaml,
     load_model,
 )
 from polyplan.errors import ConfigError
@@ -79,6 +80,14 @@ def _error(**sections) -> str:
     return text.removeprefix("m.yaml: ")
 
 
+def test_a_name_that_reads_as_a_float_round_trips_through_polyplans_dumper():
+    # hypothesis found it: PyYAML's safe_dump writes the string '0E-1' plain (a string in
+    # YAML 1.1), and polyplan's loader reads plain 0E-1 as the YAML 1.2 float 0.0
+    data = {"name": "0E-1", "values": ["1e5", 1e5, "-2E-5", "x"]}
+    assert yaml.safe_dump(data).count("'") == 0  # the trap
+    assert load_model(None, "dump", text=dump_yaml(data)) == data
+
+
 @given(objectives, st.lists(deformations, max_size=4))
 def test_every_valid_objective_and_deformation_round_trips(obj, defs):
     """A valid objective and deformations validate to their kind's model, and the model's
@@ -92,7 +101,7 @@ def test_every_valid_objective_and_deformation_round_trips(obj, defs):
     assert [d.kind for d in spec.deformations] == [type(d).kind for d in spec.deformations]
     dumped = spec.model_dump(mode="json", by_alias=True)
     assert load_model(MapSpec, "dump", data=dumped) == spec
-    text = yaml.safe_dump(dumped)
+    text = dump_yaml(dumped)  # polyplan's dumper: PyYAML's writes '0E-1' plain, a float here
     assert load_model(MapSpec, "dump", text=text) == spec
     # the dump has only the kind's keys (and python-mode dumps, with 'from_', re-validate)
     for d, raw in zip(spec.deformations, dumped["deformations"], strict=True):
