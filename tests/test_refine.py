@@ -277,3 +277,28 @@ def test_max_cell_diameter_bounds_every_cell(path, limit):
     assert len(dec.cells) > len(decompose(cfg.environment, "auto", goal, min_angle=5).cells)
     if goal is not None:
         assert np.allclose(dec.vertices[dec.goal_vertex], goal)
+
+
+def test_a_large_triangles_radius_lp_survives_a_strict_highs_failure():
+    # hypothesis found it (derandomized runs never drew it): on this 4,500-unit triangle the
+    # refinement's cell 4 got HiGHS's "Unknown" on the rho* LP with small_matrix_value 1e-12,
+    # a DesignError for the whole map; the radius LPs now try the solver's defaults once
+    # more (synthesis/margins.py, Radii)
+    import sys
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from refine import too_deep_spec  # benchmarks/refine.py
+
+    from polyplan.config import StabilizeObjective
+    from polyplan.geometry import RingInput, build_environment
+
+    env = build_environment(RingInput("environment.boundary", np.array(
+        [[4532.25, 16.875], [-2264.624999999999, 3941.052610898238],
+         [-2264.625000000002, -3907.3026108982363]])), [])
+    goal = np.array([0.9999999999996968, 16.875000000000608])
+    spec = too_deep_spec(FIG2.spec, env.scale, 8.0)
+    dec = decompose(env, "auto", goal=goal, min_angle=5.0)
+    plan = plan_stabilize(dec)
+    ctrl = design("random", dec, plan, spec)
+    ref = refine("random", env, StabilizeObjective(goal=tuple(goal)), spec, dec, plan, ctrl,
+                 check_controllers(ctrl), min_cell_size=1e-3 * env.scale)
+    assert ref.certified, ref.unresolved[:3]

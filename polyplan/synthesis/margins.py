@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import DesignError
 from .problem import CellProblem
 from .robust import LinearProgram
-from .solve import ConicCache
+from .solve import LOOSE, ConicCache
 
 
 @dataclass
@@ -128,6 +128,12 @@ class Radii:
         self.prob, self.cache, self.solver = prob, cache, solver
         self.G, self.g0, self.w1 = _rows(prob)
 
+    def _solve(self, lp: LinearProgram):
+        """The LP, and once more with the solver's own defaults if the strict one fails on
+        it (both radius LPs are feasible: the zero point)."""
+        out = self.cache.solve(self.solver, lp)
+        return out if out.ok else self.cache.solve(self.solver + LOOSE, lp)
+
     def rho_max(self, delta: float) -> float:
         """``rho*`` at the velocity-error radius ``delta`` (one LP, Charnes-Cooper). 0 when
         even ``rho = 0`` is infeasible or has no room. The LP is always feasible (the zero
@@ -139,8 +145,7 @@ class Radii:
         A[:R, :m] = G
         A[:R, m] = g0 + w1 * delta
         A[:R, m + 1] = w1
-        out = self.cache.solve(self.solver, LinearProgram(A, lba, uba, lbx, ubx, cost,
-                                                          A.shape[1], P))
+        out = self._solve(LinearProgram(A, lba, uba, lbx, ubx, cost, A.shape[1], P))
         if not out.ok:  # the zero point is feasible and the input rows bound it: a failure
             raise DesignError(f"the LP of the largest landmark-error radius failed "
                               f"({out.status})", where=f"cell {self.prob.cell.id}")
@@ -157,8 +162,7 @@ class Radii:
         A[:R, 2 * m] = w1
         uba = np.zeros(len(A))
         uba[:R] = -g0
-        out = self.cache.solve(self.solver, LinearProgram(A, lba, uba, lbx, ubx, cost,
-                                                          A.shape[1], P))
+        out = self._solve(LinearProgram(A, lba, uba, lbx, ubx, cost, A.shape[1], P))
         if not out.ok:
             return 0.0
         return max(float(out.x[-1]), 0.0) + 0.0

@@ -103,9 +103,11 @@ def _quiet(enabled: bool):
                 os.close(devnull)
 
 
-#: Appended to a plugin's name: the solver with its own default feasibility tolerances
-#: (HiGHS: 1e-7 instead of polyplan's 1e-10), for an LP the strict one calls infeasible
-#: although its relaxation needs no excess (:func:`solve_cell`).
+#: Appended to a plugin's name: the solver with its own defaults (HiGHS: feasibility
+#: tolerances 1e-7 instead of polyplan's 1e-10, and small_matrix_value 1e-9 instead of
+#: 1e-12), the second try for an LP that must be feasible but that the strict one fails on:
+#: one it calls infeasible although its relaxation needs no excess (:func:`solve_cell`), a
+#: radius LP (``margins.Radii``; HiGHS returned "Unknown" on a 4,500-unit triangle).
 LOOSE = "/loose"
 
 
@@ -127,8 +129,9 @@ def _options(plugin: str) -> dict:
                          "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
                          "qp_iteration_limit": QP_ITERATION_LIMIT, "small_matrix_value": 1e-12}
         if loose:
-            del opts["highs"]["primal_feasibility_tolerance"]
-            del opts["highs"]["dual_feasibility_tolerance"]
+            for key in ("primal_feasibility_tolerance", "dual_feasibility_tolerance",
+                        "small_matrix_value"):
+                del opts["highs"][key]
     elif plugin == "qrqp":
         opts["print_iter"] = False
         opts["print_header"] = False
