@@ -29,6 +29,7 @@ from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     fmt_poles,
     gain_poles,
     real_pole_alternative,
+    transversal_matrix,
     transversal_poles,
 )
 from .polytope import vertices as polytope_vertices
@@ -766,5 +767,24 @@ def check_controllers(ctrl, jobs: int = 1) -> CheckReport:
 
         p1 = psi_rate(ctrl.gains["K_h"])
         limits = {c.spec.id: c.entry_set.speed_limits(c.spec.vertices, p1) for c in carried}
-    return CheckReport(gain_poles(ctrl.gains), certs, [c.status for c in ctrl.cells], handoffs,
-                       limits)
+    return CheckReport(_control_gain_poles(ctrl.gains, certs), certs,
+                       [c.status for c in ctrl.cells], handoffs, limits)
+
+
+def _control_gain_poles(gains, certs) -> dict[str, np.ndarray]:
+    """The gains' transversal poles (FORMULATION 6) by python-control, as the check reports
+    them; validation and synthesis computed them with numpy alone (``poles.py``), and the
+    two must agree (else every cell says so, and none is certified)."""
+    ours = gain_poles(gains)
+    out = {}
+    for name, K in gains.items():
+        if K is None:
+            continue
+        out[name] = closed_loop_poles(transversal_matrix(K))
+        if not (len(out[name]) == len(ours[name]) and np.allclose(
+                out[name], ours[name], rtol=0.0, atol=1e-9 * (1.0 + np.abs(ours[name]).max()))):
+            line = (f"gains.{name}: python-control's transversal poles {fmt_poles(out[name])} "
+                    f"differ from the ones the design checked {fmt_poles(ours[name])}")
+            for cert in certs:
+                cert.failures.append(line)
+    return out

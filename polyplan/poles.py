@@ -11,17 +11,23 @@ from .errors import ConfigError
 from .tolerances import REAL_POLE_TOL
 
 
-def transversal_poles(K) -> np.ndarray:
-    """Poles of ``A - B K`` for the relative-degree-r chain (A: shift, B = e_r)."""
+def transversal_matrix(K) -> np.ndarray:
+    """``A - B K`` of the relative-degree-r chain (A: shift, B = e_r)."""
     K = np.atleast_1d(np.asarray(K, dtype=float))
     r = len(K)
     A = np.diag(np.ones(r - 1), 1) if r > 1 else np.zeros((1, 1))
     B = np.zeros((r, 1))
     B[-1, 0] = 1.0
-    # the eigenvalues of the state matrix, exactly as python-control's StateSpace.poles
-    # computes them (numpy's eigvals), without importing python-control (and matplotlib,
-    # which it imports): `polyplan validate` checks the gains' poles and loads neither
-    return np.sort_complex(np.linalg.eigvals(A - B @ K[None, :]).astype(complex))
+    return A - B @ K[None, :]
+
+
+def transversal_poles(K) -> np.ndarray:
+    """Poles of ``A - B K`` for the relative-degree-r chain: the eigenvalues of the state
+    matrix, as python-control's ``StateSpace.poles`` computes them (numpy's eigvals),
+    without importing python-control (and matplotlib, which it imports): `polyplan
+    validate` and synthesis check the gains' poles and load neither. The check stage
+    computes them with python-control and compares (``certify.check_controllers``)."""
+    return np.sort_complex(np.linalg.eigvals(transversal_matrix(K)).astype(complex))
 
 
 def gain_poles(gains: dict[str, list[float]]) -> dict[str, np.ndarray]:

@@ -28,9 +28,11 @@ from .geometry.polygon import halfspaces
 from .tolerances import STRUCTURE_TOL
 from .vocab import EXIT
 
-#: ``np.allclose``'s and ``np.isclose``'s default relative tolerance, which the rule's
-#: comparisons use besides their absolute ones (the screen must allow no more).
-ALLCLOSE_RELATIVE = 1e-5
+#: The rule's comparisons are absolute only (``rtol=0``; its tolerances are scaled by the
+#: cell's size already): numpy's default relative tolerance of 1e-5 on top let a stored face
+#: offset ``b`` move by 5e-3 on a 540-unit hall, 10,000 times the tolerance, and the
+#: certificate evaluates the barrier rows with the stored faces. The screen allows no more.
+ALLCLOSE_RELATIVE = 0.0
 #: The fraction of the rule's tolerances within which the screen clears a recomputed value.
 SCREEN_FRACTION = 0.5
 
@@ -48,8 +50,8 @@ def cell_failures(s: CellSpec, by_id: dict[int, CellSpec]) -> list[str]:
     scale = 1.0 + float(np.max(np.abs(s.vertices)))
     tol = STRUCTURE_TOL * scale
     A, b = halfspaces(s.vertices)
-    if s.A.shape != A.shape or not np.allclose(s.A, A, atol=STRUCTURE_TOL) \
-            or not np.allclose(s.b, b, atol=tol):
+    if s.A.shape != A.shape or not np.allclose(s.A, A, rtol=0.0, atol=STRUCTURE_TOL) \
+            or not np.allclose(s.b, b, rtol=0.0, atol=tol):
         return bad("its faces A, b are not those of its vertices")
     e1 = np.roll(s.vertices, -1, axis=0) - s.vertices
     e2 = np.roll(e1, -1, axis=0)
@@ -68,7 +70,7 @@ def cell_failures(s: CellSpec, by_id: dict[int, CellSpec]) -> list[str]:
         bad(f"its barrier faces {list(s.barrier_faces)} are not every face but the "
             f"exit face ({list(want)})")
     n, v0 = lyapunov(s.A, s.b, s.vertices, s.mode, s.exit_face, s.goal_vertex)
-    if not np.allclose(s.n, n, atol=STRUCTURE_TOL) or abs(s.v0 - v0) > tol:
+    if not np.allclose(s.n, n, rtol=0.0, atol=STRUCTURE_TOL) or not abs(s.v0 - v0) <= tol:
         bad("its Lyapunov direction n, v0 is not FORMULATION 3's")
     if s.mode != EXIT:
         return out
@@ -78,8 +80,8 @@ def cell_failures(s: CellSpec, by_id: dict[int, CellSpec]) -> list[str]:
                    f"(next cell {s.next_cell})")
     p, q = s.vertices[s.exit_face], s.vertices[(s.exit_face + 1) % d]
     nv = nxt.vertices  # the faces (i, i + 1) of the next cell that run from q to p
-    shared = np.flatnonzero(np.isclose(nv, q, atol=tol).all(axis=1)
-                            & np.isclose(np.roll(nv, -1, axis=0), p, atol=tol).all(axis=1))
+    shared = np.flatnonzero(np.isclose(nv, q, rtol=0.0, atol=tol).all(axis=1)
+                            & np.isclose(np.roll(nv, -1, axis=0), p, rtol=0.0, atol=tol).all(axis=1))
     if not len(shared):
         bad(f"its exit face is not a face of the next cell {nxt.id}")
     elif nxt.mode == EXIT and nxt.exit_face == shared[0]:
@@ -190,8 +192,8 @@ def _screen_group(specs, members: list[int], d: int, head, tail, nxt_of, nxt_exi
     p, q = P[k, e], P[k, (e + 1) % d]
     nx = nxt_of[members]
     at = np.where(np.isfinite(tol), tol, 0.0)[:, None, None]  # a non-finite cell is not cleared
-    shared = np.isclose(head[nx], q[:, None, :], atol=at).all(axis=2) \
-        & np.isclose(tail[nx], p[:, None, :], atol=at).all(axis=2)
+    shared = np.isclose(head[nx], q[:, None, :], rtol=0.0, atol=at).all(axis=2) \
+        & np.isclose(tail[nx], p[:, None, :], rtol=0.0, atol=at).all(axis=2)
     back = (nxt_exit[nx] >= 0) & (nxt_exit[nx] == np.argmax(shared, axis=1))
     return ok & shared.any(axis=1) & ~back
 

@@ -273,6 +273,25 @@ def test_the_check_applies_the_pole_rules_to_stored_gains():
     assert all(any("complex poles" in f for f in c.failures) for c in rep.certificates)
 
 
+def test_the_check_reports_python_controls_transversal_poles(monkeypatch):
+    # FORMULATION 6 by python-control in the check (validation uses numpy alone); the two
+    # must agree, or no cell is certified
+    from polyplan import certify
+    from polyplan.poles import transversal_poles
+
+    cfg = load_map("maps/fig2-order2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    rep = certify.check_controllers(ctrl)
+    for name, K in ctrl.gains.items():
+        np.testing.assert_array_equal(rep.gain_poles[name], transversal_poles(K))
+    assert all(c.certified for c in rep.certificates)
+    real = certify.closed_loop_poles
+    monkeypatch.setattr(certify, "closed_loop_poles", lambda A: real(A) + 1e-6)  # a fault
+    rep = certify.check_controllers(ctrl)
+    assert all(any("python-control's transversal poles" in f for f in c.failures)
+               for c in rep.certificates)
+
+
 def test_a_margin_design_cell_without_room_is_not_certified():
     from polyplan.certify import check_controllers
 

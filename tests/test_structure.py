@@ -191,3 +191,31 @@ def test_a_stored_v0_off_by_more_than_its_tolerance_is_refused_far_from_the_orig
     out = failures(specs)
     assert "Lyapunov direction" in out[specs[k].id][0]
     _agree(specs)
+
+
+@pytest.mark.parametrize("name", ["office", "fig2"])
+def test_a_face_offset_moved_beyond_the_absolute_tolerance_is_found(name):
+    # the rule's comparisons were numpy's default rtol=1e-5 on top of its absolute, scaled
+    # tolerance: a face offset b moved by 1e-5 |b| passed, and the certificate evaluates the
+    # barrier rows with the stored b (found by the check's speed-up work)
+    specs = list(_specs(name))
+    i = next(k for k, s in enumerate(specs) if s.mode == EXIT and np.abs(s.b).max() > 1.0)
+    s = specs[i]
+    scale = 1.0 + float(np.max(np.abs(s.vertices)))
+    j = int(np.argmax(np.abs(s.b)))
+    for shift, found in [(0.5 * STRUCTURE_TOL * scale, False), (3 * STRUCTURE_TOL * scale, True),
+                         (0.5e-5 * abs(s.b[j]), True)]:
+        b = s.b.copy()
+        b[j] += shift
+        specs[i] = dataclasses.replace(s, b=b)
+        got = failures(specs)
+        assert (s.id in got) == found, (shift, got.get(s.id))
+        _agree(tuple(specs))
+
+
+def test_a_nan_v0_is_inconsistent():
+    specs = list(_specs("fig2"))
+    i = next(k for k, s in enumerate(specs) if s.mode == EXIT)
+    specs[i] = dataclasses.replace(specs[i], v0=float("nan"))
+    assert any("Lyapunov direction" in f for f in failures(specs)[specs[i].id])
+    _agree(tuple(specs))
