@@ -747,8 +747,9 @@ def check_controllers(ctrl, jobs: int = 1) -> CheckReport:
             if line not in cert.failures:  # a certified set's exit cell says it already
                 cert.failures.append(line)
     for cert, c in zip(certs, ctrl.cells, strict=True):
-        if c.design == MARGIN and c.spec.mode == EXIT and c.rho_design == 0 \
-                and c.delta_design == 0:
+        # (not "== 0": a hand-edited NaN or negative radius skips _finish's robust rows)
+        if c.design == MARGIN and c.spec.mode == EXIT \
+                and not (c.rho_design > 0 or c.delta_design > 0):
             cert.failures.append("the margin design left this exit cell no room for errors "
                                  f"(largest landmark-error radius {c.rho_max})")
     by_cell = {cert.cell: cert for cert in certs}

@@ -304,6 +304,24 @@ def test_a_margin_design_cell_without_room_is_not_certified():
     assert not cert.certified and "no room for errors" in cert.failures[-1]
 
 
+@pytest.mark.parametrize("rho", [float("nan"), -1.0])
+def test_a_margin_design_cell_with_a_meaningless_radius_is_not_certified(rho):
+    """A hand-edited radius that is NaN or negative makes the certificate skip its rows
+    under the design's errors (``r < -tol`` is False for NaN; a negative radius is not
+    ``> 0``): such a cell had no room for errors checked, and was certified."""
+    import dataclasses
+
+    from polyplan.certify import check_controllers
+
+    cfg = load_map("maps/fig2.yaml")
+    ctrl = compute(cfg, "synthesize")["synthesize"]
+    i = next(i for i, c in enumerate(ctrl.cells) if c.spec.mode == "exit")
+    cells = list(ctrl.cells)
+    cells[i] = dataclasses.replace(cells[i], rho_design=rho, delta_design=0.0)
+    cert = check_controllers(dataclasses.replace(ctrl, cells=cells)).certificates[i]
+    assert not cert.certified and "no room for errors" in cert.failures[-1]
+
+
 def test_margin_at_the_design_velocity_error():
     # landmark and velocity errors both 'auto': the landmark margin is reported at the
     # design's velocity error, and it covers the landmark design radius
