@@ -219,3 +219,34 @@ def test_a_nan_v0_is_inconsistent():
     specs[i] = dataclasses.replace(specs[i], v0=float("nan"))
     assert any("Lyapunov direction" in f for f in failures(specs)[specs[i].id])
     _agree(tuple(specs))
+
+
+def test_far_from_the_origin_the_faces_are_compared_with_the_cell_scaled_tolerance_only():
+    """numpy's default ``rtol=1e-5`` (on top of ``STRUCTURE_TOL (1 + |vertices|)``) let a
+    stored barrier offset move some 10 units outward on the office moved 1e6 from the origin
+    (a map 120 across with walls 1 thick: enough to certify a field that leaves its cell
+    through a wall), and matched an exit face with the wrong face of the next cell (6 units
+    away), so that the honest design failed ('exits back through the same face')."""
+    specs = list(_moved(_specs("office"), (1e6, 1e6)))
+    assert failures(specs) == {} == _rule(specs)  # the honest cells
+    k = next(i for i, s in enumerate(specs) if s.mode == EXIT)
+    s = specs[k]
+    i = s.barrier_faces[0]
+    b = s.b.copy()
+    b[i] += 0.5e-5 * abs(b[i])  # ~5 units; the tolerance is ~1e-3
+    tampered = list(specs)
+    tampered[k] = dataclasses.replace(s, b=b)
+    assert failures(tampered)[s.id] == ["the stored cell is inconsistent: its faces A, b are "
+                                        "not those of its vertices"]
+    _agree(tampered)
+    # the next cell moved by a unit (its own faces consistent): the exit face is not its face
+    from polyplan.cellspec import cell_spec
+
+    j = next(i for i, c in enumerate(specs) if c.id == s.next_cell)
+    c = specs[j]
+    tampered = list(specs)
+    tampered[j] = dataclasses.replace(
+        cell_spec(c.id, c.vertices + 1.0, c.mode, c.exit_face, c.goal_vertex, c.next_cell),
+        landmarks=c.landmarks)
+    assert f"its exit face is not a face of the next cell {c.id}" in failures(tampered)[s.id][0]
+    _agree(tampered)
