@@ -49,5 +49,13 @@ def paused() -> Iterator[None]:
 def freeze_inherited() -> None:
     """In a forked worker: what it inherited from its parent (the inputs of its tasks) is
     never garbage; moved to the permanent generation, no collection walks it again (nor
-    touches its pages, which fork shares copy-on-write)."""
+    touches its pages, which fork shares copy-on-write). A worker forked inside
+    :func:`paused` inherits the pause, not the phase that holds it: the collector is
+    switched back on (as the parent had it), so that the worker collects its own cycles."""
+    global _depth
     gc.freeze()
+    with _LOCK:
+        if _depth:
+            _depth = 0
+            if _was_enabled:
+                gc.enable()

@@ -217,3 +217,25 @@ def test_designs_in_threads_leave_stdout_as_it_was():
         after = os.fstat(1)
         assert (after.st_dev, after.st_ino) == (before_fd.st_dev, before_fd.st_ino)
         assert sys.stdout is before_obj
+
+
+def _gc_on(_) -> bool:
+    import gc
+
+    return gc.isenabled()
+
+
+def test_a_worker_forked_during_a_collector_pause_collects_again():
+    # review finding: the check's order-2 pool is started inside gcpause.paused(), and its
+    # workers ran their whole life with the collector off (freeze_inherited did nothing)
+    import gc
+    import multiprocessing
+
+    from polyplan.gcpause import freeze_inherited, paused
+
+    assert gc.isenabled()
+    with paused():
+        with multiprocessing.get_context("fork").Pool(1, initializer=freeze_inherited) as pool:
+            assert pool.map(_gc_on, [0]) == [True]
+        assert not gc.isenabled()
+    assert gc.isenabled()
