@@ -166,7 +166,7 @@ class ConicCache:
 
     def cold_start(self) -> None:
         """The next call of every hot-starting solver starts cold, as a new cache would."""
-        self._cold = {k for k in self._solvers if k[0] in _HOTSTARTING}
+        self._cold = {k for k in self._solvers if k[0].removesuffix(LOOSE) in _HOTSTARTING}
 
     def inside_seconds(self) -> float:
         """The time inside the solvers themselves, as they measure it (CasADi's
@@ -216,7 +216,7 @@ class ConicCache:
         self.calls += 1
         entry.called = True
         ok, status = True, "SUCCESS"
-        chatty = plugin in _CHATTY_CALLS and not self.silenced
+        chatty = plugin.removesuffix(LOOSE) in _CHATTY_CALLS and not self.silenced
         with _quiet(True) if chatty else contextlib.nullcontext():
             t0 = time.perf_counter()
             try:
@@ -226,7 +226,7 @@ class ConicCache:
             seconds = time.perf_counter() - t0
         self.seconds += seconds
         if not ok:
-            if plugin in _HOTSTARTING:
+            if plugin.removesuffix(LOOSE) in _HOTSTARTING:
                 # qpOASES hot-starts from the failed call's state and fails again ("Unable
                 # to perform homotopy as previous QP is not solved"): its next call starts
                 # cold (decided by this call alone: the same in a serial and a parallel run)
@@ -262,7 +262,7 @@ class _Entry:
                  h_idx: np.ndarray):
         self.solver, self.sp_a, self.sp_h = solver, sp_a, sp_h
         self.rows, self.cols, self.h_idx = rows, cols, h_idx  # the patterns' nonzeros
-        with _quiet(plugin in _CHATTY_BUILD):  # the buffer's memory is a new solver instance
+        with _quiet(plugin.removesuffix(LOOSE) in _CHATTY_BUILD):  # the buffer: a new instance
             self.buffer, self.trigger = solver.buffer()
         names = solver.name_in()
         self.called = False
@@ -283,7 +283,7 @@ class _Entry:
 
 def _build(plugin: str, sp_a, sp_h):
     try:
-        with _quiet(plugin in _CHATTY_BUILD):
+        with _quiet(plugin.removesuffix(LOOSE) in _CHATTY_BUILD):
             return ca.conic("cell", plugin.removesuffix(LOOSE), {"a": sp_a, "h": sp_h},
                             _options(plugin))
     except RuntimeError as err:
