@@ -32,14 +32,16 @@ from polyplan.synthesis.models import BoxSet, first_order, second_order
 from polyplan.synthesis.robust import dual_program
 
 
-def pillar_hall(k: int, seed: int = 0):
+def pillar_hall(k: int, seed: int = 0, jitter: float = 2.0):
+    """A square hall with a jittered k x k grid of square pillars, and a goal near a corner."""
     rng = np.random.default_rng(seed)
     side = 10.0 * (k + 1)
     outer = np.array([(0, 0), (side, 0), (side, side), (0, side)], dtype=float)
     holes = []
     for i in range(k):
         for j in range(k):
-            x, y = 10 * (i + 1) - 1.5 + rng.uniform(-2, 2), 10 * (j + 1) - 1.5 + rng.uniform(-2, 2)
+            x = 10 * (i + 1) - 1.5 + rng.uniform(-jitter, jitter)
+            y = 10 * (j + 1) - 1.5 + rng.uniform(-jitter, jitter)
             holes.append(np.array([(x, y), (x + 3, y), (x + 3, y + 3), (x, y + 3)]))
     env = build_environment(RingInput("b", outer),
                             [RingInput(f"h{i}", h, f"p{i}") for i, h in enumerate(holes)])

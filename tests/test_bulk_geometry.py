@@ -3,6 +3,9 @@ code gives (``reference_geometry.py``): the same cells in the same order, the sa
 Steiner points, the same floats. A speed-up that changed any of them would change a
 map's ``cells.json`` or ``plan.json``."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import reference_geometry as ref
@@ -10,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import environment_and_goal, environments
 
-from polyplan.geometry import RingInput, build_environment
+from polyplan.geometry import build_environment
 from polyplan.geometry import decompose as decompose_fn
 from polyplan.geometry.decompose import (
     Decomposition,
@@ -24,21 +27,8 @@ from polyplan.geometry.decompose import (
 )
 from polyplan.planning import adjacency_graph
 
-
-def pillar_hall(k: int, seed: int = 0, jitter: float = 2.0):
-    """A square hall with a jittered k x k grid of square pillars (the benchmarks' maps)."""
-    rng = np.random.default_rng(seed)
-    side = 10.0 * (k + 1)
-    outer = np.array([(0, 0), (side, 0), (side, side), (0, side)], dtype=float)
-    holes = []
-    for i in range(k):
-        for j in range(k):
-            x = 10 * (i + 1) - 1.5 + rng.uniform(-jitter, jitter)
-            y = 10 * (j + 1) - 1.5 + rng.uniform(-jitter, jitter)
-            holes.append(np.array([(x, y), (x + 3, y), (x + 3, y + 3), (x, y + 3)]))
-    env = build_environment(RingInput("b", outer),
-                            [RingInput(f"h{i}", h, f"p{i}") for i, h in enumerate(holes)])
-    return env, (side - 4.0, side - 4.0)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from synthesize import pillar_hall  # noqa: E402 - the benchmarks' halls
 
 
 def reference_decompose(env, goal, min_angle):

@@ -345,18 +345,9 @@ def merge_convex(vertices: np.ndarray, cells, tol: float,
         ia, ib = ca.index(v), cb.index(u)
         # ca runs ... u v ..., cb runs ... v u ...: the merged cell turns at u from ca's
         # vertex before u to cb's vertex after u, and at v from cb's before v to ca's after v
-        pu, pv = pts[u], pts[v]
-        p, w = pts[ca[ia - 2]], pts[cb[(ib + 1) % len(cb)]]
-        dx, dy = w[0] - p[0], w[1] - p[1]
-        length = hypot(dx, dy)
-        if not (-(dx * (pu[1] - p[1]) - dy * (pu[0] - p[0])) / length if length != 0.0
-                else 0.0) > tol:
+        if not _turn(pts[ca[ia - 2]], pts[u], pts[cb[(ib + 1) % len(cb)]]) > tol:
             continue
-        p, w = pts[cb[ib - 2]], pts[ca[(ia + 1) % len(ca)]]
-        dx, dy = w[0] - p[0], w[1] - p[1]
-        length = hypot(dx, dy)
-        if not (-(dx * (pv[1] - p[1]) - dy * (pv[0] - p[0])) / length if length != 0.0
-                else 0.0) > tol:
+        if not _turn(pts[cb[ib - 2]], pts[v], pts[ca[(ia + 1) % len(ca)]]) > tol:
             continue
         ra = ca[ia:] + ca[:ia]  # v ... u
         rb = cb[ib:] + cb[:ib]  # u ... v
