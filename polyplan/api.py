@@ -333,18 +333,19 @@ def _positions(x) -> np.ndarray:
 def synthesize(m: Map | MapConfig | str | Path, *, solver: str | None = None,
                formulation: Literal["dual", "vertex"] | None = None,
                progress: Callable[[Any, int, str], Any] | None = None,
-               jobs: int = 1) -> Design:
+               jobs: int = 1, scheduler: str | None = None) -> Design:
     """Decompose, plan, synthesize, check and refine ``m`` in memory (the pipeline's stage
     functions, no files); the design is the refined one (``Design.refinement`` says how).
     ``solver``/``formulation`` override the map's ``synthesis`` options; ``jobs`` processes
-    solve the cells (the same gains for any number). Returns the :class:`Design`, certified
-    or not (see ``Design.failures``)."""
+    solve the cells, or the workers of the Dask scheduler at ``scheduler`` (e.g.
+    ``tcp://host:8786``) do (the same gains either way, and for any number). Returns the
+    :class:`Design`, certified or not (see ``Design.failures``)."""
     if isinstance(m, str | Path):
         m = load_map(m)
     if isinstance(m, MapConfig):
         m = Map(m)
     cfg = m.config.with_synthesis(solver=solver, formulation=formulation)
-    ctx = RunContext(allow_infeasible=True, jobs=jobs)
+    ctx = RunContext(allow_infeasible=True, jobs=jobs, scheduler=scheduler)
     if progress is not None:
         ctx.progress = progress
     values = compute(cfg, "refine", ctx)

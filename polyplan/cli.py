@@ -147,12 +147,13 @@ def validate(map_file: Path, quiet: bool, verbose: bool) -> None:
 def _run(map_file: Path, out: Path, force: bool, until: str | None,
          pipeline: Path | None = None, solver: str | None = None,
          formulation: str | None = None, allow_infeasible: bool = False,
-         jobs: int | None = None) -> None:
+         jobs: int | None = None, scheduler: str | None = None) -> None:
     from .config import load_map
     from .pipeline import load_pipeline, run
 
     try:
-        echo, ctx = _run_context(allow_infeasible=allow_infeasible, jobs=jobs or _all_cores())
+        echo, ctx = _run_context(allow_infeasible=allow_infeasible, jobs=jobs or _all_cores(),
+                                 scheduler=scheduler or None)
         stages = load_pipeline(pipeline) if pipeline is not None else None
         cfg = load_map(map_file, allow_geometry_outside=_geometry_outside()).with_synthesis(
             solver=solver, formulation=formulation)
@@ -161,7 +162,16 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
         _fail(err)
 
 
+_SCHEDULER_HELP = ("A running Dask scheduler, e.g. tcp://host:8786 (default: "
+                   "$DASK_SCHEDULER_ADDRESS, else none)")
+
+
 def _synthesis_options(f):
+    f = click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+                     metavar="ADDRESS",
+                     help=_SCHEDULER_HELP + ": the synthesize stage's blocks of cells run on "
+                          "its workers instead of --jobs local processes (maps of 128 cells "
+                          "or more). The gains do not depend on it.")(f)
     f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
                      help="Processes for the synthesize stage (default: all cores; maps of "
                           "fewer than 128 cells run serially). The gains do not depend on "
@@ -186,9 +196,10 @@ def _stage_command(stage) -> None:
 
     def command(map_file: Path, out: Path, force: bool, quiet: bool, verbose: bool,
                 solver: str | None = None, formulation: str | None = None,
-                allow_infeasible: bool = False, jobs: int | None = None) -> None:
+                allow_infeasible: bool = False, jobs: int | None = None,
+                scheduler: str | None = None) -> None:
         _run(map_file, out, force, stage.name, solver=solver, formulation=formulation,
-             allow_infeasible=allow_infeasible, jobs=jobs)
+             allow_infeasible=allow_infeasible, jobs=jobs, scheduler=scheduler)
 
     command.__doc__ = stage.command or stage.help
     options = _synthesis_options if "synthesize" in stage_order(None, stage.name) else None
@@ -220,9 +231,11 @@ _stage_commands()
 @_verbosity
 def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
             force: bool, solver: str | None, formulation: str | None,
-            allow_infeasible: bool, jobs: int | None, quiet: bool, verbose: bool) -> None:
+            allow_infeasible: bool, jobs: int | None, scheduler: str | None, quiet: bool,
+            verbose: bool) -> None:
     """Run the pipeline's stages on MAP, skipping those that are up to date."""
-    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible, jobs)
+    _run(map_file, out, force, until, pipeline, solver, formulation, allow_infeasible, jobs,
+         scheduler)
 
 
 @main.command()
@@ -256,9 +269,8 @@ def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: boo
               help="Worker processes of the local cluster (default: all cores).")
 @click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
               metavar="ADDRESS",
-              help="A running Dask scheduler, e.g. tcp://host:8786 (default: "
-                   "$DASK_SCHEDULER_ADDRESS, else a local cluster). Its workers must see "
-                   "--out at the same path.")
+              help=_SCHEDULER_HELP.replace("else none", "else a local cluster") + ". Its "
+                   "workers must see --out at the same path.")
 @_verbosity
 def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, ...],
               out: Path, force: bool, jobs: int | None, scheduler: str | None, quiet: bool,
@@ -302,7 +314,8 @@ def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, 
               help="Name of the function (and of the files): a C identifier.")
 @_synthesis_options
 def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | None,
-               formulation: str | None, allow_infeasible: bool, jobs: int | None) -> None:
+               formulation: str | None, allow_infeasible: bool, jobs: int | None,
+               scheduler: str | None) -> None:
     """Synthesize and check MAP in memory, then write its switched law to OUT.
 
     The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
@@ -313,7 +326,8 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
 
     try:
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
-        d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores())
+        d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores(),
+                       scheduler=scheduler or None)
         for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
             click.echo(f"wrote {f}")
     except PolyplanError as err:

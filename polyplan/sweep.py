@@ -26,15 +26,13 @@ import hashlib
 import io
 import itertools
 import json
-import logging
 import math
-import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .cluster import RETRIES, connect, task_delay
 from .config import (
     List,
     MapConfig,
@@ -68,8 +66,6 @@ MAX_POINTS = 10_000
 DEFAULT_STAGES = ["decompose", "plan", "synthesize", "check", "refine", "simulate"]
 #: Top-level sections a grid key may change (everything but the geometry and the objective).
 GRID_SECTIONS = ("gains", "synthesis", "decomposition", "dynamics", "simulation", "figures")
-#: Seconds a task sleeps before it runs (diagnostics and the worker-failure test only).
-SLEEP_ENV = "POLYPLAN_SWEEP_SLEEP"
 
 METRICS = ["cells", "certified_fraction", "min_rho_design", "arrived", "mean_arrival_time",
            "mean_path_length", "synthesis_s", "error"]
@@ -281,9 +277,7 @@ def plan_sweep(sweep_file: Path | None, maps: list[Path], grid_options: list[str
 def run_point(task: Task) -> dict[str, Any]:
     """Run one point's pipeline (on a worker) and return its row of the table. A design
     that fails is a row (certified fraction below 1, the error named), never a lost task."""
-    delay = float(os.environ.get(SLEEP_ENV, "0") or 0)
-    if delay > 0:
-        time.sleep(delay)
+    task_delay()
     p = task.point
     row: dict[str, Any] = {"point": p.id, "map": p.map, **{k: v for k, v in p.settings}}
     row.update({m: None for m in METRICS})
@@ -344,28 +338,6 @@ def _metrics(folder: Path, ran: list[str]) -> dict[str, Any]:
 # ----------------------------------------------------------------------- execution
 
 
-class SchedulerError(PolyplanError):
-    """The Dask scheduler cannot be reached (exit 2)."""
-
-
-def _collect_quietly() -> None:
-    import gc
-    import sys
-
-    hook = sys.unraisablehook
-    sys.unraisablehook = lambda *_: None
-    try:
-        gc.collect()
-    finally:
-        sys.unraisablehook = hook
-
-
-def _quiet_dask() -> None:
-    for name in ("distributed", "distributed.worker", "distributed.scheduler",
-                 "distributed.nanny", "distributed.core", "distributed.client"):
-        logging.getLogger(name).setLevel(logging.ERROR)
-
-
 def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
             on_done: Callable[[int, dict], None] = lambda i, row: None) -> list[dict]:
     """The rows of ``tasks``, in task order. ``scheduler``: the address of a running Dask
@@ -377,47 +349,20 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
             rows[i] = run_point(t)
             on_done(i, rows[i])
         return rows  # type: ignore[return-value]
-    import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
 
-    _quiet_dask()
-    cluster = None
-    with dask.config.set({"distributed.worker.daemon": False,
-                          "distributed.scheduler.allowed-failures": 5,
-                          "temporary-directory": str(scratch)}):
-        try:
-            if scheduler is None:
-                cluster = LocalCluster(n_workers=min(jobs, len(tasks)), threads_per_worker=1,
-                                       processes=True, dashboard_address=None,
-                                       silence_logs=logging.ERROR, local_directory=str(scratch))
-                client = Client(cluster, set_as_default=False)
-            else:
-                # how long to try: distributed.comm.timeouts.connect (default 30 s;
-                # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT in the environment)
-                client = Client(scheduler, set_as_default=False,
-                                timeout=dask.config.get("distributed.comm.timeouts.connect"))
-        except (OSError, TimeoutError, ValueError) as err:
-            if cluster is not None:
-                cluster.close()
-            _collect_quietly()  # the half-built client's __del__ would print a traceback
-            raise SchedulerError(f"cannot reach the Dask scheduler ({type(err).__name__}: "
-                                 f"{_clip(str(err))})", where=scheduler or "LocalCluster") from None
-        try:
-            digest = hashlib.sha256(repr([(t.point.id, t.point.settings, t.out, t.stages)
-                                          for t in tasks]).encode()).hexdigest()[:12]
-            futures = {client.submit(run_point, t, key=f"polyplan-sweep-{digest}-{i}",
-                                     pure=False, retries=2): i for i, t in enumerate(tasks)}
-            for fut in as_completed(list(futures), loop=client.loop):
-                i = futures[fut]
-                try:
-                    rows[i] = fut.result()
-                except Exception as err:  # noqa: BLE001 - e.g. KilledWorker after the retries
-                    rows[i] = _error_row(tasks[i], f"{type(err).__name__}: {_clip(str(err))}")
-                on_done(i, rows[i])
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+    with connect(scheduler, min(jobs, len(tasks)), scratch) as client:
+        digest = hashlib.sha256(repr([(t.point.id, t.point.settings, t.out, t.stages)
+                                      for t in tasks]).encode()).hexdigest()[:12]
+        futures = {client.submit(run_point, t, key=f"polyplan-sweep-{digest}-{i}",
+                                 pure=False, retries=RETRIES): i for i, t in enumerate(tasks)}
+        for fut in as_completed(list(futures), loop=client.loop):
+            i = futures[fut]
+            try:
+                rows[i] = fut.result()
+            except Exception as err:  # noqa: BLE001 - e.g. KilledWorker after the retries
+                rows[i] = _error_row(tasks[i], f"{type(err).__name__}: {_clip(str(err))}")
+            on_done(i, rows[i])
     return rows  # type: ignore[return-value]
 
 

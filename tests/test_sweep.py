@@ -3,18 +3,17 @@ nothing written outside --out), and a real dask.distributed scheduler with two w
 (started here as subprocesses): the same table as the local run, also when a worker is
 killed mid-sweep."""
 
-import contextlib
 import csv
 import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from dask_cluster import dask_cluster, stop, wait_for
 
 from polyplan.cli import main
 from polyplan.errors import ConfigError
@@ -181,63 +180,10 @@ def test_local_cluster_gives_the_serial_table_and_writes_only_under_out(tmp_path
 # ---------------------------------------------------------------- a real scheduler
 
 
-def _dask(*args) -> list[str]:
-    exe = BIN / "dask"
-    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "dask", *args]
-
-
-def _stop(p: subprocess.Popen) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(p.pid, signal.SIGKILL)
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        p.wait(timeout=10)
-
-
-def _wait_for(cond, timeout: float, what: str) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
-
-
 @pytest.fixture
 def cluster(tmp_path):
-    """A dask scheduler and two single-threaded workers, in subprocesses (own process
-    groups), whose tasks sleep 0.5 s first (so that a sweep lasts long enough to kill a
-    worker in the middle). Yields (address, workers); everything is killed after."""
-    sched_file = tmp_path / "scheduler.json"
-    env = {**os.environ, "POLYPLAN_SWEEP_SLEEP": "0.5"}
-    env.pop("DASK_SCHEDULER_ADDRESS", None)
-    procs = []
-    try:
-        procs.append(subprocess.Popen(
-            _dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                  "--scheduler-file", str(sched_file)),
-            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            start_new_session=True))
-        _wait_for(lambda: sched_file.exists() and sched_file.stat().st_size > 0, 60,
-                  "the scheduler file")
-        _wait_for(lambda: "address" in sched_file.read_text(), 10, "the scheduler address")
-        address = json.loads(sched_file.read_text())["address"]
-        workers = []
-        for i in range(2):
-            (tmp_path / f"w{i}").mkdir()
-            workers.append(subprocess.Popen(
-                _dask("worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                      "--host", "127.0.0.1", "--local-directory", str(tmp_path / f"w{i}"),
-                      "--name", f"w{i}"),
-                cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                start_new_session=True))
-        procs += workers
-        from distributed import Client
-
-        with Client(address, timeout="30s") as c:
-            c.wait_for_workers(2, timeout=60)
-        yield address, workers
-    finally:
-        for p in reversed(procs):
-            _stop(p)
+    with dask_cluster(tmp_path) as c:
+        yield c
 
 
 def test_a_real_scheduler_gives_the_local_table_even_when_a_worker_dies(tmp_path, serial,
@@ -259,14 +205,14 @@ def test_a_real_scheduler_gives_the_local_table_even_when_a_worker_dies(tmp_path
                              stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         points = killed / "sweep"
-        _wait_for(lambda: points.is_dir() and len([p for p in points.iterdir()
+        wait_for(lambda: points.is_dir() and len([p for p in points.iterdir()
                                                    if p.name.startswith("fig2-")]) >= 2,
                   120, "two points to start")
         assert sweep.poll() is None, "the sweep ended before a worker could be killed"
         os.killpg(workers[0].pid, signal.SIGKILL)
         stdout, stderr = sweep.communicate(timeout=240)
     finally:
-        _stop(sweep)
+        stop(sweep)
     assert sweep.returncode == 0, stderr
     rows = _table(killed / "sweep")
     ids = [r["point"] for r in rows]

@@ -62,6 +62,9 @@ class RunContext:
     refining: bool = False
     verbose: bool = False  # echo the stages' summaries (Markdown tables) too
     jobs: int = 1  # processes for synthesize, check and jitter (results do not depend on it)
+    #: a Dask scheduler's address: the synthesize stage's blocks run on its workers instead
+    #: (the results do not depend on it either)
+    scheduler: str | None = None
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,12 @@ class Settings:
 
 
 def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> Controllers:
-    from ..synthesis.parallel import design_parallel
+    from ..synthesis.parallel import design_cluster, design_parallel
 
     try:
+        if ctx.scheduler is not None:
+            return design_cluster(s.name, up["decompose"], up["plan"], s, ctx.scheduler,
+                                  progress=ctx.progress)
         return design_parallel(s.name, up["decompose"], up["plan"], s, ctx.jobs,
                                progress=ctx.progress)
     except DesignError as err:  # a solver failure: name the map

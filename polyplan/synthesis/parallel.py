@@ -8,6 +8,13 @@ calls), so each cell's gains, slacks and radii are the same numbers, in the same
 Only the timings and the count of solver structures built (per process) differ. Maps of
 fewer than :data:`PARALLEL_MIN_CELLS` cells stay serial: starting the pool would cost more
 than it saves.
+
+With a Dask scheduler (``--scheduler``, :func:`design_cluster`) the same blocks are tasks
+of the cluster's workers instead: the map is sent to every worker once, each task is a
+range of whole blocks, and the results are put back in order, so the controllers are again
+the serial run's. A task whose worker is lost is run again on another one (at most
+:data:`~polyplan.cluster.RETRIES` times), so nothing is lost or solved twice into the
+result; a worker with other versions of polyplan, CasADi or numpy refuses its task.
 """
 
 from __future__ import annotations
@@ -38,6 +45,16 @@ def _task(cells: range) -> Controllers:
     return _solve(cells)  # looked up when called: the tests replace it
 
 
+def _cluster_task(work: tuple, cells: range, expected: dict[str, str]) -> Controllers:
+    """A Dask worker's block range (``work``: the map, sent once to every worker)."""
+    from ..cluster import same_software, task_delay
+
+    same_software(expected)
+    task_delay()
+    name, dec, plan, spec, walls = work
+    return design(name, dec, plan, spec, cells=cells, walls=walls)
+
+
 _start_method = start_method
 
 
@@ -61,6 +78,54 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
     results = run_tasks(_task, parts, jobs, _init, (name, dec, plan, spec, walls),
                         label="synthesize", who="a synthesis worker", progress=progress,
                         method=_start_method())
+    return _merged(results, t0, {"jobs": jobs})
+
+
+def design_cluster(name: str, dec, plan, spec, scheduler: str,
+                   progress: Callable[[Iterable, int, str], Iterable] = _identity
+                   ) -> Controllers:
+    """:func:`~polyplan.synthesis.design.design` on the workers of the Dask scheduler at
+    ``scheduler`` (serial, in this process, for maps of fewer than
+    :data:`PARALLEL_MIN_CELLS` cells)."""
+    n = len(dec.cells)
+    if n < PARALLEL_MIN_CELLS:
+        return design(name, dec, plan, spec, progress=progress)
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker, as_completed
+
+    from ..cluster import RETRIES, SchedulerError, connect, software, threads
+    from ..errors import PipelineError
+
+    t0 = time.perf_counter()
+    walls = design_walls(dec, plan, spec)
+    with connect(scheduler) as client:
+        jobs = threads(client)
+        parts = chunks(n, jobs * TASKS_PER_WORKER)
+        (work,) = client.scatter([(name, dec, plan, spec, walls)], broadcast=True, hash=False)
+        expected = software()
+        futures = {client.submit(_cluster_task, work, r, expected, pure=False,
+                                 retries=RETRIES): i for i, r in enumerate(parts)}
+        results: list[Controllers | None] = [None] * len(parts)
+        done = as_completed(list(futures), loop=client.loop)
+        for fut in progress(done, len(parts), "synthesize"):
+            i = futures[fut]
+            cells = f"cells {parts[i].start}-{parts[i].stop - 1}"
+            try:
+                results[i] = fut.result()  # a task's own error (PolyplanError) as it is
+            except KilledWorker:
+                raise PipelineError(f"{cells}: every Dask worker that ran them died (out of "
+                                    "memory, or a solver crashed); rerun without --scheduler "
+                                    "to see where", where="synthesize") from None
+            except CancelledError:
+                raise SchedulerError(f"the scheduler dropped the task of {cells} (lost "
+                                     "connection, or the scheduler stopped)",
+                                     where=scheduler) from None
+    return _merged(results, t0, {"jobs": jobs, "scheduler": scheduler})
+
+
+def _merged(results: list[Controllers], t0: float, extra: dict) -> Controllers:
+    """The blocks' controllers as one, in cell order, with the run's statistics."""
     first = results[0]
     cells = [c for r in results for c in r.cells]
     stats = {"wall_time_s": time.perf_counter() - t0,
@@ -68,8 +133,7 @@ def design_parallel(name: str, dec, plan, spec, jobs: int = 1,
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),
              "in_solver_s": sum(r.stats["in_solver_s"] for r in results),
              "solver_builds": sum(r.stats["solver_builds"] for r in results),
-             "solver_calls": sum(r.stats["solver_calls"] for r in results),
-             "jobs": jobs}
+             "solver_calls": sum(r.stats["solver_calls"] for r in results), **extra}
     return Controllers(first.map, first.order, first.gains, first.input_set, first.velocity_set,
                        cells, first.solver, first.tiebreak_solver, first.formulation, stats,
                        first.design)

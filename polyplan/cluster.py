@@ -1,0 +1,148 @@
+"""A Dask client for work that outgrows one machine: the sweep's points, a large map's
+synthesis blocks.
+
+:func:`connect` yields a ``distributed.Client`` of a running scheduler (``--scheduler
+tcp://host:8786``, or ``$DASK_SCHEDULER_ADDRESS``), or of a ``LocalCluster`` of
+single-threaded worker processes started for the occasion. A scheduler that cannot be
+reached is one :class:`SchedulerError` line (exit 2), not a traceback. The workers of a
+remote scheduler must have the same polyplan (and CasADi, numpy) installed:
+:func:`same_software` is what a task checks before it computes anything, so that a worker
+with other versions fails loudly instead of returning other numbers.
+
+(Work that fits one machine uses the process pool of ``executor.py``: no start-up cost.)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from .config import _clip
+from .errors import PipelineError, PolyplanError
+
+#: Seconds a task sleeps before it computes (diagnostics, and the worker-failure tests: a
+#: run long enough to kill a worker in the middle).
+SLEEP_ENV = "POLYPLAN_TASK_SLEEP"
+
+#: A lost worker's task is run again elsewhere at most this many times (then the run fails
+#: with KilledWorker: a task that kills every worker it runs on is a bug, not bad luck).
+RETRIES = 2
+
+
+class SchedulerError(PolyplanError):
+    """The Dask scheduler cannot be reached (exit 2)."""
+
+
+def _collect_quietly() -> None:
+    import gc
+    import sys
+
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda *_: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
+def _quiet_dask() -> None:
+    for name in ("distributed", "distributed.worker", "distributed.scheduler",
+                 "distributed.nanny", "distributed.core", "distributed.client"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+@contextlib.contextmanager
+def connect(scheduler: str | None, workers: int = 1, scratch: Path | None = None
+            ) -> Iterator[Any]:
+    """A ``distributed.Client``: of the scheduler at ``scheduler``, or (None) of a new
+    ``LocalCluster`` of ``workers`` single-threaded processes whose files go to
+    ``scratch``. Closed (and the local cluster stopped) on the way out."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    _quiet_dask()
+    cluster = None
+    settings = {"distributed.worker.daemon": False,
+                "distributed.scheduler.allowed-failures": 5}
+    if scratch is not None:
+        settings["temporary-directory"] = str(scratch)
+    with dask.config.set(settings):
+        try:
+            if scheduler is None:
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None,
+                                       silence_logs=logging.ERROR,
+                                       local_directory=None if scratch is None else str(scratch))
+                client = Client(cluster, set_as_default=False)
+            else:
+                # how long to try: distributed.comm.timeouts.connect (default 30 s;
+                # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT in the environment)
+                client = Client(scheduler, set_as_default=False,
+                                timeout=dask.config.get("distributed.comm.timeouts.connect"))
+        except (OSError, TimeoutError, ValueError) as err:
+            if cluster is not None:
+                cluster.close()
+            _collect_quietly()  # the half-built client's __del__ would print a traceback
+            raise SchedulerError(f"cannot reach the Dask scheduler ({type(err).__name__}: "
+                                 f"{_clip(str(err))})", where=scheduler or "LocalCluster") from None
+        try:
+            yield client
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def threads(client, wait: float = 30.0) -> int:
+    """The worker threads of ``client``'s cluster; waits up to ``wait`` seconds for a
+    first worker (a scheduler without workers would queue the tasks for ever)."""
+    nthreads = client.nthreads()
+    if not nthreads:
+        try:
+            client.wait_for_workers(1, timeout=wait)
+        except TimeoutError:
+            raise SchedulerError(f"the Dask scheduler has no workers (waited {wait:g} s): "
+                                 "start some with 'dask worker ADDRESS'",
+                                 where=str(client.scheduler.address)) from None
+        nthreads = client.nthreads()
+    return max(1, sum(nthreads.values()))
+
+
+def task_delay() -> None:
+    """Sleep :data:`SLEEP_ENV` seconds (0 when unset)."""
+    import os
+    import time
+
+    delay = float(os.environ.get(SLEEP_ENV, "0") or 0)
+    if delay > 0:
+        time.sleep(delay)
+
+
+def software() -> dict[str, str]:
+    """The versions a task's numbers depend on (the solvers are CasADi's plugins)."""
+    import casadi
+    import numpy
+
+    from . import __version__
+
+    return {"polyplan": __version__, "casadi": casadi.__version__, "numpy": numpy.__version__}
+
+
+def same_software(expected: dict[str, str]) -> None:
+    """Raise :class:`PipelineError` if this process (a Dask worker) runs other versions
+    than ``expected`` (the client's :func:`software`)."""
+    mine = software()
+    if mine != expected:
+        diff = ", ".join(f"{k} {mine.get(k)} (this run: {v})" for k, v in expected.items()
+                         if mine.get(k) != v)
+        try:
+            from distributed import get_worker
+
+            where = f"Dask worker {get_worker().address}"
+        except (ImportError, ValueError):
+            where = "Dask worker"
+        raise PipelineError(f"it has {diff}: install the same versions on every worker "
+                            "(the gains would differ)", where=where)

@@ -1,0 +1,87 @@
+"""--scheduler ADDRESS: the synthesize stage's blocks of cells on a real dask.distributed
+cluster (a scheduler and two workers started here as subprocesses) give the serial run's
+controllers to the last digit, also when a worker is killed in the middle; a worker with
+other versions refuses its task; an unreachable scheduler is one error line."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from dask_cluster import dask_cluster, stop, wait_until_busy
+from test_parallel import _controllers, _hall
+
+from polyplan.cli import main
+from polyplan.cluster import same_software, software
+from polyplan.errors import PipelineError
+from polyplan.synthesis.design import BLOCK
+
+BIN = Path(sys.executable).parent
+
+
+def _serial(tmp_path, m):
+    r = CliRunner().invoke(main, ["synthesize", str(m), "--jobs", "1", "--out",
+                                  str(tmp_path / "serial"), "--allow-infeasible"])
+    assert r.exit_code == 0, r.output
+    return _controllers(tmp_path / "serial" / "hall")
+
+
+def _env(**extra) -> dict:
+    env = {**os.environ, **extra}
+    env.pop("DASK_SCHEDULER_ADDRESS", None)
+    return env
+
+
+def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(tmp_path):
+    m = _hall(tmp_path, k=10)  # ~230 cells: 4 blocks, so 4 tasks on 2 workers
+    serial, _ = _serial(tmp_path, m)
+    assert len(serial["cells"]) > 3 * BLOCK
+    with dask_cluster(tmp_path / "cluster", sleep=2.0) as (address, workers):
+        # the option, all workers alive
+        p = subprocess.run([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler", address,
+                            "--out", str(tmp_path / "remote"), "--allow-infeasible"],
+                           env=_env(), capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        remote, stats = _controllers(tmp_path / "remote" / "hall")
+        assert stats["scheduler"] == address and stats["jobs"] == 2
+        assert json.dumps(remote) == json.dumps(serial)  # equal text is equal bits
+
+        # the environment variable; worker w0 (and its nanny) killed while it holds a task
+        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--out",
+                                str(tmp_path / "killed"), "--allow-infeasible"],
+                               env={**_env(), "DASK_SCHEDULER_ADDRESS": address},
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+        try:
+            wait_until_busy(address, "w0")
+            assert run.poll() is None, "the run ended before a worker could be killed"
+            stop(workers[0])
+            _, stderr = run.communicate(timeout=300)
+        finally:
+            stop(run)
+        assert run.returncode == 0, stderr
+        killed, stats = _controllers(tmp_path / "killed" / "hall")
+        assert [c["id"] for c in killed["cells"]] == list(range(len(serial["cells"])))
+        assert json.dumps(killed) == json.dumps(serial)  # nothing lost, nothing twice
+
+
+def test_a_worker_with_other_versions_refuses_its_task():
+    same_software(software())  # the same: nothing to say
+    other = {**software(), "casadi": "0.0.1"}
+    with pytest.raises(PipelineError, match=r"casadi .* \(this run: 0\.0\.1\).*same versions"):
+        same_software(other)
+
+
+def test_an_unreachable_scheduler_is_one_line_exit_2(tmp_path):
+    m = _hall(tmp_path)
+    p = subprocess.run([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler",
+                        "tcp://127.0.0.1:9", "--out", str(tmp_path / "out")],
+                       env=_env(DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="2s"),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot reach the Dask scheduler" in lines[0], p.stderr
+    assert not (tmp_path / "out" / "hall" / "synthesize").exists()
