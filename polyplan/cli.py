@@ -169,9 +169,9 @@ _SCHEDULER_HELP = ("A running Dask scheduler, e.g. tcp://host:8786 (default: "
 def _synthesis_options(f):
     f = click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
                      metavar="ADDRESS",
-                     help=_SCHEDULER_HELP + ": the synthesize stage's blocks of cells run on "
-                          "its workers instead of --jobs local processes (maps of 128 cells "
-                          "or more). The gains do not depend on it.")(f)
+                     help=_SCHEDULER_HELP + ": the synthesize stage's blocks of cells (maps "
+                          "of 128 cells or more) and the jitter samples run on its workers "
+                          "instead of --jobs local processes. No result depends on it.")(f)
     f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
                      help="Processes for the synthesize stage (default: all cores; maps of "
                           "fewer than 128 cells run serially). The gains do not depend on "

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -146,3 +146,49 @@ def same_software(expected: dict[str, str]) -> None:
             where = "Dask worker"
         raise PipelineError(f"it has {diff}: install the same versions on every worker "
                             "(the gains would differ)", where=where)
+
+
+def _run_task(fn: Callable[[Any, Any], Any], shared: Any, task: Any,
+              expected: dict[str, str]) -> Any:
+    """On a worker: ``fn(shared, task)``, after the versions check."""
+    same_software(expected)
+    task_delay()
+    return fn(shared, task)
+
+
+def map_tasks(fn: Callable[[Any, Any], Any], shared: Any, make_tasks: Callable[[int], Sequence],
+              scheduler: str, *, label: str,
+              progress: Callable[[Iterable, int, str], Iterable] = lambda it, n, label: it
+              ) -> tuple[list, int]:
+    """``[fn(shared, t) for t in tasks]`` on the workers of the Dask scheduler at
+    ``scheduler``, in task order, and the cluster's worker threads. ``shared`` (the map, its
+    decomposition, ...) is sent to every worker once; ``make_tasks(threads)`` cuts the work
+    for that many threads. ``fn`` is a module-level function (the workers import it by
+    name). A task whose worker is lost runs again elsewhere (:data:`RETRIES`); one that
+    every worker it ran on died of is a :class:`PipelineError`; a task's own error
+    (a :class:`PolyplanError`) is raised as it is."""
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker, as_completed
+
+    with connect(scheduler) as client:
+        jobs = threads(client)
+        tasks = list(make_tasks(jobs))
+        (work,) = client.scatter([shared], broadcast=True, hash=False)
+        expected = software()
+        futures = {client.submit(_run_task, fn, work, t, expected, pure=False,
+                                 retries=RETRIES): i for i, t in enumerate(tasks)}
+        results: list[Any] = [None] * len(tasks)
+        for fut in progress(as_completed(list(futures), loop=client.loop), len(tasks), label):
+            i = futures[fut]
+            try:
+                results[i] = fut.result()
+            except KilledWorker:
+                raise PipelineError(f"task {i + 1} of {len(tasks)}: every Dask worker that ran "
+                                    "it died (out of memory, or a solver crashed); rerun "
+                                    "without --scheduler to see where", where=label) from None
+            except CancelledError:
+                raise SchedulerError(f"the scheduler dropped task {i + 1} of {len(tasks)} (lost "
+                                     "connection, or the scheduler stopped)",
+                                     where=scheduler) from None
+    return results, jobs

@@ -223,13 +223,29 @@ def _evaluate_block(idx: range) -> list[VariantResult]:
     return [_evaluate(vs[i], dec, plan, ctrl, tol)[0] for i in idx]
 
 
-def _evaluate_samples(vs: list[Variant], dec, plan, ctrl, tol, jobs: int) -> list[VariantResult]:
+def _cluster_block(work: tuple, idx: range) -> list[VariantResult]:
+    """A Dask worker's samples (``work``: sent once to every worker)."""
+    dec, plan, ctrl, tol, vs = work
+    return [_evaluate(vs[i], dec, plan, ctrl, tol)[0] for i in idx]
+
+
+def _evaluate_samples(vs: list[Variant], dec, plan, ctrl, tol, jobs: int,
+                      scheduler: str | None = None) -> list[VariantResult]:
     """A jitter's samples (their results only: they are not simulated), on ``jobs``
-    processes when there are enough of them; the same results in the same order whatever
-    ``jobs`` is (each sample is a function of its own vertices)."""
-    if jobs <= 1 or len(vs) < PARALLEL_MIN_SAMPLES:
+    processes, or the workers of the Dask scheduler at ``scheduler``, when there are enough
+    of them; the same results in the same order whatever runs them (each sample is a
+    function of its own vertices)."""
+    if len(vs) < PARALLEL_MIN_SAMPLES or (jobs <= 1 and scheduler is None):
         return [_evaluate(v, dec, plan, ctrl, tol)[0] for v in vs]
     from .executor import TASKS_PER_WORKER, run_tasks, split
+
+    if scheduler is not None:
+        from .cluster import map_tasks
+
+        done, _ = map_tasks(_cluster_block, (dec, plan, ctrl, tol, vs),
+                            lambda threads: split(len(vs), threads * TASKS_PER_WORKER),
+                            scheduler, label="deform")
+        return [r for block in done for r in block]
 
     blocks = split(len(vs), jobs * TASKS_PER_WORKER)
     done = run_tasks(_evaluate_block, blocks, jobs, _init_worker, (dec, plan, ctrl, tol, vs),
@@ -238,10 +254,12 @@ def _evaluate_samples(vs: list[Variant], dec, plan, ctrl, tol, jobs: int) -> lis
 
 
 def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
-                     progress=lambda it, n, label: it, jobs: int = 1) -> DeformReport:
+                     progress=lambda it, n, label: it, jobs: int = 1,
+                     scheduler: str | None = None) -> DeformReport:
     """Every deformation of the map; jitter of a margin design is also evaluated with the
     paper's design on the same samples (the two curves side by side). A jitter's samples
-    run on ``jobs`` processes (the results do not depend on it)."""
+    run on ``jobs`` processes, or the workers of the Dask scheduler at ``scheduler`` (the
+    results do not depend on it)."""
     env = cfg.environment
     tol = env.tol
     results = []
@@ -251,12 +269,12 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
         vs = variants(d, env, dec, where)
         curve, goal_curve, paper_curve = [], [], []
         if d.kind == "jitter":  # Monte Carlo: many samples, none simulated
-            out = _evaluate_samples(vs, dec, plan, ctrl, tol, jobs)
+            out = _evaluate_samples(vs, dec, plan, ctrl, tol, jobs, scheduler)
             curve = _curve(out, lambda v: v.all_certified)
             goal_curve = _curve(out, lambda v: v.goals_ok)
             if ctrl.design == MARGIN:  # (a first-order design: config.py)
                 paper = paper or _paper_design(cfg, dec, plan)
-                paper_curve = _curve(_evaluate_samples(vs, dec, plan, paper, tol, jobs),
+                paper_curve = _curve(_evaluate_samples(vs, dec, plan, paper, tol, jobs, scheduler),
                                      lambda v: v.all_certified)
         else:
             out = []

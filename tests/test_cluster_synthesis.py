@@ -1,7 +1,8 @@
-"""--scheduler ADDRESS: the synthesize stage's blocks of cells on a real dask.distributed
-cluster (a scheduler and two workers started here as subprocesses) give the serial run's
-controllers to the last digit, also when a worker is killed in the middle; a worker with
-other versions refuses its task; an unreachable scheduler is one error line."""
+"""--scheduler ADDRESS: the synthesize stage's blocks of cells, and the deform stage's jitter
+samples, on a real dask.distributed cluster (a scheduler and two workers started here as
+subprocesses) give the serial run's controllers and curves to the last digit, also when a
+worker is killed in the middle; a worker with other versions refuses its task; an
+unreachable scheduler is one error line."""
 
 import json
 import os
@@ -20,6 +21,7 @@ from polyplan.errors import PipelineError
 from polyplan.synthesis.design import BLOCK
 
 BIN = Path(sys.executable).parent
+FIG2 = Path(__file__).resolve().parents[1] / "maps" / "fig2.yaml"
 
 
 def _serial(tmp_path, m):
@@ -48,6 +50,16 @@ def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(t
         remote, stats = _controllers(tmp_path / "remote" / "hall")
         assert stats["scheduler"] == address and stats["jobs"] == 2
         assert json.dumps(remote) == json.dumps(serial)  # equal text is equal bits
+
+        # fig2's jitter Monte Carlo (50 samples; its 7 cells are solved locally)
+        for args, folder in (([], "local"), (["--scheduler", address], "jitter")):
+            p = subprocess.run([str(BIN / "polyplan"), "deform", str(FIG2), "--jobs", "1", *args,
+                                "--out", str(tmp_path / folder)], env=_env(),
+                               capture_output=True, text=True, timeout=300)
+            assert p.returncode == 0, p.stderr
+        deform = [(tmp_path / f / "fig2" / "deform" / "deform.json").read_bytes()
+                  for f in ("local", "jitter")]
+        assert deform[0] == deform[1] and b'"jitter"' in deform[0]
 
         # the environment variable; worker w0 (and its nanny) killed while it holds a task
         run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--out",

@@ -50,7 +50,7 @@ def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> DeformReport:
     from ..deformation import run_deformations
 
     dec, plan, ctrl, _ = final(up)
-    return run_deformations(s, dec, plan, ctrl, ctx.progress, ctx.jobs)
+    return run_deformations(s, dec, plan, ctrl, ctx.progress, ctx.jobs, ctx.scheduler)
 
 
 def files(s: Settings, rep, up: dict[str, Any]) -> dict[str, bytes]:

@@ -45,12 +45,8 @@ def _task(cells: range) -> Controllers:
     return _solve(cells)  # looked up when called: the tests replace it
 
 
-def _cluster_task(work: tuple, cells: range, expected: dict[str, str]) -> Controllers:
-    """A Dask worker's block range (``work``: the map, sent once to every worker)."""
-    from ..cluster import same_software, task_delay
-
-    same_software(expected)
-    task_delay()
+def _cluster_task(work: tuple, cells: range) -> Controllers:
+    """A Dask worker's range of blocks (``work``: the map, sent once to every worker)."""
     name, dec, plan, spec, walls = work
     return design(name, dec, plan, spec, cells=cells, walls=walls)
 
@@ -90,37 +86,13 @@ def design_cluster(name: str, dec, plan, spec, scheduler: str,
     n = len(dec.cells)
     if n < PARALLEL_MIN_CELLS:
         return design(name, dec, plan, spec, progress=progress)
-    from concurrent.futures import CancelledError
-
-    from distributed import KilledWorker, as_completed
-
-    from ..cluster import RETRIES, SchedulerError, connect, software, threads
-    from ..errors import PipelineError
+    from ..cluster import map_tasks
 
     t0 = time.perf_counter()
     walls = design_walls(dec, plan, spec)
-    with connect(scheduler) as client:
-        jobs = threads(client)
-        parts = chunks(n, jobs * TASKS_PER_WORKER)
-        (work,) = client.scatter([(name, dec, plan, spec, walls)], broadcast=True, hash=False)
-        expected = software()
-        futures = {client.submit(_cluster_task, work, r, expected, pure=False,
-                                 retries=RETRIES): i for i, r in enumerate(parts)}
-        results: list[Controllers | None] = [None] * len(parts)
-        done = as_completed(list(futures), loop=client.loop)
-        for fut in progress(done, len(parts), "synthesize"):
-            i = futures[fut]
-            cells = f"cells {parts[i].start}-{parts[i].stop - 1}"
-            try:
-                results[i] = fut.result()  # a task's own error (PolyplanError) as it is
-            except KilledWorker:
-                raise PipelineError(f"{cells}: every Dask worker that ran them died (out of "
-                                    "memory, or a solver crashed); rerun without --scheduler "
-                                    "to see where", where="synthesize") from None
-            except CancelledError:
-                raise SchedulerError(f"the scheduler dropped the task of {cells} (lost "
-                                     "connection, or the scheduler stopped)",
-                                     where=scheduler) from None
+    results, jobs = map_tasks(_cluster_task, (name, dec, plan, spec, walls),
+                              lambda threads: chunks(n, threads * TASKS_PER_WORKER), scheduler,
+                              label="synthesize", progress=progress)
     return _merged(results, t0, {"jobs": jobs, "scheduler": scheduler})
 
 
