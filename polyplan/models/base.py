@@ -90,6 +90,10 @@ class Model(ABC):
     #: ``rho*``, ``delta*`` (FORMULATION 4d; ``margins.py`` is written for this model's rows),
     #: in every design; the refine and report stages draw them
     radii: ClassVar[bool]
+    #: its exit cells' rows, radius rows, dual LPs and tie-break forms can be built for many
+    #: cells of one structure at once by ``synthesis/batch.py`` (written for this model's
+    #: ``problem``, bit for bit), which the margin design then does
+    batched_rows: ClassVar[bool] = False
     #: the input is the velocity (``xdot = u``): a bound on ``u`` bounds the speed, so a
     #: CLF decrease ``c_V V`` needs speed ``c_V V`` (the refine stage's slabs, the LP's hints)
     input_is_velocity: ClassVar[bool]

@@ -128,6 +128,7 @@ class SingleIntegrator(Model):
     closed_form = True
     hands_off = False
     radii = True
+    batched_rows = True
     input_is_velocity = True
     field_label = "velocity u(x)"
     input_unit = "map units / time"

@@ -27,6 +27,7 @@ from ..planning import Plan
 from ..poles import check_gains
 from ..vocab import OPTIMAL, DesignKind, Status
 from .designs import DESIGNS, Setup
+from .designs.base import Solved
 from .entry import Wall
 from .problem import BoxSet
 from .solve import CellResult, ConicCache
@@ -119,6 +120,23 @@ def design_walls(dec: Decomposition, plan: Plan, spec):
     return DESIGNS[spec.synthesis.design_for(spec.dynamics.order)].shared(dec, plan, spec)
 
 
+def _solve_block(how, setup: Setup, prepared, dec: Decomposition, specs: list[CellSpec],
+                 start: int, reuse: Mapping[tuple, ControllerCell] | None) -> dict[int, Solved]:
+    """The design's cells of the block that starts at position ``start`` of ``specs`` that it
+    solves together (:meth:`Design.solve_block`), by position in ``specs``; refinement's
+    reused cells are not among them."""
+    block = range(start, min(start + BLOCK, len(specs)))
+    items, where = [], []
+    for pos in block:
+        cell = specs[pos]
+        if reuse is not None and cell_key(cell, how.entry(prepared, cell.id)) in reuse:
+            continue
+        offset = dec.centroids[cell.id]
+        items.append((cell, cell.translated(offset), offset))
+        where.append(pos)
+    return {where[k]: v for k, v in how.solve_block(setup, items, prepared).items()}
+
+
 def design(name: str, dec: Decomposition, plan: Plan, spec,
            progress: Callable[[Iterable, int, str], Iterable] = _identity,
            cache: ConicCache | None = None, cells: range | None = None,
@@ -148,30 +166,39 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     prepared = how.prepare(setup, specs, shared)
     cells = []
     reused = 0
+    batched: dict[int, Solved] = {}  # by position in specs: the block's cells solved together
     with cache.quiet():  # the chatty solvers, silenced once for the loop
-        for i, cell in progress(zip(index, specs, strict=True), len(index), "synthesize"):
+        for pos, (i, cell) in enumerate(progress(zip(index, specs, strict=True), len(index),
+                                                 "synthesize")):
             if i % BLOCK == 0:
                 cache.cold_start()
+                batched = _solve_block(how, setup, prepared, dec, specs, pos, reuse)
             entry = how.entry(prepared, cell.id)
             old = None if reuse is None else reuse.get(cell_key(cell, entry))
             if old is not None:
                 cells.append(replace(old, spec=cell))
                 reused += 1
                 continue
-            offset = dec.centroids[cell.id]
-            local = cell.translated(offset)
-            t_cell, s_cell = time.perf_counter(), cache.seconds
-            res, mg = how.solve(setup, cell, local, offset, prepared)
+            done = batched.pop(pos, None)
+            if done is not None:
+                res, mg, solve_time, solver_time = (done.result, done.margins, done.solve_time,
+                                                    done.solver_time)
+            else:
+                offset = dec.centroids[cell.id]
+                local = cell.translated(offset)
+                t_cell, s_cell = time.perf_counter(), cache.seconds
+                res, mg = how.solve(setup, cell, local, offset, prepared)
+                solve_time = time.perf_counter() - t_cell
+                # every LP of the cell (radii, design, elastic) counts as solver time
+                solver_time = cache.seconds - s_cell - res.tiebreak_time
             cg = model.stored_gains(res.block)
             slacks = _slacks(res, entry is not None)
             violations = mg.violations + [
                 {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
                  "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
-            # every LP of the cell (radii, design, elastic) counts as solver time
-            solver_time = cache.seconds - s_cell - res.tiebreak_time
             cells.append(ControllerCell(
                 cell, res.status, cg, slacks, res.objective, res.lp_objective,
-                time.perf_counter() - t_cell, solver_time, res.tiebreak_time, violations, kind,
+                solve_time, solver_time, res.tiebreak_time, violations, kind,
                 mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
                 mg.goal_offset_per_velocity_error, entry))
     wall = time.perf_counter() - t0

@@ -124,9 +124,11 @@ class Radii:
     """The radius LPs of one cell's nominal problem: its rows at the vertices are computed
     once, for every ``rho*`` and ``delta*`` asked of it."""
 
-    def __init__(self, prob: CellProblem, cache: ConicCache, solver: str = "highs"):
+    def __init__(self, prob: CellProblem, cache: ConicCache, solver: str = "highs",
+                 rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None):
+        """``rows``: ``_rows(prob)`` computed already (``batch.py``, for many cells at once)."""
         self.prob, self.cache, self.solver = prob, cache, solver
-        self.G, self.g0, self.w1 = _rows(prob)
+        self.G, self.g0, self.w1 = _rows(prob) if rows is None else rows
 
     def _solve(self, lp: LinearProgram):
         """The LP, and once more with the solver's own defaults if the strict one fails on

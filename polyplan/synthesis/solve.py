@@ -208,9 +208,12 @@ class ConicCache:
         if hess_diag is not None:
             args["h"] = hess_diag[entry.h_idx]
         x, cost = np.empty(nc), np.empty(1)
-        keep = [np.ascontiguousarray(args[n], dtype=float) for n in entry.names]
-        for i, arr in zip(entry.slots, keep, strict=True):
-            entry.buffer.set_arg(i, memoryview(arr))
+        last = entry.last
+        for k, (n, i) in enumerate(zip(entry.names, entry.slots, strict=True)):
+            arr = np.ascontiguousarray(args[n], dtype=float)
+            if arr is not last[k]:  # the same array as last call's: its memory is set already
+                entry.buffer.set_arg(i, memoryview(arr))
+                last[k] = arr  # kept alive while the buffer points at it
         entry.buffer.set_res(0, memoryview(x))
         entry.buffer.set_res(1, memoryview(cost))
         self.calls += 1
@@ -271,6 +274,7 @@ class _Entry:
         # "h" is set only for a QP: an LP's Hessian has no nonzeros
         self.names = [n for n in self.INPUTS if n != "h" or sp_h.nnz() > 0]
         self.slots = [names.index(n) for n in self.names]
+        self.last: list = [None] * len(self.names)  # the arrays the buffer points at
 
     def fresh(self, solver, plugin: str) -> _Entry:
         """The same patterns with a new solver object (a cold start)."""
@@ -455,6 +459,17 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
         return CellResult(prob, status, theta, j_star, float(prob.cost @ theta),
                           time.perf_counter() - t0, solver_time, 0.0,
                           _violations(prob, worst) if status == INFEASIBLE else [])
+    tlp = vertex_form() if status == OPTIMAL else _elastic(vertex_form(), prob)
+    return tiebroken(prob, cache, tiebreak_solver, status, out, j_star, tlp, t0, solver_time)
+
+
+def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status: str,
+              out: SolveOutcome, j_star: float, tlp: LinearProgram, t0: float,
+              solver_time: float) -> CellResult:
+    """The cell's result after the tie-break (FORMULATION 4c) of the LP's solution ``out``
+    (optimum ``j_star``; ``tlp``: the vertex form of the LP, or of its relaxation for an
+    infeasible cell), with its tight slacks; ``t0``: when the cell's solve started,
+    ``solver_time``: its LP solver time so far."""
     # Tie-break: min |gains|^2  s.t.  the same constraints, cost . x <= J* + tol. The
     # constraints on theta are the same in both formulations; the vertex form has no
     # lambdas, so its QP is several times smaller and faster (an infeasible cell's: of the
@@ -464,7 +479,6 @@ def solve_cell(prob: CellProblem, cache: ConicCache, solver: str = "highs",
     level = j_star
     if status == OPTIMAL:
         level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
-    tlp = vertex_form() if status == OPTIMAL else _elastic(vertex_form(), prob)
     hess = np.zeros(len(tlp.cost))
     hess[:tlp.n_theta][prob.gain_mask] = 2.0
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))

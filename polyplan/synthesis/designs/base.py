@@ -63,3 +63,22 @@ class Design:
         """One cell's LP and tie-break, in coordinates centred on ``offset`` (``cell`` in map
         coordinates, ``local`` translated)."""
         raise NotImplementedError
+
+    def solve_block(self, setup: Setup, items: list[tuple[CellSpec, CellSpec, np.ndarray]],
+                    prepared: Any) -> dict[int, Solved]:
+        """Some of the cells ``items`` (``(cell, local, offset)``, one block of
+        :data:`~polyplan.synthesis.design.BLOCK` cells in cell order) solved together, by
+        position in ``items``; the others are left to :meth:`solve`. The same results as
+        :meth:`solve`, to the last digit. Default: none."""
+        return {}
+
+
+@dataclass
+class Solved:
+    """A cell solved by :meth:`Design.solve_block`, with its share of the times (the
+    cells' data were built together)."""
+
+    result: CellResult
+    margins: Margins
+    solve_time: float  # wall seconds of the cell, its share of the block's building included
+    solver_time: float  # seconds inside the LP solvers (the tie-break's not included)

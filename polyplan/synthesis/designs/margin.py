@@ -7,10 +7,17 @@ with radii (the single integrator: ``margins.py`` and ``Model.with_errors``)."""
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
+
 from ...tolerances import RADIUS_TOL
-from ...vocab import GOAL, MARGIN
+from ...vocab import EXIT, GOAL, MARGIN, OPTIMAL
+from .. import batch
+from ..batch import structure
 from ..margins import Margins, Radii, goal_margins
-from .base import Design
+from ..solve import tiebroken
+from .base import Design, Solved
 
 
 def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str) -> dict:
@@ -21,6 +28,36 @@ def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str
             "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
 
 
+def _radii(radii: Radii, syn, cell_id: int) -> tuple[float, float, float, float, list[dict]]:
+    """``(rho*, rho_design, delta*, delta_design, violations)`` of one cell from the map's
+    ``synthesis`` options (a fraction of the largest radii, or absolute radii)."""
+    f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
+    if ve == "auto":
+        rho_d = f * radii.rho_max(0.0) if le == "auto" else float(le)
+        d_star = radii.delta_max(rho_d)
+        delta_d = f * d_star
+        r_star = radii.rho_max(delta_d)
+    else:
+        delta_d = float(ve)
+        r_star = radii.rho_max(delta_d)
+        rho_d = f * r_star if le == "auto" else float(le)
+        d_star = radii.delta_max(rho_d)
+    bad = []
+    if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
+        bad.append(_radius_violation(cell_id, "landmark_error", rho_d, r_star,
+                                     f"at velocity_error {delta_d:.4g}"))
+    elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
+        bad.append(_radius_violation(cell_id, "velocity_error", delta_d, d_star,
+                                     f"at landmark_error {rho_d:.4g}"))
+    return r_star, rho_d, d_star, delta_d, bad
+
+
+def _progress_rho(rho_d: float, r_star: float) -> float:
+    """Progress gets room beyond the design radius (half-way to rho*), so that it stays
+    strictly positive under every error of the design radii, the worst one included."""
+    return max(rho_d, 0.5 * (rho_d + r_star))
+
+
 class MarginDesign(Design):
     name = MARGIN
 
@@ -28,33 +65,83 @@ class MarginDesign(Design):
         nominal = setup.nominal(local, offset)
         if local.mode == GOAL:
             return (res := setup.solve(nominal)), goal_margins(res)
-        syn = setup.syn
-        radii = Radii(nominal, setup.cache, syn.solver)
-        f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
-        if ve == "auto":
-            rho_d = f * radii.rho_max(0.0) if le == "auto" else float(le)
-            d_star = radii.delta_max(rho_d)
-            delta_d = f * d_star
-            r_star = radii.rho_max(delta_d)
-        else:
-            delta_d = float(ve)
-            r_star = radii.rho_max(delta_d)
-            rho_d = f * r_star if le == "auto" else float(le)
-            d_star = radii.delta_max(rho_d)
-        bad = []
-        if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
-            bad.append(_radius_violation(local.id, "landmark_error", rho_d, r_star,
-                                         f"at velocity_error {delta_d:.4g}"))
-        elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
-            bad.append(_radius_violation(local.id, "velocity_error", delta_d, d_star,
-                                         f"at landmark_error {rho_d:.4g}"))
-        # progress gets room beyond the design radius (half-way to rho*), so that it stays
-        # strictly positive under every error of the design radii, the worst one included
+        radii = Radii(nominal, setup.cache, setup.syn.solver)
+        r_star, rho_d, d_star, delta_d, bad = _radii(radii, setup.syn, local.id)
         res = setup.solve(setup.model.with_errors(nominal, rho_d, delta_d,
-                                                  max(rho_d, 0.5 * (rho_d + r_star))))
+                                                  _progress_rho(rho_d, r_star)))
         if bad:
             res.status = "infeasible"
         return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
+
+    def solve_block(self, setup, items, prepared):
+        """The first-order exit cells of the block, the cells of each structure together
+        (``batch.py`` builds their rows, radius rows, dual LPs and tie-break forms at once);
+        the radius LPs, the LP and the tie-break of each are then solved as :meth:`solve`
+        solves them, with the same calls to every solver in the same order. Cells whose
+        LP the solver does not solve at once (infeasible, or its tolerance) and cells with
+        no room (design radii 0) are solved by :meth:`solve`'s path (the one-cell
+        builders, the elastic relaxation)."""
+        syn = setup.syn
+        if not setup.model.batched_rows or syn.formulation != "dual" or setup.input_set is None:
+            return {}
+        groups: dict[tuple, list[int]] = {}
+        for pos, (_, local, _) in enumerate(items):
+            if local.mode == EXIT:
+                groups.setdefault(structure(local), []).append(pos)
+        out = {}
+        for positions in groups.values():
+            out.update(self._solve_group(setup, items, positions))
+        return out
+
+    def _solve_group(self, setup, items, positions):
+        syn, cache = setup.syn, setup.cache
+        t0 = time.perf_counter()
+        nom = batch.nominal([items[p][1] for p in positions],
+                            [np.asarray(items[p][2], dtype=float) for p in positions],
+                            setup.gains["K_h"], setup.gains["K_V"], setup.input_set,
+                            setup.weights)
+        B = len(positions)
+        radii, walls, secs = [], np.zeros(B), np.zeros(B)
+        for j in range(B):
+            tj, sj = time.perf_counter(), cache.seconds
+            r = Radii(nom.problem(j), cache, syn.solver, rows=nom.rows(j))
+            radii.append(_radii(r, syn, nom.cells[j].id))
+            walls[j], secs[j] = time.perf_counter() - tj, cache.seconds - sj
+        r_star, rho_d, d_star, delta_d = (np.array([r[i] for r in radii]) for i in range(4))
+        progress = np.maximum(rho_d, 0.5 * (rho_d + r_star))
+        roomy = np.flatnonzero((progress > 0) | (delta_d > 0))  # rows with a norm term
+        rob = None if not len(roomy) else batch.robust(nom, roomy, rho_d[roomy], delta_d[roomy],
+                                                       progress[roomy])
+        where = {int(j): q for q, j in enumerate(roomy)}
+        share = (time.perf_counter() - t0 - walls.sum()) / B  # building, per cell
+        out = {}
+        for j, pos in enumerate(positions):
+            tj, sj = time.perf_counter(), cache.seconds
+            q = where.get(j)
+            res = None
+            if q is not None:
+                prob = rob.problem(q)
+                lp = rob.dual_program(q)
+                first = cache.solve(syn.solver, lp)
+                if first.ok:
+                    res = tiebroken(prob, cache, syn.tiebreak_solver, OPTIMAL, first,
+                                    float(lp.cost @ first.x), rob.vertex_program(q), tj,
+                                    first.solver_time)
+            if res is None:  # the one-cell path: no room, or not solved at once
+                local = nom.cells[j]
+                res = setup.solve(setup.model.with_errors(
+                    setup.nominal(local, nom.offsets[j]), float(rho_d[j]), float(delta_d[j]),
+                    float(progress[j])))
+            bad = radii[j][4]
+            if bad:
+                res.status = "infeasible"
+            wall = time.perf_counter() - tj
+            res.solve_time = walls[j] + wall + share
+            lp_secs = cache.seconds - sj - res.tiebreak_time
+            out[pos] = Solved(res, Margins(float(r_star[j]), float(rho_d[j]), float(d_star[j]),
+                                           float(delta_d[j]), None, bad),
+                              res.solve_time, float(secs[j] + lp_secs))
+        return out
 
 
 MARGIN_DESIGN = MarginDesign()
