@@ -726,6 +726,15 @@ class _Limits:
             return float(node.value)
         return super().construct_yaml_float(node)
 
+    def construct_yaml_seq(self, node):
+        # a list of plain decimals (a point: tens of thousands in a large map) at once: the
+        # floats construct_yaml_float gives them, without a construct_object call each
+        items = node.value
+        if items and all(type(v) is _ScalarNode and v.tag == _FLOAT_TAG and _is_decimal(v.value)
+                         for v in items):
+            return [float(v.value) for v in items]
+        return super().construct_yaml_seq(node)
+
     def construct_document(self, node):
         _check_nodes(node)
         return super().construct_document(node)
@@ -811,6 +820,7 @@ for _loader in (_UniqueKeyLoader, _FastLoader):
     _loader.add_constructor("tag:yaml.org,2002:int", _loader.construct_yaml_int)
     _loader.add_constructor(_FLOAT_TAG, _loader.construct_yaml_float)
     _loader.add_constructor("tag:yaml.org,2002:str", _loader.construct_yaml_str)
+    _loader.add_constructor("tag:yaml.org,2002:seq", _loader.construct_yaml_seq)
     _loader.add_implicit_resolver(_FLOAT_TAG, _FLOAT_12, list("-+0123456789"))
 
 

@@ -95,3 +95,22 @@ def test_numbers_read_as_pyyaml_reads_them(word):
     if not isinstance(plain.get("b"), str):  # YAML 1.2 floats aside (1e3), PyYAML's values
         assert repr(config._load_text(text)) == repr(plain)
     assert repr(config._load_text(text)["a"]) == repr([config._load_text(text)["b"]] * 2)
+
+
+@pytest.mark.parametrize("text", [
+    "a: [[0.5, -1.25], [2.0, 3.0]]\n",  # points: the short way for lists of decimals
+    "a: [0.5, 1, 2.0]\n",  # an integer among them: the long way
+    "a: [0.5, '1.5', !!float 2.5, .5, 1e3]\n",  # quoted, tagged, YAML 1.1 forms
+    "a: []\nb: [[]]\n",
+    "p: &p [1.5, 2.5]\nq: [*p, *p]\n",  # an aliased point is one list, as PyYAML gives it
+    "p: [&x 1.5, *x]\n",
+])
+def test_lists_of_decimals_read_as_pyyaml_reads_them(text):
+    ours = config._load_text(text)
+    plain = yaml.load(text, Loader=yaml.SafeLoader)  # noqa: S506 - PyYAML's own
+    if "1e3" in text:  # YAML 1.2: polyplan reads 1e3 as a number, PyYAML as a string
+        plain["a"][-1] = 1e3
+    assert repr(ours) == repr(plain)
+    if "q" in plain:
+        assert (ours["q"][0] is ours["q"][1] is ours["p"]) == (
+            plain["q"][0] is plain["q"][1] is plain["p"])
