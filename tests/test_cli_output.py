@@ -83,7 +83,7 @@ def test_quiet_and_verbose_together_is_a_one_line_error(tmp_path):
     assert not (tmp_path / "fig2").exists()
 
 
-HEAVY = ("matplotlib", "casadi", "control")
+HEAVY = ("matplotlib", "casadi", "control", "scipy")
 SCRIPT = """
 import sys
 from polyplan.cli import main
@@ -98,7 +98,7 @@ print(" ".join(sorted({{m.split(".")[0] for m in sys.modules}} & set({heavy!r}))
 @pytest.mark.parametrize("args, absent", [
     (["validate", str(FIG2)], HEAVY),
     (["stages"], HEAVY),
-    (["decompose", str(FIG2), "--out", "{out}"], ("casadi", "control")),
+    (["decompose", str(FIG2), "--out", "{out}"], ("casadi", "control", "scipy")),
 ])
 def test_lazy_imports(tmp_path, args, absent):
     args = [a.replace("{out}", str(tmp_path)) for a in args]
