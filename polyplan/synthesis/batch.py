@@ -58,6 +58,7 @@ class Nominal:
     V: np.ndarray  # (B, nv, 2): their vertices
     coef: np.ndarray  # (B, K, nv, n): the rows at the vertices, theta's coefficients
     const: np.ndarray  # (B, K, nv): ... and constants
+    slack_rows: tuple | None = None  # CellProblem.slack_rows() of every cell (shared)
 
     def problem(self, i: int, norm: NormTerm | None = None, rho: float = 0.0,
                 delta: float = 0.0) -> CellProblem:
@@ -66,9 +67,16 @@ class Nominal:
         rset = RobustSet(Polytope(self.A[i], self.b[i], self.V[i]), self.C[i], self.c0[i],
                          self.D[i], self.d0[i], self.family, self.index[i],
                          self.C_mask, self.D_mask[i], (), norm)
-        return CellProblem(self.cells[i], self.offsets[i], 1, self.layout, self.lb, self.ub,
+        prob = CellProblem(self.cells[i], self.offsets[i], 1, self.layout, self.lb, self.ub,
                            self.cost, [rset], ("k",), ("beta", "S_l", "S_b"), self.gains,
                            self.W[i], rho, delta)
+        # the slacks' rows are the structure's (its slack columns of D hold the own-slack
+        # -1 entries only): computed for the first problem built, shared with the others
+        if self.slack_rows is None:
+            self.slack_rows = prob.slack_rows()
+        else:
+            prob.share_slack_rows(self.slack_rows)
+        return prob
 
     def rows(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cell ``i``'s vertex rows over the gains, as ``margins._rows`` gives them."""

@@ -101,6 +101,12 @@ class CellProblem:
             self._slack_rows = [slack, per_set]
         return self._slack_rows[0], self._slack_rows[1]
 
+    def share_slack_rows(self, rows: tuple) -> None:
+        """Take ``rows`` (another problem's :meth:`slack_rows`, whose layout and own-slack
+        entries are this one's: a cell of the same structure, ``batch.py``) as this
+        problem's."""
+        self._slack_rows = list(rows)
+
     @property
     def model(self):
         """The robot model that built this problem (:mod:`polyplan.models`)."""

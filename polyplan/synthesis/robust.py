@@ -317,6 +317,5 @@ def worst_values(sets: list[RobustSet], theta: np.ndarray) -> list[tuple[np.ndar
             vals = vals + np.max(cf @ f.P.vertices.T, axis=1)[:, None]
         if s.norm is not None:  # its closed form, the same at every vertex
             vals = vals + s.norm.value(theta)[:, None]
-        arg = np.argmax(vals, axis=1)
-        out.append((vals[np.arange(s.K), arg], arg))
+        out.append((vals.max(axis=1), np.argmax(vals, axis=1)))
     return out
