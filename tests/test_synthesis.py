@@ -323,3 +323,24 @@ def test_a_vertex_a_tenth_of_a_billionth_from_another_keeps_its_lp():
     assert vert.status == "optimal" and vert.lp_objective == pytest.approx(-1.99, rel=1e-7)
     assert dual.status == "optimal", (dual.status, dual.lp_objective, dual.violations)
     assert dual.lp_objective == pytest.approx(-1.99, rel=1e-6)
+
+
+def test_a_solver_call_reads_the_arrays_as_they_are_when_it_runs():
+    """ConicCache.solve sets an input of its CasADi buffer again only for a new array (the
+    buffer points at the array's memory): an array changed in place between two calls, or
+    a new array with other numbers, is what the second call solves."""
+    from polyplan.synthesis.robust import LinearProgram
+
+    cache = ConicCache()
+    A = np.array([[1.0, 1.0]])
+    uba = np.array([1.0])
+    lp = LinearProgram(A, np.array([-np.inf]), uba, np.zeros(2), np.full(2, np.inf),
+                       np.array([-1.0, -2.0]), 2)
+    first = cache.solve("highs", lp)
+    assert first.ok and np.isclose(first.cost, -2.0)
+    uba[0] = 3.0  # the same array object, new numbers
+    again = cache.solve("highs", lp)
+    assert again.ok and np.isclose(again.cost, -6.0)
+    other = LinearProgram(A, lp.lba, np.array([0.5]), lp.lbx, lp.ubx, np.array([-3.0, -1.0]), 2)
+    third = cache.solve("highs", other)
+    assert third.ok and np.isclose(third.cost, -1.5) and np.allclose(third.x, [0.5, 0.0])
