@@ -125,11 +125,15 @@ def test_write_atomic_replaces_a_folder_whole(tmp_path):
 def test_make_pipeline_twice_skips_every_stage(tmp_path):
     venv = Path(sys.prefix)
     env = {**os.environ, "VENV": str(venv)}
-    cmd = ["make", "-s", "-C", str(ROOT), "pipeline", f"OUT={tmp_path}", f"VENV={venv}"]
     # the stamp file tells make the virtualenv is installed; with a foreign VENV there is none
     stamp = venv / ".installed"
     if not stamp.exists():
         pytest.skip("the test interpreter is not a make-managed virtualenv")
+    # -o: never reinstall it, even when this checkout's pyproject.toml is newer than the
+    # stamp (a second checkout testing with the first one's virtualenv would otherwise point
+    # its editable install at itself)
+    cmd = ["make", "-s", "-C", str(ROOT), "-o", str(stamp), "pipeline", f"OUT={tmp_path}",
+           f"VENV={venv}"]
     first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert first.returncode == 0, first.stderr
     assert "[decompose] ran" in first.stdout and "[plan] ran" in first.stdout
