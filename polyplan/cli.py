@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -152,6 +153,10 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
     from .pipeline import load_pipeline, run
 
     try:
+        if scheduler:
+            from .cluster import check_address
+
+            check_address(scheduler)
         echo, ctx = _run_context(allow_infeasible=allow_infeasible, jobs=jobs or _all_cores(),
                                  scheduler=scheduler or None)
         stages = load_pipeline(pipeline) if pipeline is not None else None
@@ -162,16 +167,12 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
         _fail(err)
 
 
-_SCHEDULER_HELP = ("A running Dask scheduler, e.g. tcp://host:8786 (default: "
-                   "$DASK_SCHEDULER_ADDRESS, else none)")
-
-
 def _synthesis_options(f):
-    f = click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
-                     metavar="ADDRESS",
-                     help=_SCHEDULER_HELP + ": the synthesize stage's blocks of cells (maps "
-                          "of 128 cells or more) and the jitter samples run on its workers "
-                          "instead of --jobs local processes. No result depends on it.")(f)
+    f = click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
+                     help="A running Dask scheduler, e.g. tcp://host:8786: the synthesize "
+                          "stage's blocks of cells (maps of 128 cells or more) and the jitter "
+                          "samples run on its workers instead of --jobs local processes. No "
+                          "result depends on it.")(f)
     f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
                      help="Processes for the synthesize stage (default: all cores; maps of "
                           "fewer than 128 cells run serially). The gains do not depend on "
@@ -269,8 +270,9 @@ def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: boo
               help="Worker processes of the local cluster (default: all cores).")
 @click.option("--scheduler", "scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
               metavar="ADDRESS",
-              help=_SCHEDULER_HELP.replace("else none", "else a local cluster") + ". Its "
-                   "workers must see --out at the same path.")
+              help="A running Dask scheduler, e.g. tcp://host:8786 (default: "
+                   "$DASK_SCHEDULER_ADDRESS, else a local cluster). Its workers must see "
+                   "--out at the same path.")
 @_verbosity
 def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, ...],
               out: Path, force: bool, jobs: int | None, scheduler: str | None, quiet: bool,
@@ -287,6 +289,11 @@ def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, 
 
     try:
         level = _level()
+        if scheduler:
+            from .cluster import check_address
+
+            check_address(scheduler, "--scheduler" if not os.environ.get(
+                "DASK_SCHEDULER_ADDRESS") == scheduler else "DASK_SCHEDULER_ADDRESS")
         plan = plan_sweep(sweep_file, list(maps), list(grid), _geometry_outside())
         res = run_sweep(plan, out=out.resolve(), jobs=jobs or _all_cores(),
                         scheduler=scheduler or None, force=force,
@@ -325,6 +332,10 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
     from .api import load_map, synthesize
 
     try:
+        if scheduler:
+            from .cluster import check_address
+
+            check_address(scheduler)
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
         d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores(),
                        scheduler=scheduler or None)

@@ -15,7 +15,10 @@ with other versions fails loudly instead of returning other numbers.
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
 import logging
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -27,13 +30,26 @@ from .errors import PipelineError, PolyplanError
 #: run long enough to kill a worker in the middle).
 SLEEP_ENV = "POLYPLAN_TASK_SLEEP"
 
-#: A lost worker's task is run again elsewhere at most this many times (then the run fails
-#: with KilledWorker: a task that kills every worker it runs on is a bug, not bad luck).
-RETRIES = 2
-
 
 class SchedulerError(PolyplanError):
     """The Dask scheduler cannot be reached (exit 2)."""
+
+
+#: The schemes of Dask scheduler addresses (``tcp://host:8786``).
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def check_address(address: str, where: str = "--scheduler") -> str:
+    """``address`` if it has the form of a Dask scheduler address (``tcp://host:port``),
+    else a one-line :class:`~polyplan.errors.ConfigError` (before any stage runs)."""
+    from .errors import ConfigError
+
+    scheme, sep, rest = address.partition("://")
+    host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+    if not sep or scheme not in SCHEMES or not host or any(c.isspace() for c in address):
+        raise ConfigError(f"{_clip(address)} is not a Dask scheduler address (e.g. "
+                          "tcp://host:8786)", where=where)
+    return address
 
 
 def _collect_quietly() -> None:
@@ -70,10 +86,13 @@ def connect(scheduler: str | None, workers: int = 1, scratch: Path | None = None
     if scratch is not None:
         settings["temporary-directory"] = str(scratch)
     with dask.config.set(settings):
+        failure = None
         try:
             if scheduler is None:
+                # the dashboard on a free port of this machine only: 8787 may be another
+                # cluster's (a warning), and nothing needs to reach it from outside
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None,
+                                       processes=True, dashboard_address="127.0.0.1:0",
                                        silence_logs=logging.ERROR,
                                        local_directory=None if scratch is None else str(scratch))
                 client = Client(cluster, set_as_default=False)
@@ -83,11 +102,15 @@ def connect(scheduler: str | None, workers: int = 1, scratch: Path | None = None
                 client = Client(scheduler, set_as_default=False,
                                 timeout=dask.config.get("distributed.comm.timeouts.connect"))
         except (OSError, TimeoutError, ValueError) as err:
+            failure = f"{type(err).__name__}: {_clip(str(err))}"
+        if failure is not None:
             if cluster is not None:
                 cluster.close()
-            _collect_quietly()  # the half-built client's __del__ would print a traceback
-            raise SchedulerError(f"cannot reach the Dask scheduler ({type(err).__name__}: "
-                                 f"{_clip(str(err))})", where=scheduler or "LocalCluster") from None
+            # outside the except block: there the traceback still holds the half-built
+            # client, whose __del__ would wait a minute and print a traceback at exit
+            _collect_quietly()
+            raise SchedulerError(f"cannot reach the Dask scheduler ({failure})",
+                                 where=scheduler or "LocalCluster")
         try:
             yield client
         finally:
@@ -121,14 +144,22 @@ def task_delay() -> None:
         time.sleep(delay)
 
 
+@functools.lru_cache(maxsize=1)
 def software() -> dict[str, str]:
-    """The versions a task's numbers depend on (the solvers are CasADi's plugins)."""
+    """What a task's numbers depend on: polyplan's version and a digest of its source (every
+    development commit is the same version), and the versions of CasADi (the solvers are
+    its plugins) and numpy."""
     import casadi
     import numpy
 
     from . import __version__
 
-    return {"polyplan": __version__, "casadi": casadi.__version__, "numpy": numpy.__version__}
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return {"polyplan": __version__, "polyplan source": digest.hexdigest()[:16],
+            "casadi": casadi.__version__, "numpy": numpy.__version__}
 
 
 def same_software(expected: dict[str, str]) -> None:
@@ -144,8 +175,8 @@ def same_software(expected: dict[str, str]) -> None:
             where = f"Dask worker {get_worker().address}"
         except (ImportError, ValueError):
             where = "Dask worker"
-        raise PipelineError(f"it has {diff}: install the same versions on every worker "
-                            "(the gains would differ)", where=where)
+        raise PipelineError(f"it has {diff}: install the same polyplan, CasADi and numpy on "
+                            "every worker (the gains could differ)", where=where)
 
 
 def _run_task(fn: Callable[[Any, Any], Any], shared: Any, task: Any,
@@ -164,9 +195,11 @@ def map_tasks(fn: Callable[[Any, Any], Any], shared: Any, make_tasks: Callable[[
     ``scheduler``, in task order, and the cluster's worker threads. ``shared`` (the map, its
     decomposition, ...) is sent to every worker once; ``make_tasks(threads)`` cuts the work
     for that many threads. ``fn`` is a module-level function (the workers import it by
-    name). A task whose worker is lost runs again elsewhere (:data:`RETRIES`); one that
-    every worker it ran on died of is a :class:`PipelineError`; a task's own error
-    (a :class:`PolyplanError`) is raised as it is."""
+    name). A task whose worker is lost is run again elsewhere by the scheduler (as is the
+    task holding ``shared``); one that every worker it ran on died of
+    (``distributed.scheduler.allowed-failures``) is a :class:`PipelineError`; a task's own
+    error (a :class:`PolyplanError`) is raised as it is, any other (a worker without this
+    polyplan) as one :class:`PipelineError` line."""
     from concurrent.futures import CancelledError
 
     from distributed import KilledWorker, as_completed
@@ -174,21 +207,43 @@ def map_tasks(fn: Callable[[Any, Any], Any], shared: Any, make_tasks: Callable[[
     with connect(scheduler) as client:
         jobs = threads(client)
         tasks = list(make_tasks(jobs))
-        (work,) = client.scatter([shared], broadcast=True, hash=False)
+        # the shared data as the result of a task, not scattered: the scheduler can compute a
+        # task's result again when every worker holding it is lost (scattered data is gone
+        # with them); its size in the graph is expected
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*[Ll]arge graph.*")
+            warnings.filterwarnings("ignore", message=".*[Ll]arge object.*")
+            work = client.submit(_shared, shared, pure=False)
+            # ... and on every worker before the tasks are placed: else they would all go to
+            # the worker that holds it
+            client.replicate([work])
         expected = software()
-        futures = {client.submit(_run_task, fn, work, t, expected, pure=False,
-                                 retries=RETRIES): i for i, t in enumerate(tasks)}
+        # no retries: a task that raises raises again (the gains are a function of the
+        # task); a task whose worker is lost is the scheduler's to run again elsewhere
+        # (distributed.scheduler.allowed-failures), then KilledWorker
+        futures = {client.submit(_run_task, fn, work, t, expected, pure=False): i
+                   for i, t in enumerate(tasks)}
         results: list[Any] = [None] * len(tasks)
         for fut in progress(as_completed(list(futures), loop=client.loop), len(tasks), label):
             i = futures[fut]
+            what = f"task {i + 1} of {len(tasks)}"
             try:
                 results[i] = fut.result()
+            except PolyplanError:
+                raise  # the task's own error, as a local run gives it
             except KilledWorker:
-                raise PipelineError(f"task {i + 1} of {len(tasks)}: every Dask worker that ran "
-                                    "it died (out of memory, or a solver crashed); rerun "
-                                    "without --scheduler to see where", where=label) from None
+                raise PipelineError(f"{what}: every Dask worker that ran it died (out of "
+                                    "memory, or a solver crashed); rerun without --scheduler "
+                                    "to see where", where=label) from None
             except CancelledError:
-                raise SchedulerError(f"the scheduler dropped task {i + 1} of {len(tasks)} (lost "
-                                     "connection, or the scheduler stopped)",
-                                     where=scheduler) from None
+                raise SchedulerError(f"the scheduler dropped {what} (lost connection, or the "
+                                     "scheduler stopped)", where=scheduler) from None
+            except Exception as err:  # noqa: BLE001 - e.g. a worker without this polyplan
+                raise PipelineError(f"{what} failed on a Dask worker ({type(err).__name__}: "
+                                    f"{_clip(str(err))}): do the workers have this polyplan "
+                                    "installed?", where=label) from None
     return results, jobs
+
+
+def _shared(value: Any) -> Any:
+    return value

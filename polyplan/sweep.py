@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .cluster import RETRIES, connect, task_delay
+from .cluster import connect, task_delay
 from .config import (
     List,
     MapConfig,
@@ -355,12 +355,12 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, scratch: Path,
         digest = hashlib.sha256(repr([(t.point.id, t.point.settings, t.out, t.stages)
                                       for t in tasks]).encode()).hexdigest()[:12]
         futures = {client.submit(run_point, t, key=f"polyplan-sweep-{digest}-{i}",
-                                 pure=False, retries=RETRIES): i for i, t in enumerate(tasks)}
+                                 pure=False): i for i, t in enumerate(tasks)}
         for fut in as_completed(list(futures), loop=client.loop):
             i = futures[fut]
             try:
                 rows[i] = fut.result()
-            except Exception as err:  # noqa: BLE001 - e.g. KilledWorker after the retries
+            except Exception as err:  # noqa: BLE001 - e.g. KilledWorker: its workers kept dying
                 rows[i] = _error_row(tasks[i], f"{type(err).__name__}: {_clip(str(err))}")
             on_done(i, rows[i])
     return rows  # type: ignore[return-value]

@@ -95,3 +95,13 @@ def dask_cluster(folder: Path, sleep: float = 0.5, workers: int = 2
     finally:
         for p in reversed(procs):
             stop(p)
+
+
+def kill_worker_process(nanny: subprocess.Popen) -> None:
+    """SIGKILL the worker process that ``nanny`` (a ``dask worker`` command) runs, not the
+    nanny: the nanny starts a new worker, with none of the old one's data."""
+    children = Path(f"/proc/{nanny.pid}/task/{nanny.pid}/children").read_text().split()
+    assert children, "the nanny has no worker process"
+    for pid in children:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(int(pid), signal.SIGKILL)

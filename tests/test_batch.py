@@ -125,3 +125,35 @@ def test_the_margin_design_solving_blocks_together_gives_the_cell_by_cell_gains(
         assert (a.rho_max, a.rho_design, a.delta_max, a.delta_design) == \
             (b.rho_max, b.rho_design, b.delta_max, b.delta_design)
         assert a.violations == b.violations
+
+
+def test_a_failing_cell_is_the_one_a_cell_by_cell_design_names(monkeypatch):
+    """A radius LP that fails (simulated) in two cells of one block, the earlier of another
+    structure than the block's first exit cell: the error names the earlier cell, as the
+    cell-by-cell design does (the block's cells of one structure are solved first)."""
+    import pytest
+
+    from polyplan.cellspec import cell_specs
+    from polyplan.errors import DesignError
+    from polyplan.geometry import decompose
+    from polyplan.planning import plan_stabilize
+    from polyplan.synthesis import margins
+    from polyplan.synthesis.design import design
+
+    env, goal = pillar_hall(4, seed=3)
+    dec = decompose(env, "auto", goal)
+    plan = plan_stabilize(dec)
+    exits = [s for s in cell_specs(dec, plan) if s.mode == "exit"][:64]
+    first = len(exits[0].vertices)
+    a = next(s.id for s in exits if len(s.vertices) != first)
+    b = next(s.id for s in exits if len(s.vertices) == first and s.id > a)
+    original = margins.Radii.rho_max
+
+    def rho_max(self, delta):
+        if self.prob.cell.id in (a, b):
+            raise DesignError("simulated", where=f"cell {self.prob.cell.id}")
+        return original(self, delta)
+
+    monkeypatch.setattr(margins.Radii, "rho_max", rho_max)
+    with pytest.raises(DesignError, match=rf"^cell {a}: simulated"):
+        design("hall", dec, plan, hall_spec(1))

@@ -8,11 +8,12 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from dask_cluster import dask_cluster, stop, wait_until_busy
+from dask_cluster import dask_cluster, kill_worker_process, stop, wait_until_busy
 from test_parallel import _controllers, _hall
 
 from polyplan.cli import main
@@ -61,10 +62,10 @@ def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(t
                   for f in ("local", "jitter")]
         assert deform[0] == deform[1] and b'"jitter"' in deform[0]
 
-        # the environment variable; worker w0 (and its nanny) killed while it holds a task
-        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--out",
-                                str(tmp_path / "killed"), "--allow-infeasible"],
-                               env={**_env(), "DASK_SCHEDULER_ADDRESS": address},
+        # worker w0 (and its nanny) killed while it holds a task
+        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler",
+                                address, "--out", str(tmp_path / "killed"), "--allow-infeasible"],
+                               env=_env(),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                start_new_session=True)
         try:
@@ -80,10 +81,38 @@ def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(t
         assert json.dumps(killed) == json.dumps(serial)  # nothing lost, nothing twice
 
 
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
+def test_the_only_worker_restarted_by_its_nanny_still_gives_the_serial_controllers(tmp_path):
+    """The map is sent to the workers as a task's result, which the scheduler computes again
+    when the worker holding it is lost: with one worker, killed while it solves a block and
+    started again by its nanny, nothing is lost (scattered data would be)."""
+    m = _hall(tmp_path, k=10)
+    serial, _ = _serial(tmp_path, m)
+    with dask_cluster(tmp_path / "cluster", sleep=2.0, workers=1) as (address, workers):
+        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler",
+                                address, "--out", str(tmp_path / "killed"), "--allow-infeasible"],
+                               env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+        try:
+            wait_until_busy(address, "w0")
+            kill_worker_process(workers[0])
+            _, stderr = run.communicate(timeout=300)
+        finally:
+            stop(run)
+        assert run.returncode == 0, stderr
+    killed, _ = _controllers(tmp_path / "killed" / "hall")
+    assert json.dumps(killed) == json.dumps(serial)
+
+
 def test_a_worker_with_other_versions_refuses_its_task():
     same_software(software())  # the same: nothing to say
     other = {**software(), "casadi": "0.0.1"}
-    with pytest.raises(PipelineError, match=r"casadi .* \(this run: 0\.0\.1\).*same versions"):
+    with pytest.raises(PipelineError, match=r"casadi .* \(this run: 0\.0\.1\).*same polyplan"):
+        same_software(other)
+    # a development copy with other code has the same version: its source digest differs
+    assert len(software()["polyplan source"]) == 16
+    other = {**software(), "polyplan source": "0" * 16}
+    with pytest.raises(PipelineError, match="polyplan source"):
         same_software(other)
 
 
@@ -97,3 +126,35 @@ def test_an_unreachable_scheduler_is_one_line_exit_2(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot reach the Dask scheduler" in lines[0], p.stderr
     assert not (tmp_path / "out" / "hall" / "synthesize").exists()
+
+
+@pytest.mark.parametrize("address, message", [
+    ("garbage", "is not a Dask scheduler address"),
+    ("http://127.0.0.1:9", "is not a Dask scheduler address"),
+    ("tcp://host:notaport", "cannot reach the Dask scheduler"),
+])
+def test_a_malformed_address_is_one_line_at_once(tmp_path, address, message):
+    """Refused before any stage runs, or when the client cannot even be built: one line,
+    exit 2, at once (the half-built client once waited a minute and printed a traceback)."""
+    m = _hall(tmp_path)
+    t0 = time.monotonic()
+    p = subprocess.run([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler", address,
+                        "--out", str(tmp_path / "out")], env=_env(), capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], p.stderr
+    assert time.monotonic() - t0 < 30
+
+
+def test_the_environment_variable_is_the_sweeps_alone(tmp_path):
+    """DASK_SCHEDULER_ADDRESS names the sweep's scheduler; a pipeline run uses a cluster only
+    when --scheduler asks (a stale variable in a shell must not stop `polyplan run`)."""
+    m = _hall(tmp_path)
+    p = subprocess.run([str(BIN / "polyplan"), "synthesize", str(m), "--out",
+                        str(tmp_path / "out"), "--allow-infeasible"],
+                       env={**_env(), "DASK_SCHEDULER_ADDRESS": "tcp://127.0.0.1:9"},
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    _, stats = _controllers(tmp_path / "out" / "hall")
+    assert "scheduler" not in stats

@@ -180,6 +180,8 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
                 reused += 1
                 continue
             done = batched.pop(pos, None)
+            if done is not None and done.error is not None:
+                raise done.error
             if done is not None:
                 res, mg, solve_time, solver_time = (done.result, done.margins, done.solve_time,
                                                     done.solver_time)

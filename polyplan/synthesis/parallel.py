@@ -10,11 +10,11 @@ fewer than :data:`PARALLEL_MIN_CELLS` cells stay serial: starting the pool would
 than it saves.
 
 With a Dask scheduler (``--scheduler``, :func:`design_cluster`) the same blocks are tasks
-of the cluster's workers instead: the map is sent to every worker once, each task is a
-range of whole blocks, and the results are put back in order, so the controllers are again
-the serial run's. A task whose worker is lost is run again on another one (at most
-:data:`~polyplan.cluster.RETRIES` times), so nothing is lost or solved twice into the
-result; a worker with other versions of polyplan, CasADi or numpy refuses its task.
+of the cluster's workers instead (:func:`~polyplan.cluster.map_tasks`): the map is sent to
+the workers once, each task is a range of whole blocks, and the results are put back in
+order, so the controllers are again the serial run's. A task whose worker is lost is run
+again on another one by the scheduler, so nothing is lost or solved twice into the result;
+a worker with another polyplan (its source), CasADi or numpy refuses its task.
 """
 
 from __future__ import annotations

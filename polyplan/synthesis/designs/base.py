@@ -9,6 +9,7 @@ import numpy as np
 
 from ...cellspec import CellSpec
 from ...entry_set import EntrySet
+from ...errors import DesignError
 from ...models import Model
 from ..margins import Margins
 from ..problem import BoxSet
@@ -78,7 +79,10 @@ class Solved:
     """A cell solved by :meth:`Design.solve_block`, with its share of the times (the
     cells' data were built together)."""
 
-    result: CellResult
-    margins: Margins
-    solve_time: float  # wall seconds of the cell, its share of the block's building included
-    solver_time: float  # seconds inside the LP solvers (the tie-break's not included)
+    result: CellResult | None
+    margins: Margins | None
+    solve_time: float = 0.0  # wall seconds of the cell, its share of the block's building
+    solver_time: float = 0.0  # seconds inside the LP solvers (the tie-break's not included)
+    #: the cell's design failed (a solver failure): raised when the loop reaches the cell,
+    #: so that the error is the one a cell-by-cell design raises first
+    error: DesignError | None = None

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from ...errors import DesignError
 from ...tolerances import RADIUS_TOL
 from ...vocab import EXIT, GOAL, MARGIN, OPTIMAL
 from .. import batch
@@ -102,36 +103,36 @@ class MarginDesign(Design):
                             setup.weights)
         B = len(positions)
         radii, walls, secs = [], np.zeros(B), np.zeros(B)
+        failed: dict[int, DesignError] = {}
         for j in range(B):
             tj, sj = time.perf_counter(), cache.seconds
             r = Radii(nom.problem(j), cache, syn.solver, rows=nom.rows(j))
-            radii.append(_radii(r, syn, nom.cells[j].id))
+            try:
+                radii.append(_radii(r, syn, nom.cells[j].id))
+            except DesignError as err:  # raised when the loop reaches the cell
+                failed[j] = err
+                radii.append((0.0, 0.0, 0.0, 0.0, []))
             walls[j], secs[j] = time.perf_counter() - tj, cache.seconds - sj
         r_star, rho_d, d_star, delta_d = (np.array([r[i] for r in radii]) for i in range(4))
         progress = np.maximum(rho_d, 0.5 * (rho_d + r_star))
-        roomy = np.flatnonzero((progress > 0) | (delta_d > 0))  # rows with a norm term
+        roomy = np.flatnonzero(((progress > 0) | (delta_d > 0))
+                               & ~np.isin(np.arange(B), list(failed)))  # with a norm term
         rob = None if not len(roomy) else batch.robust(nom, roomy, rho_d[roomy], delta_d[roomy],
                                                        progress[roomy])
         where = {int(j): q for q, j in enumerate(roomy)}
         share = (time.perf_counter() - t0 - walls.sum()) / B  # building, per cell
         out = {}
         for j, pos in enumerate(positions):
+            if j in failed:
+                out[pos] = Solved(None, None, error=failed[j])
+                continue
             tj, sj = time.perf_counter(), cache.seconds
             q = where.get(j)
-            res = None
-            if q is not None:
-                prob = rob.problem(q)
-                lp = rob.dual_program(q)
-                first = cache.solve(syn.solver, lp)
-                if first.ok:
-                    res = tiebroken(prob, cache, syn.tiebreak_solver, OPTIMAL, first,
-                                    float(lp.cost @ first.x), rob.vertex_program(q), tj,
-                                    first.solver_time)
-            if res is None:  # the one-cell path: no room, or not solved at once
-                local = nom.cells[j]
-                res = setup.solve(setup.model.with_errors(
-                    setup.nominal(local, nom.offsets[j]), float(rho_d[j]), float(delta_d[j]),
-                    float(progress[j])))
+            try:
+                res = self._solve_one(setup, nom, rob, q, j, rho_d, delta_d, progress, tj)
+            except DesignError as err:
+                out[pos] = Solved(None, None, error=err)
+                continue
             bad = radii[j][4]
             if bad:
                 res.status = "infeasible"
@@ -142,6 +143,23 @@ class MarginDesign(Design):
                                            float(delta_d[j]), None, bad),
                               res.solve_time, float(secs[j] + lp_secs))
         return out
+
+    @staticmethod
+    def _solve_one(setup, nom, rob, q, j, rho_d, delta_d, progress, t0):
+        """Cell ``j`` of the group (``q``: its index among the robust ones, or None): its LP
+        and tie-break on the batch's arrays, or the one-cell path (no room, or an LP the
+        solver does not solve at once: infeasible, or its tolerance)."""
+        syn, cache = setup.syn, setup.cache
+        if q is not None:
+            lp = rob.dual_program(q)
+            first = cache.solve(syn.solver, lp)
+            if first.ok:
+                return tiebroken(rob.problem(q), cache, syn.tiebreak_solver, OPTIMAL, first,
+                                 float(lp.cost @ first.x), rob.vertex_program(q), t0,
+                                 first.solver_time)
+        return setup.solve(setup.model.with_errors(
+            setup.nominal(nom.cells[j], nom.offsets[j]), float(rho_d[j]), float(delta_d[j]),
+            float(progress[j])))
 
 
 MARGIN_DESIGN = MarginDesign()
