@@ -4,7 +4,9 @@ stage's file (``polyplan/stages/``)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +19,7 @@ from . import files as io
 from . import registry
 from .cache import cache_problem, input_hash, make_manifest
 from .stage import RunContext, json_bytes
+from .writer import Writers
 
 if TYPE_CHECKING:
     from ..config import MapConfig
@@ -89,8 +92,40 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
         return _run_locked(cfg, out, root, order, settings, force, echo, ctx)
 
 
+def _write_stage(stage, cfg: MapConfig, s, value, up: dict[str, Any], root: Path,
+                 folder: Path, digest: str, up_hashes: dict[str, str], seconds: float,
+                 counts: dict[str, Any]) -> None:
+    """Encode a stage's value and write its folder (and its files at the top of the map's
+    folder) with its manifest: in the run's process, or in a child (``writer.py``)."""
+    files = stage.files(s, value, up)
+    published = stage.publish(s, value, up) if stage.publish is not None else {}
+    manifest = make_manifest(stage.name, cfg.name, str(cfg.path), digest, up_hashes, seconds,
+                             counts, files, published)
+    files["manifest.json"] = json_bytes(manifest)
+    try:
+        for fname, data in published.items():  # files at the top of the map's folder
+            io.write_file_atomic(root / fname, data)
+        io.write_atomic(folder, files)
+    except OSError as err:
+        raise io.os_error(err, str(folder)) from None
+
+
 def _run_locked(cfg: MapConfig, out: Path, root: Path, order: list[str],
                 settings: dict[str, Any], force: bool, echo, ctx: RunContext):
+    writers = Writers()
+    try:
+        reports = _run_stages(cfg, out, root, order, settings, force, echo, ctx, writers)
+    except BaseException:
+        with contextlib.suppress(Exception):  # the run's own error is the one to report
+            writers.wait()
+        raise
+    writers.wait()
+    return reports
+
+
+def _run_stages(cfg: MapConfig, out: Path, root: Path, order: list[str],
+                settings: dict[str, Any], force: bool, echo, ctx: RunContext,
+                writers: Writers):
     values: dict[str, Any] = {}
     hashes: dict[str, str] = {}
     reports = []
@@ -117,19 +152,11 @@ def _run_locked(cfg: MapConfig, out: Path, root: Path, order: list[str],
             take_reused()
             value = stage.compute(s, up, ctx)
             seconds = time.perf_counter() - t0 + take_reused()  # + validation's share
-            files = stage.files(s, value, up)
-            published = stage.publish(s, value, up) if stage.publish is not None else {}
             counts = stage.counts(value)
-            manifest = make_manifest(name, cfg.name, str(cfg.path), digest,
-                                     {r: hashes[r] for r in stage.requires}, seconds, counts,
-                                     files, published)
-            files["manifest.json"] = json_bytes(manifest)
-            try:
-                for fname, data in published.items():  # files at the top of the map's folder
-                    io.write_file_atomic(root / fname, data)
-                io.write_atomic(folder, files)
-            except OSError as err:
-                raise io.os_error(err, str(folder)) from None
+            job = functools.partial(_write_stage, stage, cfg, s, value, up, root, folder,
+                                    digest, {r: hashes[r] for r in stage.requires}, seconds,
+                                    counts)
+            writers.submit(name, job, int(counts.get("cells", 0) or 0))
             values[name] = value
             rep = StageReport(name, "ran", folder, seconds, counts)
         reports.append(rep)
@@ -142,6 +169,7 @@ def _run_locked(cfg: MapConfig, out: Path, root: Path, order: list[str],
                 stage.verdict(s, values[name], ctx)
             except DesignError as err:
                 if not ctx.keep_going:
+                    writers.wait()  # the stages' files first: the report links them
                     _failure_files(out, root, err, values, order, settings)
                     raise
                 if echo is not None:
