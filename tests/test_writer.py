@@ -1,26 +1,63 @@
 """pipeline/writer.py: a large stage's files are written by a forked child while the run goes
-on. Forced here for every stage of fig2 (MIN_CELLS 0): the same files, byte for byte, as a
-run that writes them itself (the manifests' times aside); a child's error is the run's,
-once, after the children are done, with no half-written folder; a child that dies is one
-error; a process with threads writes everything itself."""
+on. Forced here for every stage of fig2 (MIN_CELLS 0), each case in a fresh process (a
+process with threads, as pytest's may be after other tests, writes inline): the same files,
+byte for byte, as a run that writes them itself (timings aside); a child's error is the
+run's, once, after the children are done, with no half-written folder; a child that dies
+is one error; a process with threads writes everything itself."""
 
 import json
 import os
 import re
+import subprocess
+import sys
+import textwrap
 import threading
 from pathlib import Path
 
-import pytest
-
 from polyplan import pipeline
 from polyplan.config import load_map
-from polyplan.errors import PipelineError
 from polyplan.pipeline import files as io
 from polyplan.pipeline import writer
 
-FIG2 = Path(__file__).resolve().parents[1] / "maps" / "fig2.yaml"
+ROOT = Path(__file__).resolve().parents[1]
+FIG2 = ROOT / "maps" / "fig2.yaml"
 #: What differs between two runs of the same map: timings, and what is computed from them.
 VARYING = {"stats", "created", "manifest_sha256", "sha256", "published"}
+
+CHILD = """
+import json, os, sys
+from pathlib import Path
+from polyplan import pipeline
+from polyplan.config import load_map
+from polyplan.errors import PolyplanError
+from polyplan.pipeline import files as io
+from polyplan.pipeline import writer
+
+writer.MIN_CELLS = 0
+forked = []
+submit = writer.Writers.submit
+def counted(self, stage, job, cells):
+    if writer.Writers.can_fork():
+        forked.append(stage)
+    return submit(self, stage, job, cells)
+writer.Writers.submit = counted
+real = io.write_atomic
+{patch}
+try:
+    pipeline.run(load_map({fig2!r}), out=Path(sys.argv[1]), until={until!r})
+    error = None
+except PolyplanError as err:
+    error = str(err)
+print(json.dumps({{"forked": forked, "error": error}}))
+"""
+
+
+def _child_run(out: Path, patch: str = "", until: str | None = None) -> dict:
+    code = CHILD.format(patch=textwrap.dedent(patch), fig2=str(FIG2), until=until)
+    p = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def _scrub(x):
@@ -46,40 +83,27 @@ def _tree(root: Path) -> dict[str, bytes]:
     return out
 
 
-def test_children_write_the_files_a_run_writes_itself(tmp_path, monkeypatch):
-    cfg = load_map(FIG2)
-    pipeline.run(cfg, out=tmp_path / "inline")
-    forks = []
-    real = writer.Writers.submit
-
-    def counted(self, stage, job, cells):
-        forks.append(stage)
-        return real(self, stage, job, cells)
-
-    monkeypatch.setattr(writer, "MIN_CELLS", 0)
-    monkeypatch.setattr(writer.Writers, "submit", counted)
-    pipeline.run(cfg, out=tmp_path / "forked")
-    assert len(forks) == len(pipeline.registry.stage_order(None, None))
+def test_children_write_the_files_a_run_writes_itself(tmp_path):
+    pipeline.run(load_map(FIG2), out=tmp_path / "inline")  # MIN_CELLS: fig2 writes inline
+    res = _child_run(tmp_path / "forked")
+    assert res["error"] is None
+    assert res["forked"] == list(pipeline.registry.stage_order(None, None))
     a, b = _tree(tmp_path / "inline"), _tree(tmp_path / "forked")
     assert sorted(a) == sorted(b)
     for name in a:
         assert a[name] == b[name], name
 
 
-def test_a_childs_error_is_the_runs_after_the_others_finished(tmp_path, monkeypatch):
-    cfg = load_map(FIG2)
-    monkeypatch.setattr(writer, "MIN_CELLS", 0)
-    real = io.write_atomic
-
-    def full_disk(folder, files):
-        if folder.name == "plan":
-            raise OSError(28, "No space left on device")
-        return real(folder, files)
-
-    monkeypatch.setattr(io, "write_atomic", full_disk)  # inherited by the children
-    with pytest.raises(PipelineError, match="No space left on device") as err:
-        pipeline.run(cfg, out=tmp_path, until="check")
-    assert "\n" not in str(err.value)
+def test_a_childs_error_is_the_runs_after_the_others_finished(tmp_path):
+    res = _child_run(tmp_path, """
+        def full_disk(folder, files):
+            if folder.name == "plan":
+                raise OSError(28, "No space left on device")
+            return real(folder, files)
+        io.write_atomic = full_disk  # inherited by the children
+        """, until="check")
+    assert res["forked"] == ["decompose", "plan", "synthesize", "check"]
+    assert "No space left on device" in res["error"] and "\n" not in res["error"]
     root = tmp_path / "fig2"
     assert not (root / "plan").exists()  # no half-written folder
     for stage in ("decompose", "synthesize", "check"):  # the others are complete
@@ -88,22 +112,19 @@ def test_a_childs_error_is_the_runs_after_the_others_finished(tmp_path, monkeypa
     assert not [p for p in root.iterdir() if io.SCRATCH.fullmatch(p.name)]
 
 
-def test_a_child_that_dies_is_one_error(tmp_path, monkeypatch):
-    cfg = load_map(FIG2)
-    monkeypatch.setattr(writer, "MIN_CELLS", 0)
-    real = io.write_atomic
-
-    def killed(folder, files):
-        if folder.name == "plan":
-            os._exit(9)  # as if the kernel killed it
-        return real(folder, files)
-
-    monkeypatch.setattr(io, "write_atomic", killed)
-    with pytest.raises(PipelineError, match="writing the plan stage's files died"):
-        pipeline.run(cfg, out=tmp_path, until="plan")
+def test_a_child_that_dies_is_one_error(tmp_path):
+    res = _child_run(tmp_path, """
+        def killed(folder, files):
+            if folder.name == "plan":
+                os._exit(9)  # as if the kernel killed it
+            return real(folder, files)
+        io.write_atomic = killed
+        """, until="plan")
+    assert res["forked"] == ["decompose", "plan"]
+    assert "writing the plan stage's files died" in res["error"]
 
 
-def test_a_process_with_threads_writes_the_files_itself(tmp_path, monkeypatch):
+def test_a_process_with_threads_writes_the_files_itself(monkeypatch):
     monkeypatch.setattr(writer, "MIN_CELLS", 0)
     stop = threading.Event()
     t = threading.Thread(target=stop.wait)
@@ -118,4 +139,3 @@ def test_a_process_with_threads_writes_the_files_itself(tmp_path, monkeypatch):
     finally:
         stop.set()
         t.join()
-    assert writer.Writers.can_fork()
