@@ -29,6 +29,9 @@ from .errors import PipelineError, PolyplanError
 #: Seconds a task sleeps before it computes (diagnostics, and the worker-failure tests: a
 #: run long enough to kill a worker in the middle).
 SLEEP_ENV = "POLYPLAN_TASK_SLEEP"
+#: Seconds the workers may take to receive the map (a worker that cannot unpickle it, and
+#: dies each time, would otherwise be waited for as long as the scheduler restarts it).
+SHARED_TIMEOUT = 300.0
 
 
 class SchedulerError(PolyplanError):
@@ -36,17 +39,22 @@ class SchedulerError(PolyplanError):
 
 
 #: The schemes of Dask scheduler addresses (``tcp://host:8786``).
-SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")  # tls, ucx: with Dask's configuration for them
 
 
 def check_address(address: str, where: str = "--scheduler") -> str:
-    """``address`` if it has the form of a Dask scheduler address (``tcp://host:port``),
-    else a one-line :class:`~polyplan.errors.ConfigError` (before any stage runs)."""
+    """``address`` if it has the form of a Dask scheduler address (``tcp://host:port``, or
+    ``host:port``, which Dask reads as tcp), else a one-line :class:`~polyplan.errors.ConfigError`
+    (before any stage runs)."""
     from .errors import ConfigError
 
     scheme, sep, rest = address.partition("://")
-    host = rest.rsplit(":", 1)[0] if ":" in rest else rest
-    if not sep or scheme not in SCHEMES or not host or any(c.isspace() for c in address):
+    if not sep:
+        scheme, rest = "tcp", address
+    host, colon, port = rest.rpartition(":")
+    ok = (colon and scheme in SCHEMES and host and not any(c.isspace() for c in address)
+          and port.isdigit() and 0 < int(port) < 65536)
+    if not ok:
         raise ConfigError(f"{_clip(address)} is not a Dask scheduler address (e.g. "
                           "tcp://host:8786)", where=where)
     return address
@@ -101,7 +109,8 @@ def connect(scheduler: str | None, workers: int = 1, scratch: Path | None = None
                 # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT in the environment)
                 client = Client(scheduler, set_as_default=False,
                                 timeout=dask.config.get("distributed.comm.timeouts.connect"))
-        except (OSError, TimeoutError, ValueError) as err:
+        except Exception as err:  # noqa: BLE001 - OSError, TimeoutError, ValueError; TypeError
+            # (tls:// without an SSL context, ucx:// without UCX): never a traceback
             failure = f"{type(err).__name__}: {_clip(str(err))}"
         if failure is not None:
             if cluster is not None:
@@ -162,21 +171,27 @@ def software() -> dict[str, str]:
             "casadi": casadi.__version__, "numpy": numpy.__version__}
 
 
+def _mismatch(mine: dict[str, str], expected: dict[str, str], where: str) -> None:
+    """Raise :class:`PipelineError` naming ``where`` if ``mine`` is not ``expected``."""
+    if mine != expected:
+        diff = ", ".join(f"{k} {mine.get(k)} (this run: {v})" for k, v in expected.items()
+                         if mine.get(k) != v)
+        raise PipelineError(f"it has {diff}: install the same polyplan, CasADi and numpy on "
+                            "every worker (the gains could differ)", where=where)
+
+
 def same_software(expected: dict[str, str]) -> None:
     """Raise :class:`PipelineError` if this process (a Dask worker) runs other versions
     than ``expected`` (the client's :func:`software`)."""
     mine = software()
     if mine != expected:
-        diff = ", ".join(f"{k} {mine.get(k)} (this run: {v})" for k, v in expected.items()
-                         if mine.get(k) != v)
         try:
             from distributed import get_worker
 
             where = f"Dask worker {get_worker().address}"
         except (ImportError, ValueError):
             where = "Dask worker"
-        raise PipelineError(f"it has {diff}: install the same polyplan, CasADi and numpy on "
-                            "every worker (the gains could differ)", where=where)
+        _mismatch(mine, expected, where)
 
 
 def _run_task(fn: Callable[[Any, Any], Any], shared: Any, task: Any,
@@ -207,17 +222,28 @@ def map_tasks(fn: Callable[[Any, Any], Any], shared: Any, make_tasks: Callable[[
     with connect(scheduler) as client:
         jobs = threads(client)
         tasks = list(make_tasks(jobs))
-        # the shared data as the result of a task, not scattered: the scheduler can compute a
-        # task's result again when every worker holding it is lost (scattered data is gone
-        # with them); its size in the graph is expected
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*[Ll]arge graph.*")
-            warnings.filterwarnings("ignore", message=".*[Ll]arge object.*")
-            work = client.submit(_shared, shared, pure=False)
+        expected = software()
+        _check_workers(client, expected, label)
+        try:
+            # the shared data as the result of a task, not scattered: the scheduler can
+            # compute a task's result again when every worker holding it is lost (scattered
+            # data is gone with them); its size in the graph is expected
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*[Ll]arge graph.*")
+                warnings.filterwarnings("ignore", message=".*[Ll]arge object.*")
+                work = client.submit(_shared, shared, pure=False)
+            failed = work.exception(timeout=SHARED_TIMEOUT)  # waits; None: it is there
+            if failed is not None:
+                raise failed
             # ... and on every worker before the tasks are placed: else they would all go to
             # the worker that holds it
             client.replicate([work])
-        expected = software()
+        except PolyplanError:
+            raise
+        except Exception as err:  # noqa: BLE001 - a worker that cannot take the map
+            raise PipelineError(f"the Dask workers cannot take the map ({type(err).__name__}: "
+                                f"{_clip(str(err))}): do they have this polyplan installed?",
+                                where=label) from None
         # no retries: a task that raises raises again (the gains are a function of the
         # task); a task whose worker is lost is the scheduler's to run again elsewhere
         # (distributed.scheduler.allowed-failures), then KilledWorker
@@ -243,6 +269,19 @@ def map_tasks(fn: Callable[[Any, Any], Any], shared: Any, make_tasks: Callable[[
                                     f"{_clip(str(err))}): do the workers have this polyplan "
                                     "installed?", where=label) from None
     return results, jobs
+
+
+def _check_workers(client, expected: dict[str, str], label: str) -> None:
+    """Every worker of the cluster runs :func:`software` and must give ``expected``: one
+    error line naming the first that does not, or that cannot run polyplan at all (a
+    worker that joins later is checked by its tasks)."""
+    try:
+        theirs = client.run(software)
+    except Exception as err:  # noqa: BLE001 - a worker without polyplan, or an older one
+        raise PipelineError(f"a Dask worker cannot run this polyplan ({type(err).__name__}: "
+                            f"{_clip(str(err))}): install it on every worker", where=label) from None
+    for address, mine in sorted(theirs.items()):
+        _mismatch(mine, expected, f"Dask worker {address}")
 
 
 def _shared(value: Any) -> Any:

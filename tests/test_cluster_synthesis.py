@@ -131,7 +131,9 @@ def test_an_unreachable_scheduler_is_one_line_exit_2(tmp_path):
 @pytest.mark.parametrize("address, message", [
     ("garbage", "is not a Dask scheduler address"),
     ("http://127.0.0.1:9", "is not a Dask scheduler address"),
-    ("tcp://host:notaport", "cannot reach the Dask scheduler"),
+    ("tcp://host:notaport", "is not a Dask scheduler address"),
+    ("tcp://127.0.0.1:99999", "is not a Dask scheduler address"),
+    ("tls://127.0.0.1:1", "cannot reach the Dask scheduler"),  # no SSL context: a TypeError
 ])
 def test_a_malformed_address_is_one_line_at_once(tmp_path, address, message):
     """Refused before any stage runs, or when the client cannot even be built: one line,

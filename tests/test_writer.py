@@ -22,7 +22,8 @@ from polyplan.pipeline import writer
 ROOT = Path(__file__).resolve().parents[1]
 FIG2 = ROOT / "maps" / "fig2.yaml"
 #: What differs between two runs of the same map: timings, and what is computed from them.
-VARYING = {"stats", "created", "manifest_sha256", "sha256", "published"}
+VARYING = {"stats", "created", "manifest_sha256", "sha256", "published",
+           "bytes"}  # report.md's length: its times have more or fewer digits
 
 CHILD = """
 import json, os, sys

@@ -5,8 +5,10 @@ on a map of thousands of cells, and the next stage needs only the value, which i
 So :class:`Writers` hands such a stage's encoding and writing to a forked child process (it
 inherits the value: nothing is pickled) and returns at once; the run waits for every child
 before it ends, before a failed verdict's report and before the map's folder is unlocked.
-Each child writes its stage folder atomically (``files.write_atomic``), so a folder is
-complete or absent, as when the run writes it itself; a child's error (a full disk, an
+At most :data:`MAX_CHILDREN` run at once, and they ignore Ctrl-C (the run waits for them on
+its way out, so a stage reported as written is written). Each child writes its stage folder
+atomically (``files.write_atomic``), so a folder is complete or absent, as when the run
+writes it itself; a child's error (a full disk, an
 unwritable ``--out``) is the run's error, raised once the children have finished, and a
 child that dies is a :class:`~polyplan.errors.PipelineError`.
 
@@ -19,6 +21,7 @@ take less than starting a child.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import sys
 import threading
 import traceback
@@ -29,9 +32,15 @@ from ..errors import PipelineError, PolyplanError
 
 #: A stage of fewer cells (its ``counts``) writes its files in the run's own process.
 MIN_CELLS = 1000
+#: At most this many children at once (each is a copy-on-write fork of the run: a third
+#: waits for the oldest to finish).
+MAX_CHILDREN = 2
 
 
 def _child(conn, job: Callable[[], None]) -> None:
+    # Ctrl-C reaches the whole process group: the run waits for its writers on the way out,
+    # so a stage it has reported as written is written
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         job()
         conn.send(None)
@@ -48,6 +57,7 @@ class Writers:
 
     def __init__(self):
         self._pending: list[tuple[str, Any, Any]] = []  # (stage, process, connection)
+        self._error: BaseException | None = None
 
     @staticmethod
     def can_fork() -> bool:
@@ -60,6 +70,8 @@ class Writers:
         if cells < MIN_CELLS or not self.can_fork():
             job()
             return
+        while len(self._pending) >= MAX_CHILDREN:
+            self._finish(self._pending.pop(0))
         ctx = multiprocessing.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         sys.stdout.flush()  # else the child would print what this process has buffered
@@ -69,24 +81,25 @@ class Writers:
         send.close()
         self._pending.append((stage, proc, recv))
 
+    def _finish(self, child: tuple[str, Any, Any]) -> None:
+        """Wait for one child; keep its error (the first is raised by :meth:`wait`)."""
+        stage, proc, recv = child
+        try:
+            msg = recv.recv()
+        except EOFError:
+            msg = PipelineError(f"the process writing the {stage} stage's files died "
+                                "(out of memory?)", where=stage)
+        finally:
+            recv.close()
+        proc.join()
+        if msg is not None and self._error is None:
+            self._error = msg if isinstance(msg, BaseException) else RuntimeError(
+                f"writing the {stage} stage's files failed:\n{msg}")
+
     def wait(self) -> None:
         """Wait for every child; raise the first stage's error (in stage order)."""
-        first: BaseException | None = None
-        pending, self._pending = self._pending, []
-        for stage, proc, recv in pending:
-            try:
-                msg = recv.recv()
-            except EOFError:
-                msg = PipelineError(f"the process writing the {stage} stage's files died "
-                                    "(out of memory?)", where=stage)
-            finally:
-                recv.close()
-            proc.join()
-            if msg is None or first is not None:
-                continue
-            if isinstance(msg, BaseException):
-                first = msg
-            else:
-                first = RuntimeError(f"writing the {stage} stage's files failed:\n{msg}")
-        if first is not None:
-            raise first
+        while self._pending:
+            self._finish(self._pending.pop(0))
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
