@@ -38,6 +38,22 @@ def _env(**extra) -> dict:
     return env
 
 
+def _synthesize_killing(m, address: str, out: Path, kill) -> None:
+    """``polyplan synthesize m --scheduler address``, with ``kill(run)`` called once worker
+    w0 holds a task; the run must succeed."""
+    run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler", address,
+                            "--out", str(out), "--allow-infeasible"], env=_env(),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    try:
+        wait_until_busy(address, "w0")
+        kill(run)
+        _, stderr = run.communicate(timeout=300)
+    finally:
+        stop(run)
+    assert run.returncode == 0, stderr
+
+
 def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(tmp_path):
     m = _hall(tmp_path, k=10)  # ~230 cells: 4 blocks, so 4 tasks on 2 workers
     serial, _ = _serial(tmp_path, m)
@@ -63,19 +79,11 @@ def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(t
         assert deform[0] == deform[1] and b'"jitter"' in deform[0]
 
         # worker w0 (and its nanny) killed while it holds a task
-        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler",
-                                address, "--out", str(tmp_path / "killed"), "--allow-infeasible"],
-                               env=_env(),
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
-        try:
-            wait_until_busy(address, "w0")
+        def kill(run):
             assert run.poll() is None, "the run ended before a worker could be killed"
             stop(workers[0])
-            _, stderr = run.communicate(timeout=300)
-        finally:
-            stop(run)
-        assert run.returncode == 0, stderr
+
+        _synthesize_killing(m, address, tmp_path / "killed", kill)
         killed, stats = _controllers(tmp_path / "killed" / "hall")
         assert [c["id"] for c in killed["cells"]] == list(range(len(serial["cells"])))
         assert json.dumps(killed) == json.dumps(serial)  # nothing lost, nothing twice
@@ -89,17 +97,8 @@ def test_the_only_worker_restarted_by_its_nanny_still_gives_the_serial_controlle
     m = _hall(tmp_path, k=10)
     serial, _ = _serial(tmp_path, m)
     with dask_cluster(tmp_path / "cluster", sleep=2.0, workers=1) as (address, workers):
-        run = subprocess.Popen([str(BIN / "polyplan"), "synthesize", str(m), "--scheduler",
-                                address, "--out", str(tmp_path / "killed"), "--allow-infeasible"],
-                               env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True, start_new_session=True)
-        try:
-            wait_until_busy(address, "w0")
-            kill_worker_process(workers[0])
-            _, stderr = run.communicate(timeout=300)
-        finally:
-            stop(run)
-        assert run.returncode == 0, stderr
+        _synthesize_killing(m, address, tmp_path / "killed",
+                            lambda run: kill_worker_process(workers[0]))
     killed, _ = _controllers(tmp_path / "killed" / "hall")
     assert json.dumps(killed) == json.dumps(serial)
 

@@ -224,7 +224,7 @@ def robust(nom: Nominal, which: np.ndarray, rho: np.ndarray, delta: np.ndarray,
     A[:, r2, n + n_lam:] = scale[:, :, None]
     P[r2, n + n_lam:] = True
     uba[:, r2] -= const
-    NA, nu = _norm_rows([_NormShape(np.arange(k0, k1))], cols, n + n_lam)
+    NA, nu = _norm_rows([np.arange(k0, k1)], cols, n + n_lam)
     dual_A = np.concatenate([A, np.broadcast_to(NA, (B, *NA.shape))], axis=1)
     dual_lba = np.concatenate([lba, np.full((B, len(nu)), -np.inf)], axis=1)
     dual_uba = np.concatenate([uba, np.broadcast_to(nu, (B, len(nu)))], axis=1)
@@ -244,7 +244,7 @@ def robust(nom: Nominal, which: np.ndarray, rho: np.ndarray, delta: np.ndarray,
     r = nom.const[which] + const[:, :, None]
     block = np.concatenate([coef, E], axis=3).reshape(B, -1, nx)
     pats = np.concatenate([pat, Epat], axis=2).reshape(-1, nx)
-    NV, nvu = _norm_rows([_NormShape(np.arange(k0, k1))], nx, n)
+    NV, nvu = _norm_rows([np.arange(k0, k1)], nx, n)
     vertex_A = np.concatenate([block, np.broadcast_to(NV, (B, *NV.shape))], axis=1)
     vertex_uba = np.concatenate([-r.reshape(B, -1), np.broadcast_to(nvu, (B, len(nvu)))], axis=1)
     vertex = LinearProgram(vertex_A[0], np.full(vertex_A.shape[1], -np.inf), vertex_uba[0],
@@ -255,14 +255,3 @@ def robust(nom: Nominal, which: np.ndarray, rho: np.ndarray, delta: np.ndarray,
     return Robust(nom, which, np.asarray(rho, float), np.asarray(delta, float), scale, const,
                   dual_A, dual_uba, dual_lba, dual, vertex_A, vertex_uba, vertex,
                   np.arange(k0, k1))
-
-
-@dataclass(frozen=True)
-class _NormShape:
-    """What ``_norm_rows`` reads of a robust set: its norm term's columns."""
-
-    cols: np.ndarray
-
-    @property
-    def norm(self):
-        return self

@@ -95,22 +95,21 @@ class NormTerm:
 
 
 def _norm_columns(sets: list[RobustSet]) -> int:
-    return sum(len(s.norm.cols) for s in sets if s.norm is not None)
+    return sum(len(c) for c in _norm_term_cols(sets))
 
 
-def _norm_rows(sets: list[RobustSet], n_cols: int, t0: int):
-    """The rows ``+-theta_j - t_j <= 0`` of every set's norm term (``t`` from column
-    ``t0``), as (A, uba) with ``n_cols`` columns."""
+def _norm_rows(cols: list[np.ndarray], n_cols: int, t0: int):
+    """The rows ``+-theta_j - t_j <= 0`` of the norm terms over the columns ``cols`` (one
+    array per term, in order; ``t`` from column ``t0``), as (A, uba) with ``n_cols``
+    columns."""
     blocks = []
     col = t0
-    for s in sets:
-        if s.norm is None:
-            continue
-        m = len(s.norm.cols)
+    for c in cols:
+        m = len(c)
         A = np.zeros((2 * m, n_cols))
         j = np.arange(m)
-        A[2 * j, s.norm.cols] = 1.0
-        A[2 * j + 1, s.norm.cols] = -1.0
+        A[2 * j, c] = 1.0
+        A[2 * j + 1, c] = -1.0
         A[2 * j, col + j] = A[2 * j + 1, col + j] = -1.0
         blocks.append(A)
         col += m
@@ -118,6 +117,10 @@ def _norm_rows(sets: list[RobustSet], n_cols: int, t0: int):
         return np.zeros((0, n_cols)), np.zeros(0)
     A = np.vstack(blocks)
     return A, np.zeros(len(A))
+
+
+def _norm_term_cols(sets: list[RobustSet]) -> list[np.ndarray]:
+    return [s.norm.cols for s in sets if s.norm is not None]
 
 
 @dataclass
@@ -232,7 +235,7 @@ def dual_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
             uba[ri] -= s.norm.const
             t_col += m
         row += s.K
-    NA, nu = _norm_rows(sets, A.shape[1], n + n_lam)
+    NA, nu = _norm_rows(_norm_term_cols(sets), A.shape[1], n + n_lam)
     lbx = np.concatenate([lb, np.zeros(n_lam + n_t)])
     ubx = np.concatenate([ub, np.full(n_lam + n_t, np.inf)])
     return LinearProgram(np.vstack([A, NA]), np.concatenate([lba, np.full(len(nu), -np.inf)]),
@@ -294,7 +297,7 @@ def vertex_program(sets: list[RobustSet], lb: np.ndarray, ub: np.ndarray,
         e_col += s.K * nf
         if s.norm is not None:
             t_col += len(s.norm.cols)
-    NA, nu = _norm_rows(sets, nx, n + n_e)
+    NA, nu = _norm_rows(_norm_term_cols(sets), nx, n + n_e)
     A = np.vstack(blocks + [NA])
     uba = np.concatenate(rhs + [nu])
     return LinearProgram(A, np.full(len(uba), -np.inf), uba,
