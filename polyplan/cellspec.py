@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .frame import Frame
 from .geometry.decompose import Decomposition
 from .geometry.polygon import halfspaces
 from .planning import Plan
@@ -47,6 +48,18 @@ class CellSpec:
                         self.landmarks - o, self.mode, self.exit_face, self.goal_vertex,
                         self.next_cell, self.n, float(self.v0 + self.n @ o),
                         self.barrier_faces)
+
+    def in_frame(self, frame: Frame) -> CellSpec:
+        """The same cell in the nondimensional ``frame`` (:mod:`polyplan.frame`): translated
+        to its origin, then every length divided by its unit (exact: a power of two). The
+        controllers' gains are the same in every frame."""
+        t = self.translated(frame.origin)
+        if frame.unit == 1.0:
+            return t
+        f = frame.inverse
+        return CellSpec(t.id, t.vertices * f, t.A, t.b * f, t.landmarks * f, t.mode,
+                        t.exit_face, t.goal_vertex, t.next_cell, t.n, float(t.v0 * f),
+                        t.barrier_faces)
 
 
 def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,

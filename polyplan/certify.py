@@ -20,6 +20,7 @@ from scipy.optimize import linprog
 
 from .cellspec import CellSpec
 from .errors import ConfigError
+from .frame import Frame, unit_of
 from .gcpause import freeze_inherited, paused
 from .geometry.polygon import fmt_point
 from .handoff import describe_row
@@ -34,7 +35,7 @@ from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
 )
 from .polytope import vertices as polytope_vertices
 from .structure import structure_failures  # noqa: F401 - the check stage's, also from here
-from .tolerances import CERT_TOL, EQUILIBRIUM_TOL, EXIT_ROW_TOL, GEOM_TOL
+from .tolerances import CHECK_LP_OPTIONS, EQUILIBRIUM_TOL, EXIT_ROW_TOL, GEOM_TOL, cert_tol
 from .vocab import EXIT, GOAL, MARGIN
 
 # ----------------------------------------------------------------------- poles (6)
@@ -146,39 +147,42 @@ class Certificate:
                    .measurement_margin for m in ms)
 
 
-def _margin(family, index, values, mags, points, sensitivity=0.0, offset=None,
+def _margin(family, index, values, mags, points, sensitivity=0.0, frame: Frame | None = None,
             velocity_sensitivity=0.0, detail="") -> Margin:
-    """The margin of one constraint; ``points`` are cell-local, ``offset`` moves the reported
-    vertex back to map coordinates."""
+    """The margin of one constraint from its values and its terms' magnitudes ``mags`` at
+    the ``points``, all in the cell's ``frame``; the margin, its tolerance and the vertex are
+    reported in map units (exact: the unit is a power of two)."""
+    frame = frame or Frame(np.zeros(2))
     j = int(np.argmax(values))
-    tol = CERT_TOL * (1.0 + float(np.max(mags)))
-    where = np.array(points[j], dtype=float)
-    if offset is not None:
-        where[:2] += offset
-    return Margin(family, index, float(-values[j]), where.tolist(), tol, float(sensitivity),
+    u = frame.unit
+    tol = cert_tol(float(np.max(mags))) * u
+    where = frame.point_to_map(points[j])
+    return Margin(family, index, float(-values[j] * u), where.tolist(), tol, float(sensitivity),
                   float(velocity_sensitivity), detail)
 
 
 def _margins(family: list, index: list, values: np.ndarray, mags: np.ndarray, points, sensitivity,
-             offset, velocity_sensitivity) -> list[Margin]:
+             frame: Frame, velocity_sensitivity) -> list[Margin]:
     """:func:`_margin` of every row ``k`` of ``values`` and ``mags`` (K, number of points) at
     once."""
     j = np.argmax(values, axis=1)
     rows = np.arange(len(values))
-    worst = -values[rows, j]
-    tols = CERT_TOL * (1.0 + np.max(mags, axis=1))
-    where = np.array(points, dtype=float)[j]
-    where[:, :2] += offset
+    u = frame.unit
+    worst = -values[rows, j] * u
+    tols = cert_tol(np.max(mags, axis=1)) * u
+    where = frame.point_to_map(np.array(points, dtype=float)[j])
     return [Margin(f, i, float(m), w, float(t), float(sv), float(vs))
             for f, i, m, w, t, sv, vs in zip(family, index, worst, where.tolist(), tols,
                                              sensitivity, velocity_sensitivity, strict=True)]
 
 
-def _local(cell: CellSpec) -> tuple[CellSpec, np.ndarray]:
-    """The cell in coordinates centred on its vertices: the constraint values do not
-    depend on the origin, so neither may the round-off tolerance built from their terms."""
-    o = cell.vertices.mean(axis=0)
-    return cell.translated(o), o
+def _local(cell: CellSpec) -> tuple[CellSpec, Frame]:
+    """The cell in its nondimensional frame (:mod:`polyplan.frame`: centred on the mean of
+    its vertices, lengths in units of its diameter): the constraint values and the
+    round-off tolerances built from their terms do not depend on the map's units or
+    origin."""
+    frame = Frame.of(cell.vertices)
+    return cell.in_frame(frame), frame
 
 
 def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
@@ -264,7 +268,8 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     k = np.asarray(k, dtype=float)
     (c_h,), (c_V,) = K_h, K_V
     glob = cell
-    cell, off = _local(cell)
+    cell, frame = _local(cell)
+    input_b = np.asarray(input_b, dtype=float) * frame.inverse  # speeds in the frame
     P = cell.vertices  # (d, 2)
     Yk = cell.landmarks.T @ k
     sk = float(k.sum())
@@ -299,9 +304,9 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     w1 = np.abs(Wr).sum(axis=1)  # ||w||_1: a unit velocity error's worst effect
     margins = _margins(family, index, np.array([v for _, v, _ in rows]).reshape(len(rows), -1),
                        np.array([m for _, _, m in rows]).reshape(len(rows), -1), P, k1 * w1,
-                       off, w1)
+                       frame, w1)
     A_cl = -sk * np.eye(2)
-    eq = (Yk / sk + off).tolist() if abs(sk) > 1e-300 else None
+    eq = frame.point_to_map(Yk / sk).tolist() if abs(sk) > 1e-300 else None
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
                        eq if cell.mode == GOAL else None, rho=float(rho), delta=float(delta))
     return _finish(cert, glob, "progress", drop is not None)
@@ -348,12 +353,15 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
     N = len(cells)
     X = np.stack([c.vertices for c in cells])  # (N, d, 2)
     o = X.mean(axis=1)  # _local: the centre of the vertices, cell by cell
-    P = X - o[:, None, :]
-    L = np.stack([c.landmarks for c in cells]) - o[:, None, :]  # (N, m, 2)
+    unit = np.array([unit_of(x) for x in X])  # ... and the unit of each cell's frame
+    f = 1.0 / unit  # (exact: powers of two)
+    P = (X - o[:, None, :]) * f[:, None, None]
+    L = (np.stack([c.landmarks for c in cells]) - o[:, None, :]) * f[:, None, None]  # (N, m, 2)
     A = np.stack([c.A for c in cells])
-    b = np.stack([c.b for c in cells]) - np.matmul(A, o[:, :, None])[..., 0]  # translated
+    b = (np.stack([c.b for c in cells]) - np.matmul(A, o[:, :, None])[..., 0]) * f[:, None]
     n = np.stack([c.n for c in cells])
-    v0 = np.array([c.v0 for c in cells]) + np.matmul(n[:, None, :], o[:, :, None])[:, 0, 0]
+    v0 = (np.array([c.v0 for c in cells]) + np.matmul(n[:, None, :], o[:, :, None])[:, 0, 0]) * f
+    bu = np.asarray(input_b, dtype=float)[None, :] * f[:, None]  # (N, rows): speeds in the frames
     k = np.stack(ks)  # (N, m)
     Lt = np.swapaxes(L, 1, 2)  # (N, 2, m): the layout of cell.landmarks.T
     Yk = np.matmul(Lt, k[:, :, None])[..., 0]  # (N, 2)
@@ -379,9 +387,9 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
             values.append(UA[:, r] - c_h * H[:, r])
             mags.append(umag + c_h * np.abs(H[:, r]))
             W.append(Ab[:, r])
-    for a, bu in zip(input_A, input_b, strict=True):
-        values.append(U @ a - bu)
-        mags.append(umag + abs(bu))
+    for r, a in enumerate(input_A):
+        values.append(U @ a - bu[:, r, None])
+        mags.append(umag + np.abs(bu[:, r, None]))
         W.append(np.broadcast_to(a, (N, 2)))
     vals = np.stack(values, axis=1)  # (N, K, d)
     mag = np.stack(mags, axis=1)
@@ -389,11 +397,12 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
     sens = k1[:, None] * w1
     # _margins, for every cell at once
     j = np.argmax(vals, axis=2)
-    worst = -np.take_along_axis(vals, j[..., None], axis=2)[..., 0]
-    tols = CERT_TOL * (1.0 + np.max(mag, axis=2))
-    where = np.take_along_axis(P, j[..., None], axis=1) + o[:, None, :]  # (N, K, 2), map frame
+    worst = -np.take_along_axis(vals, j[..., None], axis=2)[..., 0] * unit[:, None]
+    tols = cert_tol(np.max(mag, axis=2)) * unit[:, None]
+    # (N, K, 2), map coordinates
+    where = np.take_along_axis(P, j[..., None], axis=1) * unit[:, None, None] + o[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        eq = Yk / sk[:, None] + o  # goal cells' equilibrium, where sk != 0
+        eq = Yk / sk[:, None] * unit[:, None] + o  # goal cells' equilibrium, where sk != 0
     family = ["progress", "clf"] + ["barrier"] * bf.shape[1] + ["input"] * len(input_b)
     out = []
     for c in range(N):
@@ -415,9 +424,6 @@ def row_label(es, r: int) -> str:
     return describe_row(es.kind[r], r, es.source[r], float(es.rate[r]))
 
 
-def _local_entry_set(es, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``E`` in the cell's local coordinates (``x = x' + off``): ``G`` stays, ``h`` shifts."""
-    return es.G, es.h - es.G[:, :2] @ off
 
 
 def _rate_failures(cell: CellSpec, es, h_local: np.ndarray) -> list[str]:
@@ -448,7 +454,7 @@ def _rate_failures(cell: CellSpec, es, h_local: np.ndarray) -> list[str]:
 def _lp_max(c, G, h):
     """``max c . s`` over ``{G s <= h}``: ``(value, argmax)``; ``(inf, None)`` if unbounded."""
     lp = linprog(-np.asarray(c, float), A_ub=G, b_ub=h, bounds=[(None, None)] * G.shape[1],
-                 method="highs")
+                 method="highs", options=CHECK_LP_OPTIONS)
     if lp.status == 3:
         return float("inf"), None
     if lp.status != 0:
@@ -456,9 +462,9 @@ def _lp_max(c, G, h):
     return float(-lp.fun), lp.x
 
 
-def _containment_failures(cell: CellSpec, G, h, vel_A, vel_b, off) -> list[str]:
+def _containment_failures(cell: CellSpec, G, h, vel_A, vel_b, frame: Frame) -> list[str]:
     """``E`` must lie in the cell (every face) and in the velocity set (every row): one LP
-    per row, not the kinds of ``E``'s rows."""
+    per row, not the kinds of ``E``'s rows (all in the cell's frame)."""
     out = []
     rows = [("face", i, np.concatenate([a, [0.0, 0.0]]), b) for i, (a, b) in
             enumerate(zip(cell.A, cell.b, strict=True))]
@@ -466,23 +472,24 @@ def _containment_failures(cell: CellSpec, G, h, vel_A, vel_b, off) -> list[str]:
              enumerate(zip(vel_A, vel_b, strict=True))]
     for what, i, c, b in rows:
         val, at = _lp_max(c, G, h)
-        tol = CERT_TOL * (1.0 + abs(b) + (abs(val) if np.isfinite(val) else 0.0))
+        tol = cert_tol(abs(b) + (abs(val) if np.isfinite(val) else 0.0))
         if not np.isfinite(val):
             out.append(f"the certified set E is unbounded (along {what} row {i}): "
                        "it is not inside the cell and the velocity set")
         elif val - b > tol:
             where = "the cell (face" if what == "face" else "the velocity set (row"
+            at = frame.point_to_map(at)
             out.append(f"the certified set E is not inside {where} {i} exceeded by "
-                       f"{val - b:.3g} at {fmt_point(at[:2] + off)} with velocity "
+                       f"{frame.size_to_map(val - b):.3g} at {fmt_point(at[:2])} with velocity "
                        f"{fmt_point(at[2:])})")
     return out
 
 
-def _entry_points(cell: CellSpec, es, vel_A, vel_b, off, failures: list[str]):
-    """The vertices of ``E`` (local coordinates), or None when ``E`` is empty, has no
-    interior or is unbounded (``failures`` says which); containment and rate failures are
-    appended too."""
-    G, h = _local_entry_set(es, off)
+def _entry_points(cell: CellSpec, es, vel_A, vel_b, frame: Frame, failures: list[str]):
+    """The vertices of ``E`` (in the cell's frame, like ``cell`` and the velocity set), or
+    None when ``E`` is empty, has no interior or is unbounded (``failures`` says which);
+    containment and rate failures are appended too."""
+    G, h = es.in_frame(frame)
     failures += _rate_failures(cell, es, h)
     enum = polytope_vertices(G, h)
     if enum.status == "empty":
@@ -499,7 +506,7 @@ def _entry_points(cell: CellSpec, es, vel_A, vel_b, off, failures: list[str]):
     if not enum.ok:
         failures.append("the vertices of the certified set E could not be enumerated")
         return None
-    failures += _containment_failures(cell, G, h, vel_A, vel_b, off)
+    failures += _containment_failures(cell, G, h, vel_A, vel_b, frame)
     return enum.points
 
 
@@ -520,7 +527,12 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     c0, c1 = K_V
     (c_w,) = K_vel
     glob = cell
-    cell, off = _local(cell)
+    cell, frame = _local(cell)
+    f = frame.inverse  # the bounds (speeds, accelerations) in the frame
+    if input_A is not None:
+        input_b = np.asarray(input_b, dtype=float) * f
+    vel_b = np.asarray(vel_b, dtype=float) * f
+    vel_vertices = np.asarray(vel_vertices, dtype=float) * f
     m = len(cell.landmarks)
     Kbar = sum(K1[:, 2 * j:2 * j + 2] for j in range(m))
     const = K1 @ cell.landmarks.ravel()
@@ -528,7 +540,7 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     eq = None
     if cell.mode == GOAL:
         try:
-            eq = (np.linalg.solve(Kbar, const) + off).tolist()
+            eq = frame.point_to_map(np.linalg.solve(Kbar, const)).tolist()
         except np.linalg.LinAlgError:
             eq = None
     early: list[str] = []
@@ -542,7 +554,7 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
                 check_gains({"K_V": list(K_V)})
             except ConfigError as err:
                 early.append(f"{err.where}: {err.detail}")
-        pts = _entry_points(cell, entry_set, vel_A, vel_b, off, early)
+        pts = _entry_points(cell, entry_set, vel_A, vel_b, frame, early)
         if pts is None:  # nothing to evaluate: the set itself fails
             return Certificate(cell.id, cell.mode, [], closed_loop_poles(A_cl), eq, early)
         Xv, Vv = pts[:, :2], pts[:, 2:]
@@ -562,31 +574,31 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     margins = []
     if drop is None:
         margins.append(_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
-                               um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), off))
+                               um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), frame))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
         margins.append(_margin("barrier", i, _mask(U @ a + k1 * (Vv @ a) - k0 * h, drop, cell, i),
-                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), off))
+                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), frame))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
         margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
-                               sens(a), off))
+                               sens(a), frame))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), off))
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), frame))
     if entry_set is not None:
-        margins += _invariance_margins(entry_set, off, pts, U, Uabs, sens, drop, cell)
+        margins += _invariance_margins(entry_set, frame, pts, U, Uabs, sens, drop, cell)
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq, early)
     return _finish(cert, glob, "clf", drop is not None)
 
 
-def _invariance_margins(es, off, pts, U, Uabs, sens, drop, cell) -> list[Margin]:
+def _invariance_margins(es, frame: Frame, pts, U, Uabs, sens, drop, cell) -> list[Margin]:
     """For every kept row ``g_r = h_r - G_r . s`` of ``E`` (unit-scaled): the row
     ``-(gdot_r + c_r g_r) = G_r^x . v + G_r^v . u - c_r g_r <= 0`` at the points ``pts``
     (``xdot = v``, ``vdot = u``). At a practical goal cell the points at the goal are left
     out for the rows through it (they are tight there by construction)."""
-    G, h = _local_entry_set(es, off)
+    G, h = es.in_frame(frame)
     out = []
     V = pts[:, 2:]
     for r in np.flatnonzero(es.kept):
@@ -599,8 +611,8 @@ def _invariance_margins(es, off, pts, U, Uabs, sens, drop, cell) -> list[Margin]
         mags = np.abs(V) @ np.abs(g[:2]) + Uabs @ np.abs(g[2:]) \
             + c * (abs(hr) + np.abs(pts) @ np.abs(g))
         if drop is not None:
-            val = np.where(drop & (np.abs(gval) <= CERT_TOL * (1.0 + mags)), -np.inf, val)
-        out.append(_margin("invariance", int(r), val, mags, pts, sens(g[2:]), off,
+            val = np.where(drop & (np.abs(gval) <= cert_tol(mags)), -np.inf, val)
+        out.append(_margin("invariance", int(r), val, mags, pts, sens(g[2:]), frame,
                            detail=row_label(es, int(r))))
     return out
 

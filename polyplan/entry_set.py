@@ -64,6 +64,11 @@ class EntrySet:
         """How many walls were carried into the cell from the cells after it."""
         return sum(k == "wall" for k in self.kind)
 
+    def in_frame(self, frame) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, h)`` of the set in a cell's nondimensional frame (:meth:`Frame.rows
+        <polyplan.frame.Frame.rows>`)."""
+        return frame.rows(self.G, self.h)
+
     def values(self, s) -> np.ndarray:
         """``g_r(s) = h_r - G_r . s`` for one state (4,) or many (N, 4)."""
         return self.h - np.asarray(s, dtype=float) @ self.G.T

@@ -36,9 +36,10 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .entry_set import EntrySet
+from .frame import Frame
 from .geometry.polygon import fmt_point
 from .poles import psi_roots
-from .tolerances import HANDOFF_TOL
+from .tolerances import CHECK_LP_OPTIONS, HANDOFF_FLOOR, HANDOFF_TOL
 from .vocab import EXIT
 
 
@@ -160,11 +161,14 @@ def psi_entry_set(spec, W_A, W_b, p1: float, leaving: bool) -> EntrySet:
 
 def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
     """``max over L = E ∩ {V = 0, n . v <= 0} of G_r . s - h_r`` for every row ``r`` of
-    ``E_next`` (unit rows; both sets in coordinates centred on the cell being left)."""
-    o = spec.vertices.mean(axis=0)
-    loc = spec.translated(o)
-    G, h = E.G, E.h - E.G[:, :2] @ o
-    Gn, hn = E_next.G, E_next.h - E_next.G[:, :2] @ o
+    ``E_next`` (unit rows; both sets in the nondimensional frame of the cell being left,
+    :mod:`polyplan.frame`; the values reported in map units)."""
+    frame = Frame.of(spec.vertices)
+    o, u = frame.origin, frame.unit
+    loc = spec.in_frame(frame)
+    vmax = vmax * frame.inverse
+    G, h = E.in_frame(frame)
+    Gn, hn = E_next.in_frame(frame)
     n = loc.n
     A_ub = np.vstack([G, [[0.0, 0.0, n[0], n[1]]]])  # moving out: Vdot = n . v <= 0
     b_ub = np.concatenate([h, [0.0]])
@@ -177,7 +181,7 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
             continue
         g, hr = Gn[r] / norm, hn[r] / norm
         lp = linprog(-g, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
-                     bounds=[(None, None)] * 4, method="highs")
+                     bounds=[(None, None)] * 4, method="highs", options=CHECK_LP_OPTIONS)
         if lp.status == 2:
             # L_j empty: the exit face is never reached moving out. With kept rows and a
             # strict ECLF that cannot happen exactly, so it is a numerical inconsistency of
@@ -194,9 +198,10 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
             raise RuntimeError(f"cell {spec.id}: handoff LP failed ({lp.message})")
         z = lp.x
         value = float(hr - g @ z)  # min over L of g_r / |G_r|
-        tol = float(HANDOFF_TOL * (1.0 + abs(hr) + np.abs(g) @ np.abs(z) + vmax))
-        res.append(Handoff(spec.id, nxt.id, face, value, (z[:2] + o).tolist(), z[2:].tolist(),
-                           tol, r, E_next.kind[r], src))
+        tol = float(HANDOFF_TOL * (HANDOFF_FLOOR + abs(hr) + np.abs(g) @ np.abs(z) + vmax))
+        zm = frame.point_to_map(z)
+        res.append(Handoff(spec.id, nxt.id, face, value * u, zm[:2].tolist(), zm[2:].tolist(),
+                           tol * u, r, E_next.kind[r], src))
     return res
 
 
@@ -225,24 +230,29 @@ def check_handoffs(ctrl, skip: set[int] | None = None) -> dict[int, list[Handoff
                 psi_entry_set(nxt, vel.A, vel.b, p1, leaving=False)
             out[s.id] = _set_handoffs(s, E, nxt, E_next, vmax)
             continue
-        p, q, A_ub, b_ub, bounds = entry_states(s, vel.A, vel.b, p1)
-        diam = float(np.max(np.ptp(s.vertices, axis=0)))
-        tol = float(HANDOFF_TOL * (1.0 + vmax + p1 * diam))
+        # in the nondimensional frame of the cell left (polyplan.frame), reported in map units
+        frame = Frame.of(s.vertices)
+        u, f = frame.unit, frame.inverse
+        ls, ln = s.in_frame(frame), nxt.in_frame(frame)
+        p, q, A_ub, b_ub, bounds = entry_states(ls, vel.A, vel.b * f, p1)
+        diam = float(np.max(np.ptp(ls.vertices, axis=0)))
+        tol = float(HANDOFF_TOL * (HANDOFF_FLOOR + vmax * f + p1 * diam)) * u
         res = []
         for i in nxt.barrier_faces:
-            a, b = nxt.A[i], nxt.b[i]
+            a, b = ln.A[i], ln.b[i]
             # psi_i^next(s, v) = -a.v + p1 (b - a.p) - p1 s a.(q - p)
             c_obj = np.array([-p1 * float(a @ (q - p)), -a[0], -a[1]])
             const = p1 * float(b - a @ p)
-            lp = linprog(c_obj, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+            lp = linprog(c_obj, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
+                         options=CHECK_LP_OPTIONS)
             if lp.status == 2:  # L_j empty: nothing can leave this way
                 continue
             if lp.status != 0:
                 raise RuntimeError(f"cell {s.id}: handoff LP failed ({lp.message})")
             sv = lp.x
-            x = p + sv[0] * (q - p)
-            res.append(Handoff(s.id, nxt.id, i, float(lp.fun + const), x.tolist(),
-                               sv[1:].tolist(), tol))
+            x = frame.point_to_map(p + sv[0] * (q - p))
+            res.append(Handoff(s.id, nxt.id, i, float(lp.fun + const) * u, x.tolist(),
+                               (sv[1:] * u).tolist(), tol))
         out[s.id] = res
     return out
 

@@ -19,8 +19,10 @@ AREA_TOL = 1e-9
 
 # ---- certificates (certify.py)
 
-#: A constraint value below ``CERT_TOL * (1 + magnitude of its terms)`` counts as zero.
+#: A constraint value below ``CERT_TOL * (CERT_FLOOR + magnitude of its terms)`` counts as
+#: zero, in the cell's nondimensional frame (:mod:`polyplan.frame`): :func:`cert_tol`.
 CERT_TOL = 1e-9
+CERT_FLOOR = 0.0
 #: Goal cells: distance of the closed-loop equilibrium from the goal, relative to the
 #: cell's diameter.
 EQUILIBRIUM_TOL = 1e-7
@@ -33,10 +35,17 @@ REAL_POLE_TOL = 1e-6
 #: lengths).
 STRUCTURE_TOL = 1e-9
 
+#: The check's own LPs (scipy's HiGHS: the certified set's containment, the handoffs) run
+#: with these feasibility tolerances, in the cell's frame (:mod:`polyplan.frame`, lengths
+#: of order one): HiGHS's default 1e-7 is looser than the certificate's round-off.
+CHECK_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+
 # ---- second-order handoff (handoff.py)
 
-#: A handoff minimum below ``-HANDOFF_TOL * (1 + magnitude of its terms)`` is a failure.
+#: A handoff minimum below ``-HANDOFF_TOL * (HANDOFF_FLOOR + magnitude of its terms)`` is a
+#: failure, in the nondimensional frame of the cell left (:mod:`polyplan.frame`).
 HANDOFF_TOL = 1e-9
+HANDOFF_FLOOR = 0.0
 #: Handoff design (synthesis/entry.py): a next cell's row (scaled to a unit normal) counts
 #: as implied on the leaving states when it is violated by less than
 #: ``ENTRY_TOL * (1 + v_max + p1 * diameter)``: round-off only, since carrying a wall that
@@ -112,3 +121,9 @@ RADIUS_RTOL = 1e-6
 def geom_tol(scale: float) -> float:
     """The absolute length tolerance for a map of the given scale."""
     return GEOM_TOL * max(scale, 1e-300)
+
+
+def cert_tol(magnitude):
+    """The round-off tolerance of a certificate row whose terms have this magnitude (the
+    sum of their absolute values, in the cell's frame): relative to the terms alone."""
+    return CERT_TOL * (CERT_FLOOR + magnitude)

@@ -11,6 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from synth_helpers import spec
 
+from polyplan.frame import Frame
+from polyplan.models import SINGLE_INTEGRATOR
 from polyplan.models.single_integrator import first_order, with_errors
 from polyplan.synthesis import BoxSet, batch
 from polyplan.synthesis.margins import _rows
@@ -56,8 +58,9 @@ def same_structure_cells(draw):
     nv = draw(st.integers(3, 6))
     cells = [spec(draw(polygon(nv)), "exit", draw(st.integers(0, nv - 1)))
              for _ in range(draw(st.integers(2, 5)))]
-    offsets = [c.vertices.mean(axis=0) for c in cells]
-    return [c.translated(o) for c, o in zip(cells, offsets, strict=True)], offsets
+    speed = draw(st.sampled_from([None, 1.0, 0.01, 30.0]))  # the frames' time units
+    frames = [Frame.of(c.vertices, speed=speed) for c in cells]
+    return [c.in_frame(f) for c, f in zip(cells, frames, strict=True)], frames
 
 
 @settings(max_examples=40)
@@ -72,7 +75,10 @@ def test_batched_lp_data_is_the_one_cell_builders_bit_for_bit(cells_offsets, K_h
     rob = batch.robust(nom, which, np.full(len(cells), rho), np.full(len(cells), delta),
                        np.array(progress))
     for j, (cell, off) in enumerate(zip(cells, offsets, strict=True)):
-        one = first_order(cell, off, [K_h], [K_V], BOX, W)
+        # as Setup.nominal builds it: the gains and the input box in the cell's frame
+        fg = SINGLE_INTEGRATOR.frame_gains({"K_h": [K_h], "K_V": [K_V]}, off)
+        inp, _ = SINGLE_INTEGRATOR.boxes_in_frame(BOX, None, off)
+        one = first_order(cell, off, fg["K_h"], fg["K_V"], inp, W)
         many = nom.problem(j)
         (a,), (b,) = one.sets, many.sets
         for f in ("C", "c0", "D", "d0", "C_mask", "D_mask"):
@@ -80,8 +86,9 @@ def test_batched_lp_data_is_the_one_cell_builders_bit_for_bit(cells_offsets, K_h
         for f in ("G", "h", "vertices"):
             _same(getattr(b.Q, f), getattr(a.Q, f), f"cell {j} Q.{f}")
         assert (b.family, b.index) == (a.family, a.index)
-        for f in ("lb", "ub", "cost", "u_dirs", "offset"):
+        for f in ("lb", "ub", "cost", "u_dirs"):
             _same(getattr(many, f), getattr(one, f), f"cell {j} {f}")
+        assert many.frame is one.frame and many.gains == one.gains
         assert many.layout.blocks == one.layout.blocks
         for x, y, f in zip(nom.rows(j), _rows(one), ("G", "g0", "w1"), strict=True):
             _same(x, y, f"cell {j} rows {f}")

@@ -147,6 +147,38 @@ def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float
     return np.array(list(keys), dtype=float).reshape(-1, 2), index
 
 
+#: The canonical grid of the triangulation: 2^-40 of the map's extent (about 1e-12 of it,
+#: far below GEOM_TOL, so no two distinct vertices of a map meet on it).
+CANONICAL_BITS = 40
+
+
+def canonical_points(P: np.ndarray, lo: np.ndarray, extent: float) -> np.ndarray:
+    """``P`` moved to the map's box ``[lo, lo + extent]`` as ``[0, 1]`` and rounded to the
+    canonical grid: the same floats (but for a point within round-off of a grid line's
+    midpoint) for the same map in any units and at any position."""
+    grid = float(2 ** CANONICAL_BITS)
+    return np.round((np.asarray(P, dtype=float) - lo) / extent * grid) / grid
+
+
+def _canonical(vertices: np.ndarray, rings: list[np.ndarray]):
+    """The vertex table and the free-space polygon in canonical coordinates, or
+    ``(None, None)`` when the canonical polygon is not the same polygon (two vertices on one
+    grid point, or an invalid ring: then the map's own coordinates are used)."""
+    lo = vertices.min(axis=0)
+    extent = float(np.max(np.ptp(vertices, axis=0)))
+    if not (np.isfinite(extent) and extent > 0):
+        return None, None
+    table = canonical_points(vertices, lo, extent)
+    keys = table[:, 0] + 1j * table[:, 1]
+    if len(np.unique(keys)) != len(keys):
+        return None, None
+    can = [canonical_points(r, lo, extent) for r in rings]
+    polygon = free_space_polygon(can[0], can[1:])
+    if not polygon.is_valid:
+        return None, None
+    return table, polygon
+
+
 def triangulate(env: Environment, steiner: dict | None = None
                 ) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """Constrained Delaunay triangulation of the free space, as CCW vertex-id triples.
@@ -155,7 +187,7 @@ def triangulate(env: Environment, steiner: dict | None = None
     points to insert on it, ordered from ``a``; they get ids after the ring vertices, in
     the order of the dict."""
     vertices, index = _vertex_table(env)
-    polygon = env.polygon
+    rings = [ring for ring, _ in _ring_ids(env, index)]
     if steiner:
         extra = [p for pts in steiner.values() for p in pts]
         vertices = np.vstack([vertices, np.asarray(extra, dtype=float)])
@@ -171,11 +203,18 @@ def triangulate(env: Environment, steiner: dict | None = None
                 out.append(ring[k])
                 out.extend(steiner.get(edges[k], ()))
             rings.append(np.asarray(out))
-        polygon = free_space_polygon(rings[0], rings[1:])
+    # The triangulation is computed on canonical coordinates (canonical_points): which
+    # diagonal a Delaunay triangulation takes among cocircular points is decided by the
+    # coordinates' round-off, which differs with the map's units and position; on the
+    # canonical grid it is the same decision in every unit system.
+    table, polygon = _canonical(vertices, rings)
+    if polygon is None:
+        table = vertices
+        polygon = env.polygon if not steiner else free_space_polygon(rings[0], rings[1:])
     tris = shapely.constrained_delaunay_triangles(polygon)
     coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
     # GEOS returns the input coordinates exactly: look them up in the sorted vertex table.
-    keys = vertices[:, 0] + 1j * vertices[:, 1]
+    keys = table[:, 0] + 1j * table[:, 1]
     order = np.argsort(keys)
     flat = (coords[..., 0] + 1j * coords[..., 1]).ravel()
     pos = np.clip(np.searchsorted(keys[order], flat), 0, len(keys) - 1)
@@ -183,7 +222,7 @@ def triangulate(env: Environment, steiner: dict | None = None
     if not np.array_equal(keys[ids], flat):  # GEOS never adds points; if it did, a bug here
         raise RuntimeError("the triangulation introduced a vertex that is not in the map")
     ids = ids.reshape(-1, 3)
-    a, b, c = coords[:, 0], coords[:, 1], coords[:, 2]
+    a, b, c = vertices[ids[:, 0]], vertices[ids[:, 1]], vertices[ids[:, 2]]
     ccw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 0
     ids[~ccw] = ids[~ccw][:, [0, 2, 1]]
     return vertices, [tuple(t) for t in ids.tolist()]
@@ -307,7 +346,10 @@ def _merge_order(V: np.ndarray, T: np.ndarray, H: np.ndarray, owner: dict,
     marks = np.zeros(n, dtype=np.int64)
     marks[list(reflex)] = 1
     length = list(map(hypot, (V[du, 0] - V[dv, 0]).tolist(), (V[du, 1] - V[dv, 1]).tolist()))
-    order = np.lexsort((-np.array(length, dtype=float), marks[du] + marks[dv]))
+    # lengths equal within the map's tolerance are a tie (kept in the table's order): their
+    # round-off differs with the map's units and position, and must not decide the cells
+    key = np.floor(np.array(length, dtype=float) / max(tol, 1e-300))
+    order = np.lexsort((-key, marks[du] + marks[dv]))
     return list(zip(du[order].tolist(), dv[order].tolist(), strict=True))
 
 

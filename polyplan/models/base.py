@@ -123,6 +123,26 @@ class Model(ABC):
         """A cell's gains from its solved decision vector (``block(name)``: the values of
         one block of ``theta``), keyed by :attr:`gain_keys`."""
 
+    def frame_gains(self, design_gains: Mapping[str, Sequence[float]],
+                    frame) -> dict[str, list[float]]:
+        """The map's design gains in a cell's nondimensional ``frame``
+        (:mod:`polyplan.frame`): each is a transversal polynomial's coefficients ``[k_0 ..
+        k_{r-1}]`` (FORMULATION 6) whose ``k_i`` is a rate to the power ``r - i``."""
+        T = frame.time
+        return {name: [float(g) * T ** (len(K) - i) for i, g in enumerate(K)]
+                for name, K in design_gains.items()}
+
+    @abstractmethod
+    def gains_to_map(self, stored: Mapping[str, np.ndarray], frame) -> dict[str, np.ndarray]:
+        """A cell's gains solved in ``frame`` (keys :attr:`gain_keys`) in map units (the
+        same numbers in every frame: the frame's time unit divided out, exactly)."""
+
+    def boxes_in_frame(self, input_set, velocity_set, frame):
+        """The input set (the ``order``-th derivative of ``x``) and the velocity set in
+        ``frame`` (either may be None)."""
+        return (None if input_set is None else input_set.in_frame(frame, self.order),
+                None if velocity_set is None else velocity_set.in_frame(frame, 1))
+
     @abstractmethod
     def gains(self, stored: Mapping[str, Any]) -> Gains:
         """A cell's typed gains from the stored dict (keys :attr:`gain_keys`)."""
@@ -146,10 +166,12 @@ class Model(ABC):
         """The velocity box of the map's ``dynamics`` section (a ``BoxSet``), or None."""
 
     @abstractmethod
-    def problem(self, cell, offset, design_gains: Mapping[str, Sequence[float]], input_set,
+    def problem(self, cell, frame, design_gains: Mapping[str, Sequence[float]], input_set,
                 velocity_set, weights: Mapping[str, float], **options):
-        """The cell's robust LP (a ``CellProblem``; FORMULATION 4a/4b); ``options`` are the
-        model's own (its generator's keyword arguments)."""
+        """The cell's robust LP (a ``CellProblem``; FORMULATION 4a/4b); ``cell``, the input
+        and velocity sets in the cell's nondimensional ``frame`` (:mod:`polyplan.frame`; an
+        origin alone: a frame of unit 1); ``options`` are the model's own (its generator's
+        keyword arguments)."""
 
     def with_errors(self, problem, rho: float, delta: float, progress_rho: float | None = None):
         """A model with :attr:`radii`: ``problem`` (built without errors) robust to landmark

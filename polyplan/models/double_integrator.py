@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cellspec import CellSpec
+from ..frame import Frame
 from ..synthesis.problem import (
     BoxSet,
     CellProblem,
@@ -37,7 +38,7 @@ class DoubleIntegratorGains(Gains):
     K2: np.ndarray
 
 
-def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | None,
+def second_order(cell: CellSpec, frame, K_h, K_V, K_vel, input_set: BoxSet | None,
                  velocity_set: BoxSet, weights: dict[str, float], Q: Polytope | None = None,
                  walls: tuple = ()) -> CellProblem:
     """FORMULATION 4b: ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``,
@@ -106,9 +107,13 @@ def second_order(cell: CellSpec, offset, K_h, K_V, K_vel, input_set: BoxSet | No
     weights = dict(weights)
     if nh and "S_b" in weights:
         weights.setdefault("S_h", weights["S_b"])
-    return CellProblem(cell, np.asarray(offset, float), 2, lay, lb, ub, cost_vector(lay, weights),
+    frame = Frame.coerce(frame)
+    # the tie-break minimizes |K1|^2 + |K2|^2 in map units: K1 T^2 and K2 T in the frame
+    T2 = frame.time * frame.time
+    return CellProblem(cell, frame, 2, lay, lb, ub, cost_vector(lay, weights),
                        [rows.build(Q)], ("K1", "K2"), ("S_l", "S_b", "S_w", "S_h"),
-                       {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)}, rows.u_dirs)
+                       {"K_h": list(K_h), "K_V": list(K_V), "K_vel": list(K_vel)}, rows.u_dirs,
+                       {} if T2 == 1.0 else {"K1": 1.0 / T2, "K2": 1.0})
 
 
 class DoubleIntegrator(Model):
@@ -139,6 +144,11 @@ class DoubleIntegrator(Model):
     def stored_gains(self, block):
         return {"K1": block("K1").reshape(2, -1), "K2": block("K2").reshape(2, 2)}
 
+    def gains_to_map(self, stored, frame):
+        """``K1`` is a rate squared, ``K2`` a rate: ``K1 T^2``, ``K2 T`` in the frame."""
+        T = frame.time
+        return {"K1": stored["K1"] / (T * T), "K2": stored["K2"] / T}
+
     def gains(self, stored: Mapping) -> DoubleIntegratorGains:
         return DoubleIntegratorGains(np.asarray(stored["K1"], dtype=float),
                                      np.asarray(stored["K2"], dtype=float))
@@ -167,10 +177,10 @@ class DoubleIntegrator(Model):
     def velocity_set(self, dyn) -> BoxSet:
         return BoxSet.box(dyn.velocity_bound)
 
-    def problem(self, cell, offset, design_gains, input_set, velocity_set, weights,
+    def problem(self, cell, frame, design_gains, input_set, velocity_set, weights,
                 **options) -> CellProblem:
         """:func:`second_order`; ``options``: ``Q`` (the certified set) and ``walls`` (5b)."""
-        return second_order(cell, offset, design_gains["K_h"], design_gains["K_V"],
+        return second_order(cell, frame, design_gains["K_h"], design_gains["K_V"],
                             design_gains["K_vel"], input_set, velocity_set, weights, **options)
 
     def characteristic_speed(self, input_bound, velocity_bound):

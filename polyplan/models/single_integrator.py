@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..cellspec import CellSpec
+from ..frame import Frame
 from ..synthesis.problem import (
     BoxSet,
     CellProblem,
@@ -36,7 +37,7 @@ class SingleIntegratorGains(Gains):
     k: np.ndarray
 
 
-def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
+def first_order(cell: CellSpec, frame, K_h, K_V, input_set: BoxSet,
                 weights: dict[str, float], rho: float = 0.0, delta: float = 0.0,
                 progress_rho: float | None = None, error_form: str = "norm") -> CellProblem:
     """FORMULATION 4a: ``xdot = u``, ``u(x) = Y k - (1^T k) x``, s = x, Q = the cell; with
@@ -79,7 +80,7 @@ def first_order(cell: CellSpec, offset, K_h, K_V, input_set: BoxSet,
     Q = Polytope(cell.A, cell.b, cell.vertices)
     lb, ub = slack_bounds(lay, ("beta", "S_l", "S_b"))
     rset = RobustSet(Q, C, c0, D, d0, family, index, C_mask, D_mask)
-    prob = CellProblem(cell, np.asarray(offset, float), 1, lay, lb, ub, cost_vector(lay, weights),
+    prob = CellProblem(cell, Frame.coerce(frame), 1, lay, lb, ub, cost_vector(lay, weights),
                        [rset], ("k",), ("beta", "S_l", "S_b"),
                        {"K_h": list(K_h), "K_V": list(K_V)}, W)
     if rho == 0 and delta == 0 and not progress_rho:
@@ -136,6 +137,10 @@ class SingleIntegrator(Model):
     def stored_gains(self, block):
         return {"k": block("k")}
 
+    def gains_to_map(self, stored, frame):
+        """``k`` is a rate: ``k T`` in the frame."""
+        return {"k": stored["k"] / frame.time}
+
     def gains(self, stored: Mapping) -> SingleIntegratorGains:
         return SingleIntegratorGains(np.asarray(stored["k"], dtype=float))
 
@@ -156,10 +161,10 @@ class SingleIntegrator(Model):
     def velocity_set(self, dyn) -> None:
         return None
 
-    def problem(self, cell, offset, design_gains, input_set, velocity_set, weights,
+    def problem(self, cell, frame, design_gains, input_set, velocity_set, weights,
                 **options) -> CellProblem:
         """:func:`first_order`; ``options``: ``rho``, ``delta``, ``progress_rho`` (4d)."""
-        return first_order(cell, offset, design_gains["K_h"], design_gains["K_V"], input_set,
+        return first_order(cell, frame, design_gains["K_h"], design_gains["K_V"], input_set,
                            weights, **options)
 
     def with_errors(self, problem, rho, delta, progress_rho=None):

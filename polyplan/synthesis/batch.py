@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cellspec import CellSpec
+from ..frame import Frame
 from .problem import BoxSet, CellProblem, Layout, cost_vector, slack_bounds
 from .robust import LinearProgram, NormTerm, Polytope, RobustSet, _norm_rows
 
@@ -37,13 +38,13 @@ class Nominal:
     """The nominal rows (FORMULATION 4a) of ``B`` cells of one structure, stacked: what
     :func:`~polyplan.models.single_integrator.first_order` builds for each."""
 
-    cells: list[CellSpec]  # local coordinates
-    offsets: list[np.ndarray]
+    cells: list[CellSpec]  # each in its nondimensional frame
+    frames: list[Frame]
     layout: Layout
     lb: np.ndarray
     ub: np.ndarray
     cost: np.ndarray
-    gains: dict[str, list[float]]
+    gains: list[dict[str, list[float]]]  # per cell, in its frame
     W: np.ndarray  # (B, K, 2): each row's direction in u
     C: np.ndarray  # (B, K, 2, n)
     c0: np.ndarray  # (B, K, 2)
@@ -67,9 +68,9 @@ class Nominal:
         rset = RobustSet(Polytope(self.A[i], self.b[i], self.V[i]), self.C[i], self.c0[i],
                          self.D[i], self.d0[i], self.family, self.index[i],
                          self.C_mask, self.D_mask[i], (), norm)
-        prob = CellProblem(self.cells[i], self.offsets[i], 1, self.layout, self.lb, self.ub,
-                           self.cost, [rset], ("k",), ("beta", "S_l", "S_b"), self.gains,
-                           self.W[i], rho, delta)
+        prob = CellProblem(self.cells[i], self.frames[i], 1, self.layout, self.lb, self.ub,
+                           self.cost, [rset], ("k",), ("beta", "S_l", "S_b"), self.gains[i],
+                           self.W[i], rho=rho, delta=delta)
         # the slacks' rows are the structure's (its slack columns of D hold the own-slack
         # -1 entries only): computed for the first problem built, shared with the others
         if self.slack_rows is None:
@@ -87,11 +88,14 @@ class Nominal:
         return G, self.const[i].ravel(), np.repeat(w1, nv)
 
 
-def nominal(cells: list[CellSpec], offsets: list[np.ndarray], K_h, K_V, input_set: BoxSet,
+def nominal(cells: list[CellSpec], frames: list[Frame], K_h, K_V, input_set: BoxSet,
             weights: dict[str, float]) -> Nominal:
     """:func:`~polyplan.models.single_integrator.first_order` (without errors) of the exit
-    cells ``cells`` (local coordinates, one structure), for all at once."""
-    (c_h,), (c_V,) = K_h, K_V
+    cells ``cells`` (each in its ``frames`` entry, one structure), for all at once; the
+    gains ``K_h``, ``K_V`` and ``input_set`` in map units (moved to each cell's frame here,
+    as ``Setup.nominal`` does)."""
+    T = np.array([f.time for f in frames])
+    c_h, c_V = float(K_h[0]) * T, float(K_V[0]) * T  # (B,): Model.frame_gains, per cell
     B = len(cells)
     first = cells[0]
     m, nb = len(first.landmarks), len(first.barrier_faces)
@@ -108,6 +112,7 @@ def nominal(cells: list[CellSpec], offsets: list[np.ndarray], K_h, K_V, input_se
     rows = np.arange(B)[:, None]
     Abf = A[rows, bf]  # (B, nb, 2)
     nI = len(input_set.A)
+    input_b = np.stack([input_set.in_frame(f, 1).b for f in frames])  # (B, nI)
     W = np.concatenate([nvec[:, None], nvec[:, None], Abf,
                         np.broadcast_to(input_set.A, (B, nI, 2))], axis=1)  # (B, K, 2)
     K = W.shape[1]
@@ -116,10 +121,10 @@ def nominal(cells: list[CellSpec], offsets: list[np.ndarray], K_h, K_V, input_se
     D = np.zeros((B, K, n))
     D[:, :, kb] = np.matmul(Y[:, None], W[:, :, :, None])[:, :, :, 0]
     c0 = np.zeros((B, K, 2))
-    c0[:, 1] = c_V * nvec
-    c0[:, 2:2 + nb] = c_h * Abf
-    d0 = np.concatenate([np.zeros((B, 1)), (c_V * v0)[:, None], -c_h * b[rows, bf],
-                         np.broadcast_to(-input_set.b, (B, nI))], axis=1).astype(float)
+    c0[:, 1] = c_V[:, None] * nvec
+    c0[:, 2:2 + nb] = c_h[:, None, None] * Abf
+    d0 = np.concatenate([np.zeros((B, 1)), (c_V * v0)[:, None], -c_h[:, None] * b[rows, bf],
+                         -input_b], axis=1).astype(float)
     C_mask = np.zeros((K, 2, n), dtype=bool)
     C_mask[:, :, kb] = True
     D_mask = C_mask[None, :, 0, :] | (D != 0)
@@ -131,8 +136,9 @@ def nominal(cells: list[CellSpec], offsets: list[np.ndarray], K_h, K_V, input_se
     lb, ub = slack_bounds(lay, ("beta", "S_l", "S_b"))
     coef = np.einsum("bvi,bkin->bkvn", V, C) + D[:, :, None, :]
     const = c0 @ V.transpose(0, 2, 1) + d0[:, :, None]
-    return Nominal(list(cells), list(offsets), lay, lb, ub, cost_vector(lay, weights),
-                   {"K_h": list(K_h), "K_V": list(K_V)}, W, C, c0, D, d0, C_mask, D_mask,
+    return Nominal(list(cells), list(frames), lay, lb, ub, cost_vector(lay, weights),
+                   [{"K_h": [float(c_h[j])], "K_V": [float(c_V[j])]} for j in range(B)], W, C,
+                   c0, D, d0, C_mask, D_mask,
                    family, index, A, b, V, coef, const)
 
 

@@ -5,10 +5,11 @@ Gains are checked for stable transversal dynamics before any LP is built (FORMUL
 file each in ``synthesis/designs/`` (the paper design, the margin design of 4d, the first-
 order default, and the handoff design of 5b, the second-order default); this module loops
 over the cells, starts the hot-starting solvers cold every :data:`BLOCK` cells, reuses
-refinement's unchanged cells and stores the results. Each cell is solved in coordinates
-centred on its centroid (the controllers depend only on relative displacements, so the
-gains are the same and the LP is better conditioned); everything stored is in map
-coordinates.
+refinement's unchanged cells and stores the results. Each cell is solved in its
+nondimensional frame (:mod:`polyplan.frame`: centred on its centroid, lengths in units of
+its diameter; the controllers depend only on relative displacements, so the gains are the
+same in every frame, and the solvers and their tolerances see numbers of order one whatever
+the map's units and position); everything stored is in map units.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from ..cellspec import CellSpec, cell_specs
 from ..entry_set import EntrySet
+from ..frame import Frame
 from ..geometry.decompose import Decomposition
 from ..models import Model, model_for
 from ..planning import Plan
@@ -101,17 +103,25 @@ def _identity(it: Iterable, length: int, label: str) -> Iterable:
     return it
 
 
-def _slacks(res: CellResult, handoff: bool) -> dict:
-    """The tight slacks as ``controllers.json`` stores them: ``beta`` (None without a
-    progress row), ``S_l``, ``S_b`` and ``S_w`` (empty without velocity rows); the handoff
-    design adds ``S_h``."""
+def _slacks(res: CellResult, handoff: bool, unit: float = 1.0) -> dict:
+    """The tight slacks as ``controllers.json`` stores them, in map units (``unit``: the
+    cell frame's): ``beta`` (None without a progress row), ``S_l``, ``S_b`` and ``S_w``
+    (empty without velocity rows); the handoff design adds ``S_h``."""
     blocks = res.problem.layout.blocks
-    out = {"beta": float(res.block("beta")[0]) if "beta" in blocks else None,
-           "S_l": float(res.block("S_l")[0]), "S_b": res.block("S_b").tolist(),
-           "S_w": res.block("S_w").tolist() if "S_w" in blocks else []}
+
+    def block(name: str) -> np.ndarray:
+        return res.block(name) * unit
+
+    out = {"beta": float(block("beta")[0]) if "beta" in blocks else None,
+           "S_l": float(block("S_l")[0]), "S_b": block("S_b").tolist(),
+           "S_w": block("S_w").tolist() if "S_w" in blocks else []}
     if handoff:
-        out["S_h"] = res.block("S_h").tolist()
+        out["S_h"] = block("S_h").tolist()
     return out
+
+
+def _to_map(q: float | None, frame: Frame, power: int) -> float | None:
+    return None if q is None else frame.size_to_map(q, power)
 
 
 def design_walls(dec: Decomposition, plan: Plan, spec):
@@ -131,8 +141,8 @@ def _solve_block(how, setup: Setup, prepared, dec: Decomposition, specs: list[Ce
         cell = specs[pos]
         if reuse is not None and cell_key(cell, how.entry(prepared, cell.id)) in reuse:
             continue
-        offset = dec.centroids[cell.id]
-        items.append((cell, cell.translated(offset), offset))
+        frame = setup.frame(dec, cell)
+        items.append((cell, cell.in_frame(frame), frame))
         where.append(pos)
     return {where[k]: v for k, v in how.solve_block(setup, items, prepared).items()}
 
@@ -161,7 +171,9 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     index = range(len(plan.cells)) if cells is None else cells
     specs = cell_specs(dec, plan, index)  # of the cells solved here only (a worker's block)
     how = DESIGNS[kind]
-    setup = Setup(model, gains, input_set, velocity_set, weights, syn, cache)
+    setup = Setup(model, gains, input_set, velocity_set, weights, syn, cache,
+                  model.characteristic_speed(dyn.input_bound,
+                                             getattr(dyn, "velocity_bound", None)))
     shared = walls if walls is not None else how.shared(dec, plan, spec)
     prepared = how.prepare(setup, specs, shared)
     cells = []
@@ -186,23 +198,31 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
                 res, mg, solve_time, solver_time = (done.result, done.margins, done.solve_time,
                                                     done.solver_time)
             else:
-                offset = dec.centroids[cell.id]
-                local = cell.translated(offset)
+                frame = setup.frame(dec, cell)
+                local = cell.in_frame(frame)
                 t_cell, s_cell = time.perf_counter(), cache.seconds
-                res, mg = how.solve(setup, cell, local, offset, prepared)
+                res, mg = how.solve(setup, cell, local, frame, prepared)
                 solve_time = time.perf_counter() - t_cell
                 # every LP of the cell (radii, design, elastic) counts as solver time
                 solver_time = cache.seconds - s_cell - res.tiebreak_time
-            cg = model.stored_gains(res.block)
-            slacks = _slacks(res, entry is not None)
+            # the cell was solved in its frame: gains, slacks (a row's unit: a length per
+            # time^order), objectives and radii back to map units (exact: powers of two)
+            fr = res.problem.frame
+            u = 1.0 / fr.factor(model.order)
+            cg = model.gains_to_map(model.stored_gains(res.block), fr)
+            slacks = _slacks(res, entry is not None, u)
             violations = mg.violations + [
                 {"family": v.family, "index": v.index, "amount": v.amount, "vertex": v.vertex,
                  "hint": v.hint, "message": v.line(cell.id)} for v in res.violations]
             cells.append(ControllerCell(
-                cell, res.status, cg, slacks, res.objective, res.lp_objective,
+                cell, res.status, cg, slacks, res.objective * u,
+                None if res.lp_objective is None else res.lp_objective * u,
                 solve_time, solver_time, res.tiebreak_time, violations, kind,
-                mg.rho_max, mg.rho_design, mg.delta_max, mg.delta_design, mg.goal_offset_per_error,
-                mg.goal_offset_per_velocity_error, entry))
+                _to_map(mg.rho_max, fr, 0), fr.size_to_map(mg.rho_design),
+                _to_map(mg.delta_max, fr, 1), fr.size_to_map(mg.delta_design, 1),
+                mg.goal_offset_per_error,  # a ratio; per velocity error: a time
+                None if mg.goal_offset_per_velocity_error is None
+                else mg.goal_offset_per_velocity_error * fr.time, entry))
     wall = time.perf_counter() - t0
     stats = {"wall_time_s": wall, "solver_time_s": sum(c.solver_time for c in cells),
              "tiebreak_time_s": sum(c.tiebreak_time for c in cells),

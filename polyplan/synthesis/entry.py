@@ -43,6 +43,7 @@ import numpy as np
 from ..cellspec import CellSpec
 from ..entry_set import EntrySet
 from ..errors import DesignError
+from ..frame import Frame
 from ..poles import psi_roots
 from ..tolerances import ENTRY_TOL
 from ..vocab import EXIT
@@ -137,6 +138,8 @@ def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarr
 
 
 def _scale(spec: CellSpec, vmax: float, p1: float) -> float:
+    """The magnitude of a leaving state's row values (a unit row): ``1 +`` speed ``+ p1 *``
+    diameter, in the cell's frame (where the diameter is about 1)."""
     diam = float(np.max(np.ptp(spec.vertices, axis=0)))
     return 1.0 + vmax + p1 * diam
 
@@ -183,11 +186,17 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
                     continue
                 rhs = np.array([[w.b, p1 * w.b] for w in nxt]).ravel()
                 cand = np.array(cand)
-                top = _leaving_max(s, G, h, cand, cache)
+                # in the cell's nondimensional frame (polyplan.frame): the LPs and the
+                # tolerance see the same numbers whatever the map's units and position
+                frame = Frame.of(s.vertices, speed=vmax)
+                fs = s.in_frame(frame)
+                Gf, hf = frame.rows(G, h)
+                cf, rf = frame.rows(cand, rhs)
+                top = _leaving_max(fs, Gf, hf, cf, cache)
                 # carry on any violation above round-off: a wall too many is always sound, a
                 # wall too few leaves the handoff to the certificate's tolerance
-                tol = ENTRY_TOL * _scale(s, vmax, p1)
-                excess = (top - rhs) / np.linalg.norm(cand, axis=1)
+                tol = ENTRY_TOL * _scale(fs, frame.size(vmax, 1), frame.rate(p1))
+                excess = (top - rf) / np.linalg.norm(cf, axis=1)
                 bad = excess.reshape(-1, 2).max(axis=1) > tol
                 have = {(w.a.tobytes(), w.b) for w in walls[cid]}
                 for w, fails in zip(nxt, bad, strict=True):

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..cellspec import CellSpec
+from ..frame import Frame
 from .robust import ErrorFactor, NormTerm, Polytope, RobustSet
 
 BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
@@ -42,6 +43,14 @@ class BoxSet:
 
     def polytope(self) -> Polytope:
         return Polytope(self.A, self.b, self.vertices)
+
+    def in_frame(self, frame: Frame, power: int) -> BoxSet:
+        """The box in a cell's nondimensional frame (:mod:`polyplan.frame`): its bounds,
+        speeds (``power`` 1) or accelerations (2), scaled to the frame (exact)."""
+        f = frame.factor(power)
+        if f == 1.0:
+            return self
+        return BoxSet(self.A, self.b * f, self.vertices * f)
 
 
 @dataclass
@@ -69,8 +78,8 @@ class Layout:
 
 @dataclass
 class CellProblem:
-    cell: CellSpec  # in local coordinates
-    offset: np.ndarray  # local origin, in map coordinates
+    cell: CellSpec  # in the cell's nondimensional frame
+    frame: Frame  # that frame: its origin (map coordinates) and unit
     order: int
     layout: Layout
     lb: np.ndarray
@@ -81,6 +90,10 @@ class CellProblem:
     slack_blocks: tuple[str, ...]
     gains: dict[str, list[float]]  # K_h, K_V (, K_vel): for diagnostics
     u_dirs: np.ndarray | None = None  # (K, 2): row k's term in u is u_dirs[k] . u
+    #: the tie-break's weight of each gain block (FORMULATION 4c minimizes the squared norm
+    #: of the gains in map units; in a frame whose time unit scales the blocks unequally,
+    #: the second order's ``K1 T^2`` and ``K2 T``, they are weighted back); default 1
+    gain_weights: dict[str, float] = field(default_factory=dict)
     rho: float = 0.0  # landmark measurement-error radius the rows are robust to (4d)
     delta: float = 0.0  # velocity-error radius the rows are robust to (4d)
     _slack_rows: list | None = field(default=None, init=False, repr=False, compare=False)
@@ -113,6 +126,15 @@ class CellProblem:
         from ..models import model_for  # the models import this module
 
         return model_for(self.order)
+
+    @property
+    def tiebreak_hessian(self) -> np.ndarray:
+        """The diagonal of the tie-break's Hessian over theta: ``2 w`` on the gains of a
+        block of weight ``w`` (:attr:`gain_weights`), 0 elsewhere."""
+        h = np.zeros(self.layout.size)
+        for b in self.gain_blocks:
+            h[self.layout.blocks[b]] = 2.0 * self.gain_weights.get(b, 1.0)
+        return h
 
     @property
     def gain_mask(self) -> np.ndarray:

@@ -348,14 +348,16 @@ def _tight(prob: CellProblem, theta: np.ndarray):
 
 
 def _hint(prob: CellProblem, family: str, index, x_local: np.ndarray) -> str:
-    """What to change, for a constraint that fails at the (cell-local) point ``x_local``."""
+    """What to change, for a constraint that fails at the point ``x_local`` (in the cell's
+    frame; the speeds it names are in map units)."""
     cell = prob.cell
     if family == "clf":
         if prob.model.input_is_velocity:  # the input bound caps the speed
             (c_V,) = prob.gains["K_V"]
             cap = _speed_cap(prob, cell.n)
             if cap is not None:
-                need = c_V * float(cell.n @ x_local + cell.v0)
+                cap = prob.frame.size_to_map(cap, 1)
+                need = prob.frame.size_to_map(c_V * float(cell.n @ x_local + cell.v0), 1)
                 if need > cap:
                     target = "exit" if cell.mode == EXIT else "goal"
                     return (f"the CLF needs speed {need:.3g} towards the {target} there but the "
@@ -480,7 +482,7 @@ def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status
     if status == OPTIMAL:
         level = max(j_star, float(prob.cost @ _tight(prob, out.x[:prob.layout.size])[0]))
     hess = np.zeros(len(tlp.cost))
-    hess[:tlp.n_theta][prob.gain_mask] = 2.0
+    hess[:tlp.n_theta] = prob.tiebreak_hessian
     tol = TIEBREAK_TOL * max(1.0, abs(j_star))
     qp = LinearProgram(tlp.A, tlp.lba, tlp.uba, tlp.lbx, tlp.ubx, np.zeros(len(tlp.cost)),
                        tlp.n_theta, tlp.pattern)
@@ -602,9 +604,10 @@ def _violations(prob: CellProblem, worst) -> list[Violation]:
         for k in range(s.K):
             if vals[k] > SLACK_TOL * scale:
                 local = s.Q.vertices[arg[k]]
-                where = local.copy()
-                where[:2] += prob.offset
-                out.append(Violation(s.family[k], s.index[k], float(vals[k]), where.tolist(),
+                where = prob.frame.point_to_map(local)
+                out.append(Violation(s.family[k], s.index[k],  # a row: length / time^order
+                                     float(prob.frame.size_to_map(vals[k], prob.order)),
+                                     where.tolist(),
                                      _hint(prob, s.family[k], s.index[k], local[:2])))
     out.sort(key=lambda v: -v.amount)
     return out

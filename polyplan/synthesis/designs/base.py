@@ -10,6 +10,7 @@ import numpy as np
 from ...cellspec import CellSpec
 from ...entry_set import EntrySet
 from ...errors import DesignError
+from ...frame import Frame
 from ...models import Model
 from ..margins import Margins
 from ..problem import BoxSet
@@ -28,11 +29,25 @@ class Setup:
     weights: dict[str, float]
     syn: Any  # the map's synthesis section
     cache: ConicCache
+    #: the model's characteristic speed (the frames' time units: :meth:`frame`)
+    speed: float | None = None
 
-    def nominal(self, local: CellSpec, offset: np.ndarray, **options):
-        """The model's rows of the cell (its generator), in local coordinates."""
-        return self.model.problem(local, offset, self.gains, self.input_set, self.velocity_set,
-                                  options.pop("weights", self.weights), **options)
+    def nominal(self, local: CellSpec, frame: Frame, **options):
+        """The model's rows of the cell (its generator), in the cell's nondimensional
+        ``frame`` (``local`` is the cell in it; the input and velocity sets are moved to it
+        here)."""
+        frame = Frame.coerce(frame)
+        model = self.model
+        inp, vel = model.boxes_in_frame(self.input_set, self.velocity_set, frame)
+        return model.problem(local, frame, model.frame_gains(self.gains, frame), inp, vel,
+                             options.pop("weights", self.weights), **options)
+
+    def frame(self, dec, cell: CellSpec) -> Frame:
+        """The nondimensional frame a cell's LPs are solved in (:mod:`polyplan.frame`):
+        centred on its centroid, lengths in units of its diameter, time in units that make
+        the model's characteristic speed about one."""
+        return Frame.of(cell.vertices, np.asarray(dec.centroids[cell.id], dtype=float),
+                        self.speed)
 
     def solve(self, prob, tiebreak: bool = True) -> CellResult:
         syn = self.syn
@@ -59,15 +74,16 @@ class Design:
         """The cell's certified set (FORMULATION 5b), or None."""
         return None
 
-    def solve(self, setup: Setup, cell: CellSpec, local: CellSpec, offset: np.ndarray,
+    def solve(self, setup: Setup, cell: CellSpec, local: CellSpec, frame: Frame,
               prepared: Any) -> tuple[CellResult, Margins]:
-        """One cell's LP and tie-break, in coordinates centred on ``offset`` (``cell`` in map
-        coordinates, ``local`` translated)."""
+        """One cell's LP and tie-break in the cell's nondimensional ``frame`` (``cell`` in
+        map coordinates, ``local`` in the frame). The result and the margins are in the
+        frame's units (``design.py`` scales them back)."""
         raise NotImplementedError
 
-    def solve_block(self, setup: Setup, items: list[tuple[CellSpec, CellSpec, np.ndarray]],
+    def solve_block(self, setup: Setup, items: list[tuple[CellSpec, CellSpec, Frame]],
                     prepared: Any) -> dict[int, Solved]:
-        """Some of the cells ``items`` (``(cell, local, offset)``, one block of
+        """Some of the cells ``items`` (``(cell, local, frame)``, one block of
         :data:`~polyplan.synthesis.design.BLOCK` cells in cell order) solved together, by
         position in ``items``; the others are left to :meth:`solve`. The same results as
         :meth:`solve`, to the last digit. Default: none."""

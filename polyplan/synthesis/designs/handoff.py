@@ -42,16 +42,15 @@ class HandoffDesign(Design):
     def entry(self, prepared, cell_id):
         return prepared[1].get(cell_id)
 
-    def solve(self, setup, cell, local, offset, prepared):
+    def solve(self, setup, cell, local, frame, prepared):
         walls, entries = prepared
-        entry = entries[cell.id]
-        o4 = np.concatenate([offset, np.zeros(2)])
-        G, h = entry.G, entry.h - entry.G @ o4
+        G, h = entries[cell.id].in_frame(frame)
         Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
-        carried = tuple((w.a, w.b - float(w.a @ offset)) for w in walls[cell.id] if w.carried)
+        carried = tuple((w.a, (w.b - float(w.a @ frame.origin)) * frame.inverse)
+                        for w in walls[cell.id] if w.carried)
 
         def build(weights):
-            return setup.nominal(local, offset, weights=weights, Q=Q, walls=carried)
+            return setup.nominal(local, frame, weights=weights, Q=Q, walls=carried)
 
         if local.mode == GOAL:
             res = setup.solve(build(setup.weights))

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from ...errors import DesignError
+from ...frame import Frame
 from ...tolerances import RADIUS_TOL
 from ...vocab import EXIT, GOAL, MARGIN, OPTIMAL
 from .. import batch
@@ -22,6 +23,7 @@ from .base import Design, Solved
 
 
 def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str) -> dict:
+    """``asked`` and ``best`` in map units."""
     what = "landmark-error" if key == "landmark_error" else "velocity-error"
     msg = (f"cell {cell_id}: synthesis.{key} {asked:.4g} exceeds the largest {what} radius this "
            f"cell admits ({best:.4g} {at}): lower synthesis.{key}, use 'auto', or split the cell")
@@ -29,27 +31,32 @@ def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str
             "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
 
 
-def _radii(radii: Radii, syn, cell_id: int) -> tuple[float, float, float, float, list[dict]]:
+def _radii(radii: Radii, syn, cell_id: int,
+           frame: Frame | None = None) -> tuple[float, float, float, float, list[dict]]:
     """``(rho*, rho_design, delta*, delta_design, violations)`` of one cell from the map's
-    ``synthesis`` options (a fraction of the largest radii, or absolute radii)."""
+    ``synthesis`` options (a fraction of the largest radii, or absolute radii, given in map
+    units): the radii in the cell's ``frame`` (``radii``' problem is in it), the violations'
+    numbers in map units."""
+    fr = frame or Frame(np.zeros(2))
     f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
     if ve == "auto":
-        rho_d = f * radii.rho_max(0.0) if le == "auto" else float(le)
+        rho_d = f * radii.rho_max(0.0) if le == "auto" else fr.size(float(le))
         d_star = radii.delta_max(rho_d)
         delta_d = f * d_star
         r_star = radii.rho_max(delta_d)
     else:
-        delta_d = float(ve)
+        delta_d = fr.size(float(ve), 1)
         r_star = radii.rho_max(delta_d)
-        rho_d = f * r_star if le == "auto" else float(le)
+        rho_d = f * r_star if le == "auto" else fr.size(float(le))
         d_star = radii.delta_max(rho_d)
     bad = []
+    rho_m, delta_m = fr.size_to_map(rho_d), fr.size_to_map(delta_d, 1)
     if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
-        bad.append(_radius_violation(cell_id, "landmark_error", rho_d, r_star,
-                                     f"at velocity_error {delta_d:.4g}"))
+        bad.append(_radius_violation(cell_id, "landmark_error", rho_m, fr.size_to_map(r_star),
+                                     f"at velocity_error {delta_m:.4g}"))
     elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
-        bad.append(_radius_violation(cell_id, "velocity_error", delta_d, d_star,
-                                     f"at landmark_error {rho_d:.4g}"))
+        bad.append(_radius_violation(cell_id, "velocity_error", delta_m,
+                                     fr.size_to_map(d_star, 1), f"at landmark_error {rho_m:.4g}"))
     return r_star, rho_d, d_star, delta_d, bad
 
 
@@ -62,12 +69,12 @@ def _progress_rho(rho_d: float, r_star: float) -> float:
 class MarginDesign(Design):
     name = MARGIN
 
-    def solve(self, setup, cell, local, offset, prepared):
-        nominal = setup.nominal(local, offset)
+    def solve(self, setup, cell, local, frame, prepared):
+        nominal = setup.nominal(local, frame)
         if local.mode == GOAL:
             return (res := setup.solve(nominal)), goal_margins(res)
         radii = Radii(nominal, setup.cache, setup.syn.solver)
-        r_star, rho_d, d_star, delta_d, bad = _radii(radii, setup.syn, local.id)
+        r_star, rho_d, d_star, delta_d, bad = _radii(radii, setup.syn, local.id, nominal.frame)
         res = setup.solve(setup.model.with_errors(nominal, rho_d, delta_d,
                                                   _progress_rho(rho_d, r_star)))
         if bad:
@@ -97,8 +104,7 @@ class MarginDesign(Design):
     def _solve_group(self, setup, items, positions):
         syn, cache = setup.syn, setup.cache
         t0 = time.perf_counter()
-        nom = batch.nominal([items[p][1] for p in positions],
-                            [np.asarray(items[p][2], dtype=float) for p in positions],
+        nom = batch.nominal([items[p][1] for p in positions], [items[p][2] for p in positions],
                             setup.gains["K_h"], setup.gains["K_V"], setup.input_set,
                             setup.weights)
         B = len(positions)
@@ -108,7 +114,7 @@ class MarginDesign(Design):
             tj, sj = time.perf_counter(), cache.seconds
             r = Radii(nom.problem(j), cache, syn.solver, rows=nom.rows(j))
             try:
-                radii.append(_radii(r, syn, nom.cells[j].id))
+                radii.append(_radii(r, syn, nom.cells[j].id, nom.frames[j]))
             except DesignError as err:  # raised when the loop reaches the cell
                 failed[j] = err
                 radii.append((0.0, 0.0, 0.0, 0.0, []))
@@ -158,7 +164,7 @@ class MarginDesign(Design):
                                  float(lp.cost @ first.x), rob.vertex_program(q), t0,
                                  first.solver_time)
         return setup.solve(setup.model.with_errors(
-            setup.nominal(nom.cells[j], nom.offsets[j]), float(rho_d[j]), float(delta_d[j]),
+            setup.nominal(nom.cells[j], nom.frames[j]), float(rho_d[j]), float(delta_d[j]),
             float(progress[j])))
 
 

@@ -12,8 +12,8 @@ from .base import Design, Margins
 class PaperDesign(Design):
     name = PAPER
 
-    def solve(self, setup, cell, local, offset, prepared):
-        nominal = setup.nominal(local, offset)
+    def solve(self, setup, cell, local, frame, prepared):
+        nominal = setup.nominal(local, frame)
         res = setup.solve(nominal)
         if not setup.model.radii:
             return res, Margins()
