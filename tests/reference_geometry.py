@@ -8,6 +8,8 @@ floats), so that a speed-up cannot change a map's artifacts.
 
 from __future__ import annotations
 
+import math
+
 from math import hypot
 
 import networkx as nx
@@ -61,8 +63,12 @@ def merge_convex(vertices, cells, tol, candidates=None) -> list[tuple[int, ...]]
     diagonals = [(u, v) for (u, v) in owner if u < v and (v, u) in owner
                  and (candidates is None or (u, v) in candidates)]
     reflex = reflex_corners(pts, owner, tol)
+    # lengths equal within the tolerance are a tie (issue 22: their round-off depends on
+    # the map's units), kept in the order of the edge table
     diagonals.sort(key=lambda e: ((e[0] in reflex) + (e[1] in reflex),
-                                  -hypot(pts[e[0]][0] - pts[e[1]][0], pts[e[0]][1] - pts[e[1]][1])))
+                                  -math.floor(hypot(pts[e[0]][0] - pts[e[1]][0],
+                                                    pts[e[0]][1] - pts[e[1]][1])
+                                              / max(tol, 1e-300))))
     for u, v in diagonals:
         a, b = owner.get((u, v)), owner.get((v, u))
         if a is None or b is None or a == b:

@@ -147,9 +147,12 @@ def _vertex_table(env: Environment) -> tuple[np.ndarray, dict[tuple[float, float
     return np.array(list(keys), dtype=float).reshape(-1, 2), index
 
 
-#: The canonical grid of the triangulation: 2^-40 of the map's extent (about 1e-12 of it,
-#: far below GEOM_TOL, so no two distinct vertices of a map meet on it).
-CANONICAL_BITS = 40
+#: The canonical grid of the triangulation: 2^-30 of the map's extent (about 1e-9 of it,
+#: the map's own tolerance for "the same point", GEOM_TOL), coarse enough that a map moved
+#: 1e5 times its size from the origin (its coordinates then carry a round-off of some 1e-11
+#: of its size) lands on the same grid points but for a coordinate within that round-off of
+#: a grid line's midpoint. Two vertices on one grid point: the map's own coordinates.
+CANONICAL_BITS = 30
 
 
 def canonical_points(P: np.ndarray, lo: np.ndarray, extent: float) -> np.ndarray:
