@@ -9,7 +9,6 @@ floats), so that a speed-up cannot change a map's artifacts.
 from __future__ import annotations
 
 import math
-
 from math import hypot
 
 import networkx as nx
