@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frame import Frame
+from .frame import Frame, snap
 from .geometry.decompose import Decomposition
 from .geometry.polygon import halfspaces
 from .planning import Plan
@@ -49,11 +49,21 @@ class CellSpec:
                         self.next_cell, self.n, float(self.v0 + self.n @ o),
                         self.barrier_faces)
 
-    def in_frame(self, frame: Frame) -> CellSpec:
+    def in_frame(self, frame: Frame, rounded: bool = False) -> CellSpec:
         """The same cell in the nondimensional ``frame`` (:mod:`polyplan.frame`): translated
-        to its origin, then every length divided by its unit (exact: a power of two). The
-        controllers' gains are the same in every frame."""
+        to its origin, then every length divided by its unit. The controllers' gains are the
+        same in every frame (up to its time unit).
+
+        ``rounded`` (the synthesis' problems): the vertices and landmarks rounded to the
+        frame's grid (:func:`~polyplan.frame.snap`) and the normals, offsets and the Lyapunov
+        direction computed again from them, so that the same cell in any units is the same
+        floats."""
         t = self.translated(frame.origin)
+        if rounded:
+            f = frame.inverse
+            lm = snap(t.landmarks * f)
+            return cell_spec(t.id, snap(t.vertices * f), t.mode, t.exit_face, t.goal_vertex,
+                             t.next_cell, lm, t.barrier_faces)
         if frame.unit == 1.0:
             return t
         f = frame.inverse
@@ -78,11 +88,13 @@ def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,
 
 def cell_spec(c: int, vertices: np.ndarray, mode: str, exit_face: int | None,
               goal_vertex: int | None, next_cell: int | None,
-              landmarks: np.ndarray | None = None) -> CellSpec:
+              landmarks: np.ndarray | None = None,
+              barrier: tuple[int, ...] | None = None) -> CellSpec:
     vertices = np.asarray(vertices, dtype=float)
     A, b = halfspaces(vertices)
     n, v0 = lyapunov(A, b, vertices, mode, exit_face, goal_vertex)
-    barrier = tuple(i for i in range(len(vertices)) if mode == GOAL or i != exit_face)
+    if barrier is None:
+        barrier = tuple(i for i in range(len(vertices)) if mode == GOAL or i != exit_face)
     return CellSpec(c, vertices, A, b, vertices.copy() if landmarks is None else landmarks,
                     mode, exit_face, goal_vertex, next_cell, n, v0, barrier)
 

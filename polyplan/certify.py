@@ -151,7 +151,7 @@ def _margin(family, index, values, mags, points, sensitivity=0.0, frame: Frame |
             velocity_sensitivity=0.0, detail="") -> Margin:
     """The margin of one constraint from its values and its terms' magnitudes ``mags`` at
     the ``points``, all in the cell's ``frame``; the margin, its tolerance and the vertex are
-    reported in map units (exact: the unit is a power of two)."""
+    reported in map units."""
     frame = frame or Frame(np.zeros(2))
     j = int(np.argmax(values))
     u = frame.unit
@@ -354,7 +354,7 @@ def certify_first_order_many(cells: list[CellSpec], ks: list[np.ndarray], K_h, K
     X = np.stack([c.vertices for c in cells])  # (N, d, 2)
     o = X.mean(axis=1)  # _local: the centre of the vertices, cell by cell
     unit = np.array([unit_of(x) for x in X])  # ... and the unit of each cell's frame
-    f = 1.0 / unit  # (exact: powers of two)
+    f = 1.0 / unit
     P = (X - o[:, None, :]) * f[:, None, None]
     L = (np.stack([c.landmarks for c in cells]) - o[:, None, :]) * f[:, None, None]  # (N, m, 2)
     A = np.stack([c.A for c in cells])

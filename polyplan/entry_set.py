@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .tolerances import GEOM_TOL
+
 ROW_KINDS = ("face", "exit", "velocity", "psi", "wall")
 
 
@@ -123,13 +125,15 @@ class EntrySet:
                 continue
             a, b = self.G[r, :2], float(self.h[r])
             na = float(np.linalg.norm(a))
+            if not na > 0:  # a carried wall whose normal vanished: a constant, no speed limit
+                continue
             dist = (b - V @ a) / na  # distance of every vertex to the wall's line
             j = int(np.argmin(dist))
             scale = float(np.max(np.ptp(V, axis=0)))
             item = {"row": r, "source": None if self.source[r] is None else list(self.source[r]),
                     "towards": (a / na).tolist(), "corner": None, "per_distance": None,
                     "clearance": float(max(dist[j], 0.0))}
-            if dist[j] <= 1e-9 * max(scale, 1.0):
+            if dist[j] <= GEOM_TOL * scale:
                 p = V[j]
                 ratios = [dist[i] / float(np.linalg.norm(V[i] - p))
                           for i in ((j - 1) % d, (j + 1) % d)]

@@ -5,22 +5,30 @@ problem in other units must get the same answer. So each cell's problem is moved
 coordinates scaled to the problem before any number reaches a solver or a tolerance:
 
 * **lengths** relative to the cell: ``x' = (x - o) / L`` with ``o`` a point of the cell
-  (its centroid, or the mean of its vertices) and ``L`` the cell's **unit**, the power of
-  two at or just above its diameter (the largest extent of its vertices along an axis);
-* **time** in units of ``T``, the power of two nearest ``L`` over the robot's
-  characteristic speed (the input bound of a first-order robot, the velocity bound of a
-  second-order one), so that speeds are of order one too: a speed ``q`` becomes
-  ``q T / L``, an acceleration ``q T^2 / L``, a rate (a gain of ``K_h``, ``K_V``,
-  ``K_vel``) ``c T``. The synthesis solves in this frame; a certificate, whose tolerances
-  are relative to the very terms they compare (homogeneous in every unit), needs the
-  lengths alone (``T = 1``).
+  (its centroid, or the mean of its vertices) and ``L`` the cell's **unit**, its diameter
+  (the largest extent of its vertices along an axis);
+* **time** in units of ``T = L / speed``, the time the robot's characteristic speed (the
+  input bound of a first-order robot, the velocity bound of a second-order one) takes to
+  cross the cell, so that speeds are of order one too: a speed ``q`` becomes ``q T / L``,
+  an acceleration ``q T^2 / L``, a rate (a gain of ``K_h``, ``K_V``, ``K_vel``) ``c T``.
+  The synthesis solves in this frame; a certificate, whose tolerances are relative to the
+  very terms they compare (homogeneous in every unit), needs the lengths alone (``T = 1``).
 
 Every controller of FORMULATION 4 is linear and homogeneous in the displacements
 ``y_j - x`` (and ``v``): in the frame its gains are ``k T`` (first order) or ``K1 T^2``,
-``K2 T`` (second order), and the stored gains are those divided back, the same numbers in
-every unit system. Slacks, objectives, margins and error radii are scaled back exactly where
-they are stored. ``L`` and ``T`` are powers of two, so every conversion is exact in floating
-point: the frame adds no round-off of its own.
+``K2 T`` (second order), and the stored gains are those divided back.
+
+**The same numbers in every unit system.** The same map in other units has the same frame
+data in exact arithmetic, but not in floating point: the map's coordinates are rounded
+differently, and the solvers (whose tolerances decide among near-optimal vertices of
+degenerate LPs) would amplify that round-off to differences of some 1e-8 in the gains. So
+the synthesis rounds every datum of a cell's problem in the frame to a grid
+(:func:`snap`: ``2^-40`` absolute for coordinates, which are of order one; 40 significant
+bits for bounds and gains, :func:`snap_relative`) and recomputes the cell's normals from
+its rounded vertices: the same map in any units then gives the solvers the same floats (but
+for a datum within its round-off of a grid line's midpoint), and the same gains. The
+rounding moves the cell by about 1e-12 of its size; the certificate evaluates the cell as
+stored, unrounded.
 """
 
 from __future__ import annotations
@@ -30,25 +38,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The grid of the synthesis' frame data: ``2^-GRID_BITS`` (about 1e-12).
+GRID_BITS = 40
+_GRID = float(2 ** GRID_BITS)
+
+
+def snap(a):
+    """Frame coordinates (of order one) rounded to the absolute grid ``2^-40``."""
+    return np.round(np.asarray(a, dtype=float) * _GRID) / _GRID
+
+
+def snap_relative(a):
+    """Numbers rounded to 40 significant bits (bounds, gains: any magnitude)."""
+    m, e = np.frexp(np.asarray(a, dtype=float))
+    return np.ldexp(np.round(m * _GRID) / _GRID, e)
+
 
 def unit_of(vertices: np.ndarray) -> float:
-    """The power of two at or just above the largest axis extent of ``vertices`` (``1``
-    for no extent, or one that is not finite: such a cell is refused elsewhere)."""
+    """The largest axis extent of ``vertices`` (``1`` for no extent, or one that is not
+    finite: such a cell is refused elsewhere)."""
     v = np.asarray(vertices, dtype=float)
     if not len(v):
         return 1.0
     d = float(np.max(np.ptp(v, axis=0)))
     if not (math.isfinite(d) and d > 0):
         return 1.0
-    mantissa, exponent = math.frexp(d)  # d = mantissa 2^exponent, mantissa in [0.5, 1)
-    return math.ldexp(1.0, exponent)
-
-
-def power_of_two(q: float) -> float:
-    """The power of two nearest ``q`` (on a log scale); ``1`` for ``q`` not finite or <= 0."""
-    if not (math.isfinite(q) and q > 0):
-        return 1.0
-    return math.ldexp(1.0, round(math.log2(q)))
+    return d
 
 
 @dataclass(frozen=True)
@@ -57,8 +72,8 @@ class Frame:
     dimension 1 and time dimension ``-p`` (a speed: ``p = 1``) becomes ``q time^p / unit``."""
 
     origin: np.ndarray  # (2,), map coordinates
-    unit: float = 1.0  # map units per frame length unit (a power of two)
-    time: float = 1.0  # time units per frame time unit (a power of two)
+    unit: float = 1.0  # map units per frame length unit (the cell's diameter)
+    time: float = 1.0  # time units per frame time unit
 
     @staticmethod
     def of(vertices: np.ndarray, origin: np.ndarray | None = None,
@@ -69,7 +84,9 @@ class Frame:
         v = np.asarray(vertices, dtype=float)
         o = v.mean(axis=0) if origin is None else np.asarray(origin, dtype=float)
         unit = unit_of(v)
-        time = 1.0 if speed is None else power_of_two(unit / float(speed))
+        time = 1.0
+        if speed is not None and math.isfinite(speed) and speed > 0:
+            time = unit / float(speed)
         return Frame(o, unit, time)
 
     @staticmethod
@@ -81,12 +98,12 @@ class Frame:
 
     @property
     def inverse(self) -> float:
-        """``1 / unit`` (exact: the unit is a power of two)."""
+        """``1 / unit``."""
         return 1.0 / self.unit
 
     def factor(self, power: int) -> float:
         """What a length per time^``power`` is multiplied by in the frame (``power`` 0: a
-        length, 1: a speed, 2: an acceleration): ``time^power / unit``, exact."""
+        length, 1: a speed, 2: an acceleration): ``time^power / unit``."""
         return self.time ** power / self.unit
 
     def size(self, q, power: int = 0):

@@ -92,7 +92,16 @@ def fmt_num(x: float) -> str:
 
 
 def fmt_point(p) -> str:
-    return f"({fmt_num(p[0])}, {fmt_num(p[1])})"
+    """``(x, y)`` with 10 significant digits; a coordinate below 1e-12 of the other one's
+    size is round-off of a zero (a point computed in a cell's frame and moved back) and
+    prints as 0."""
+    x, y = float(p[0]), float(p[1])
+    big = max(abs(x), abs(y))
+    if abs(x) < 1e-12 * big:
+        x = 0.0
+    if abs(y) < 1e-12 * big:
+        y = 0.0
+    return f"({fmt_num(x)}, {fmt_num(y)})"
 
 
 def map_scale(points: np.ndarray) -> float:

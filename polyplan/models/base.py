@@ -19,6 +19,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..frame import snap_relative
+
 
 class Gains:
     """A cell's gains as typed values (each model defines its own frozen dataclass); read
@@ -129,8 +131,8 @@ class Model(ABC):
         (:mod:`polyplan.frame`): each is a transversal polynomial's coefficients ``[k_0 ..
         k_{r-1}]`` (FORMULATION 6) whose ``k_i`` is a rate to the power ``r - i``."""
         T = frame.time
-        return {name: [float(g) * T ** (len(K) - i) for i, g in enumerate(K)]
-                for name, K in design_gains.items()}
+        return {name: [float(snap_relative(float(g) * T ** (len(K) - i)))
+                       for i, g in enumerate(K)] for name, K in design_gains.items()}
 
     @abstractmethod
     def gains_to_map(self, stored: Mapping[str, np.ndarray], frame) -> dict[str, np.ndarray]:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cellspec import CellSpec
-from ..frame import Frame
+from ..frame import Frame, snap_relative
 from .problem import BoxSet, CellProblem, Layout, cost_vector, slack_bounds
 from .robust import LinearProgram, NormTerm, Polytope, RobustSet, _norm_rows
 
@@ -95,7 +95,8 @@ def nominal(cells: list[CellSpec], frames: list[Frame], K_h, K_V, input_set: Box
     gains ``K_h``, ``K_V`` and ``input_set`` in map units (moved to each cell's frame here,
     as ``Setup.nominal`` does)."""
     T = np.array([f.time for f in frames])
-    c_h, c_V = float(K_h[0]) * T, float(K_V[0]) * T  # (B,): Model.frame_gains, per cell
+    # (B,): Model.frame_gains, per cell
+    c_h, c_V = snap_relative(float(K_h[0]) * T), snap_relative(float(K_V[0]) * T)
     B = len(cells)
     first = cells[0]
     m, nb = len(first.landmarks), len(first.barrier_faces)

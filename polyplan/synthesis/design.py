@@ -142,7 +142,7 @@ def _solve_block(how, setup: Setup, prepared, dec: Decomposition, specs: list[Ce
         if reuse is not None and cell_key(cell, how.entry(prepared, cell.id)) in reuse:
             continue
         frame = setup.frame(dec, cell)
-        items.append((cell, cell.in_frame(frame), frame))
+        items.append((cell, cell.in_frame(frame, rounded=True), frame))
         where.append(pos)
     return {where[k]: v for k, v in how.solve_block(setup, items, prepared).items()}
 
@@ -199,14 +199,14 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
                                                     done.solver_time)
             else:
                 frame = setup.frame(dec, cell)
-                local = cell.in_frame(frame)
+                local = cell.in_frame(frame, rounded=True)
                 t_cell, s_cell = time.perf_counter(), cache.seconds
                 res, mg = how.solve(setup, cell, local, frame, prepared)
                 solve_time = time.perf_counter() - t_cell
                 # every LP of the cell (radii, design, elastic) counts as solver time
                 solver_time = cache.seconds - s_cell - res.tiebreak_time
             # the cell was solved in its frame: gains, slacks (a row's unit: a length per
-            # time^order), objectives and radii back to map units (exact: powers of two)
+            # time^order), objectives and radii back to map units
             fr = res.problem.frame
             u = 1.0 / fr.factor(model.order)
             cg = model.gains_to_map(model.stored_gains(res.block), fr)

@@ -21,8 +21,9 @@ For a wall through a corner of the exit face its half-plane then contains this c
 carried only when the two cells' angles there sum to less than pi), so it only costs speed
 near the corner: the physical requirement. A wall carried from farther away may also cut
 off positions of the cell near a corner; they are then outside the certified set
-(docs/formulation.md, 5b). The carried wall is an ordinary (virtual) wall, kept by the same
-ECBF row as the cell's own faces. It may in turn not be implied on the leaving states of
+(docs/formulation.md, 5b). It is stored with a unit normal (the same half-plane). The
+carried wall is an ordinary (virtual) wall, kept by the same ECBF row as the cell's own
+faces. It may in turn not be implied on the leaving states of
 the cell before (around a fan of cells at one reflex vertex), and is carried on until it
 is; everything here is geometry, so the sets are computed once, before any LP, from the
 goal (or the patrol cycle) backwards, and a cycle is iterated to its fixed point.
@@ -43,9 +44,9 @@ import numpy as np
 from ..cellspec import CellSpec
 from ..entry_set import EntrySet
 from ..errors import DesignError
-from ..frame import Frame
+from ..frame import Frame, snap
 from ..poles import psi_roots
-from ..tolerances import ENTRY_TOL
+from ..tolerances import ENTRY_TOL, GEOM_TOL
 from ..vocab import EXIT
 
 #: The relaxation of a carried wall per unit distance to the exit face (relative to the
@@ -189,14 +190,18 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
                 # in the cell's nondimensional frame (polyplan.frame): the LPs and the
                 # tolerance see the same numbers whatever the map's units and position
                 frame = Frame.of(s.vertices, speed=vmax)
-                fs = s.in_frame(frame)
-                Gf, hf = frame.rows(G, h)
-                cf, rf = frame.rows(cand, rhs)
+                fs = s.in_frame(frame, rounded=True)
+                Gf, hf = (snap(a) for a in frame.rows(G, h))  # the frame's grid
+                cf, rf = (snap(a) for a in frame.rows(cand, rhs))
                 top = _leaving_max(fs, Gf, hf, cf, cache)
                 # carry on any violation above round-off: a wall too many is always sound, a
                 # wall too few leaves the handoff to the certificate's tolerance
                 tol = ENTRY_TOL * _scale(fs, frame.size(vmax, 1), frame.rate(p1))
-                excess = (top - rf) / np.linalg.norm(cf, axis=1)
+                norms = np.linalg.norm(cf, axis=1)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    # a zero row (a wall whose normal vanished on the grid) says 0 <= rf
+                    excess = np.where(norms > 0, (top - rf) / norms,
+                                      np.where(rf >= 0, -np.inf, np.inf))
                 bad = excess.reshape(-1, 2).max(axis=1) > tol
                 have = {(w.a.tobytes(), w.b) for w in walls[cid]}
                 for w, fails in zip(nxt, bad, strict=True):
@@ -205,6 +210,17 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
                     na = float(np.linalg.norm(w.a))
                     a2 = w.a - MU * na * s.n
                     b2 = w.b + MU * na * s.v0
+                    # the same half-plane with a unit normal (h' and psi' divided by |a2| > 0:
+                    # the same rows' signs); unnormalized, a wall carried along a chain of
+                    # cells grew up to 2x per cell, to 1e6 and beyond (HiGHS then failed)
+                    n2 = float(np.linalg.norm(a2))
+                    if n2 <= GEOM_TOL * na:
+                        # w's normal is n's: h' = b2 is a constant (a length; its round-off
+                        # grows with the distance from the origin): >= 0 keeps nothing
+                        if b2 >= -GEOM_TOL * na * frame.unit:
+                            continue
+                    else:
+                        a2, b2 = a2 / n2, b2 / n2
                     key = (a2.tobytes(), float(b2))
                     if key in have:
                         continue

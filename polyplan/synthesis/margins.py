@@ -126,8 +126,14 @@ class Radii:
 
     def __init__(self, prob: CellProblem, cache: ConicCache, solver: str = "highs",
                  rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None):
-        """``rows``: ``_rows(prob)`` computed already (``batch.py``, for many cells at once)."""
-        self.prob, self.cache, self.solver = prob, cache, solver
+        """``rows``: ``_rows(prob)`` computed already (``batch.py``, for many cells at once).
+
+        The radius LPs are HiGHS's whatever the design's ``solver``: CLP returns "optimal"
+        radius LPs whose radius is 0 (measured: every exit cell of fig2 in its frame, 46 of
+        60 of a hall), so the margin design would silently have no room. The radii are a
+        property of the cell, not of the solver that designs its gains."""
+        self.prob, self.cache = prob, cache
+        self.solver = "highs" if solver.removesuffix(LOOSE) == "clp" else solver
         self.G, self.g0, self.w1 = _rows(prob) if rows is None else rows
 
     def _solve(self, lp: LinearProgram):

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..cellspec import CellSpec
-from ..frame import Frame
+from ..frame import Frame, snap_relative
 from .robust import ErrorFactor, NormTerm, Polytope, RobustSet
 
 BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
@@ -46,11 +46,12 @@ class BoxSet:
 
     def in_frame(self, frame: Frame, power: int) -> BoxSet:
         """The box in a cell's nondimensional frame (:mod:`polyplan.frame`): its bounds,
-        speeds (``power`` 1) or accelerations (2), scaled to the frame (exact)."""
+        speeds (``power`` 1) or accelerations (2), scaled to the frame and rounded to its
+        grid (:func:`~polyplan.frame.snap_relative`: the same floats in any units)."""
         f = frame.factor(power)
         if f == 1.0:
             return self
-        return BoxSet(self.A, self.b * f, self.vertices * f)
+        return BoxSet(self.A, snap_relative(self.b * f), snap_relative(self.vertices * f))
 
 
 @dataclass

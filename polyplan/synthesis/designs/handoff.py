@@ -12,6 +12,7 @@ import numpy as np
 
 from ...cellspec import cell_specs
 from ...errors import DesignError
+from ...frame import snap
 from ...models import model_for
 from ...vocab import GOAL, HANDOFF, INFEASIBLE, OPTIMAL
 from ..entry import carry_walls, entry_sets, propagation_order, vertices
@@ -44,15 +45,20 @@ class HandoffDesign(Design):
 
     def solve(self, setup, cell, local, frame, prepared):
         walls, entries = prepared
-        G, h = entries[cell.id].in_frame(frame)
+        G, h = (snap(a) for a in entries[cell.id].in_frame(frame))  # the frame's grid
         Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
-        carried = tuple((w.a, (w.b - float(w.a @ frame.origin)) * frame.inverse)
+        carried = tuple((snap(w.a), float(snap((w.b - float(w.a @ frame.origin)) * frame.inverse)))
                         for w in walls[cell.id] if w.carried)
 
+        empty = len(Q.vertices) <= 4  # no interior in (x, v)
+
         def build(weights):
+            if empty:  # nothing to be robust over: the rows over cell x velocity set, to
+                # report (the cell is infeasible below)
+                return setup.nominal(local, frame, weights=weights)
             return setup.nominal(local, frame, weights=weights, Q=Q, walls=carried)
 
-        if local.mode == GOAL:
+        if local.mode == GOAL or empty:
             res = setup.solve(build(setup.weights))
         else:
             best = setup.solve(build({"S_l": 1.0}), tiebreak=False)  # its optimum, not gains
@@ -64,7 +70,7 @@ class HandoffDesign(Design):
                 prob.ub[prob.layout.blocks["S_l"]] = setup.syn.margin_fraction * s_star
                 res = setup.solve(prob)
         mg = Margins()
-        if len(Q.vertices) <= 4:  # no interior in (x, v)
+        if empty:
             res.status = INFEASIBLE
             mg.violations.append({
                 "family": "handoff", "index": None, "amount": 0.0, "vertex": None,
