@@ -174,6 +174,14 @@ def _map_axes(ax, env: Environment, lo, hi) -> None:
                         color="white", zorder=5, clip_on=True)
 
 
+def _limits(finite_values: np.ndarray) -> tuple[float, float]:
+    """The colour limits of a value map: its finite values' range, (0, 1) if there are
+    none (matplotlib would autoscale a wholly masked array, which makes numpy warn)."""
+    if len(finite_values) == 0:
+        return 0.0, 1.0
+    return float(finite_values.min()), float(finite_values.max())
+
+
 def _colorbar(fig: Figure, ax, mappable, label: str) -> None:
     """A horizontal colorbar under the map (the legend is on the right)."""
     fig.colorbar(mappable, ax=ax, label=label, location="bottom", shrink=0.7, pad=0.1,
@@ -668,8 +676,9 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
                           linewidths=_edge_width(len(dec.cells)), zorder=1)
     ax.add_collection(coll)
     notes = _labels(ax, dec, LABEL_LIMIT)
-    if finite.any():
-        coll.set_clim(float(vals[finite].min()), float(vals[finite].max()))
+    # the limits are set here: autoscaling a wholly masked array converts a masked element
+    # to NaN, and numpy warns about it
+    coll.set_clim(*_limits(vals[finite]))
     _colorbar(fig, ax, coll, label)
     handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
     if not finite.all():
@@ -693,7 +702,12 @@ def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) ->
             vals[k] = np.maximum(es.safe_speed(pts[k]), 0.0)
     fig, ax = _axes(env, f"{name}: speed from which every direction is certified")
     cmap = colormaps["viridis"].with_extremes(bad=_NO_VALUE)
-    sc = ax.scatter(pts[:, 0], pts[:, 1], c=np.ma.masked_invalid(vals), cmap=cmap, marker="s",
+    # NaN, not a masked array: matplotlib looks for the first finite colour value element by
+    # element, and a masked element converted to a float makes numpy warn; the limits are
+    # given, so that a map without any value is not autoscaled either (NaN is drawn as bad)
+    finite = np.isfinite(vals)
+    lo, hi = _limits(vals[finite])
+    sc = ax.scatter(pts[:, 0], pts[:, 1], c=vals, vmin=lo, vmax=hi, cmap=cmap, marker="s",
                     s=max(1.0, (72.0 * step / max(np.ptp(env.boundary[:, 0]), 1e-300) * 6) ** 2),
                     linewidths=0, zorder=1)
     coll = PolyCollection([dec.cell_vertices(c) for c in range(len(dec.cells))],
@@ -702,6 +716,9 @@ def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) ->
     ax.add_collection(coll)
     _colorbar(fig, ax, sc, "largest |v_i| certified in every direction")
     handles = [*_hole_handle(env), *_goal(ax, dec)]
+    if not finite.any():
+        handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
+                                label="no certified set (every cell infeasible)"))
     if handles:
         _legend(ax, handles)
     return fig
