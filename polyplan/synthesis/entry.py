@@ -130,10 +130,27 @@ def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarr
             if "nfeasible" in res.status:  # the solver contradicts itself: carry the wall
                 out[k] = np.inf  # (a wall too many is sound, one too few is not)
                 continue
-            raise DesignError(f"cell {spec.id}: the LP over the states leaving the cell failed "
-                              f"({res.status})", where="synthesis")
+            raise DesignError(_unsolved(spec, A, r, res.status), where="synthesis")
         out[k] = -res.cost
     return out
+
+
+def _unsolved(spec: CellSpec, A: np.ndarray, row, status: str) -> str:
+    """The line for an LP over the leaving states that HiGHS ended without a verdict (neither
+    optimal nor infeasible: it stopped, e.g. "Dual simplex ratio test failed due to
+    excessive dual values"). CasADi then reports the status of the solver object's previous
+    call, so an "Optimal" here is stale and is not repeated."""
+    big = float(np.max(np.abs(row)))
+    rows = float(np.max(np.abs(A)))
+    said = "" if status in ("Optimal", "SUCCESS") else f"; HiGHS status {status}"
+    head = (f"cell {spec.id}: HiGHS stopped without a solution of the LP over the states "
+            f"leaving the cell (a wall of the next cell with coefficients up to {big:.3g}, "
+            f"the cell's rows up to {rows:.3g}{said})")
+    if big > 1e3 * rows:  # a wall's normal grows by up to 2x each time it is carried on
+        return (f"{head}: walls carried on through a long chain of small cells grow; use "
+                f"fewer cells (raise decomposition.min_cell_size or lower "
+                f"decomposition.max_rounds) or lower gains.K_V so that larger cells certify")
+    return f"{head}: the LP is too badly scaled for HiGHS; please report the map"
 
 
 def _scale(spec: CellSpec, vmax: float, p1: float) -> float:
