@@ -284,15 +284,18 @@ def refine_summary(name: str, ref) -> str:
     lines = [f"# Refinement: {name}", ""]
     if not ref.enabled:
         lines += ["Refinement is off (`decomposition.refine: false`)."]
-    elif not ref.rounds:
+    elif not ref.rounds and ref.certified:
         lines += [f"Nothing to refine: all {ref.cells_before} cells are certified as "
                   "decomposed."]
+    elif not ref.rounds:
+        lines += [f"No round ran ({ref.stopped}): {ref.stop_reason or ref.stopped}."]
     else:
         cut = sum(s.kind == "cut" for s in ref.splits)
         lines += [f"{ref.rounds} round(s): {ref.cells_before} -> {len(ref.decomposition.cells)} "
                   f"cells; {cut} failing cell(s) cut, {len(ref.splits) - cut} neighbour(s) "
                   f"fanned to stay conforming; {ref.resolved_cells} cells solved again, "
-                  f"{ref.reused_cells} kept their controllers. Stopped: {ref.stopped}.", "",
+                  f"{ref.reused_cells} kept their controllers. Stopped: {ref.stopped}"
+                  + (f": {ref.stop_reason}." if ref.stop_reason else "."), "",
                   "| round | cell | into | kind | why |", "|---:|---:|---|---|---|"]
         shown = ref.splits[:200]
         for s in shown:

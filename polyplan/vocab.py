@@ -11,7 +11,9 @@ finds every value of a concept here.
 * an **objective** kind: ``stabilize`` or ``patrol``;
 * a **design** (FORMULATION 4a/4b, 4d, 5b): ``paper``, ``margin`` (order 1) or ``handoff``
   (order 2: certified sets that hand off);
-* how refinement made a cell (``refine.py``): ``kept``, ``cut`` or ``conforming``.
+* how refinement made a cell (``refine.py``): ``kept``, ``cut`` or ``conforming``;
+* why refinement stopped (``Refinement.stopped``; ``refine.stop_line`` words each for the
+  user, naming the map key to change).
 """
 
 from __future__ import annotations
@@ -39,3 +41,7 @@ MARGIN: Final = "margin"
 HANDOFF: Final = "handoff"
 
 How = Literal["kept", "cut", "conforming"]
+
+Stopped = Literal["certified", "max_rounds", "min_cell_size", "no_cut", "max_cells",
+                  "disabled", "not_geometric", "depth", "stalled", "solver"]
+STOPPED: Final = get_args(Stopped)

@@ -76,7 +76,7 @@ def files(s: Settings, ref: Refinement, up: dict[str, Any]) -> dict[str, bytes]:
 
     dec = ref.decomposition
     out = {
-        "refinement.json": json_bytes(artifacts.refinement_to_json(ref)),
+        "refinement.json": json_bytes(_refinement_json(ref)),
         "cells.json": json_bytes(artifacts.decomposition_to_json(dec, s.environment)),
         "plan.json": json_bytes(artifacts.plan_to_json(ref.plan, dec)),
         "controllers.json": json_bytes(artifacts.controllers_to_json(ref.controllers)),
@@ -90,15 +90,25 @@ def files(s: Settings, ref: Refinement, up: dict[str, Any]) -> dict[str, bytes]:
     return out
 
 
+def _refinement_json(ref: Refinement) -> dict:
+    """``refinement.json``: the artifact's fields, and ``stop``, the stop as one line."""
+    from .. import artifacts
+
+    return {**artifacts.refinement_to_json(ref), "stop": ref.stop_reason}
+
+
 def load(folder: Path) -> Refinement:
     from .. import artifacts
 
     dec = artifacts.decomposition_from_json(read_json(folder / "cells.json"))
-    return artifacts.refinement_from(
-        read_json(folder / "refinement.json"), dec,
+    data = read_json(folder / "refinement.json")
+    ref = artifacts.refinement_from(
+        data, dec,
         artifacts.plan_from_json(read_json(folder / "plan.json")),
         artifacts.controllers_from_json(read_json(folder / "controllers.json")),
         artifacts.check_from_json(read_json(folder / "check.json")))
+    ref.stop_reason = str(data.get("stop", ""))
+    return ref
 
 
 def counts(ref: Refinement) -> dict[str, Any]:
@@ -112,15 +122,24 @@ def summary(s: Settings, ref: Refinement) -> str:
 
 
 def verdict(s: Settings, ref: Refinement, ctx: RunContext) -> None:
+    from ..refine import stop_line
+
     failed = uncertified(ref.check, ctx)
     if failed:
         why = dict(ref.unresolved)
         c = failed[0]
-        after = (f" after {ref.rounds} refinement round(s) ({ref.stopped})" if ref.enabled
+        after = (f" after {ref.rounds} refinement round(s)" if ref.enabled
                  else " (decomposition.refine is off)")
-        raise DesignError(f"{len(failed)} of {len(ref.controllers.cells)} cell(s) not certified{after} "
-                          f"(see refine/summary.md); first: {why.get(c.cell, c.cell)}",
-                          where=s.name)
+        stop = stop_line(ref, max_rounds=s.max_rounds, min_cell_size=s.min_cell_size,
+                         max_cells=s.max_cells) if ref.enabled else ""
+        # a stop that explains the whole map is the line; the others add the first failure
+        first = ("" if ref.stopped in ("depth", "stalled", "solver")
+                 else f"; first: {why.get(c.cell, c.cell)}")
+        head = (f"{len(failed)} of {len(ref.controllers.cells)} cell(s) not certified{after} "
+                f"(see refine/summary.md)")
+        if not stop:
+            raise DesignError(f"{head}; first: {why.get(c.cell, c.cell)}", where=s.name)
+        raise DesignError(f"{head}: {stop}{first}", where=s.name)
 
 
 def final(up: dict[str, Any]):
