@@ -1,6 +1,6 @@
 """Falsification benchmark: certified must imply safe, on many random maps.
 
-    .venv/bin/python benchmarks/falsify.py [--maps N] [--starts K] [--seed S]
+    .venv/bin/python benchmarks/falsify.py [--maps N] [--starts K] [--seed S] [--scales 1e-6,1,1e6]
 
 Random polygons with holes (a star-shaped outer ring with up to three star-shaped holes),
 each designed with both decompositions (auto, triangles), both objectives (stabilize at a
@@ -10,7 +10,11 @@ starts per design (order 2: random velocities scaled into the start cell's certi
 switched closed loop is simulated exactly (polyplan.falsify). Printed per order: designs, the
 fraction of cells and of whole maps certified, trajectories, crashes anywhere, and the
 **certified-but-unsafe** count (a crash where the certificates promise safety), which must be 0.
-The test suite runs the same harness at a tenth of the size (tests/test_falsify.py).
+The same maps are drawn at every scale of ``--scales`` (every length and speed bound times
+the scale: the same problems in other units, issue 22), one table row per order and scale;
+a crash is a crossing by more than 1e-9 of the map's diagonal (the simulator's face
+tolerance). The test suite runs the same harness at a tenth of the size
+(tests/test_falsify.py).
 """
 
 from __future__ import annotations
@@ -38,8 +42,8 @@ def star(rng, center, radius, n):
     return np.column_stack([center[0] + rad * np.cos(ang), center[1] + rad * np.sin(ang)])
 
 
-def random_environment(rng):
-    scale = rng.choice([1.0, 10.0, 100.0])
+def random_environment(rng, unit: float = 1.0):
+    scale = rng.choice([1.0, 10.0, 100.0]) * unit
     outer = star(rng, (0.0, 0.0), 10 * scale, rng.integers(5, 12))
     poly = Polygon(outer)
     holes = []
@@ -56,9 +60,9 @@ def random_environment(rng):
                              [RingInput(f"h{i}", h, f"h{i}") for i, h in enumerate(holes)])
 
 
-def designs(rng, specs):
+def designs(rng, specs, unit: float = 1.0):
     try:
-        env = random_environment(rng)
+        env = random_environment(rng, unit)
     except PolyplanError:  # a degenerate random ring: draw the next map
         return
     verts, tris = triangulate(env)
@@ -89,21 +93,25 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=10, help="starts per design (default 10)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--orders", default="1,2", help="orders to run (default 1,2)")
+    ap.add_argument("--scales", default="1e-6,1,1e6",
+                    help="the maps' units: every length and speed times each (default 1e-6,1,1e6)")
     args = ap.parse_args()
     specs = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
              2: load_map(ROOT / "maps" / "fig2-order2.yaml").spec}
     specs = {o: specs[o] for o in map(int, args.orders.split(","))}
-    rng = np.random.default_rng(args.seed)
-    rows = {o: dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
-                    crashes=0, unsafe=0, seconds=0.0) for o in specs}
+    scales = [float(x) for x in args.scales.split(",")]
+    rows = {(o, u): dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
+                         crashes=0, unsafe=0, seconds=0.0) for o in specs for u in scales}
     examples = []
-    for _ in range(args.maps):
-        for order, env, dec, plan, ctrl, sp in designs(rng, specs):
+    for unit in scales:
+        rng = np.random.default_rng(args.seed)  # the same maps and starts at every scale
+        for order, env, dec, plan, ctrl, sp in (d for _ in range(args.maps)
+                                                for d in designs(rng, specs, unit)):
             t0 = time.perf_counter()
             res = falsify(dec, plan, ctrl, args.starts, rng, env.scale, sp.dynamics.velocity_bound,
                           time_limit=20.0 * env.scale / (sp.dynamics.velocity_bound
                                                          or sp.dynamics.input_bound))
-            r = rows[order]
+            r = rows[order, unit]
             r["designs"] += 1
             r["cells"] += res.cells
             r["certified"] += res.certified
@@ -113,13 +121,15 @@ def main() -> None:
             r["unsafe"] += res.guaranteed_crashes
             r["seconds"] += time.perf_counter() - t0
             examples += res.counterexamples
-    head = (f"{'order':>5} {'design':>7} {'designs':>7} {'cells certified':>15} {'maps certified':>14} "
-            f"{'trajectories':>12} {'crashes':>7} {'certified-but-unsafe':>20} {'s':>7}")
+    head = (f"{'order':>5} {'scale':>6} {'design':>7} {'designs':>7} {'cells certified':>15} "
+            f"{'maps certified':>14} {'trajectories':>12} {'crashes':>7} "
+            f"{'certified-but-unsafe':>20} {'s':>7}")
     print(head)
     print("-" * len(head))
-    for order, r in rows.items():
+    for (order, unit), r in rows.items():
         kind = specs[order].synthesis.design_for(order)
-        print(f"{order:>5} {kind:>7} {r['designs']:>7} {r['certified'] / max(r['cells'], 1):>14.1%} "
+        print(f"{order:>5} {unit:>6g} {kind:>7} {r['designs']:>7} "
+              f"{r['certified'] / max(r['cells'], 1):>14.1%} "
               f"{r['maps_certified'] / max(r['designs'], 1):>14.1%} {r['trajectories']:>12} "
               f"{r['crashes']:>7} {r['unsafe']:>20} {r['seconds']:>7.1f}")
     for e in examples[:5]:

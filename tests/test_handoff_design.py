@@ -94,8 +94,10 @@ def test_a_carried_wall_equals_the_next_wall_on_the_exit_face_and_spares_the_cel
     for w in carried:
         i = w.source[1]
         a, b = s1.A[i], s1.b[i]
+        k = np.linalg.norm(a - MU * np.linalg.norm(a) * s0.n)  # stored with a unit normal
         for x in (p, q, 0.5 * (p + q), 0.3 * p + 0.7 * q):
-            assert w.b - w.a @ x == pytest.approx(b - a @ x, abs=1e-9)
+            assert w.b - w.a @ x == pytest.approx((b - a @ x) / k, abs=1e-9)
+        assert np.linalg.norm(w.a) == pytest.approx(1.0)
         assert MU == 1.0
         assert np.all(w.b - s0.vertices @ w.a >= -1e-9)
 
@@ -388,7 +390,7 @@ def test_a_cell_without_progress_keeps_the_tie_broken_gains():
     from polyplan.planning import make_plan
     from polyplan.synthesis.design import design
     from polyplan.synthesis.designs import Setup
-    from polyplan.synthesis.robust import Polytope
+    from polyplan.synthesis.designs.handoff import HANDOFF_DESIGN
     from polyplan.synthesis.solve import ConicCache
 
     cfg = load_map(ROOT / "maps" / "fig2-order2.yaml")
@@ -401,15 +403,14 @@ def test_a_cell_without_progress_keeps_the_tie_broken_gains():
     assert stuck
     model = ctrl.model
     setup = Setup(model, model.design_gains(spec.gains), ctrl.input_set, ctrl.velocity_set,
-                  {"S_l": 1.0}, spec.synthesis, ConicCache())
+                  {"S_l": 1.0}, spec.synthesis, ConicCache(), spec.dynamics.velocity_bound)
     walls, _ = carry_walls([c.spec for c in ctrl.cells], propagation_order(plan),
                            ctrl.velocity_set.A, ctrl.velocity_set.b, spec.gains.K_h)
     for c in stuck:
-        off = dec.centroids[c.spec.id]
-        e = c.entry_set
-        G, h = e.G, e.h - e.G @ np.concatenate([off, np.zeros(2)])
-        Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
-        carried = tuple((w.a, w.b - float(w.a @ off)) for w in walls[c.spec.id] if w.carried)
-        tied = setup.solve(setup.nominal(c.spec.translated(off), off, Q=Q, walls=carried))
-        assert np.allclose(c.gains["K1"], tied.block("K1").reshape(2, -1), atol=1e-9)
-        assert np.allclose(c.gains["K2"], tied.block("K2").reshape(2, 2), atol=1e-9)
+        frame = setup.frame(dec, c.spec)  # as the design solves it (polyplan/frame.py)
+        Q, carried = HANDOFF_DESIGN.in_frame(c.entry_set, walls[c.spec.id], frame)
+        tied = setup.solve(setup.nominal(c.spec.in_frame(frame, rounded=True), frame, Q=Q,
+                                         walls=carried))
+        gains = model.gains_to_map(model.stored_gains(tied.block), frame)
+        assert np.allclose(c.gains["K1"], gains["K1"], atol=1e-9)
+        assert np.allclose(c.gains["K2"], gains["K2"], atol=1e-9)

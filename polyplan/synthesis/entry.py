@@ -112,7 +112,7 @@ def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarr
     every row of ``rows`` (-inf when nothing leaves): one small LP per row, through the
     synthesis's cached CasADi HiGHS solvers (``cache``, a ``ConicCache``)."""
     from .robust import LinearProgram
-    from .solve import ConicCache
+    from .solve import LOOSE, ConicCache
 
     cache = cache or ConicCache()
     n = spec.n
@@ -123,8 +123,12 @@ def _leaving_max(spec: CellSpec, G, h, rows: np.ndarray, cache=None) -> np.ndarr
     pattern = np.ones(A.shape, dtype=bool)  # dense: the cells of one size share a solver
     out = np.empty(len(rows))
     for k, r in enumerate(rows):
-        res = cache.solve("highs", LinearProgram(A, lba, uba, -free, free, -np.asarray(r, float),
-                                                 4, pattern))
+        lp = LinearProgram(A, lba, uba, -free, free, -np.asarray(r, float), 4, pattern)
+        res = cache.solve("highs", lp)
+        if not res.ok and "nfeasible" not in res.status:
+            # HiGHS stopped without a verdict (it does on some tiny, well-scaled LPs, e.g. a
+            # cell with an almost straight angle): once more with its own tolerances
+            res = cache.solve("highs" + LOOSE, lp)
         if not res.ok:
             if "nfeasible" in res.status and k == 0:  # nothing leaves (the set, not the row)
                 out[:] = -np.inf

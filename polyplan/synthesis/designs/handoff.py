@@ -43,12 +43,19 @@ class HandoffDesign(Design):
     def entry(self, prepared, cell_id):
         return prepared[1].get(cell_id)
 
-    def solve(self, setup, cell, local, frame, prepared):
-        walls, entries = prepared
-        G, h = (snap(a) for a in entries[cell.id].in_frame(frame))  # the frame's grid
+    @staticmethod
+    def in_frame(entry, walls, frame):
+        """The cell's certified set (a ``Polytope``) and its carried walls ``(a, b)`` in its
+        frame, rounded to the frame's grid (:mod:`polyplan.frame`)."""
+        G, h = (snap(a) for a in entry.in_frame(frame))
         Q = Polytope(G, h, vertices(G, h, float(np.max(np.abs(h)))))
         carried = tuple((snap(w.a), float(snap((w.b - float(w.a @ frame.origin)) * frame.inverse)))
-                        for w in walls[cell.id] if w.carried)
+                        for w in walls if w.carried)
+        return Q, carried
+
+    def solve(self, setup, cell, local, frame, prepared):
+        walls, entries = prepared
+        Q, carried = self.in_frame(entries[cell.id], walls[cell.id], frame)
 
         empty = len(Q.vertices) <= 4  # no interior in (x, v)
 
