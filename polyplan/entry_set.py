@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tolerances import GEOM_TOL
+from .tolerances import GEOM_TOL, VELOCITY_INTO_TOL
 
 ROW_KINDS = ("face", "exit", "velocity", "psi", "wall")
 
@@ -88,7 +88,9 @@ class EntrySet:
         velocity works (``(x, 0)`` is not in ``E``: ``x`` is outside the set's positions)."""
         x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
         base = self.h - self.G[:, :2] @ x  # g_r(x, 0)
-        if np.any(base < -1e-12 * (1.0 + np.abs(self.h))):
+        # (round-off relative to the row's terms: no floor, so that a map in small units or
+        # far from the origin is judged alike)
+        if np.any(base < -VELOCITY_INTO_TOL * (np.abs(self.h) + np.abs(self.G[:, :2]) @ np.abs(x))):
             return None
         gv = self.G[:, 2:] @ v
         s = 1.0

@@ -47,7 +47,7 @@ def cell_failures(s: CellSpec, by_id: dict[int, CellSpec]) -> list[str]:
         return out
 
     d = len(s.vertices)
-    scale = 1.0 + float(np.max(np.abs(s.vertices)))
+    scale = float(np.max(np.abs(s.vertices)))  # the coordinates' round-off (no floor: any units)
     tol = STRUCTURE_TOL * scale
     A, b = halfspaces(s.vertices)
     if s.A.shape != A.shape or not np.allclose(s.A, A, rtol=0.0, atol=STRUCTURE_TOL) \
@@ -171,7 +171,7 @@ def _screen_group(specs, members: list[int], d: int, head, tail, nxt_of, nxt_exi
     v0 = np.array([float(specs[i].v0) for i in members])
     e = np.array([int(specs[i].exit_face) for i in members])
     k = np.arange(len(members))
-    tol = STRUCTURE_TOL * (1.0 + np.abs(P).max(axis=(1, 2)))
+    tol = STRUCTURE_TOL * np.abs(P).max(axis=(1, 2))
     # the faces of the vertices (geometry.polygon.halfspaces, stacked), within half the rule's
     # tolerances of the stored ones
     edge = np.roll(P, -1, axis=1) - P

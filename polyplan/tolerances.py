@@ -1,8 +1,16 @@
-"""Every numerical tolerance of polyplan, in one place.
+"""Every numerical tolerance of polyplan, in one place, each with what it is relative to.
 
-Geometric tolerances are *relative to the map's scale* (the diagonal of the outer
-boundary's bounding box), so a map drawn in millimetres behaves like the same map in
-metres. Use :func:`geom_tol` to turn a relative tolerance into a length.
+No tolerance is absolute: the same map in other units, or moved far from the origin, must
+get the same verdict (issue 22). Three kinds:
+
+* **geometric** tolerances are relative to the map's scale (the diagonal of the outer
+  boundary's bounding box): :func:`geom_tol` turns one into a length;
+* **certificate** tolerances (certify.py, handoff.py) are relative to the magnitude of the
+  very terms a row's value is made of, evaluated in the cell's length frame
+  (:mod:`polyplan.frame`), with no floor: homogeneous in every unit;
+* **solver** tolerances (synthesis/solve.py, synthesis/entry.py, polytope.py) act on
+  problems in the cell's nondimensional frame, where lengths, speeds and rates are of order
+  one; their ``1 +`` terms therefore mean "one cell diameter", "one characteristic speed".
 """
 
 from __future__ import annotations
@@ -31,8 +39,9 @@ EQUILIBRIUM_TOL = 1e-7
 REAL_POLE_TOL = 1e-6
 
 #: Stored cells (certify.structure_failures): faces, normals and the Lyapunov direction must
-#: equal the ones recomputed from the vertices within this (times ``1 + |vertices|`` for
-#: lengths).
+#: equal the ones recomputed from the vertices within this (times the largest ``|vertex
+#: coordinate|`` for lengths: their round-off; no floor, so that a map in small units is
+#: held to the same relative accuracy).
 STRUCTURE_TOL = 1e-9
 
 #: The check's own LPs (scipy's HiGHS: the certified set's containment, the handoffs) run
@@ -61,9 +70,13 @@ ENTRY_INTERIOR_TOL = 1e-9
 #: ``VERTEX_TOL * (1 + largest |h_r|)`` (unit rows; Qhull's round-off is about 1e-13).
 VERTEX_TOL = 1e-9
 #: A simulation start is outside its cell's certified set when its smallest row value is
-#: below ``-START_TOL * (1 + p1 * map scale + velocity bound)`` (old sets: the smallest
-#: ``psi``; certified sets: the smallest ``g_r / |G_r|``).
+#: below ``-START_TOL * (p1 * map scale + velocity bound)``, a speed of the map's own
+#: (old sets: the smallest ``psi``; certified sets: the smallest ``g_r / |G_r|``).
 START_TOL = 1e-9
+#: A start position is in a certified set's positions (``EntrySet.velocity_into``) when no row
+#: at zero velocity is below ``-VELOCITY_INTO_TOL * (|h_r| + |G_r^x| . |x|)``: round-off of
+#: the row's own terms.
+VELOCITY_INTO_TOL = 1e-12
 #: A row without a rate must be the exit face ``a_e . x <= b_e``: its unit normal and offset
 #: must match within ``EXIT_ROW_TOL * (1 + |b_e|)``.
 EXIT_ROW_TOL = 1e-9

@@ -166,7 +166,7 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
         v = z0[model.velocity]
         psi, row = entry_margin(loops[c0].spec, x0, v, st.p1, es, loops[c0].vel_A,
                                 loops[c0].vel_b)
-        if psi < -START_TOL * (1.0 + st.p1 * st.scale + st.velocity_bound):
+        if psi < -START_TOL * (st.p1 * st.scale + st.velocity_bound):  # no floor: any units
             traj.certified_start = False
             traj.message = (f"start ({x0[0]:.6g}, {x0[1]:.6g}) with velocity ({v[0]:.3g}, "
                             f"{v[1]:.3g}) is outside the certified set of cell {c0} "
