@@ -60,6 +60,11 @@ HANDOFF_FLOOR = 0.0
 #: ``ENTRY_TOL * (1 + v_max + p1 * diameter)``: round-off only, since carrying a wall that
 #: was not needed is always sound.
 ENTRY_TOL = 1e-12
+#: The relative round-off of a map's own coordinates (a few machine epsilons): a decision
+#: of the handoff design's walls within it of a tie, times the coordinates' size over the
+#: cell's, is a tie (synthesis/entry.py), so that a map moved far from the origin decides
+#: alike.
+INPUT_ROUNDOFF = 1e-15
 
 # ---- certified state sets (polytope.py, certify.py, handoff.py; FORMULATION 5b)
 

@@ -117,10 +117,10 @@ def reference(name: str):
     ("fig2", 1e-6, 0.0), ("fig2", 1e-3, 1e5), ("fig2", 1e6, 0.0),
     ("fig7", 1e-6, 1e5), ("fig7", 1e3, 0.0),
     ("office", 1e-6, 1e5), ("office", 1e6, 0.0),
-    # order 2 far from the origin (1e3 map sizes and more) is not yet invariant: the handoff
-    # design's walls are carried in map coordinates, decided at their round-off
+    # (fig2-order2 far from the origin, 1e3 map sizes and more, is not yet: the tie-break QP
+    # of its goal cell 4 stops short of the minimum there, gains 1.6e-2 apart)
     ("fig2-order2", 1e-6, 0.0), ("fig2-order2", 1e-3, 0.0), ("fig2-order2", 1e6, 0.0),
-    ("fig7-order2", 1e-5, 0.0),
+    ("fig7-order2", 1e-5, 0.0), ("fig7-order2", 1e-6, 1e5), ("fig7-order2", 1e-3, 1e3),
 ])
 def test_a_shipped_map_in_other_units_gets_the_same_design(name, s, far):
     d, ref = reference(name)

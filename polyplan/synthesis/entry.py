@@ -46,7 +46,7 @@ from ..entry_set import EntrySet
 from ..errors import DesignError
 from ..frame import Frame, snap
 from ..poles import psi_roots
-from ..tolerances import ENTRY_TOL, GEOM_TOL
+from ..tolerances import ENTRY_TOL, GEOM_TOL, INPUT_ROUNDOFF
 from ..vocab import EXIT
 
 #: The relaxation of a carried wall per unit distance to the exit face (relative to the
@@ -218,6 +218,11 @@ def carry_walls(specs: list[CellSpec], order: list[int], vel_A, vel_b, K_h,
                 # carry on any violation above round-off: a wall too many is always sound, a
                 # wall too few leaves the handoff to the certificate's tolerance
                 tol = ENTRY_TOL * _scale(fs, frame.size(vmax, 1), frame.rate(p1))
+                # ... and above the round-off the map's own coordinates carry (1e-16 of their
+                # distance from the origin, in the frame's lengths): a wall violated by less is
+                # violated by no more than the map is known to, and whether it is carried must
+                # not depend on where the map was placed
+                tol += INPUT_ROUNDOFF * float(np.abs(s.vertices).max()) * frame.inverse
                 norms = np.linalg.norm(cf, axis=1)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     # a zero row (a wall whose normal vanished on the grid) says 0 <= rf
