@@ -19,6 +19,7 @@ from shapely.geometry import Polygon
 from .errors import PlanError
 from .geometry.decompose import Decomposition
 from .geometry.polygon import Environment, fmt_point
+from .tolerances import GEOM_TOL
 from .vocab import STABILIZE, Mode, ObjectiveKind
 
 
@@ -177,7 +178,11 @@ def _cycle_around(dec: Decomposition, g: nx.Graph, origin) -> list[int] | None:
         except nx.NetworkXNoPath:
             continue
         cells = [c for c, _ in path[:-1]]
-        if length < best_len - 1e-12 and len(set(cells)) == len(cells) and len(cells) >= 3:
+        # (relative: the same cycle from another start has the same length but for its
+        # round-off, which grows with the map's units; an absolute 1e-12 made the start
+        # cell, and so the laps, depend on them)
+        if length < best_len * (1.0 - GEOM_TOL) and len(set(cells)) == len(cells) \
+                and len(cells) >= 3:
             best, best_len = cells, length
     return best
 

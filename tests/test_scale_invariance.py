@@ -129,8 +129,6 @@ def test_a_shipped_map_in_other_units_gets_the_same_design(name, s, far):
     other = polyplan.synthesize(Map.from_dict(scaled(d, s, t)))
     assert ref.certified and other.certified
     assert_same_design(ref, other, s, t)
-    if d["objective"]["kind"] != "stabilize":
-        return  # (patrol runs end after a count of laps that differs: not yet invariant)
     starts = [c.spec.vertices.mean(axis=0) for c in ref.controllers.cells[:3]]
     if ref.order == 2:
         starts = starts[:1]
