@@ -117,8 +117,9 @@ def reference(name: str):
     ("fig2", 1e-6, 0.0), ("fig2", 1e-3, 1e5), ("fig2", 1e6, 0.0),
     ("fig7", 1e-6, 1e5), ("fig7", 1e3, 0.0),
     ("office", 1e-6, 1e5), ("office", 1e6, 0.0),
-    # (fig2-order2 far from the origin, 1e3 map sizes and more, is not yet: the tie-break QP
-    # of its goal cell 4 stops short of the minimum there, gains 1.6e-2 apart)
+    # (fig2-order2 far from the origin is not yet: at 1e3 map sizes its gains are 8e-9 apart,
+    # at 1e5 the tie-break QPs of its goal cell fail, qpOASES and HiGHS, and the LP's gains
+    # are kept, 3e-2 apart)
     ("fig2-order2", 1e-6, 0.0), ("fig2-order2", 1e-3, 0.0), ("fig2-order2", 1e6, 0.0),
     ("fig7-order2", 1e-5, 0.0), ("fig7-order2", 1e-6, 1e5), ("fig7-order2", 1e-3, 1e3),
 ])

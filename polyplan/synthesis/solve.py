@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
 from ..tolerances import (
+    INPUT_ROUNDOFF,
     ROUNDOFF_TOL,
     SLACK_TOL,
     TIEBREAK_RETRY_TOL,
@@ -501,7 +502,11 @@ def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status
     tb = attempt(tiebreak_solver, qp, level + tol, False)
     if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
         tb = attempt(tiebreak_solver, qp, retry, False)
-    clean = None if tb.ok else _without_roundoff(qp)
+    # round-off of exact zeros: ROUNDOFF_TOL, or the round-off the map's own coordinates
+    # carry in the cell's frame when it is larger (a map far from the origin)
+    fr = prob.frame
+    noise = INPUT_ROUNDOFF * float(np.abs(fr.origin).max(initial=0.0)) / fr.unit
+    clean = None if tb.ok else _without_roundoff(qp, max(ROUNDOFF_TOL, 100.0 * noise))
     if clean is not None:
         # qpOASES's initialisation fails on round-off entries (some 1e-17: a landmark minus
         # the certified set's vertex at that landmark) where HiGHS drops them: the QP
@@ -525,11 +530,11 @@ def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status
                       solver_time, tb.solver_time, violations)
 
 
-def _without_roundoff(qp: LinearProgram) -> LinearProgram | None:
-    """``qp`` with the entries of ``A`` below :data:`ROUNDOFF_TOL` of their row's largest
-    set to zero (the pattern kept), or None if it has none."""
+def _without_roundoff(qp: LinearProgram, tol: float = ROUNDOFF_TOL) -> LinearProgram | None:
+    """``qp`` with the entries of ``A`` below ``tol`` (default :data:`ROUNDOFF_TOL`) of their
+    row's largest set to zero (the pattern kept), or None if it has none."""
     A = qp.A
-    tiny = (np.abs(A) <= ROUNDOFF_TOL * np.abs(A).max(axis=1, keepdims=True)) & (A != 0)
+    tiny = (np.abs(A) <= tol * np.abs(A).max(axis=1, keepdims=True)) & (A != 0)
     if not tiny.any():
         return None
     return LinearProgram(np.where(tiny, 0.0, A), qp.lba, qp.uba, qp.lbx, qp.ubx, qp.cost,
