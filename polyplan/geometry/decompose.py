@@ -175,7 +175,8 @@ def _canonical(vertices: np.ndarray, rings: list[np.ndarray]):
     keys = table[:, 0] + 1j * table[:, 1]
     if len(np.unique(keys)) != len(keys):
         return None, None
-    can = [canonical_points(r, lo, extent) for r in rings]
+    sizes = np.cumsum([len(r) for r in rings])[:-1]
+    can = np.split(canonical_points(np.concatenate(rings), lo, extent), sizes)  # all at once
     polygon = free_space_polygon(can[0], can[1:])
     if not polygon.is_valid:
         return None, None
