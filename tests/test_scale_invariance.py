@@ -142,7 +142,8 @@ def _random_map(data, goal_s, order, s, far):
     size = env.scale
     d = {"name": "random",
          "environment": {"boundary": env.boundary.tolist(),
-                         "holes": [h.vertices.tolist() for h in env.holes]},
+                         "holes": [{"name": f"h{i}", "vertices": h.vertices.tolist()}
+                                   for i, h in enumerate(env.holes)]},
          "objective": {"kind": "stabilize", "goal": [float(goal[0]), float(goal[1])]},
          "dynamics": ({"order": 1, "input_bound": size / 100} if order == 1 else
                       {"order": 2, "input_bound": size / 100, "velocity_bound": size / 100}),
@@ -175,18 +176,26 @@ def test_a_random_map_in_other_units_gets_the_same_design(data, goal_s, order, e
     assert_same_design(a, polyplan.synthesize(Map.from_dict(other)), s, t)
 
 
-# (order 2 on the comb at 1e-6: the handoff design's leaving-state LP fails, not yet fixed)
-@pytest.mark.parametrize("shape, order", [("notch", 1), ("comb", 1), ("notch", 2)])
+# (order 2 on the comb and the pillar hall at 1e-6: gains 1e-8 and 1.1e-9 apart, not yet)
+@pytest.mark.parametrize("shape, order", [("notch", 1), ("comb", 1), ("pillars", 1),
+                                          ("notch", 2)])
 def test_the_adversarys_shapes_in_other_units(shape, order):
+    holes = []
     if shape == "notch":  # the five-vertex room with a notch of the review, at unit size
         boundary = [[0, 0], [1, 0], [1, 1], [0.5, 0.4], [0, 1]]
         goal = [0.9, 0.1]
-    else:  # a comb: teeth that the cells must go round
+    elif shape == "comb":  # a comb: teeth that the cells must go round
         boundary = [[0, 0], [10, 0], [10, 4], [8, 4], [8, 1.5], [6, 1.5], [6, 4], [4, 4],
                     [4, 1.5], [2, 1.5], [2, 4], [0, 4]]
         goal = [9, 3]
+    else:  # a pillar hall: a 2 x 2 grid of square pillars, slightly irregular
+        boundary = [[0, 0], [30, 0], [30, 30], [0, 30]]
+        holes = [{"name": f"p{j}", "vertices": [[x, y], [x + 3, y + 0.2 * j], [x + 3, y + 3],
+                                                [x, y + 3]]}
+                 for j, (x, y) in enumerate([(8, 8), (19, 8.5), (8.5, 19), (19, 19)])]
+        goal = [27, 27]
     size = float(np.max(np.ptp(np.array(boundary, float), axis=0)))
-    d = {"name": shape, "environment": {"boundary": boundary},
+    d = {"name": shape, "environment": {"boundary": boundary, **({"holes": holes} if holes else {})},
          "objective": {"kind": "stabilize", "goal": goal},
          "dynamics": ({"order": 1, "input_bound": size / 10} if order == 1 else
                       {"order": 2, "input_bound": size / 10, "velocity_bound": size / 10}),
