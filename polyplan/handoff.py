@@ -39,7 +39,7 @@ from .entry_set import EntrySet
 from .frame import Frame
 from .geometry.polygon import fmt_point
 from .poles import psi_roots
-from .tolerances import CHECK_LP_OPTIONS, HANDOFF_FLOOR, HANDOFF_TOL
+from .tolerances import CHECK_LP_OPTIONS, HANDOFF_TOL
 from .vocab import EXIT
 
 
@@ -198,7 +198,7 @@ def _set_handoffs(spec, E, nxt, E_next, vmax: float) -> list[Handoff]:
             raise RuntimeError(f"cell {spec.id}: handoff LP failed ({lp.message})")
         z = lp.x
         value = float(hr - g @ z)  # min over L of g_r / |G_r|
-        tol = float(HANDOFF_TOL * (HANDOFF_FLOOR + abs(hr) + np.abs(g) @ np.abs(z) + vmax))
+        tol = float(HANDOFF_TOL * (abs(hr) + np.abs(g) @ np.abs(z) + vmax))
         zm = frame.point_to_map(z)
         res.append(Handoff(spec.id, nxt.id, face, value * u, zm[:2].tolist(), zm[2:].tolist(),
                            tol * u, r, E_next.kind[r], src))
@@ -236,7 +236,7 @@ def check_handoffs(ctrl, skip: set[int] | None = None) -> dict[int, list[Handoff
         ls, ln = s.in_frame(frame), nxt.in_frame(frame)
         p, q, A_ub, b_ub, bounds = entry_states(ls, vel.A, vel.b * f, p1)
         diam = float(np.max(np.ptp(ls.vertices, axis=0)))
-        tol = float(HANDOFF_TOL * (HANDOFF_FLOOR + vmax * f + p1 * diam)) * u
+        tol = float(HANDOFF_TOL * (vmax * f + p1 * diam)) * u
         res = []
         for i in nxt.barrier_faces:
             a, b = ln.A[i], ln.b[i]

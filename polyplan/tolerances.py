@@ -27,10 +27,9 @@ AREA_TOL = 1e-9
 
 # ---- certificates (certify.py)
 
-#: A constraint value below ``CERT_TOL * (CERT_FLOOR + magnitude of its terms)`` counts as
-#: zero, in the cell's nondimensional frame (:mod:`polyplan.frame`): :func:`cert_tol`.
+#: A constraint value below ``CERT_TOL * (magnitude of its terms)`` counts as zero, in the
+#: cell's nondimensional frame (:mod:`polyplan.frame`): :func:`cert_tol`. No absolute floor.
 CERT_TOL = 1e-9
-CERT_FLOOR = 0.0
 #: Goal cells: distance of the closed-loop equilibrium from the goal, relative to the
 #: cell's diameter.
 EQUILIBRIUM_TOL = 1e-7
@@ -51,10 +50,9 @@ CHECK_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tol
 
 # ---- second-order handoff (handoff.py)
 
-#: A handoff minimum below ``-HANDOFF_TOL * (HANDOFF_FLOOR + magnitude of its terms)`` is a
-#: failure, in the nondimensional frame of the cell left (:mod:`polyplan.frame`).
+#: A handoff minimum below ``-HANDOFF_TOL * (magnitude of its terms)`` is a failure, in the
+#: nondimensional frame of the cell left (:mod:`polyplan.frame`). No absolute floor.
 HANDOFF_TOL = 1e-9
-HANDOFF_FLOOR = 0.0
 #: Handoff design (synthesis/entry.py): a next cell's row (scaled to a unit normal) counts
 #: as implied on the leaving states when it is violated by less than
 #: ``ENTRY_TOL * (1 + v_max + p1 * diameter)``: round-off only, since carrying a wall that
@@ -144,4 +142,4 @@ def geom_tol(scale: float) -> float:
 def cert_tol(magnitude):
     """The round-off tolerance of a certificate row whose terms have this magnitude (the
     sum of their absolute values, in the cell's frame): relative to the terms alone."""
-    return CERT_TOL * (CERT_FLOOR + magnitude)
+    return CERT_TOL * magnitude

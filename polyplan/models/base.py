@@ -137,7 +137,7 @@ class Model(ABC):
     @abstractmethod
     def gains_to_map(self, stored: Mapping[str, np.ndarray], frame) -> dict[str, np.ndarray]:
         """A cell's gains solved in ``frame`` (keys :attr:`gain_keys`) in map units (the
-        same numbers in every frame: the frame's time unit divided out, exactly)."""
+        same numbers in every frame: the frame's time unit divided out)."""
 
     def boxes_in_frame(self, input_set, velocity_set, frame):
         """The input set (the ``order``-th derivative of ``x``) and the velocity set in
