@@ -142,8 +142,7 @@ def _random_map(data, goal_s, order, s, far):
     size = env.scale
     d = {"name": "random",
          "environment": {"boundary": env.boundary.tolist(),
-                         "holes": [{"name": f"h{i}", "vertices": h.vertices.tolist()}
-                                   for i, h in enumerate(env.holes)]},
+                         "holes": [h.vertices.tolist() for h in env.holes]},
          "objective": {"kind": "stabilize", "goal": [float(goal[0]), float(goal[1])]},
          "dynamics": ({"order": 1, "input_bound": size / 100} if order == 1 else
                       {"order": 2, "input_bound": size / 100, "velocity_bound": size / 100}),
