@@ -101,6 +101,12 @@ TIEBREAK_TOL = 1e-10
 #: Level of the tie-break's retry when the first QP is infeasible (an LP solver such as CLP
 #: whose optimum is below the exact one by up to its feasibility tolerance).
 TIEBREAK_RETRY_TOL = 1e-8
+#: The tie-break's last attempt (synthesis/solve.py ``_relaxed``): rows that no gains keep
+#: exactly, missed by at most this much of ``1 + |bound|`` (round-off of an equality the
+#: cell's structure demands, on a map far from the origin), are relaxed by the LP answer's
+#: own violation so that the tie-break still picks the gains of least norm. Relative to the
+#: row's bound in the cell's frame; the certificate judges the gains as always.
+RELAX_TOL = 1e-8
 #: A slack above this (relative to the problem's magnitudes) means a constraint fails.
 SLACK_TOL = 1e-9
 #: A row left out of the tie-break QP's working set joins it when the QP's answer violates

@@ -32,6 +32,10 @@ ROOT = Path(__file__).resolve().parents[1]
 #: how far the gains of the same design in other units may be apart (relative to the
 #: cell's largest gain): see assert_same_design
 GAIN_RTOL = 1e-9
+#: the same for second order (not yet 1e-9): its tie-break QPs (qpOASES) fail now and then
+#: on one map and not on the same map in other units, and the retry at a looser level
+#: (synthesis/solve.py, ``tiebroken``) gives gains some 1e-8 apart
+GAIN_RTOL_ORDER2 = 2e-8
 
 
 def scaled(d: dict, s: float, t: float) -> dict:
@@ -75,8 +79,9 @@ def _gains(cell) -> np.ndarray:
 
 def assert_same_design(a: polyplan.Design, b: polyplan.Design, s: float, t: float) -> None:
     """``b`` is ``a``'s map scaled by ``s`` and moved by ``t``: the same design (gains to
-    :data:`GAIN_RTOL` of the cell's largest; the synthesis rounds its frame data to a grid,
-    polyplan/frame.py, so that the solvers see the same floats in any units)."""
+    :data:`GAIN_RTOL` of the cell's largest, :data:`GAIN_RTOL_ORDER2` for second order; the
+    synthesis rounds its frame data to a grid, polyplan/frame.py, so that the solvers see
+    the same floats in any units)."""
     ca, cb = a.controllers.cells, b.controllers.cells
     assert len(ca) == len(cb), f"{len(ca)} cells against {len(cb)}"
     for x, y, kx, ky in zip(ca, cb, a.check.certificates, b.check.certificates, strict=True):
@@ -86,7 +91,8 @@ def assert_same_design(a: polyplan.Design, b: polyplan.Design, s: float, t: floa
         assert kx.certified == ky.certified, (what, kx.failures, ky.failures)
         assert x.status == y.status, what
         gx, gy = _gains(x), _gains(y)
-        assert np.abs(gx - gy).max() <= GAIN_RTOL * max(np.abs(gx).max(), 1e-300), what
+        rtol = GAIN_RTOL if a.order == 1 else GAIN_RTOL_ORDER2
+        assert np.abs(gx - gy).max() <= rtol * max(np.abs(gx).max(), 1e-300), what
         assert y.rho_design / s == pytest.approx(x.rho_design, rel=1e-6, abs=1e-300), what
         mx = np.array([m.margin for m in kx.margins])
         my = np.array([m.margin for m in ky.margins]) / s
@@ -117,11 +123,12 @@ def reference(name: str):
     ("fig2", 1e-6, 0.0), ("fig2", 1e-3, 1e5), ("fig2", 1e6, 0.0),
     ("fig7", 1e-6, 1e5), ("fig7", 1e3, 0.0),
     ("office", 1e-6, 1e5), ("office", 1e6, 0.0),
-    # (fig2-order2 far from the origin is not yet: at 1e3 map sizes its gains are 8e-9 apart,
-    # at 1e5 the tie-break QPs of its goal cell fail, qpOASES and HiGHS, and the LP's gains
-    # are kept, 3e-2 apart)
-    ("fig2-order2", 1e-6, 0.0), ("fig2-order2", 1e-3, 0.0), ("fig2-order2", 1e6, 0.0),
-    ("fig7-order2", 1e-5, 0.0), ("fig7-order2", 1e-6, 1e5), ("fig7-order2", 1e-3, 1e3),
+    ("fig2-order2", 1e-6, 0.0), ("fig2-order2", 1e-3, 1e5), ("fig2-order2", 1e6, 0.0),
+    ("fig2-order2", 1.0, 1e5), ("fig2-order2", 1e3, 1e3),
+    ("fig7-order2", 1e-5, 0.0), ("fig7-order2", 1e-6, 1e5), ("fig7-order2", 1e-3, 1e5),
+    ("apartment-order2", 1.0, 1e3), ("apartment-order2", 1e-3, 1e5),
+    # (not yet: fig2-order2 at 1e-6 moved 1e5 map sizes, whose goal cell 4's tie-break QPs
+    # all fail, so its LP's gains are kept, 3e-2 apart)
 ])
 def test_a_shipped_map_in_other_units_gets_the_same_design(name, s, far):
     d, ref = reference(name)
@@ -142,7 +149,8 @@ def _random_map(data, goal_s, order, s, far):
     size = env.scale
     d = {"name": "random",
          "environment": {"boundary": env.boundary.tolist(),
-                         "holes": [h.vertices.tolist() for h in env.holes]},
+                         "holes": [{"name": f"h{i}", "vertices": h.vertices.tolist()}
+                                   for i, h in enumerate(env.holes)]},
          "objective": {"kind": "stabilize", "goal": [float(goal[0]), float(goal[1])]},
          "dynamics": ({"order": 1, "input_bound": size / 100} if order == 1 else
                       {"order": 2, "input_bound": size / 100, "velocity_bound": size / 100}),
@@ -164,8 +172,6 @@ def _size(d: dict) -> float:
 @settings(max_examples=8, deadline=None)
 def test_a_random_map_in_other_units_gets_the_same_design(data, goal_s, order, e, m, far):
     s = m * 10.0 ** e
-    if order == 2:
-        far = 0.0  # (order 2 far from the origin: gains 2e-8 apart at 100 map sizes, not yet)
     base, other, t = _random_map(data, goal_s, order, s, far)
     try:
         a = polyplan.synthesize(Map.from_dict(base))

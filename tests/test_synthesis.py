@@ -307,10 +307,14 @@ def test_a_tie_break_qpoases_cannot_initialise_is_solved_without_its_round_off()
     A = np.array([[1.0, 1e-15, 0.5], [5e-15, 1.0, -1e-13]])
     qp = LinearProgram(A, np.full(2, -np.inf), np.ones(2), np.zeros(3), np.ones(3), np.zeros(3),
                        3)
-    clean = _without_roundoff(qp)
+    (clean,) = _without_roundoff(qp)
     assert clean.A.tolist() == [[1.0, 0.0, 0.5], [0.0, 1.0, -1e-13]]
     assert clean.pattern.tolist() == (A != 0).tolist()  # the same solver as the QP's own
-    assert _without_roundoff(clean) is None
+    assert _without_roundoff(clean) == []
+    # up to a larger cut-off, one QP per cut-off that zeroes more (1e-14, then 1e-12)
+    first, second = _without_roundoff(qp, 1e-11)
+    assert first.A.tolist() == clean.A.tolist()
+    assert second.A.tolist() == [[1.0, 0.0, 0.5], [0.0, 1.0, 0.0]]
 
 
 def test_a_vertex_a_tenth_of_a_billionth_from_another_keeps_its_lp():

@@ -28,6 +28,7 @@ from ..errors import ConfigError, DesignError
 from ..geometry.polygon import fmt_point
 from ..tolerances import (
     INPUT_ROUNDOFF,
+    RELAX_TOL,
     ROUNDOFF_TOL,
     SLACK_TOL,
     TIEBREAK_RETRY_TOL,
@@ -499,26 +500,42 @@ def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status
             res.ok = False  # a fallback's answer counts only if it keeps every row
         return res
 
+    # The attempts; the first that succeeds is kept. Each is decided by the cell's own
+    # numbers, so the gains do not depend on the other cells.
+    # 1. the QP itself, at the LP's level; then at a looser level (the LP solver's J* is
+    #    below the exact optimum by more than its tolerance).
     tb = attempt(tiebreak_solver, qp, level + tol, False)
-    if not tb.ok:  # the LP solver's J* is below the exact optimum by more than its tolerance
+    if not tb.ok:
         tb = attempt(tiebreak_solver, qp, retry, False)
-    # round-off of exact zeros: ROUNDOFF_TOL, or the round-off the map's own coordinates
-    # carry in the cell's frame when it is larger (a map far from the origin)
+    # 2. the QP without its round-off entries (qpOASES's initialisation fails on some, 1e-17
+    #    to 1e-11 of their row: a landmark minus the certified set's vertex at that landmark,
+    #    where HiGHS drops them), at ever larger cut-offs: ROUNDOFF_TOL, a hundred times more,
+    #    and so on up to the round-off the map's own coordinates carry in the cell's frame (a
+    #    map far from the origin). A cleaned QP's answer counts only if it keeps every row of
+    #    the QP itself.
     fr = prob.frame
     noise = INPUT_ROUNDOFF * float(np.abs(fr.origin).max(initial=0.0)) / fr.unit
-    clean = None if tb.ok else _without_roundoff(qp, max(ROUNDOFF_TOL, 100.0 * noise))
-    if clean is not None:
-        # qpOASES's initialisation fails on round-off entries (some 1e-17: a landmark minus
-        # the certified set's vertex at that landmark) where HiGHS drops them: the QP
-        # without them, a function of the cell alone (serial = parallel)
+    for clean in () if tb.ok else _without_roundoff(qp, max(ROUNDOFF_TOL, 100.0 * noise)):
         tb = attempt(tiebreak_solver, clean, level + tol, True)
+        if tb.ok:
+            break
+    # 3. qpOASES fails now and then on second order's semidefinite QPs (its initialisation,
+    #    its Cholesky or TQ factorisation): HiGHS's QP solver is the second opinion.
     if not tb.ok and tiebreak_solver != "highs":
-        # qpOASES fails now and then on second order's semidefinite QPs (its initialisation,
-        # its Cholesky or TQ factorisation); HiGHS's QP solver is the second opinion before
-        # the gains fall back to the LP's own (not tie-broken)
         tb = attempt("highs", qp, level + tol, True)
         if not tb.ok:
             tb = attempt("highs", qp, retry, True)
+    # 4. rows that no gains keep exactly: the cell's data make an equality that its
+    #    structure demands (a goal cell's certified set through the goal at rest) miss by
+    #    round-off (some 1e-10 of a row, on a map far from the origin), and every QP solver
+    #    calls the QP infeasible. The QP on rows relaxed by the LP answer's own violation,
+    #    when that is round-off (so its answer misses no row by more than the LP's does);
+    #    the certificate judges the gains, as always. Else the gains fall back to the LP's
+    #    own (not tie-broken).
+    if not tb.ok and not np.isfinite(tlp.lba).any():
+        relaxed = _relaxed(qp, (tlp.cost, level + tol), start)
+        if relaxed is not None:
+            tb = attempt(tiebreak_solver, *relaxed, False)
     tb.solver_time = spent
     x = tb.x if tb.ok else out.x
     theta, worst = _tight(prob, x[:prob.layout.size])
@@ -530,15 +547,48 @@ def tiebroken(prob: CellProblem, cache: ConicCache, tiebreak_solver: str, status
                       solver_time, tb.solver_time, violations)
 
 
-def _without_roundoff(qp: LinearProgram, tol: float = ROUNDOFF_TOL) -> LinearProgram | None:
-    """``qp`` with the entries of ``A`` below ``tol`` (default :data:`ROUNDOFF_TOL`) of their
-    row's largest set to zero (the pattern kept), or None if it has none."""
+def _without_roundoff(qp: LinearProgram, cap: float = ROUNDOFF_TOL) -> list[LinearProgram]:
+    """``qp`` with the entries of ``A`` below a cut-off of their row's largest set to zero
+    (the pattern kept), one QP per cut-off ``ROUNDOFF_TOL * 100**k`` below ``cap``, then
+    ``cap``, each that zeroes more entries than the one before (none if no entry is that
+    small)."""
     A = qp.A
-    tiny = (np.abs(A) <= tol * np.abs(A).max(axis=1, keepdims=True)) & (A != 0)
-    if not tiny.any():
+    rel = np.abs(A) / np.maximum(np.abs(A).max(axis=1, keepdims=True), 1e-300)
+    cuts = [ROUNDOFF_TOL]
+    while cuts[-1] * 100.0 < cap:
+        cuts.append(cuts[-1] * 100.0)
+    if cap > cuts[-1]:
+        cuts.append(cap)
+    out, zeroed = [], 0
+    for cut in cuts:
+        tiny = (rel <= cut) & (A != 0)
+        if tiny.sum() > zeroed:
+            zeroed = int(tiny.sum())
+            out.append(LinearProgram(np.where(tiny, 0.0, A), qp.lba, qp.uba, qp.lbx, qp.ubx,
+                                     qp.cost, qp.n_theta,
+                                     A != 0 if qp.pattern is None else qp.pattern | (A != 0)))
+    return out
+
+
+def _relaxed(qp: LinearProgram, extra_row: tuple[np.ndarray, float],
+             x0: np.ndarray) -> tuple[LinearProgram, float] | None:
+    """``qp`` with every row ``a x <= b`` relaxed to ``a x <= b + v (1 + |b|)``, and the
+    objective's level ``extra_row`` alike, where ``v`` is the largest relative violation of
+    the LP's answer ``x0`` (kept within the bounds); None when ``v`` is zero or more than
+    :data:`RELAX_TOL` (not round-off: it would not explain the QP's failure). ``x0`` keeps
+    the relaxed QP, so it is feasible."""
+    A, uba = qp.A, qp.uba
+    if A.shape[1] != len(x0):
         return None
-    return LinearProgram(np.where(tiny, 0.0, A), qp.lba, qp.uba, qp.lbx, qp.ubx, qp.cost,
-                         qp.n_theta, A != 0 if qp.pattern is None else qp.pattern | (A != 0))
+    x0 = np.clip(x0, qp.lbx, qp.ubx)
+    cost, lvl = extra_row
+    scale = 1.0 + np.abs(uba)
+    v = max(float(np.max((A @ x0 - uba) / scale, initial=0.0)),
+            (float(cost @ x0) - lvl) / (1.0 + abs(lvl)))
+    if not 0.0 < v <= RELAX_TOL:
+        return None
+    return (LinearProgram(A, qp.lba, uba + v * scale, qp.lbx, qp.ubx, qp.cost,
+                          qp.n_theta, qp.pattern), lvl + v * (1.0 + abs(lvl)))
 
 
 def _tiebreak_qp(cache: ConicCache, plugin: str, qp: LinearProgram, hess: np.ndarray,
