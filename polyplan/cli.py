@@ -138,9 +138,12 @@ def validate(map_file: Path, quiet: bool, verbose: bool) -> None:
     from .config import describe, load_map
 
     try:
-        text = describe(load_map(map_file, allow_geometry_outside=_geometry_outside()))
+        cfg = load_map(map_file, allow_geometry_outside=_geometry_outside())
+        text = describe(cfg)
         if _level():
             click.echo(text)
+            for note in cfg.environment.notes:
+                click.echo(f"note: {note}")
     except PolyplanError as err:
         _fail(err)
 

@@ -232,17 +232,34 @@ class HoleSpec(_Strict):
     vertices: Points
 
 
+_OCCUPANCY_KEYS = ("simplify", "min_obstacle_area")
+
+
 class EnvironmentSpec(_Strict):
     boundary: Points | None = None
     holes: List(HoleSpec) = []
     geometry: Str | None = None
+    #: a ROS map_server YAML (occupancy grid), relative to the map file's folder
+    occupancy: Str | None = None
+    #: occupancy only: the simplification tolerance (map units; default one pixel)
+    simplify: NonNegative | None = None
+    #: occupancy only: holes of smaller area are sensor noise (default 4 pixels' area)
+    min_obstacle_area: NonNegative | None = None
 
     @model_validator(mode="after")
     def _one_source(self) -> EnvironmentSpec:
-        if (self.boundary is None) == (self.geometry is None):
-            raise ValueError("give either 'boundary' (with optional 'holes') or 'geometry'")
-        if self.geometry is not None and self.holes:
-            raise ValueError("'holes' cannot be combined with 'geometry' (the file holds them)")
+        sources = [k for k in ("boundary", "geometry", "occupancy") if getattr(self, k) is not None]
+        if len(sources) != 1:
+            raise ValueError("give exactly one of 'boundary' (with optional 'holes'), "
+                             "'geometry' or 'occupancy'"
+                             + (f" (got {', '.join(sources)})" if sources else ""))
+        for key in ("geometry", "occupancy"):
+            if getattr(self, key) is not None and self.holes:
+                raise ValueError(f"'holes' cannot be combined with '{key}' (the file holds them)")
+        if self.occupancy is None:
+            for key in _OCCUPANCY_KEYS:
+                if getattr(self, key) is not None:
+                    raise ValueError(f"'{key}' is only used with 'occupancy'")
         names = [h.name for h in self.holes if h.name is not None]
         for n in names:
             if not is_name(n):
@@ -251,6 +268,39 @@ class EnvironmentSpec(_Strict):
         dup = {n for n in names if n in seen or seen.add(n)}  # linear: maps have 10,000s
         if dup:
             raise ValueError(f"hole names must be unique; repeated: {', '.join(sorted(dup))}")
+        return self
+
+
+def _negate(x: Any) -> Any:
+    """map_server's ``negate``: 0 or 1 (``true`` / ``false`` too, as YAML writes them)."""
+    if x not in (0, 1) or isinstance(x, float):
+        raise ValueError(f"must be 0 or 1, got {_clip(x)}")
+    return int(x)
+
+
+Threshold = Annotated[Number, Field(ge=0, le=1)]
+Pose = Annotated[tuple[Number, Number, Number], BeforeValidator(_list_or_tuple)]
+
+
+class OccupancyFileSpec(_Strict):
+    """A ROS ``map_server`` map YAML (``environment.occupancy``; ``polyplan/occupancy.py``)."""
+
+    #: the image (PGM or PNG), relative to the YAML's folder
+    image: Str
+    #: map units per pixel
+    resolution: Positive
+    #: the pose [x, y, yaw] (yaw in radians, counter-clockwise) of the lower-left pixel
+    origin: Pose
+    negate: Annotated[Any, BeforeValidator(_negate)] = 0
+    occupied_thresh: Threshold = 0.65
+    free_thresh: Threshold = 0.196
+    mode: Literal["trinary", "scale", "raw"] = "trinary"
+
+    @model_validator(mode="after")
+    def _thresholds(self) -> OccupancyFileSpec:
+        if not self.free_thresh < self.occupied_thresh:
+            raise _PathError(("free_thresh",), f"must be below occupied_thresh "
+                             f"({self.occupied_thresh:g}), got {self.free_thresh:g}")
         return self
 
 
@@ -1275,9 +1325,69 @@ def _load_geometry_file(base: Path, rel: str, allow_outside: bool = False):
     return load_geometry(base, rel, allow_outside=allow_outside)
 
 
+def _keep_point(spec: MapSpec):
+    """The point whose free component an occupancy map keeps: the goal, or the first
+    patrol waypoint (``None``: the largest component)."""
+    obj = spec.objective
+    if obj.kind == "stabilize":
+        return obj.goal
+    return obj.waypoints[0] if obj.waypoints else None
+
+
+def _occupancy(spec: MapSpec, base: Path, allow_outside: bool):
+    """``environment.occupancy``: the map_server YAML and its image -> the kept free
+    component as rings, its notes and the grid's backdrop (see :mod:`polyplan.occupancy`)."""
+    from . import occupancy
+    from .geofile import resolve
+
+    env_spec = spec.environment
+    rel = env_spec.occupancy
+    where = "environment.occupancy"
+    try:
+        import rasterio.features  # noqa: F401
+    except ImportError:
+        raise ConfigError("reading occupancy grids needs the rasterio package (pip install "
+                          "'polyplan[occupancy]')", where=where) from None
+    yaml_path = resolve(base, rel, allow_outside=allow_outside, where=where,
+                        suffixes=(".yaml", ".yml"), what="an occupancy map")
+    meta_where = f"{where} ({rel})"
+    meta = load_model(OccupancyFileSpec, meta_where, path=yaml_path,
+                      not_mapping="a map_server YAML is a mapping with keys image, resolution, "
+                                  "origin, ...")
+    image = resolve(yaml_path.parent, meta.image, allow_outside=allow_outside,
+                    where=f"{meta_where}: image", suffixes=occupancy.IMAGE_SUFFIXES,
+                    what="an occupancy image", max_bytes=occupancy.MAX_IMAGE_BYTES)
+    try:
+        grid = occupancy.read_grid(meta, yaml_path, image)
+    except ConfigError as err:
+        raise err.located(meta_where) from None
+    obj = spec.objective
+    if obj.kind == "stabilize":
+        occupancy.check_point(grid, obj.goal, "objective.goal")
+    for i, w in enumerate(obj.waypoints or [] if obj.kind == "patrol" else []):
+        occupancy.check_point(grid, w, f"objective.waypoints[{i}]")
+    for i, s in enumerate(spec.simulation.starts):
+        occupancy.check_point(grid, s, f"simulation.starts[{i}]")
+    res = meta.resolution
+    tol = res if env_spec.simplify is None else env_spec.simplify
+    min_hole = 4 * res * res if env_spec.min_obstacle_area is None else env_spec.min_obstacle_area
+    free = occupancy.free_space(grid, simplify=tol, min_obstacle_area=min_hole,
+                                keep=_keep_point(spec), min_area=25 * res * res)
+    poly = free.polygon
+    b = RingInput(f"{where} ({rel}) free space", np.asarray(poly.exterior.coords))
+    holes = [RingInput(f"{where} ({rel}) obstacle {i}", np.asarray(r.coords), f"hole{i}")
+             for i, r in enumerate(poly.interiors)]
+    return b, holes, free.notes, grid.backdrop()
+
+
 def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False) -> Environment:
     env_spec = spec.environment
-    if env_spec.geometry is not None:
+    notes: list[str] = []
+    backdrop = None
+    if env_spec.occupancy is not None:
+        b, holes, occ_notes, backdrop = _occupancy(spec, base, allow_geometry_outside)
+        notes.extend(occ_notes)
+    elif env_spec.geometry is not None:
         geo = _load_geometry_file(base, env_spec.geometry, allow_geometry_outside)
         src = f"environment.geometry ({env_spec.geometry})"
         b = RingInput(f"{src} {geo.boundary.where}", geo.boundary.vertices)
@@ -1295,8 +1405,14 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
         from .geometry.robot import inflate
 
         goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
-        shrunk, original = inflate(env, r, keep=goal)
+        if goal is None and env_spec.occupancy is not None:
+            goal = _keep_point(spec)
+        # the part that holds the goal is taken after the erosion (a gap narrower than
+        # the robot does not connect it to anything)
+        shrunk, original = inflate(env, r, keep=goal, notes=notes)
         env = dataclasses.replace(shrunk, original=original, radius=r)
+    if notes or backdrop is not None:
+        env = dataclasses.replace(env, notes=tuple(notes), backdrop=backdrop)
     return env
 
 

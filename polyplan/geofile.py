@@ -77,8 +77,10 @@ class _Fail(Exception):
 
 
 def resolve(base: Path, rel: str, *, allow_outside: bool = False,
-            where: str = "environment.geometry") -> Path:
-    """The real path of geometry file ``rel`` of a map in folder ``base``."""
+            where: str = "environment.geometry", suffixes: tuple[str, ...] = SUFFIXES,
+            what: str = "a geometry file", max_bytes: int = MAX_BYTES) -> Path:
+    """The real path of geometry file ``rel`` of a map in folder ``base`` (or of another
+    file a map names: an occupancy map and its image, with their ``suffixes``)."""
     def fail(msg: str) -> ConfigError:
         return ConfigError(f"'{rel}': {msg}", where=where)
 
@@ -86,7 +88,7 @@ def resolve(base: Path, rel: str, *, allow_outside: bool = False,
         raise ConfigError("empty file name", where=where)
     outside_hint = " (allow_geometry_outside / --allow-geometry-outside allows it)"
     if Path(rel).is_absolute() and not allow_outside:
-        raise fail("an absolute path; a geometry file is named relative to the map "
+        raise fail(f"an absolute path; {what} is named relative to the map "
                    f"file's folder{outside_hint}")
     try:
         path = (base / rel).resolve(strict=True)
@@ -107,10 +109,10 @@ def resolve(base: Path, rel: str, *, allow_outside: bool = False,
     if not path.is_file():
         raise fail("not a regular file")
     size = path.stat().st_size
-    if size > MAX_BYTES:
-        raise fail(f"{size} bytes; the limit for a geometry file is {MAX_BYTES} bytes")
-    if path.suffix.lower() not in SUFFIXES:
-        raise fail(f"unknown format '{path.suffix}' (known: {', '.join(SUFFIXES)})")
+    if size > max_bytes:
+        raise fail(f"{size} bytes; the limit for {what} is {max_bytes} bytes")
+    if path.suffix.lower() not in suffixes:
+        raise fail(f"unknown format '{path.suffix}' (known: {', '.join(suffixes)})")
     return path
 
 

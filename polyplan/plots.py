@@ -153,8 +153,25 @@ def _frame(ax, lo, hi) -> None:
     ax.set_ylim(lo[1], hi[1])
 
 
+def _backdrop(ax, env: Environment) -> None:
+    """An occupancy map's grid image (``env.backdrop``, decimated when read) under
+    everything, placed in world coordinates by its origin and yaw: one image artist."""
+    bd = env.backdrop
+    if bd is None:
+        return
+    from matplotlib.transforms import Affine2D
+
+    x0, y0, yaw = bd.origin
+    im = ax.imshow(bd.array(), cmap="gray", vmin=0, vmax=255, origin="upper",
+                   extent=(0.0, bd.width, 0.0, bd.height), interpolation="nearest",
+                   zorder=0)
+    im.set_transform(Affine2D().rotate(yaw).translate(x0, y0) + ax.transData)
+
+
 def _map_axes(ax, env: Environment, lo, hi) -> None:
-    """:func:`_frame`, the boundary (one line) and the holes (one collection)."""
+    """:func:`_frame`, the boundary (one line) and the holes (one collection); an
+    occupancy map's grid image under them."""
+    _backdrop(ax, env)
     _frame(ax, lo, hi)
     ring = np.vstack([env.boundary, env.boundary[:1]])
     ax.plot(ring[:, 0], ring[:, 1], color="black", lw=1.8, zorder=4)

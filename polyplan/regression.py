@@ -32,7 +32,8 @@ _TIMINGS = ("stats", "solve_time_s", "solver_time_s", "tiebreak_time_s")
 
 
 def map_files() -> list[Path]:
-    return sorted((ROOT / "maps").rglob("*.yaml"))
+    # maps/grids/ holds occupancy grids (map_server YAMLs and images), not maps
+    return sorted(p for p in (ROOT / "maps").rglob("*.yaml") if "grids" not in p.parts)
 
 
 def synthesize_map(cfg: MapConfig):

@@ -328,4 +328,5 @@ def decomposition_summary(name: str, env, dec) -> str:
         f"| {q['cells']} | {len(dec.vertices)} | {q['wall_points']} | {_f(q['min_angle_deg'])} "
         f"| {_f(q['median_min_angle_deg'])} | {q['cells_below_5_deg']} "
         f"| {_f(q['max_aspect_ratio'])} | {q['reflex_vertices']} | {_f(per)} "
-        f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", ""])
+        f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", "",
+        *(["## The map as read", "", *(f"- {n}" for n in env.notes), ""] if env.notes else [])])

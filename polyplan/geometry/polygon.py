@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import shapely
@@ -48,6 +49,11 @@ class Environment:
     #: with ``robot.radius``: the free space as drawn in the map, before it was shrunk
     original: Polygon | None = None
     radius: float = 0.0  # robot.radius
+    #: what reading the map dropped or changed, one line each (occupancy grids, the
+    #: robot's radius): ``validate`` and ``run`` print them, the decompose summary lists them
+    notes: tuple[str, ...] = ()
+    #: an occupancy map's grid image, drawn under the cells (``polyplan.occupancy.Backdrop``)
+    backdrop: Any = None
 
     @property
     def tol(self) -> float:

@@ -27,12 +27,15 @@ def _parts(geom) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
 
 
-def inflate(env: Environment, radius: float, keep=None) -> tuple[Environment, Polygon]:
+def inflate(env: Environment, radius: float, keep=None,
+            notes: list[str] | None = None) -> tuple[Environment, Polygon]:
     """The free space of a robot of ``radius``, and the original free space (for figures).
 
     ``keep``: a point (the goal) whose part is kept when the shrunk space falls apart; by
-    default the largest part. Holes keep their names; holes that grew into each other take
-    their names joined with ``-`` (``a-b``); a hole that grew into the wall is gone."""
+    default the largest part. The part is chosen *after* the shrinking, so a gap narrower
+    than the robot never joins it to another one. Holes keep their names; holes that grew
+    into each other take their names joined with ``-`` (``a-b``); a hole that grew into the
+    wall is gone. ``notes``: a line saying what was dropped is appended to it."""
     original = env.polygon
     shrunk = original.buffer(-radius, join_style="mitre", mitre_limit=5.0)
     parts = _parts(shrunk)
@@ -53,6 +56,12 @@ def inflate(env: Environment, radius: float, keep=None) -> tuple[Environment, Po
             part = max(parts, key=lambda g: g.area)
     else:
         part = parts[0]
+    if notes is not None:
+        dropped = [g for g in parts if g is not part]
+        notes.append(f"robot.radius {fmt_num(radius)}: the free space of the robot's centre "
+                     f"has area {part.area:.6g}; {len(dropped)} part(s) of area "
+                     f"{sum(g.area for g in dropped):.6g} cut off by gaps narrower than the "
+                     "robot dropped")
     part = shapely.set_precision(part, 0.0)
     boundary = RingInput(f"{where} (the boundary shrunk by {fmt_num(radius)})",
                          np.asarray(part.exterior.coords)[:-1])

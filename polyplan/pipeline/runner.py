@@ -88,6 +88,8 @@ def run(cfg: MapConfig, out: str | Path = "artifacts", stages: list[str] | None 
     io.inside(out, root)
     if echo is not None and cfg.name_note:
         echo(f"note: {cfg.name_note}")
+    for note in cfg.environment.notes if echo is not None else ():
+        echo(f"note: {note}")
     with io.locked(root, echo):
         return _run_locked(cfg, out, root, order, settings, force, echo, ctx)
 
