@@ -78,7 +78,7 @@ class _Fail(Exception):
 
 def resolve(base: Path, rel: str, *, allow_outside: bool = False,
             where: str = "environment.geometry", suffixes: tuple[str, ...] = SUFFIXES,
-            what: str = "a geometry file", max_bytes: int = MAX_BYTES) -> Path:
+            what: str = "a geometry file", max_bytes: int | None = None) -> Path:
     """The real path of geometry file ``rel`` of a map in folder ``base`` (or of another
     file a map names: an occupancy map and its image, with their ``suffixes``)."""
     def fail(msg: str) -> ConfigError:
@@ -109,6 +109,7 @@ def resolve(base: Path, rel: str, *, allow_outside: bool = False,
     if not path.is_file():
         raise fail("not a regular file")
     size = path.stat().st_size
+    max_bytes = MAX_BYTES if max_bytes is None else max_bytes
     if size > max_bytes:
         raise fail(f"{size} bytes; the limit for {what} is {max_bytes} bytes")
     if path.suffix.lower() not in suffixes:
