@@ -17,8 +17,9 @@ as the occupancy in percent (0 free ... 100 occupied, above 100 unknown: 255 is 
 exactly along the pixel edges by rasterio's ``features.shapes`` (4-connected, in world
 coordinates through the grid's affine transform). Then (:func:`free_space`):
 
-1. holes (occupied or unknown regions enclosed by free pixels) of area below
-   ``min_obstacle_area`` are dropped (sensor noise);
+1. obstacles (8-connected groups of occupied or unknown pixels that do not touch the
+   grid's edge: the holes of the free space) of area below ``min_obstacle_area`` are made
+   free (sensor noise);
 2. the free component that holds the keep point (the goal, the first patrol waypoint;
    the largest otherwise) is kept, the others are dropped and reported;
 3. it is simplified conservatively (:func:`simplify_inside`): the result lies inside the
@@ -50,6 +51,9 @@ MAX_IMAGE_BYTES = 256 * 1024 * 1024
 #: Longest side of the grid image kept for the figures (a larger one is decimated).
 BACKDROP_PIXELS = 1200
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+#: The simplification's shrink and Douglas-Peucker tolerance, as fractions of ``simplify``
+#: (:func:`simplify_inside`: DP < SHRINK, sqrt(2) SHRINK + DP <= 1).
+SHRINK, DP = 0.42, 0.38
 _LABELS = {FREE: "free", OCCUPIED: "occupied", UNKNOWN: "unknown"}
 
 
@@ -203,13 +207,34 @@ def check_point(grid: Grid, point, where: str) -> None:
 # -------------------------------------------------------------------- the polygons
 
 
-def polygonize(grid: Grid) -> list:
-    """The free pixels as shapely polygons with holes, exact along the pixel edges, in
-    world coordinates (rasterio ``features.shapes``, 4-connected)."""
+def drop_small_obstacles(free: np.ndarray, min_pixels: float) -> tuple[np.ndarray, int, int]:
+    """``free`` with every obstacle of fewer than ``min_pixels`` pixels made free: an
+    obstacle is a connected group of pixels that are not free (8-connected: the holes of
+    the 4-connected free space) that does not touch the grid's edge. Also: how many were
+    dropped, and their pixels (scipy ``ndimage.label``)."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(~free, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return free, 0, 0
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    small = sizes < min_pixels
+    small[0] = False
+    edge = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    small[edge] = False
+    if not small.any():
+        return free, 0, 0
+    return free | small[labels], int(small.sum()), int(sizes[small].sum())
+
+
+def polygonize(grid: Grid, free: np.ndarray | None = None) -> list:
+    """The free pixels (``free``, default: the grid's) as shapely polygons with holes,
+    exact along the pixel edges, in world coordinates (rasterio ``features.shapes``,
+    4-connected)."""
     from rasterio import features
     from shapely.geometry import Polygon
 
-    free = grid.labels == FREE
+    free = grid.labels == FREE if free is None else free
     if not free.any():
         return []
     shapes = features.shapes(free.view(np.uint8), mask=free, connectivity=4,
@@ -217,48 +242,35 @@ def polygonize(grid: Grid) -> list:
     return [Polygon(g["coordinates"][0], g["coordinates"][1:]) for g, _ in shapes]
 
 
-def drop_small_holes(polys: list, min_area: float) -> tuple[list, int, float]:
-    """The polygons without holes of area below ``min_area``; how many, and their area."""
-    from shapely.geometry import Polygon
-
-    out, n, area = [], 0, 0.0
-    for p in polys:
-        keep = []
-        for ring in p.interiors:
-            a = Polygon(ring).area
-            if a < min_area:
-                n, area = n + 1, area + a
-            else:
-                keep.append(ring)
-        out.append(p if len(keep) == len(p.interiors) else Polygon(p.exterior, keep))
-    return out, n, area
-
-
 def simplify_inside(free, tol: float, keep=None):
-    """``free`` simplified: inside ``free`` and holding every point farther than ``tol``
-    from its boundary.
+    """``free`` (a polygon of pixels: every corner a right angle) simplified: inside
+    ``free`` and holding every point farther than ``tol`` from its boundary.
 
-    ``free`` is shrunk by ``tol / 2`` (round joins), simplified with tolerance ``tol / 2``
-    (Douglas-Peucker, topology kept: each new edge lies within ``tol / 2`` of the old
-    boundary, which moves the shrunk walls back out by at most ``tol / 2``, so the
-    result lies in ``free`` up to round-off, and holds ``free`` shrunk by ``tol``), then
-    cut with ``free`` itself, so that no part of it leaves the free pixels. The part that
-    holds ``keep`` is returned (the largest without ``keep``; ``None`` if nothing is left)."""
+    ``free`` is shrunk by ``e = 0.42 tol`` with mitred corners (for right-angled corners:
+    the walls grow by a square of half-side ``e``, so every point left is at least ``e``
+    from a wall, and none is dropped that is farther than ``sqrt(2) e`` from one);
+    simplified by Douglas-Peucker with tolerance ``d = 0.38 tol`` (each new edge lies
+    within ``d < e`` of the shrunk boundary, so the result stays inside ``free``); made
+    valid; and cut with ``free`` itself should any part still leave the free pixels
+    (round-off, a collapsed ring). So no wall moves out of an obstacle, and every point
+    farther than ``sqrt(2) e + d = 0.974 tol`` from a wall stays. The part that holds
+    ``keep`` is returned (the largest without ``keep``; ``None`` if nothing is left)."""
     import shapely
     from shapely.geometry import Point
 
     if tol <= 0:
         return free
-    inner = free.buffer(-tol / 2, quad_segs=2)
-    inner = shapely.simplify(inner, tol / 2, preserve_topology=True)
-    out = shapely.make_valid(shapely.intersection(inner, free))
+    inner = free.buffer(-SHRINK * tol, join_style="mitre", mitre_limit=2.0)
+    out = shapely.make_valid(shapely.simplify(inner, DP * tol, preserve_topology=False))
+    shapely.prepare(free)
+    if not free.contains(out):
+        out = shapely.make_valid(shapely.intersection(out, free))
     parts = [g for g in getattr(out, "geoms", [out]) if g.geom_type == "Polygon" and not g.is_empty]
     if not parts:
         return None
     if keep is not None:
         p = Point(keep)
-        near = min(parts, key=lambda g: g.distance(p))
-        return near
+        return min(parts, key=lambda g: g.distance(p))
     return max(parts, key=lambda g: g.area)
 
 
@@ -275,10 +287,13 @@ def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
     """The free component of the grid for the map (module docstring, steps 1-3)."""
     from shapely.geometry import Point
 
-    polys = polygonize(grid)
-    if not polys:
+    free = grid.labels == FREE
+    if not free.any():
         raise GeometryError(f"'{grid.image}' has no free pixel", where="environment.occupancy")
-    polys, n_small, small_area = drop_small_holes(polys, min_obstacle_area)
+    free, n_small, small_pixels = drop_small_obstacles(
+        free, min_obstacle_area / grid.resolution ** 2)
+    small_area = small_pixels * grid.resolution ** 2
+    polys = polygonize(grid, free)
     total = sum(p.area for p in polys)
     if keep is not None:
         p = Point(keep)

@@ -27,7 +27,7 @@ pytest.importorskip("rasterio")
 ROOT = Path(__file__).resolve().parents[1]
 FREE, OCC, UNK = 0, 1, 2  # labels of the tests' grids
 GREY = {FREE: 254, OCC: 0, UNK: 205}  # map_saver's grey levels
-SETTINGS = settings(max_examples=12, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
 
@@ -199,12 +199,13 @@ def test_simplification_keeps_walls_within_the_tolerance(tmp_path):
     labels = _rasterize(local, rows, rows, res)
     _grid_yaml(tmp_path, _write_image(tmp_path / "grid", _grey(labels), "p5"), res)
     free = _pixels(labels == FREE, res)
-    for tol in (0.1, 0.3):
+    for tol in (0.05, 0.1, 0.2, 0.3):
         cfg = load_map(_map(tmp_path, (6.0, 6.0), env_extra=f", simplify: {tol}"))
         got = cfg.environment.polygon
         assert free.buffer(1e-9).contains(got)
         assert got.buffer(1e-9).contains(free.buffer(-tol, quad_segs=16))
-        assert len(cfg.environment.boundary) < 0.5 * len(free.exterior.coords)
+        if tol >= 0.2:  # two pixels straighten a staircase; one pixel cannot (map-format.md)
+            assert len(cfg.environment.boundary) < 0.5 * len(free.exterior.coords)
 
 
 # ------------------------------------------------------------------------ noise
