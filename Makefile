@@ -7,7 +7,7 @@ OUT    ?= artifacts
 PIPELINE ?= pipelines/default.yaml
 STAMP  := $(VENV)/.installed
 
-.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures bench-pipeline bench-check regen-gains validate-maps clean help
+.PHONY: pipeline paper test lint bench-decompose bench-synthesize bench-simulate bench-falsify bench-refine bench-realworld bench-figures bench-pipeline bench-check bench-occupancy regen-gains validate-maps clean help
 
 help:
 	@echo "make pipeline [MAP=maps/<name>.yaml] [OUT=artifacts]  run the default pipeline on a map"
@@ -24,6 +24,7 @@ help:
 	@echo "make bench-figures                                    figures benchmark table (~1k, ~10k cells)"
 	@echo "make bench-pipeline                                   end-to-end CLI times per stage (~1k to ~30k cells)"
 	@echo "make bench-check                                      the check stage by parts on stored halls (~1k, ~6k cells)"
+	@echo "make bench-occupancy                                  occupancy grids (2000 x 2000 pixels) -> polygons, against the contour call"
 	@echo "make regen-gains                                      rewrite tests/regression/*/controllers.json"
 	@echo "make clean                                            remove artifacts/ and .venv/"
 
@@ -49,6 +50,9 @@ lint: $(STAMP)
 
 validate-maps: $(STAMP)
 	@for m in maps/*.yaml; do $(BIN)/polyplan validate $$m || exit 2; done
+
+bench-occupancy: $(STAMP)
+	$(BIN)/python benchmarks/occupancy.py
 
 bench-decompose: $(STAMP)
 	$(BIN)/python benchmarks/decompose.py

@@ -3,7 +3,7 @@ free space's polygons, against the contour call itself.
 
     .venv/bin/python benchmarks/occupancy.py [--quick]
 
-Each grid is a warehouse floor (walls, 400 shelves, an unknown margin) drawn with
+Each grid is a warehouse floor (walls, 360 shelves, an unknown margin) drawn with
 rasterio's ``rasterize``: axis-aligned; the same building turned by 30 degrees in the grid
 (every wall a staircase of pixels, the hard case for the simplification); and the
 axis-aligned one with 0.5% noise pixels (20,000 specks). The stages are those of
