@@ -96,14 +96,21 @@ class Grid:
 
     def pixel_of(self, point) -> tuple[int, int] | None:
         """The (row, column) of the pixel holding ``point``, ``None`` outside the grid."""
-        col, row = ~self.transform * (float(point[0]), float(point[1]))
+        x0, y0, yaw = self.origin
+        dx, dy = float(point[0]) - x0, float(point[1]) - y0
+        c, s = math.cos(yaw), math.sin(yaw)
+        u, v = c * dx + s * dy, -s * dx + c * dy  # grid-local, from the lower-left corner
         rows, cols = self.labels.shape
+        col, row = u / self.resolution, rows - v / self.resolution
         if not (0 <= row < rows and 0 <= col < cols):
             return None
         return int(row), int(col)
 
     def centre(self, row: int, col: int) -> tuple[float, float]:
-        return self.transform * (col + 0.5, row + 0.5)
+        x0, y0, yaw = self.origin
+        u, v = (col + 0.5) * self.resolution, (self.labels.shape[0] - row - 0.5) * self.resolution
+        c, s = math.cos(yaw), math.sin(yaw)
+        return (x0 + c * u - s * v, y0 + s * u + c * v)
 
     def backdrop(self) -> Backdrop:
         step = max(1, math.ceil(max(self.grey.shape) / BACKDROP_PIXELS))
