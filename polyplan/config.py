@@ -1198,7 +1198,7 @@ def _tuple_words(tp: Any) -> str:
     if args and args[-1] is Ellipsis:
         return "expected a list of numbers"
     if _is_numbers(tp):
-        return "a point is [x, y]"
+        return "a pose is [x, y, yaw]" if len(args) == 3 else "a point is [x, y]"
     return "a matrix is [[a, b], [c, d]]"
 
 

@@ -396,6 +396,12 @@ def _bad_cases(folder: Path):
                   ["grid.yaml): free_thresh", "must be below occupied_thresh"]))
     cases.append(("negate", variant("f", grid_text=g + "negate: 2\n"),
                   ["grid.yaml): negate", "must be 0 or 1"]))
+    cases.append(("origin", variant("f2", grid_text=g.replace("[0, 0, 0]", "[0, 0]")),
+                  ["grid.yaml): origin", "a pose is [x, y, yaw], got [0, 0]"]))
+    cases.append(("unknown key", variant("f3", grid_text=g + "negat: 1\n"),
+                  ["grid.yaml)", "unknown key 'negat'", "did you mean 'negate'?"]))
+    cases.append(("no resolution", variant("f4", grid_text=g.replace("resolution: 0.1\n", "")),
+                  ["grid.yaml): resolution", "missing required key"]))
     cases.append(("occupied goal", variant("g", goal=(2.55, 3.15)),
                   ["objective.goal", "occupied pixel (row 18, column 25", "(2.55, 3.15)"]))
     cases.append(("unknown goal", variant("h", goal=(5.35, 1.55)),
