@@ -341,6 +341,9 @@ def _hole_handle(env: Environment) -> list:
     if env.original is not None:
         out += [Patch(facecolor="#bbbbbb", edgecolor="#555555", label="obstacle as drawn"),
                 Line2D([], [], color="#555555", ls="--", label="wall as drawn")]
+    if env.backdrop is not None:
+        out += [Patch(facecolor="black", label="grid: occupied"),
+                Patch(facecolor="#cdcdcd", label="grid: unknown (not free)")]
     return out
 
 

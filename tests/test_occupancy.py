@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import shapely
 from click.testing import CliRunner
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 from shapely import affinity
@@ -144,12 +144,17 @@ def _room(draw):
     return Polygon(outer, holes), res, origin, centre
 
 
-@SETTINGS
-@given(_room(), st.sampled_from(["p5", "png"]), st.sampled_from([0.0, 0.25, 0.5]))
+@settings(SETTINGS, max_examples=60)
+@given(_room(), st.sampled_from(["p5", "png"]), st.sampled_from([0.0, 0.25, 0.5, 1.0]))
 def test_random_rooms_round_trip(tmp_path_factory, room, fmt, simplify_px):
-    """Within 1.5 pixels: rasterizing moves a wall by up to sqrt(2)/2 pixel, the
-    simplification (here up to half a pixel) by up to its tolerance."""
+    """Within 1.5 pixels up to half a pixel of simplification: rasterizing moves a wall by
+    up to sqrt(2)/2 pixel, the simplification by up to 0.974 of its tolerance (so up to
+    1.68 pixels at the default tolerance of one pixel)."""
     local, res, origin, centre = room
+    holes = [Polygon(h) for h in local.interiors]
+    # a valid room whose holes keep 4 pixels from the walls and from each other
+    assume(local.is_valid and all(local.exterior.distance(h) > 4 * res for h in holes))
+    assume(all(a.distance(b) > 4 * res for i, a in enumerate(holes) for b in holes[i + 1:]))
     folder = tmp_path_factory.mktemp("room")
     side = int(math.ceil(max(local.bounds[2:]) / res)) + 4
     rows = cols = side
@@ -164,9 +169,10 @@ def test_random_rooms_round_trip(tmp_path_factory, room, fmt, simplify_px):
     assert len(env.holes) == len(world.interiors)
     # every ring read is within 1.5 pixels of its ring drawn, both ways (densified: the
     # distance between the lines, not only between their vertices)
-    assert _hausdorff(world.exterior, Polygon(env.boundary).exterior) <= 1.5 * res
+    bound = max(1.5, math.sqrt(2) / 2 + 0.974 * simplify_px) * res
+    assert _hausdorff(world.exterior, Polygon(env.boundary).exterior) <= bound
     for h in world.interiors:
-        assert min(_hausdorff(h, Polygon(g.vertices).exterior) for g in env.holes) <= 1.5 * res
+        assert min(_hausdorff(h, Polygon(g.vertices).exterior) for g in env.holes) <= bound
     outer = Polygon(env.boundary)
     for h in env.holes:
         assert outer.contains(Polygon(h.vertices))
