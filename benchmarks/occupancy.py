@@ -6,7 +6,8 @@ free space's polygons, against the contour call itself.
 Each grid is a warehouse floor (walls, 360 shelves, an unknown margin) drawn with
 rasterio's ``rasterize``: axis-aligned; the same building turned by 30 degrees in the grid
 (every wall a staircase of pixels, the hard case for the simplification); and the
-axis-aligned one with 0.5% noise pixels (20,000 specks). The stages are those of
+axis-aligned one with 0.5% noise pixels (20,000 specks); the turned one again with a
+tolerance of two pixels (which straightens the staircases). The stages are those of
 ``polyplan/occupancy.py``: classify (map_server's thresholds), the contour call
 (``rasterio.features.shapes``), shapely polygons, small holes dropped, the goal's
 component, the conservative simplification. Aims: grid -> polygons (everything after
@@ -63,7 +64,7 @@ def grid(turn_deg: float, noise: float, seed: int = 0) -> tuple[occ.Grid, tuple]
     return occ.Grid(labels, RES, (0.0, 0.0, 0.0), "bench", grey), goal, grey
 
 
-def run(turn_deg: float, noise: float, repeat: int) -> dict:
+def run(turn_deg: float, noise: float, repeat: int, simplify_px: float = 1.0) -> dict:
     best: dict[str, float] = {}
     out = {}
     g, goal, grey = grid(turn_deg, noise)
@@ -80,7 +81,8 @@ def run(turn_deg: float, noise: float, repeat: int) -> dict:
                                       transform=gg.transform))
         t["contours"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = occ.free_space(gg, simplify=RES, min_obstacle_area=4 * RES * RES, keep=goal,
+        res = occ.free_space(gg, simplify=simplify_px * RES, min_obstacle_area=4 * RES * RES,
+                             keep=goal,
                              min_area=25 * RES * RES)
         t["free_space"] = time.perf_counter() - t0  # polygonize (the contour call again) + rest
         for k, v in t.items():
@@ -99,16 +101,18 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="one repetition")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else 3
-    cases = [("warehouse, axis-aligned", 0.0, 0.0), ("warehouse turned 30 deg", 30.0, 0.0),
-             ("axis-aligned + 0.5% noise", 0.0, 0.005)]
+    cases = [("warehouse, axis-aligned", 0.0, 0.0, 1.0),
+             ("warehouse turned 30 deg", 30.0, 0.0, 1.0),
+             ("turned 30 deg, simplify 2 px", 30.0, 0.0, 2.0),
+             ("axis-aligned + 0.5% noise", 0.0, 0.005, 1.0)]
     print(f"grid {N} x {N} pixels at {RES} m ({N * RES:g} m); best of {repeat}; times in s")
     print()
     print("| grid | free polygons | holes in | vertices in | holes kept | vertices out "
           "| classify | contour call | grid -> polygons | / contour call | aims met |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     ok = True
-    for name, turn, noise in cases:
-        r = run(turn, noise, repeat)
+    for name, turn, noise, simplify_px in cases:
+        r = run(turn, noise, repeat, simplify_px)
         met = r["total"] < 2.0 and r["ratio"] < 3.0
         ok &= met
         print(f"| {name} | {r['shapes']} | {r['holes_in']} | {r['vertices_in']} | "
@@ -116,9 +120,10 @@ def main(argv=None) -> int:
               f"{r['contours']:.3f} | {r['total']:.3f} | {r['ratio']:.2f}x | "
               f"{'yes' if met else 'NO'} |")
     print()
-    print("grid -> polygons: classify + polygonize (the contour call and shapely polygons) + "
-          "small holes dropped + the goal's component + simplification; aims: < 2 s, < 3x "
-          "the contour call")
+    print("grid -> polygons: classify + small obstacles dropped + polygonize (the contour call "
+          "and shapely polygons) + the goal's component + simplification (default: one pixel, "
+          "which keeps the exact pixel edges when it removes under 10% of the vertices); "
+          "aims: < 2 s, < 3x the contour call")
     return 0 if ok else 1
 
 

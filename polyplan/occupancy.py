@@ -25,7 +25,9 @@ coordinates through the grid's affine transform). Then (:func:`free_space`):
 3. it is simplified conservatively (:func:`simplify_inside`): the result lies inside the
    free pixels and contains every point farther than ``simplify`` from a non-free
    pixel: no wall moves into the free space by more than the tolerance, and none moves
-   out of it at all.
+   out of it at all. When that removes fewer than 10% of the vertices (a tolerance below
+   about 1.3 pixels removes none: a one-pixel step lies half a pixel off its chord), the
+   exact pixel polygon is kept instead.
 
 The robot's radius is applied afterwards (``geometry/robot.py``), and the part of the
 shrunk space that holds the goal is taken *after* that erosion, so a gap narrower than
@@ -54,6 +56,9 @@ FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 #: The simplification's shrink and Douglas-Peucker tolerance, as fractions of ``simplify``
 #: (:func:`simplify_inside`: DP < SHRINK, sqrt(2) SHRINK + DP <= 1).
 SHRINK, DP = 0.42, 0.38
+#: The simplified polygon is used only with at most this fraction of the pixel polygon's
+#: vertices; otherwise the exact pixel edges are kept (:func:`free_space`).
+KEEP_EXACT = 0.9
 _LABELS = {FREE: "free", OCCUPIED: "occupied", UNKNOWN: "unknown"}
 
 
@@ -319,7 +324,14 @@ def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
                  f"component(s) of area {sum(g.area for g in others):.6g}")
     n_before = _n_vertices(kept)
     region = simplify_inside(kept, simplify, keep)
-    if region is not None and kept.area - region.area > 0:
+    if region is not None and region is not kept and _n_vertices(region) > KEEP_EXACT * n_before:
+        # too little gained: a tolerance below about 1.3 pixels removes no corner of a pixel
+        # polygon (a one-pixel step is half a pixel off its chord), and only shrank it
+        notes.append(f"simplify {simplify:.6g} removed too few vertices ({n_before} -> "
+                     f"{_n_vertices(region)}): the exact pixel edges are kept (walls not moved; "
+                     "two pixels or more straighten staircases)")
+        region = kept
+    elif region is not None and kept.area - region.area > 0:
         notes.append(f"simplification (walls moved into the free space by at most "
                      f"{simplify:.6g}) took area {kept.area - region.area:.6g}, including "
                      "any part cut off by gaps narrower than the tolerance")
@@ -330,9 +342,8 @@ def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
             f"{got:.6g} after simplification, less than the smallest allowed ({min_area:.6g}: "
             f"25 pixels); the grid's largest free component has area "
             f"{max(g.area for g in polys):.6g}", where="environment.occupancy")
-    notes.append(f"simplified with tolerance {simplify:.6g}: {n_before} -> "
-                 f"{_n_vertices(region)} vertices, {len(region.interiors)} obstacle(s), area "
-                 f"{region.area:.6g}")
+    notes.append(f"free space: {n_before} -> {_n_vertices(region)} vertices, "
+                 f"{len(region.interiors)} obstacle(s), area {region.area:.6g}")
     return FreeSpace(region, tuple(notes))
 
 

@@ -126,7 +126,7 @@ def _room(draw):
     jitter = np.array(draw(st.lists(st.floats(-0.3, 0.3), min_size=n, max_size=n)))
     angles = 2 * math.pi * (np.arange(n) + jitter) / n
     radii = np.array(draw(st.lists(st.floats(0.75, 1.0), min_size=n, max_size=n)))
-    pixels_per_r = draw(st.floats(25.0, 50.0))
+    pixels_per_r = draw(st.floats(40.0, 80.0))  # holes of 5 to 10 pixels radius
     res = R / pixels_per_r
     k = draw(st.integers(0, 3))
     turn = draw(st.floats(0, 2 * math.pi))
@@ -145,11 +145,11 @@ def _room(draw):
 
 
 @settings(SETTINGS, max_examples=60)
-@given(_room(), st.sampled_from(["p5", "png"]), st.sampled_from([0.0, 0.25, 0.5, 1.0]))
+@given(_room(), st.sampled_from(["p5", "png"]), st.sampled_from([0.0, 0.5, 1.0, 2.0]))
 def test_random_rooms_round_trip(tmp_path_factory, room, fmt, simplify_px):
-    """Within 1.5 pixels up to half a pixel of simplification: rasterizing moves a wall by
-    up to sqrt(2)/2 pixel, the simplification by up to 0.974 of its tolerance (so up to
-    1.68 pixels at the default tolerance of one pixel)."""
+    """Within 1.5 pixels at the default tolerance (one pixel) and below: rasterizing moves
+    a wall by up to sqrt(2)/2 pixel, and a tolerance below about 1.3 pixels keeps the
+    pixel edges. A larger tolerance moves walls by up to 0.974 of it on top."""
     local, res, origin, centre = room
     holes = [Polygon(h) for h in local.interiors]
     # a valid room whose holes keep 4 pixels from the walls and from each other
@@ -169,7 +169,7 @@ def test_random_rooms_round_trip(tmp_path_factory, room, fmt, simplify_px):
     assert len(env.holes) == len(world.interiors)
     # every ring read is within 1.5 pixels of its ring drawn, both ways (densified: the
     # distance between the lines, not only between their vertices)
-    bound = max(1.5, math.sqrt(2) / 2 + 0.974 * simplify_px) * res
+    bound = (1.5 if simplify_px <= 1 else math.sqrt(2) / 2 + 0.974 * simplify_px) * res
     assert _hausdorff(world.exterior, Polygon(env.boundary).exterior) <= bound
     for h in world.interiors:
         assert min(_hausdorff(h, Polygon(g.vertices).exterior) for g in env.holes) <= bound
