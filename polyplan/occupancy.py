@@ -25,9 +25,10 @@ coordinates through the grid's affine transform). Then (:func:`free_space`):
 3. it is simplified conservatively (:func:`simplify_inside`): the result lies inside the
    free pixels and contains every point farther than ``simplify`` from a non-free
    pixel: no wall moves into the free space by more than the tolerance, and none moves
-   out of it at all. When that removes fewer than 10% of the vertices (a tolerance below
-   about 1.3 pixels removes none: a one-pixel step lies half a pixel off its chord), the
-   exact pixel polygon is kept instead.
+   out of it at all. When that would remove fewer than 10% of the vertices (judged by
+   Douglas-Peucker on the pixel polygon first; a tolerance below about 1.3 pixels removes
+   none: a one-pixel step lies half a pixel off its chord), the exact pixel polygon is
+   kept instead.
 
 The robot's radius is applied afterwards (``geometry/robot.py``), and the part of the
 shrunk space that holds the goal is taken *after* that erosion, so a gap narrower than
@@ -322,14 +323,25 @@ def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
     notes.append(f"kept the free component with {'the goal' if keep is not None else 'the largest area'}: "
                  f"area {kept.area:.6g} of {total:.6g}; dropped {len(others)} other "
                  f"component(s) of area {sum(g.area for g in others):.6g}")
+    import shapely
+
     n_before = _n_vertices(kept)
-    region = simplify_inside(kept, simplify, keep)
-    if region is not None and region is not kept and _n_vertices(region) > KEEP_EXACT * n_before:
+    # Douglas-Peucker on the pixel polygon itself (cheap) tells whether the shrunk one
+    # would lose enough vertices; if not, the exact polygon is kept without the shrink
+    # (which is always sound: it is the free pixels themselves)
+    quick = shapely.simplify(kept, DP * simplify, preserve_topology=False) if simplify > 0 else kept
+    if shapely.get_num_coordinates(quick) > KEEP_EXACT * shapely.get_num_coordinates(kept):
+        region = kept
+        few = simplify > 0
+    else:
+        region = simplify_inside(kept, simplify, keep)
+        few = region is not None and _n_vertices(region) > KEEP_EXACT * n_before
+    if few:
         # too little gained: a tolerance below about 1.3 pixels removes no corner of a pixel
         # polygon (a one-pixel step is half a pixel off its chord), and only shrank it
-        notes.append(f"simplify {simplify:.6g} removed too few vertices ({n_before} -> "
-                     f"{_n_vertices(region)}): the exact pixel edges are kept (walls not moved; "
-                     "two pixels or more straighten staircases)")
+        notes.append(f"simplify {simplify:.6g} would remove too few of the {n_before} vertices: "
+                     "the exact pixel edges are kept (walls not moved; two pixels or more "
+                     "straighten staircases)")
         region = kept
     elif region is not None and kept.area - region.area > 0:
         notes.append(f"simplification (walls moved into the free space by at most "
