@@ -1358,7 +1358,7 @@ def _occupancy(spec: MapSpec, base: Path, allow_outside: bool):
                     where=f"{meta_where}: image", suffixes=occupancy.IMAGE_SUFFIXES,
                     what="an occupancy image", max_bytes=occupancy.MAX_IMAGE_BYTES)
     try:
-        grid = occupancy.read_grid(meta, yaml_path, image)
+        grid = occupancy.read_grid(meta, image)
     except ConfigError as err:
         raise err.located(meta_where) from None
     obj = spec.objective

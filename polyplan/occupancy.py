@@ -134,11 +134,18 @@ class Grid:
 def read_image(path: Path, rel: str) -> tuple[np.ndarray, np.ndarray | None, int]:
     """The grey levels of an image (colour channels averaged), its alpha channel (or
     ``None``) and its largest value (255 or 65535)."""
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
-    Image.MAX_IMAGE_PIXELS = MAX_PIXELS
     try:
-        with Image.open(path) as im:
+        # the size is checked here, from the header, against polyplan's own limit (not by
+        # changing Pillow's, which other code shares)
+        with warnings.catch_warnings(), Image.open(path) as im:
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            if im.size[0] * im.size[1] > MAX_PIXELS:
+                raise ConfigError(f"'{rel}': {im.size[0]} x {im.size[1]} pixels; the limit is "
+                                  f"{MAX_PIXELS}", where="image")
             im.load()
             mode = im.mode
             if mode == "P":
@@ -153,8 +160,6 @@ def read_image(path: Path, rel: str) -> tuple[np.ndarray, np.ndarray | None, int
         raise ConfigError(f"'{rel}': not a readable PGM or PNG image", where="image") from None
     if a.size == 0:
         raise ConfigError(f"'{rel}': an empty image", where="image")
-    if a.size > MAX_PIXELS:
-        raise ConfigError(f"'{rel}': {a.size} pixels; the limit is {MAX_PIXELS}", where="image")
     alpha = None
     if mode in ("L", "LA", "RGB", "RGBA"):
         top = 255
@@ -192,7 +197,7 @@ def classify(values: np.ndarray, alpha: np.ndarray | None, top: int, *, mode: st
     return labels
 
 
-def read_grid(spec, yaml_path: Path, image_path: Path) -> Grid:
+def read_grid(spec, image_path: Path) -> Grid:
     """The classified grid of a validated map_server YAML (``OccupancyFileSpec``)."""
     values, alpha, top = read_image(image_path, spec.image)
     labels = classify(values, alpha, top, mode=spec.mode, negate=bool(spec.negate),

@@ -166,13 +166,18 @@ def test_random_rooms_round_trip(tmp_path_factory, room, fmt, simplify_px):
     env = cfg.environment
     world = _to_world(local, rows, origin)
     got = env.polygon
-    assert len(env.holes) == len(world.interiors)
+    # the same obstacles: holes that touch at a point (an obstacle of pixels pinched at a
+    # corner is two rings) are one obstacle
+    obstacles = shapely.union_all([Polygon(h.vertices).buffer(1e-6 * res, quad_segs=1)
+                                   for h in env.holes])
+    assert len(getattr(obstacles, "geoms", [obstacles] if env.holes else [])) == len(world.interiors)
     # every ring read is within 1.5 pixels of its ring drawn, both ways (densified: the
     # distance between the lines, not only between their vertices)
     bound = (1.5 if simplify_px <= 1 else math.sqrt(2) / 2 + 0.974 * simplify_px) * res
     assert _hausdorff(world.exterior, Polygon(env.boundary).exterior) <= bound
+    parts = list(getattr(obstacles, "geoms", [obstacles])) if env.holes else []
     for h in world.interiors:
-        assert min(_hausdorff(h, Polygon(g.vertices).exterior) for g in env.holes) <= bound
+        assert min(_hausdorff(h, p.exterior) for p in parts) <= bound
     outer = Polygon(env.boundary)
     for h in env.holes:
         assert outer.contains(Polygon(h.vertices))
@@ -500,3 +505,13 @@ def test_figures_draw_the_grid_under_the_cells(tmp_path):
     fig = plots.cells_figure(env, decompose(env, "auto", cfg.objective.goal), "m")
     images = fig.axes[0].get_images()
     assert len(images) == 1 and images[0].get_array().shape == (50, 70)
+
+
+def test_image_size_limit_is_one_line(tmp_path, monkeypatch):
+    from polyplan import occupancy
+
+    path = _good(tmp_path)
+    monkeypatch.setattr(occupancy, "MAX_PIXELS", 1000)
+    r = _cli("validate", path)
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "image: 'grid.pgm': 70 x 50 pixels; the limit is 1000" in r.stderr
