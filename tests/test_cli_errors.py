@@ -74,7 +74,8 @@ CASES = {
         "objective.goal: point (50, 30) is inside hole 'pillar'"),
     "unknown key": (
         GOOD.replace("boundary:", "bondary:"),
-        "environment: unknown key 'bondary' (allowed: boundary, holes, geometry); "
+        "environment: unknown key 'bondary' (allowed: boundary, holes, geometry, occupancy, simplify, "
+        "min_obstacle_area); "
         "did you mean 'boundary'?"),
     "unknown top-level key": (
         GOOD + "solverr: highs\n", "(top level): unknown key 'solverr'"),
