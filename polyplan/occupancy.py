@@ -303,6 +303,7 @@ class FreeSpace:
 def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
                keep=None, min_area: float) -> FreeSpace:
     """The free component of the grid for the map (module docstring, steps 1-3)."""
+    import shapely
     from shapely.geometry import Point
 
     free = grid.labels == FREE
@@ -328,8 +329,6 @@ def free_space(grid: Grid, *, simplify: float, min_obstacle_area: float,
     notes.append(f"kept the free component with {'the goal' if keep is not None else 'the largest area'}: "
                  f"area {kept.area:.6g} of {total:.6g}; dropped {len(others)} other "
                  f"component(s) of area {sum(g.area for g in others):.6g}")
-    import shapely
-
     n_before = _n_vertices(kept)
     # Douglas-Peucker on the pixel polygon itself (cheap) tells whether the shrunk one
     # would lose enough vertices; if not, the exact polygon is kept without the shrink
