@@ -50,6 +50,9 @@ def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
         "free_space_area": env.area,
         "holes": [h.name for h in env.holes],
         "quality": quality(env, dec),
+        # the unicycle: the free space of its look-ahead point, eroded by radius + lookahead
+        **({} if env.eroded_by == "robot.radius" else
+           {"eroded_by": {"what": env.eroded_by, "distance": env.radius}}),
     }
 
 
@@ -142,6 +145,8 @@ def controllers_to_json(ctrl) -> dict:
     return {
         "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
         "input_set": _box_json(ctrl.input_set), "velocity_set": _box_json(ctrl.velocity_set),
+        # a robot model that is not an integrator chain (the unicycle): its name and keys
+        **({} if ctrl.dynamics is None else {"dynamics": ctrl.dynamics}),
         "solver": ctrl.solver, "tiebreak_solver": ctrl.tiebreak_solver,
         "formulation": ctrl.formulation, "design": ctrl.design, "stats": ctrl.stats,
         "cells": cells,
@@ -153,7 +158,8 @@ def controllers_from_json(data: dict):
     from .models import model_for
     from .synthesis.design import ControllerCell, Controllers
 
-    keys = model_for(data["order"]).gain_keys
+    dynamics = data.get("dynamics")
+    keys = model_for(dynamics["model"] if dynamics else data["order"]).gain_keys
     cells = []
     for c in data["cells"]:
         spec = CellSpec(
@@ -177,7 +183,7 @@ def controllers_from_json(data: dict):
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),
-                       data.get("stats", {}), data.get("design", "paper"))
+                       data.get("stats", {}), data.get("design", "paper"), dynamics)
 
 
 # ------------------------------------------------------------------- check/check.json
@@ -232,6 +238,8 @@ def check_to_json(name: str, rep) -> dict:
             "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
             **({"speed_limits": rep.speed_limits[c.cell]} if c.cell in rep.speed_limits else {}),
         } for c, st in zip(rep.certificates, rep.statuses, strict=True) for w in (c.worsts(),)],
+        # the unicycle: the wheel limits at every u of the input box and every heading
+        **({} if rep.wheel_limits is None else {"wheel_limits": rep.wheel_limits}),
     }
 
 
@@ -255,7 +263,8 @@ def check_from_json(data: dict):
                 for c in data["cells"] if c.get("handoffs")}
     limits = {c["id"]: c["speed_limits"] for c in data["cells"] if "speed_limits" in c}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
-                       [c["status"] for c in data["cells"]], handoffs, limits)
+                       [c["status"] for c in data["cells"]], handoffs, limits,
+                       data.get("wheel_limits"))
 
 
 # ------------------------------------------------------------------ simulate/

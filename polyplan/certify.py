@@ -24,7 +24,7 @@ from .frame import Frame, unit_of
 from .gcpause import freeze_inherited, paused
 from .geometry.polygon import fmt_point
 from .handoff import describe_row
-from .models import DOUBLE_INTEGRATOR, SINGLE_INTEGRATOR, model_for
+from .models import DOUBLE_INTEGRATOR, SINGLE_INTEGRATOR, UNICYCLE
 from .poles import (  # noqa: F401 - the gain-pole rules, also used from here
     check_gains,
     fmt_poles,
@@ -628,6 +628,9 @@ class CheckReport:
     handoffs: dict = field(default_factory=dict)  # order 2: cell -> [Handoff] (5b)
     #: handoff design: cell -> the speed limits its carried walls put near corners (5b)
     speed_limits: dict = field(default_factory=dict)
+    #: the unicycle: its wheel limits at every u of the input box and every heading
+    #: (:func:`wheel_limits`); None for other models
+    wheel_limits: dict | None = None
 
     @property
     def failed(self) -> list[Certificate]:
@@ -652,7 +655,11 @@ def _double_integrator(ctrl, cell, practical: bool) -> Certificate:
 
 #: The certificate evaluator of each robot model (:mod:`polyplan.models`): registered here,
 #: not in the model, so that the certificate shares no code with the LP.
-CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator, DOUBLE_INTEGRATOR: _double_integrator}
+#: The unicycle's look-ahead point ``p`` is the single integrator (FORMULATION 10): its
+#: certificate is the single integrator's, and certified means safe for ``p`` (the heading
+#: needs none); its input box is checked against the wheel limits by :func:`wheel_limits`.
+CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator, DOUBLE_INTEGRATOR: _double_integrator,
+                UNICYCLE: _single_integrator}
 
 
 def _single_integrator_many(ctrl, cells: list) -> list[Certificate]:
@@ -680,13 +687,35 @@ def _single_integrator_many(ctrl, cells: list) -> list[Certificate]:
 
 #: Models whose cells' certificates are also evaluated stacked (the same certificates as
 #: their :data:`CERTIFICATES` evaluator, cell for cell): ``fn(ctrl, cells)``.
-STACKED_CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator_many}
+STACKED_CERTIFICATES = {SINGLE_INTEGRATOR: _single_integrator_many,
+                        UNICYCLE: _single_integrator_many}
+
+
+def wheel_limits(ctrl) -> dict | None:
+    """The unicycle (FORMULATION 10): the largest ``|v|`` and ``|omega|`` over the stored
+    input box ``|u_i| <= ub`` and every heading, written again from the formulas: ``v`` and
+    ``l omega`` are the components of ``u`` rotated by ``-th``, so their largest size is the
+    box's largest Euclidean norm, ``sqrt(2) ub`` at a corner; None for other models."""
+    dyn = ctrl.dynamics
+    if not dyn or dyn.get("model") != UNICYCLE.key:
+        return None
+    corners = np.asarray(ctrl.input_set.vertices, dtype=float)
+    reach = float(np.hypot(corners[:, 0], corners[:, 1]).max())
+    lookahead, v_max, omega_max = dyn["lookahead"], dyn["v_max"], dyn["omega_max"]
+    speed, turn = reach, reach / lookahead
+    holds = bool(speed - v_max <= cert_tol(v_max) and turn - omega_max <= cert_tol(omega_max))
+    return {"model": UNICYCLE.key, "input_bound": float(np.abs(corners).max()),
+            "lookahead": lookahead, "v_max": v_max, "omega_max": omega_max,
+            "max_speed": speed, "max_turn_rate": turn, "holds": holds,
+            "rule": "input_bound = min(v_max, lookahead * omega_max) / sqrt(2): at every u of "
+                    "the box and every heading |v| <= sqrt(2) input_bound <= v_max and "
+                    "|omega| <= sqrt(2) input_bound / lookahead <= omega_max"}
 
 
 def certify_many(ctrl, cells: list) -> list[Certificate]:
     """:func:`certify_cell` (not practical) of every cell of ``cells``, in order: stacked
     where the model has a stacked evaluator."""
-    many = STACKED_CERTIFICATES.get(model_for(ctrl.order))
+    many = STACKED_CERTIFICATES.get(ctrl.model)
     if many is not None:
         return many(ctrl, cells)
     return [certify_cell(ctrl, c) for c in cells]
@@ -696,7 +725,7 @@ def certify_cell(ctrl, cell, practical: bool = False) -> Certificate:
     """The certificate of one stored controller (``ctrl``: a Controllers value), covering
     the design's error radii (FORMULATION 4d), by its model's evaluator. ``practical``:
     see :func:`certify_first_order` (goal cells of deformed maps)."""
-    return CERTIFICATES[model_for(ctrl.order)](ctrl, cell, practical)
+    return CERTIFICATES[ctrl.model](ctrl, cell, practical)
 
 
 #: Below this many cells the check runs serially whatever ``jobs`` says.
@@ -733,7 +762,7 @@ def certify_cells(ctrl, jobs: int = 1) -> list[Certificate]:
 
     n = len(ctrl.cells)
     with paused():
-        if jobs <= 1 or n < PARALLEL_MIN_CELLS or model_for(ctrl.order) in STACKED_CERTIFICATES:
+        if jobs <= 1 or n < PARALLEL_MIN_CELLS or ctrl.model in STACKED_CERTIFICATES:
             return certify_many(ctrl, list(ctrl.cells))
         from .executor import TASKS_PER_WORKER, run_tasks, split
 
@@ -780,8 +809,15 @@ def check_controllers(ctrl, jobs: int = 1) -> CheckReport:
 
         p1 = psi_rate(ctrl.gains["K_h"])
         limits = {c.spec.id: c.entry_set.speed_limits(c.spec.vertices, p1) for c in carried}
+    wheels = wheel_limits(ctrl)
+    if wheels is not None and not wheels["holds"]:
+        line = (f"the input box gives |v| up to {wheels['max_speed']:.6g} (v_max "
+                f"{wheels['v_max']:.6g}) and |omega| up to {wheels['max_turn_rate']:.6g} "
+                f"(omega_max {wheels['omega_max']:.6g})")
+        for cert in certs:
+            cert.failures.append(line)
     return CheckReport(_control_gain_poles(ctrl.gains, certs), certs,
-                       [c.status for c in ctrl.cells], handoffs, limits)
+                       [c.status for c in ctrl.cells], handoffs, limits, wheels)
 
 
 def _control_gain_poles(gains, certs) -> dict[str, np.ndarray]:

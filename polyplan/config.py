@@ -41,6 +41,7 @@ from pydantic import (
     StrictStr,
     Tag,
     ValidationError,
+    model_serializer,
     model_validator,
 )
 from pydantic.fields import FieldInfo
@@ -105,14 +106,36 @@ def _orders(orders) -> str:
 
 def _known_order(x: int) -> int:
     """A ``dynamics.order`` with a robot model (``polyplan.models.MODELS``)."""
-    from .models import MODELS
+    from .models import chain_orders
 
-    if x not in MODELS:
-        raise ValueError(f"must be {_orders(MODELS)}, got {x}")
+    if x not in chain_orders():
+        raise ValueError(f"must be {_orders(chain_orders())}, got {x}")
     return x
 
 
+def _known_model(x: str) -> str:
+    """A ``dynamics.model``: a registered robot model's name."""
+    from .models import MODELS
+
+    if x not in MODELS:
+        close = difflib.get_close_matches(x, list(MODELS), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ValueError(f"must be one of {', '.join(sorted(MODELS))}, got {_clip(x)}{hint}")
+    return x
+
+
+def _users(models) -> str:
+    """The models of a key, as messages name them: ``order 1 or 2``, ``model unicycle``."""
+    models = list(models)
+    orders = [m.order for m in models if m.by_order]
+    names = [m.key for m in models if not m.by_order]
+    parts = ([f"order {_orders(orders)}"] if orders else []) + \
+        ([f"model {' or '.join(names)}"] if names else [])
+    return " or ".join(parts)
+
+
 Order = Annotated[StrictInt, AfterValidator(_known_order)]
+ModelName = Annotated[StrictStr, AfterValidator(_known_model)]
 
 
 def List(item: Any) -> Any:  # noqa: N802 - a type
@@ -303,24 +326,84 @@ ObjectiveSpec = Annotated[StabilizeObjective | PatrolObjective, Field(discrimina
 
 
 class DynamicsSpec(_Strict):
+    #: the robot model by name (``polyplan.models.MODELS``); without it, ``order`` selects
+    #: an integrator chain
+    model: ModelName | None = None
     order: Order = 1
     input_bound: Positive | None = 1.0
     velocity_bound: Positive | None = None
+    #: unicycle: the look-ahead distance ``l`` of the controlled point ahead of the axle
+    lookahead: Positive | None = None
+    #: unicycle: the largest forward speed ``|v|``
+    v_max: Positive | None = None
+    #: unicycle: the largest turn rate ``|omega|``
+    omega_max: Positive | None = None
+
+    #: the keys a model reads or refuses (``Model.uses_bounds``)
+    BOUNDS: ClassVar[tuple[str, ...]] = ("velocity_bound", "input_bound", "lookahead", "v_max",
+                                         "omega_max")
+    #: the keys written only when given (a map without them dumps as before they existed)
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("model", "lookahead", "v_max", "omega_max")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _named(cls, data: Any) -> Any:
+        """A named model fixes the order; the keys it derives are refused when given (and
+        filled in by :meth:`_by_model`)."""
+        from .models import model_for
+
+        if not isinstance(data, dict) or not isinstance(data.get("model"), str):
+            return data
+        try:
+            model = model_for(data["model"])
+        except ValueError:
+            return data  # the field's own message
+        if "order" in data and data["order"] != model.order:
+            raise ValueError(f"'order' is {model.order} for model {model.key} (the order of "
+                             f"its controlled point), got {_clip(data['order'])}")
+        for key, why in model.derived_bounds.items():
+            if key in data:
+                raise ValueError(f"'{key}' is derived for model {model.key}, not given{why}")
+        return {**data, "order": model.order,
+                **{k: None for k in model.derived_bounds}}
+
+    @property
+    def robot(self):
+        """The robot model (:mod:`polyplan.models`): ``model``, or the chain of ``order``."""
+        from .models import model_for
+
+        return model_for(self.model if self.model is not None else self.order)
 
     @model_validator(mode="after")
     def _by_model(self) -> DynamicsSpec:
-        """The bounds the order's robot model needs, and no bound it does not read."""
-        from .models import MODELS, model_for
+        """The bounds the robot model needs, and no bound it does not read."""
+        from .models import MODELS
 
-        model = model_for(self.order)
-        for bound in ("velocity_bound", "input_bound"):
+        model = self.robot
+        for bound in self.BOUNDS:
+            if bound in model.derived_bounds:
+                continue
             given = getattr(self, bound) is not None
             if bound in model.needs_bounds and not given:
-                raise ValueError(f"order {self.order} needs '{bound}'{model.needs_bounds[bound]}")
+                raise ValueError(f"{model.selector} needs '{bound}'{model.needs_bounds[bound]}")
             if bound not in model.uses_bounds and given:
-                users = [m.order for m in MODELS.values() if bound in m.uses_bounds]
-                raise ValueError(f"'{bound}' is only used with order {_orders(users)}")
+                users = [m for m in MODELS.values() if bound in m.uses_bounds]
+                raise ValueError(f"'{bound}' is only used with {_users(users)}")
+        derived = model.derive_bounds({b: getattr(self, b) for b in self.BOUNDS})
+        for key, value in derived.items():
+            object.__setattr__(self, key, value)  # frozen: set once, while validating
         return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        """The keys a map gave: the unicycle's keys only when set, a derived key never."""
+        data = handler(self)
+        for key in self.OPTIONAL:
+            if data.get(key) is None:
+                data.pop(key, None)
+        for key in self.robot.derived_bounds:
+            data.pop(key, None)
+        return data
 
 
 class GainsSpec(_Strict):
@@ -361,7 +444,8 @@ class DecompositionSpec(_Strict):
 
 
 class SimulationSpec(_Strict):
-    starts: Points = []
+    #: ``[x, y]`` each (the unicycle: ``[x, y, th]``, the axle and the heading)
+    starts: List(Numbers) = []
     random_starts: Bounded(10_000) = 0
     seed: Seed = 0
     start_velocity: Point = (0.0, 0.0)
@@ -580,39 +664,45 @@ class MapSpec(_Strict):
         """What the order's robot model needs from the map (``polyplan.models``): each gain
         with its number of values and no other, start velocities only for a model with a
         velocity (inside its velocity set), and one of its designs."""
-        from .models import MODELS, model_for
+        from .models import MODELS
 
         order = self.dynamics.order
-        model = model_for(order)
+        model = self.dynamics.robot
+        who = model.selector
         for key in GainsSpec.model_fields:
             value, n = getattr(self.gains, key), model.gain_lengths.get(key)
             if n is None:
                 if value is not None:
-                    users = [m.order for m in MODELS.values() if key in m.gain_lengths]
-                    raise _PathError(("gains", key),
-                                     f"is only used with dynamics.order {_orders(users)}")
+                    users = [m for m in MODELS.values() if key in m.gain_lengths]
+                    raise _PathError(("gains", key), f"is only used with dynamics.{_users(users)}")
             elif value is None:
-                raise _PathError(("gains", key), f"missing (order {order} needs {n} value(s))")
+                raise _PathError(("gains", key), f"missing ({who} needs {n} value(s))")
             elif len(value) != n:
                 raise _PathError(("gains", key),
-                                 f"order {order} needs {n} value(s), got {len(value)}")
+                                 f"{who} needs {n} value(s), got {len(value)}")
         sim = self.simulation
         if model.velocity is None and (sim.random_velocity or any(sim.start_velocity)):
-            users = [m.order for m in MODELS.values() if m.velocity is not None]
+            users = [m for m in MODELS.values() if m.velocity is not None]
             raise _PathError(("simulation",), "'start_velocity' and 'random_velocity' are only "
-                             f"used with dynamics.order {_orders(users)}")
+                             f"used with dynamics.{_users(users)}")
         if model.velocity is not None and \
                 max(abs(v) for v in sim.start_velocity) > self.dynamics.velocity_bound:
             raise _PathError(("simulation", "start_velocity"),
                              f"{list(sim.start_velocity)} is outside the velocity set "
                              f"|v_i| <= {self.dynamics.velocity_bound}")
+        values = model.start_values
+        for i, start in enumerate(sim.starts):
+            if len(start) != len(values):
+                raise _PathError(("simulation", "starts", i),
+                                 f"a start of the {model.name} is [{', '.join(values)}], got "
+                                 f"{len(start)} value(s)")
         syn = self.synthesis
-        design = syn.design_for(order)
+        design = syn.design_for(model.key if not model.by_order else order)
         if design not in model.designs:
-            users = [m.order for m in MODELS.values() if design in m.designs]
+            users = [m for m in MODELS.values() if design in m.designs]
             others = "".join(f" or '{d}'" for d in model.designs if d != model.default_design)
-            raise _PathError(("synthesis", "design"), f"the {design} design is for dynamics.order "
-                             f"{_orders(users)}; order {order} uses '{model.default_design}' "
+            raise _PathError(("synthesis", "design"), f"the {design} design is for dynamics."
+                             f"{_users(users)}; {who} uses '{model.default_design}' "
                              f"(the default){others}")
         if design in ("paper", "handoff"):
             keys = ("landmark_error", "velocity_error") + (
@@ -1290,13 +1380,17 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
             holes.append(RingInput(f"environment.holes[{i}] ({name})",
                                    np.array(h.vertices, dtype=float).reshape(-1, 2), name))
     env = build_environment(b, holes)
-    r = spec.robot.radius
+    # the controlled point's free space: the unicycle's look-ahead point p is
+    # dynamics.lookahead ahead of the axle, so its walls are robot.radius + lookahead away
+    extra = spec.dynamics.robot.erosion(spec.dynamics)
+    r = spec.robot.radius + extra
     if r > 0:
         from .geometry.robot import inflate
 
+        what = "robot.radius" if extra == 0 else "robot.radius + dynamics.lookahead"
         goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
-        shrunk, original = inflate(env, r, keep=goal)
-        env = dataclasses.replace(shrunk, original=original, radius=r)
+        shrunk, original = inflate(env, r, keep=goal, what=what)
+        env = dataclasses.replace(shrunk, original=original, radius=r, eroded_by=what)
     return env
 
 
@@ -1336,10 +1430,12 @@ def check_objective(spec: MapSpec, env: Environment) -> None:
                          "'a-b' and holes that grew into a wall are gone"
             raise GeometryError(f"no hole named '{d.hole}' (holes: {names})",
                                 where=f"deformations[{i}] ({d.name}).hole")
+    model = spec.dynamics.robot
     for i, s in enumerate(spec.simulation.starts):
-        reason = env.locate(s)
+        point, what = model.start_point(s, spec.dynamics)  # the unicycle: its look-ahead point
+        reason = env.locate(point)
         if reason:
-            raise GeometryError(reason, where=f"simulation.starts[{i}]")
+            raise GeometryError(what + reason, where=f"simulation.starts[{i}]")
 
 
 #: Largest distance of the map from the origin, relative to its size: beyond it the

@@ -112,7 +112,7 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
              for c, spec in zip(ctrl.cells, specs, strict=True)]
     return Controllers(ctrl.map, ctrl.order, ctrl.gains, ctrl.input_set, ctrl.velocity_set,
                        cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation,
-                       design=ctrl.design)
+                       design=ctrl.design, dynamics=ctrl.dynamics)
 
 
 def _goal_region(dctrl: Controllers):

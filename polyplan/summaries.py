@@ -96,6 +96,16 @@ def synthesis_summary(ctrl) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _wheel_lines(w: dict | None) -> list[str]:
+    """The unicycle's wheel limits at every u of the input box and every heading."""
+    if w is None:
+        return []
+    return [f"Unicycle wheel limits (FORMULATION 10): {w['rule']}. Here input_bound "
+            f"{_f(w['input_bound'])}: |v| <= {_f(w['max_speed'])} (v_max {_f(w['v_max'])}), "
+            f"|omega| <= {_f(w['max_turn_rate'])} (omega_max {_f(w['omega_max'])}): "
+            + ("they hold." if w["holds"] else "**they do not hold**."), ""]
+
+
 def check_summary(name: str, rep: CheckReport) -> str:
     n = len(rep.certificates)
     ok = n - len(rep.failed)
@@ -107,6 +117,7 @@ def check_summary(name: str, rep: CheckReport) -> str:
         "",
         f"{ok} of {n} cells certified.",
         "",
+        *_wheel_lines(rep.wheel_limits),
         "| cell | mode | certified | progress | clf | barrier | input | velocity | "
         "landmark error margin | design radius | worst margin at it | closed-loop poles |",
         "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
@@ -328,4 +339,8 @@ def decomposition_summary(name: str, env, dec) -> str:
         f"| {q['cells']} | {len(dec.vertices)} | {q['wall_points']} | {_f(q['min_angle_deg'])} "
         f"| {_f(q['median_min_angle_deg'])} | {q['cells_below_5_deg']} "
         f"| {_f(q['max_aspect_ratio'])} | {q['reflex_vertices']} | {_f(per)} "
-        f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", ""])
+        f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", "",
+        *([f"The free space is the map eroded by {env.eroded_by} = {_f(env.radius)}: every "
+           "point of the robot's body is within that distance of its controlled point "
+           "(the look-ahead point; docs/formulation.md, the unicycle).", ""]
+          if env.eroded_by != "robot.radius" else [])])

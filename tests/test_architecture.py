@@ -129,14 +129,23 @@ def _accepted_orders() -> list[int]:
 
 def test_every_order_config_accepts_has_a_model_and_a_certificate():
     from polyplan.certify import CERTIFICATES
-    from polyplan.models import MODELS, Model, model_for
+    from polyplan.config import DynamicsSpec
+    from polyplan.models import MODELS, Model, chain_orders, model_for
 
     orders = _accepted_orders()
     assert orders == [1, 2]
-    assert sorted(MODELS) == orders
+    assert chain_orders() == orders
     for order in orders:
         model = model_for(order)
-        assert isinstance(model, Model) and model.order == order
+        assert isinstance(model, Model) and model.order == order and model.by_order
+    # every named model (dynamics.model) is registered by its key and has a certificate
+    assert sorted(MODELS) == ["double_integrator", "single_integrator", "unicycle"]
+    for key, model in MODELS.items():
+        assert model.key == key and model_for(key) is model
+        assert DynamicsSpec.model_validate(
+            {"model": key, "velocity_bound": 1.0} if model.velocity is not None else
+            {"model": key, "lookahead": 0.1, "v_max": 1.0, "omega_max": 1.0}
+            if key == "unicycle" else {"model": key}).robot is model
         assert model in CERTIFICATES, f"no certificate evaluator for {model}"
         # the layout: the position first, then the velocity (if any), parts of 2
         assert model.position == slice(0, 2)

@@ -47,7 +47,9 @@ class Environment:
     boundary_where: str = "environment.boundary"
     #: with ``robot.radius``: the free space as drawn in the map, before it was shrunk
     original: Polygon | None = None
-    radius: float = 0.0  # robot.radius
+    radius: float = 0.0  # robot.radius (the unicycle: robot.radius + dynamics.lookahead)
+    #: what the free space was shrunk by, for messages and the decompose summary
+    eroded_by: str = "robot.radius"
 
     @property
     def tol(self) -> float:
@@ -72,10 +74,13 @@ class Environment:
         if self.original is not None and self.original.distance(p) <= self.tol:
             walls = shapely.union_all([self.original.exterior, *self.original.interiors])
             if self.original.contains(p) and walls.distance(p) >= self.radius:
-                return (f"point {fmt_point(point)} keeps robot.radius from every wall, but the "
+                return (f"point {fmt_point(point)} keeps {self.eroded_by} from every wall, but the "
                         "free space shrunk by the radius falls apart and it is not in the part "
                         "that is kept (the one with the goal, or the largest)")
-            return (f"point {fmt_point(point)} is closer than robot.radius to a wall or an "
+            return (f"point {fmt_point(point)} is closer than {self.eroded_by} to a wall or an "
+                    "obstacle (outside the free space of the robot's controlled point)"
+                    if self.eroded_by != "robot.radius" else
+                    f"point {fmt_point(point)} is closer than robot.radius to a wall or an "
                     "obstacle (outside the free space of the robot's centre)")
         for h in self.holes:
             if Polygon(h.vertices).contains(p):

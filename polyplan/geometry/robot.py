@@ -27,7 +27,8 @@ def _parts(geom) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
 
 
-def inflate(env: Environment, radius: float, keep=None) -> tuple[Environment, Polygon]:
+def inflate(env: Environment, radius: float, keep=None,
+            what: str = "robot.radius") -> tuple[Environment, Polygon]:
     """The free space of a robot of ``radius``, and the original free space (for figures).
 
     ``keep``: a point (the goal) whose part is kept when the shrunk space falls apart; by
@@ -39,7 +40,8 @@ def inflate(env: Environment, radius: float, keep=None) -> tuple[Environment, Po
     where = "robot.radius"
     if not parts:
         raise GeometryError(f"a robot of radius {fmt_num(radius)} does not fit anywhere in "
-                            "the free space", where=where)
+                            "the free space" + ("" if what == where else f" ({what})"),
+                            where=where)
     if len(parts) > 1:
         if keep is not None:
             p = Point(keep)
@@ -47,7 +49,8 @@ def inflate(env: Environment, radius: float, keep=None) -> tuple[Environment, Po
             if not inside:
                 raise GeometryError(
                     f"objective.goal {fmt_point(keep)} is closer than the robot radius "
-                    f"{fmt_num(radius)} to a wall or an obstacle", where=where)
+                    f"{fmt_num(radius)} to a wall or an obstacle"
+                    + ("" if what == where else f" ({what})"), where=where)
             part = inside[0]
         else:
             part = max(parts, key=lambda g: g.area)

@@ -37,8 +37,14 @@ class Model(ABC):
 
     # ------------------------------------------------------------------ identity
 
-    #: the map's ``dynamics.order`` that selects the model (the relative degree of ``h``)
+    #: the map's ``dynamics.model`` that selects the model (its key in ``MODELS``)
+    key: ClassVar[str]
+    #: the relative degree of ``h`` (of the position's input): an integrator chain is also
+    #: selected by ``dynamics.order``
     order: ClassVar[int]
+    #: ``dynamics.order`` alone selects this model (the integrator chains; not the unicycle,
+    #: whose look-ahead point is first order)
+    by_order: ClassVar[bool] = True
     #: what the model is, for documentation and messages
     name: ClassVar[str]
 
@@ -76,10 +82,14 @@ class Model(ABC):
 
     #: how many values each of the map's gains needs (a gain not listed is refused)
     gain_lengths: ClassVar[dict[str, int]]
-    #: the ``dynamics`` bounds this model reads (another bound given is refused)
+    #: the ``dynamics`` bounds and keys this model reads (another one given is refused)
     uses_bounds: ClassVar[tuple[str, ...]]
-    #: the bounds it cannot do without, each with why (appended to the error)
+    #: the bounds and keys it cannot do without, each with why (appended to the error)
     needs_bounds: ClassVar[dict[str, str]]
+    #: the ``dynamics`` keys it computes from the others (given by the map: refused, with why)
+    derived_bounds: ClassVar[dict[str, str]] = {}
+    #: the numbers of a ``simulation.starts`` entry (``[x, y]``; the unicycle ``[x, y, th]``)
+    start_values: ClassVar[tuple[str, ...]] = ("x", "y")
     #: the closed loop is ``zdot = -s z + c`` (``M = -s I``): ``simulate.py`` propagates it
     #: in closed form and its face crossings are formulas (else: matrix exponential and the
     #: bracketing search)
@@ -111,9 +121,36 @@ class Model(ABC):
         """Pickled (a process pool) or copied, a model is the registered singleton again."""
         from . import model_for
 
-        return model_for, (self.order,)
+        return model_for, (self.key if not self.by_order else self.order,)
 
-    # ---------------------------------------------------------------------- gains
+    @property
+    def selector(self) -> str:
+        """How messages name the model: ``order 1`` for an integrator chain, ``model
+        unicycle`` otherwise."""
+        return f"order {self.order}" if self.by_order else f"model {self.key}"
+
+    # ------------------------------------------------- the map's dynamics section
+
+    def derive_bounds(self, dynamics: Mapping[str, Any]) -> dict[str, float]:
+        """The ``dynamics`` keys this model computes from the map's (:attr:`derived_bounds`),
+        given the validated numbers ``dynamics``; none for the integrator chains."""
+        return {}
+
+    def stored_dynamics(self, dyn: Any) -> dict[str, Any] | None:
+        """What ``controllers.json`` and the designs keep of ``dynamics`` beyond ``order``
+        and the input and velocity sets (None: nothing, the integrator chains)."""
+        return None
+
+    def start_point(self, start: Sequence[float], dyn: Any) -> tuple[np.ndarray, str]:
+        """The controlled point of a ``simulation.starts`` entry (its :attr:`start_values`),
+        and how a message names the start ("" when the start is that point)."""
+        return np.asarray(start[:2], dtype=float), ""
+
+    def erosion(self, dyn: Any) -> float:
+        """How much farther than ``robot.radius`` the walls are from the controlled point
+        (0: the point is the body's centre)."""
+        return 0.0
+
 
     def design_gains(self, g: Any) -> dict[str, list[float]]:
         """The map's gains (the ``gains`` section, or anything with those attributes) that

@@ -119,6 +119,7 @@ def second_order(cell: CellSpec, frame, K_h, K_V, K_vel, input_set: BoxSet | Non
 class DoubleIntegrator(Model):
     """``xddot = u``, ``z = (x, v)``."""
 
+    key = "double_integrator"
     order = 2
     name = "double integrator"
     state_dim = 4

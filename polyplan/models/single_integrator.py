@@ -111,6 +111,7 @@ def with_errors(prob: CellProblem, rho: float, delta: float, progress_rho: float
 class SingleIntegrator(Model):
     """``xdot = u``, ``z = x``."""
 
+    key = "single_integrator"
     order = 1
     name = "single integrator"
     state_dim = 2

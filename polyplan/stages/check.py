@@ -52,7 +52,13 @@ def load(folder: Path) -> CheckReport:
 
 
 def counts(rep: CheckReport) -> dict[str, Any]:
-    return {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
+    out = {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
+    w = rep.wheel_limits
+    if w is not None:  # the unicycle: the line says how its input box was chosen
+        out["wheel limits"] = (f"|u_i| <= {w['input_bound']:.4g} = min(v_max, l omega_max)/"
+                               f"sqrt(2): |v| <= {w['max_speed']:.4g}, |omega| <= "
+                               f"{w['max_turn_rate']:.4g}" + ("" if w["holds"] else " EXCEEDED"))
+    return out
 
 
 def summary(s: Settings, rep: CheckReport) -> str:

@@ -88,11 +88,14 @@ class Controllers:
     formulation: str = "dual"
     stats: dict = field(default_factory=dict)
     design: str = "paper"
+    #: the robot model's ``dynamics`` beyond ``order`` and the boxes (``Model.stored_dynamics``:
+    #: the unicycle's model name, look-ahead and limits); None for the integrator chains
+    dynamics: dict | None = None
 
     @property
     def model(self) -> Model:
-        """The robot model of ``order`` (:mod:`polyplan.models`)."""
-        return model_for(self.order)
+        """The robot model (:mod:`polyplan.models`): the named one, or the chain of ``order``."""
+        return model_for(self.dynamics["model"] if self.dynamics else self.order)
 
     @property
     def infeasible(self) -> list[ControllerCell]:
@@ -159,7 +162,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     (refinement): a cell found there is copied, not solved (the same LP; its gains can
     differ from a fresh solve's by round-off, since the solvers warm-start)."""
     dyn, syn = spec.dynamics, spec.synthesis
-    model = model_for(dyn.order)
+    model = dyn.robot
     gains = model.design_gains(spec.gains)
     check_gains(gains)
     kind = syn.design_for(dyn.order)
@@ -230,4 +233,5 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
              "solver_builds": cache.builds, "solver_calls": cache.calls,
              "solved_cells": len(cells) - reused, "reused_cells": reused}
     return Controllers(name, dyn.order, gains, input_set, velocity_set, cells, syn.solver,
-                       syn.tiebreak_solver, syn.formulation, stats, kind)
+                       syn.tiebreak_solver, syn.formulation, stats, kind,
+                       model.stored_dynamics(dyn))

@@ -108,4 +108,4 @@ def _merged(results: list[Controllers], t0: float, extra: dict) -> Controllers:
              "solver_calls": sum(r.stats["solver_calls"] for r in results), **extra}
     return Controllers(first.map, first.order, first.gains, first.input_set, first.velocity_set,
                        cells, first.solver, first.tiebreak_solver, first.formulation, stats,
-                       first.design)
+                       first.design, first.dynamics)
