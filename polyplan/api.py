@@ -270,11 +270,30 @@ class Design:
         U = self.law.input(X.reshape(-1, 2), V)
         return U[0] if X.ndim == 1 else U
 
+    def wheel_speeds(self, pose) -> np.ndarray:
+        """The unicycle: ``(v, omega)`` at the pose ``(x, y, th)`` (axle and heading), shape
+        (2,), or (N, 2) for (N, 3) poses: the look-ahead law at ``p = (x, y) + l (cos th,
+        sin th)``, turned into wheel inputs (FORMULATION 10); the exported function's."""
+        P = np.asarray(pose, dtype=float)
+        if P.shape[-1:] != (3,) or P.ndim > 2 or self.law.dynamics is None:
+            raise ValueError("wheel_speeds(pose) is for a unicycle design, with poses of "
+                             f"shape (3,) or (N, 3); got {P.shape}")
+        out = self.law.wheels(P.reshape(-1, 3))[0]
+        return out[0] if P.ndim == 1 else out
+
     def simulate(self, x, v=None) -> Run:
         """The exact closed-loop trajectory from ``x`` (order 2: with velocity ``v``,
-        default the map's ``simulation.start_velocity``), with the simulate stage's
-        metrics and time limit. Raises :class:`GeometryError` outside the free space."""
+        default the map's ``simulation.start_velocity``; the unicycle: ``x`` is the pose
+        ``[x, y, th]``, axle and heading), with the simulate stage's metrics and time
+        limit. Raises :class:`GeometryError` outside the free space."""
         x = np.asarray(x, dtype=float)
+        model = self.map.config.spec.dynamics.robot
+        start = None
+        if len(model.start_values) != 2:  # the unicycle: its look-ahead point is simulated
+            if x.shape != (len(model.start_values),):
+                raise ValueError(f"x must be one pose [{', '.join(model.start_values)}], got "
+                                 f"shape {x.shape}")
+            start, (x, _) = x, model.start_point(x, self.map.config.spec.dynamics)
         if x.shape != (2,):
             raise ValueError(f"x must be one position [x, y], got shape {x.shape}")
         has_velocity = self.controllers.model.velocity is not None
@@ -288,9 +307,9 @@ class Design:
             v = self.map.config.spec.simulation.start_velocity
         loops = [cell_loop(self.controllers, cell) for cell in self.controllers.cells]
         env = self.map.config.environment
-        st = sim_settings(self.decomposition, self.plan, self.map.config.spec, env.scale)
+        st = sim_settings(self.decomposition, self.plan, self.map.config.spec, env.scale, env)
         return simulate_start(self.decomposition, self.plan, loops, st, x,
-                              None if v is None else np.asarray(v, dtype=float), c)
+                              None if v is None else np.asarray(v, dtype=float), c, start)
 
     # ----------------------------------------------------------------- export
 
@@ -304,7 +323,8 @@ class Design:
 
     def to_casadi(self, name: str = "polyplan_controller", *, allow_uncertified: bool = False):
         """The whole switched law as a ``casadi.Function``: ``x`` -> ``(u, cell)`` (order 2:
-        ``(x, v)`` -> ``(u, cell)``); ``cell`` is -1 and ``u`` 0 outside every cell."""
+        ``(x, v)`` -> ``(u, cell)``; the unicycle: ``pose`` (3) -> ``(vw, cell)``, ``vw =
+        (v, omega)``); ``cell`` is -1 and the input 0 outside every cell."""
         self._guard(allow_uncertified)
         return casadi_function(self.law, name)
 

@@ -274,7 +274,18 @@ def _metrics_json(m) -> dict:
     return {"reached": m.reached, "time": m.time, "path_length": m.path_length,
             "cells": m.cells, "follows_plan": m.follows_plan, "min_barrier": m.min_barrier,
             "max_input": m.max_input, "max_speed": m.max_speed, "laps": m.laps,
-            "lap_period": m.lap_period, "lap_distances": m.lap_distances}
+            "lap_period": m.lap_period, "lap_distances": m.lap_distances,
+            **({} if m.min_clearance is None else {"min_clearance": m.min_clearance})}
+
+
+def _body_json(r) -> dict:
+    """The unicycle: its start and end pose ``[x, y, th]`` (axle and heading) and its
+    largest wheel inputs along the samples (the samples are in ``trajectories.npz``)."""
+    b = r.body
+    if b is None:
+        return {}
+    return {"start_pose": b.start, "end_pose": [*map(float, b.axle[-1]), float(b.th[-1])],
+            "max_v": b.max_v, "max_omega": b.max_omega}
 
 
 def simulation_to_json(sim) -> dict:
@@ -282,9 +293,13 @@ def simulation_to_json(sim) -> dict:
         "map": sim.map, "order": sim.order, "objective": sim.objective, "goal": sim.goal,
         "input_bound": sim.input_bound, "velocity_bound": sim.velocity_bound,
         "time_limit": sim.time_limit, "arrival_tol": sim.arrival_tol, "lap_cell": sim.lap_cell,
+        **({} if sim.dynamics is None else {
+            "dynamics": sim.dynamics,
+            "min_clearance": min((r.metrics.min_clearance for r in sim.runs), default=None)}),
         "all_ok": not sim.failed, "outside_certified_set": len(sim.outside),
         "trajectories": [{
             "id": i, "start": r.trajectory.start, "start_velocity": r.trajectory.start_velocity,
+            **_body_json(r),
             "status": r.trajectory.status, "message": r.trajectory.message,
             "certified_start": r.trajectory.certified_start,
             **_metrics_json(r.metrics),
@@ -305,6 +320,9 @@ def trajectories_npz(sim) -> bytes:
     arrays = {"starts": np.array([r.trajectory.start for r in sim.runs]).reshape(-1, 2)}
     for i, r in enumerate(sim.runs):
         arrays[f"t{i}"], arrays[f"z{i}"], arrays[f"cell{i}"] = r.t, r.z, r.cell
+        if r.body is not None:  # the unicycle: its body at the same samples
+            arrays[f"th{i}"], arrays[f"axle{i}"] = r.body.th, r.body.axle
+            arrays[f"clearance{i}"] = r.body.clearance
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return buf.getvalue()
@@ -312,7 +330,7 @@ def trajectories_npz(sim) -> bytes:
 
 def simulation_from(data: dict, npz) -> object:
     from .simulate import Segment, Trajectory
-    from .trajectories import Metrics, Run, Simulation
+    from .trajectories import Body, Metrics, Run, Simulation
 
     runs = []
     for i, tr in enumerate(data["trajectories"]):
@@ -323,11 +341,14 @@ def simulation_from(data: dict, npz) -> object:
                           tr.get("certified_start", True))
         m = Metrics(tr["reached"], tr["time"], tr["path_length"], tr["cells"], tr["follows_plan"],
                     tr["min_barrier"], tr["max_input"], tr["max_speed"], tr["laps"],
-                    tr["lap_period"], tr["lap_distances"])
-        runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"]))
+                    tr["lap_period"], tr["lap_distances"], tr.get("min_clearance"))
+        body = None if "start_pose" not in tr else Body(
+            tr["start_pose"], npz[f"th{i}"], npz[f"axle{i}"], npz[f"clearance{i}"],
+            tr["max_v"], tr["max_omega"])
+        runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"], body))
     return Simulation(data["map"], data["order"], data["objective"], data["goal"],
                       data["input_bound"], data["velocity_bound"], data["time_limit"],
-                      data["arrival_tol"], data["lap_cell"], runs)
+                      data["arrival_tol"], data["lap_cell"], runs, data.get("dynamics"))
 
 
 # ---------------------------------------------------------------------- deform/

@@ -691,6 +691,9 @@ class MapSpec(_Strict):
                              f"{list(sim.start_velocity)} is outside the velocity set "
                              f"|v_i| <= {self.dynamics.velocity_bound}")
         values = model.start_values
+        if model.has_body and self.deformations:
+            raise _PathError(("deformations",), f"deformations are not supported with "
+                             f"{who} (its starts carry a heading, its body a radius)")
         for i, start in enumerate(sim.starts):
             if len(start) != len(values):
                 raise _PathError(("simulation", "starts", i),

@@ -22,6 +22,10 @@ generated C code reproduces it bit for bit when compiled without ``-ffast-math``
 
 * order 1: ``u = sum_j k_j (l_j - x)``;
 * order 2: ``u = sum_j K1_j (l_j - x) + K2 v`` (``K1_j``: columns ``2j, 2j+1`` of ``K1``).
+* the unicycle (FORMULATION 10): the function takes the pose ``(x, y, th)`` (axle and
+  heading), evaluates the first-order law at the look-ahead point ``p = (x + l cos th, y + l
+  sin th)`` (cell rule and tie rule at ``p``) and returns ``(v, omega) = (cos th u1 + sin th
+  u2, (cos th u2 - sin th u1) / l)``: ``(pose) -> (vw, cell)``.
 
 Both are the robot model's ``law_input`` (:mod:`polyplan.models`), written once, component
 by component, and evaluated on numpy columns here and on CasADi symbols below; the
@@ -76,10 +80,12 @@ class SwitchedLaw:
     order: int
     cells: tuple[LawCell, ...]
     tol: float
+    #: a model that is not an integrator chain (``Controllers.dynamics``: the unicycle)
+    dynamics: dict | None = None
 
     @property
     def model(self) -> Model:
-        return model_for(self.order)
+        return model_for(self.dynamics["model"] if self.dynamics else self.order)
 
     @staticmethod
     def of(ctrl, tol: float) -> SwitchedLaw:
@@ -91,7 +97,7 @@ class SwitchedLaw:
             cells.append(LawCell(np.asarray(s.A, dtype=float), np.asarray(s.b, dtype=float),
                                  s.exit_face if s.mode == EXIT else None,
                                  np.asarray(s.landmarks, dtype=float), gains))
-        return SwitchedLaw(ctrl.order, tuple(cells), float(tol))
+        return SwitchedLaw(ctrl.order, tuple(cells), float(tol), ctrl.dynamics)
 
     # -------------------------------------------------------------------- numpy
 
@@ -139,6 +145,23 @@ class SwitchedLaw:
         return U
 
 
+    def wheels(self, P) -> tuple[np.ndarray, np.ndarray]:
+        """The unicycle: ``(v, omega)`` (N, 2) and the cell of ``p`` at the poses ``P`` (N,
+        3): the law at the look-ahead points, turned into wheel inputs."""
+        from .models.unicycle import lookahead_point, wheel_input
+
+        P = np.atleast_2d(np.asarray(P, dtype=float))
+        lookahead = float(self.dynamics["lookahead"])
+        p0, p1 = lookahead_point(P[:, 0], P[:, 1], P[:, 2], lookahead)
+        X = np.stack([p0, p1], axis=1)
+        cells = self.locate(X)
+        U = self.input(X, cells=cells)
+        v, w = wheel_input(U[:, 0], U[:, 1], P[:, 2], lookahead)
+        out = np.stack([v, w], axis=1)
+        out[cells == OUTSIDE] = 0.0
+        return out, cells
+
+
 # -------------------------------------------------------------------------- CasADi
 
 
@@ -153,8 +176,16 @@ def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
         raise ConfigError(f"'{name}' is not a C identifier (letters, digits, '_')",
                           where="function name")
     model = law.model
-    args = [ca.SX.sym(name, 2) for name in model.parts]  # x (, v)
-    x, v = args[0], (args[1] if len(args) > 1 else None)
+    if model.has_body:  # the unicycle: the pose in, its law at the look-ahead point
+        from .models.unicycle import lookahead_point
+
+        pose = ca.SX.sym("pose", 3)
+        args, v = [pose], None
+        x = ca.vertcat(*lookahead_point(pose[0], pose[1], pose[2],
+                                        float(law.dynamics["lookahead"]), ca.cos, ca.sin))
+    else:
+        args = [ca.SX.sym(name, 2) for name in model.parts]  # x (, v)
+        x, v = args[0], (args[1] if len(args) > 1 else None)
     members, closeds, inputs = [], [], []
     for cell in law.cells:
         r = [cell.A[f, 0] * x[0] + cell.A[f, 1] * x[1] - cell.b[f] for f in range(len(cell.b))]
@@ -170,9 +201,17 @@ def casadi_function(law: SwitchedLaw, name: str = "polyplan_controller"):
         cell_id = ca.if_else(closeds[i], float(i), cell_id)
     for i in reversed(range(len(law.cells))):
         cell_id = ca.if_else(members[i], float(i), cell_id)
+    if model.has_body:
+        from .models.unicycle import wheel_input
+
+        lookahead = float(law.dynamics["lookahead"])
+        inputs = [ca.vertcat(*wheel_input(u[0], u[1], args[0][2], lookahead, ca.cos, ca.sin))
+                  for u in inputs]
     u = ca.SX.zeros(2)
     for i in reversed(range(len(law.cells))):
         u = ca.if_else(cell_id == i, inputs[i], u)
+    if model.has_body:
+        return ca.Function(name, args, [u, cell_id], ["pose"], ["vw", "cell"])
     return ca.Function(name, args, [u, cell_id], list(model.parts), ["u", "cell"])
 
 
@@ -227,10 +266,50 @@ int main(int argc, char** argv) {{
 """
 
 
-def main_c(name: str, order: int) -> str:
+_MAIN_UNICYCLE_C = """\
+/* Example: the polyplan unicycle controller at one pose, and a control loop.
+ * Build:  cc -O2 -o {name}_main {name}_main.c {name}.c -lm
+ * Run:    ./{name}_main X Y TH
+ * Prints the cell id of the look-ahead point (-1: outside every cell, then v = omega = 0)
+ * and the wheel inputs v (forward speed) and omega (turn rate).
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include "{name}.h"
+
+/* (v, omega) at the pose (x, y, th): axle position and heading. Returns the cell id. */
+static int controller(const casadi_real pose[3], casadi_real vw[2]) {{
+  static casadi_int iw[{sz_iw}];
+  static casadi_real w[{sz_w}];
+  casadi_real cell;
+  const casadi_real* arg[1] = {{pose}};
+  casadi_real* res[2] = {{vw, &cell}};
+  if ({name}(arg, res, iw, w, 0)) return -2;
+  return (int)cell;
+}}
+
+int main(int argc, char** argv) {{
+  if (argc != 4) {{
+    fprintf(stderr, "usage: %s X Y TH\\n", argv[0]);
+    return 2;
+  }}
+  casadi_real pose[3] = {{atof(argv[1]), atof(argv[2]), atof(argv[3])}}, vw[2];
+  int cell = controller(pose, vw);
+  if (cell < -1) return 1;
+  printf("cell %d v %.17g omega %.17g\\n", cell, vw[0], vw[1]);
+  return 0;
+}}
+"""
+
+
+def main_c(name: str, order: int | str, work: tuple[int, int] = (1, 1)) -> str:
     """Source of the example program that calls the generated function: the model's
-    ``parts`` (``x``, or ``x, v``), two numbers each, from the command line."""
-    rest = model_for(order).parts[1:]  # after x, which the template reads
+    ``parts`` (``x``, or ``x, v``), two numbers each, from the command line (the unicycle:
+    the pose ``X Y TH``; ``work``: the function's integer and real work sizes)."""
+    model = model_for(order)
+    if model.has_body:
+        return _MAIN_UNICYCLE_C.format(name=name, sz_iw=max(work[0], 1), sz_w=max(work[1], 1))
+    rest = model.parts[1:]  # after x, which the template reads
     vargs = vset = varg = ""
     for i, part in enumerate(rest, start=1):
         P = part.upper()
@@ -263,7 +342,8 @@ def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,
         gen.add(fn)
         gen.generate(str(out) + "/")
         main = out / f"{name}_main.c"
-        main.write_text(main_c(name, law.order), encoding="utf-8")
+        key = law.dynamics["model"] if law.dynamics else law.order
+        main.write_text(main_c(name, key, (fn.sz_iw(), fn.sz_w())), encoding="utf-8")
         return [out / f"{name}.c", out / f"{name}.h", main]
     if controllers_json is None:
         raise ConfigError("the json format needs the design's controllers", where="format")

@@ -574,7 +574,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     """The closed-loop field of every cell, clipped to the cell (second order: the
     acceleration at zero velocity): unit arrows on a grid of at most :data:`MAX_ARROWS`
     points, coloured by the magnitude (colorbar)."""
-    model = model_for(ctrl.order)
+    model = ctrl.model
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
     notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
@@ -602,7 +602,12 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
 def states_figure(sim) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
     in the trajectories figure."""
-    labels = model_for(sim.order).state_labels
+    model = model_for(sim.dynamics["model"] if sim.dynamics else sim.order)
+    labels = list(model.state_labels)
+    series = [lambda r, k=k: r.z[:, k] for k in range(len(labels))]
+    if sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
+        labels += ["heading th (rad)", "body clearance\n(map units)"]
+        series += [lambda r: r.body.th, lambda r: r.body.clearance]
     rows = len(labels)
     fig = Figure(figsize=(8, 1.8 * rows + 0.6))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
@@ -610,12 +615,14 @@ def states_figure(sim) -> Figure:
     for k in range(rows):
         if sim.runs:
             axes[k].add_collection(LineCollection(
-                [np.column_stack([r.t, r.z[:, k]]) for r in sim.runs],
+                [np.column_stack([r.t, series[k](r)]) for r in sim.runs],
                 colors=[s[0] for s in styles], linestyles=[s[1] for s in styles],
                 linewidths=1.0))
             axes[k].autoscale_view()
         axes[k].set_ylabel(labels[k], fontsize=8)
         axes[k].grid(alpha=0.3)
+    if rows > len(model.state_labels):
+        axes[-1].axhline(0.0, color="crimson", linewidth=0.8)
     axes[-1].set_xlabel("t (time units)")
     axes[0].set_title(f"{sim.map}: states against time ({len(sim.runs)} trajectories, "
                       "colours as in trajectories)")

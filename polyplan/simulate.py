@@ -439,14 +439,21 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
 def sample(traj: Trajectory, loops: list[CellLoop], dt: float):
     """Points along the trajectory every ``dt`` (plus each segment's ends), for plots and
     metrics: ``(t, z, cell)`` arrays."""
-    ts, zs, cs = [], [], []
+    return sample_segments(traj, loops, dt)[:3]
+
+
+def sample_segments(traj: Trajectory, loops: list[CellLoop], dt: float):
+    """:func:`sample`, and the index of each sample's segment in ``traj.segments``."""
+    ts, zs, cs, ks = [], [], [], []
     total = traj.segments[-1].t1 if traj.segments else 0.0
     dt = max(dt, total / 1e6, 1e-300)
-    for seg in traj.segments:
+    for k, seg in enumerate(traj.segments):
         prop = Propagator(loops[seg.cell], seg.z0)
         n = max(2, int(np.ceil((seg.t1 - seg.t0) / dt)) + 1)
         for tau in np.linspace(0.0, seg.t1 - seg.t0, n):
             ts.append(seg.t0 + tau)
             zs.append(prop.z(tau))
             cs.append(seg.cell)
-    return np.array(ts), np.array(zs).reshape(len(ts), -1), np.array(cs, dtype=int)
+            ks.append(k)
+    return (np.array(ts), np.array(zs).reshape(len(ts), -1), np.array(cs, dtype=int),
+            np.array(ks, dtype=int))

@@ -2,8 +2,10 @@
 
 Starts are the map's ``simulation.starts`` plus ``random_starts`` points drawn uniformly
 in the free space (seeded; second order: with a random velocity in the velocity set when
-``random_velocity``). Each trajectory follows the switched closed loop exactly
-(:mod:`polyplan.simulate`); the metrics say whether it is safe and arrives (or patrols).
+``random_velocity``; the unicycle: with a random heading). Each trajectory follows the
+switched closed loop exactly (:mod:`polyplan.simulate`); the metrics say whether it is safe
+and arrives (or patrols). The unicycle's look-ahead point is that trajectory; its heading
+follows it exactly (``Model.body``), and its body's clearance to the walls is reported.
 """
 
 from __future__ import annotations
@@ -14,9 +16,8 @@ import numpy as np
 
 from .geometry.decompose import Decomposition
 from .handoff import entry_margin, entry_row, into_entry_set, psi_rate
-from .models import model_for
 from .planning import Plan, locate_cell
-from .simulate import CellLoop, Trajectory, cell_loop, sample, simulate
+from .simulate import CellLoop, Trajectory, cell_loop, sample_segments, simulate
 from .tolerances import START_TOL
 
 
@@ -33,6 +34,23 @@ class Metrics:
     laps: int = 0
     lap_period: float | None = None
     lap_distances: list[float] = field(default_factory=list)  # |p_k - p_{k-1}| on the lap face
+    #: the unicycle: the smallest distance from the body disc to the walls (>= 0: safe)
+    min_clearance: float | None = None
+
+
+@dataclass
+class Body:
+    """The unicycle's body along a trajectory of its look-ahead point ``p``: the start
+    ``[x, y, th]`` (axle and heading), and at every sample the heading, the axle and the
+    clearance: the distance from the body disc (``robot.radius`` about the axle) to the
+    map's walls and obstacles as drawn (negative: it overlaps them)."""
+
+    start: list[float]
+    th: np.ndarray  # (N,)
+    axle: np.ndarray  # (N, 2)
+    clearance: np.ndarray  # (N,)
+    max_v: float = 0.0  # the largest |v| and |omega| at the samples
+    max_omega: float = 0.0
 
 
 @dataclass
@@ -42,6 +60,7 @@ class Run:
     t: np.ndarray  # samples for plots
     z: np.ndarray
     cell: np.ndarray
+    body: Body | None = None  # the unicycle
 
     def __repr__(self) -> str:
         tr, m = self.trajectory, self.metrics
@@ -61,6 +80,8 @@ class Simulation:
     arrival_tol: float
     lap_cell: int | None
     runs: list[Run]
+    #: a robot model that is not an integrator chain (``Controllers.dynamics``: the unicycle)
+    dynamics: dict | None = None
 
     @property
     def failed(self) -> list[Run]:
@@ -134,12 +155,17 @@ class SimSettings:
     samples: int
     p1: float = 0.0  # models that hand off: the rate of the certified set's psi = hdot + p1 h (5b)
     velocity_bound: float = 0.0
+    dynamics: object = None  # models with a body (the unicycle): the map's dynamics
+    walls: object = None  # ... the map's free space as drawn (a shapely Polygon)
+    body_radius: float = 0.0  # ... robot.radius
 
 
-def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float) -> SimSettings:
-    """The map's simulation settings (``simulation`` section, with its defaults)."""
+def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float, env=None) -> SimSettings:
+    """The map's simulation settings (``simulation`` section, with its defaults); ``env``
+    (the map's cleaned :class:`~polyplan.geometry.polygon.Environment`) is needed by a
+    model with a body (the unicycle: its clearance is measured to ``env.original``)."""
     sim, dyn = spec.simulation, spec.dynamics
-    model = model_for(dyn.order)
+    model = dyn.robot
     goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
     vchar = model.characteristic_speed(dyn.input_bound, dyn.velocity_bound)
     lap_cell = plan.cycle[0] if plan.cycle else None
@@ -147,16 +173,39 @@ def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float) -> SimSetti
                        sim.arrival_tol or 1e-3 * scale, scale, lap_cell,
                        sim.laps if lap_cell is not None else 0, sim.samples,
                        psi_rate(spec.gains.K_h) if model.hands_off else 0.0,
-                       dyn.velocity_bound or 0.0)
+                       dyn.velocity_bound or 0.0, *_body_settings(model, dyn, env))
+
+
+def _body_settings(model, dyn, env) -> tuple:
+    if not model.has_body:
+        return (None, None, 0.0)
+    if env is None or env.original is None:
+        raise ValueError(f"the {model.name}'s simulation needs the map's environment")
+    return (dyn, env.original, max(env.radius - model.erosion(dyn), 0.0))
+
+
+def _clearance(walls, radius: float, points: np.ndarray) -> np.ndarray:
+    """Signed distance from discs of ``radius`` about ``points`` to the walls of ``walls``
+    (a Polygon): the distance of the centre to the rings minus the radius, negative when
+    the centre is outside the free space."""
+    import shapely
+
+    rings = shapely.union_all([walls.exterior, *walls.interiors])
+    pts = np.asarray(points, dtype=float)
+    dist = shapely.distance(rings, shapely.points(pts))
+    inside = shapely.contains_xy(walls, pts[:, 0], pts[:, 1]) | (dist == 0)
+    return np.where(inside, dist, -dist) - radius
 
 
 def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: SimSettings,
-                   x0, v0=None, start_cell: int | None = None) -> Run:
+                   x0, v0=None, start_cell: int | None = None, start=None) -> Run:
     """One exact trajectory from ``x0`` (second order: with velocity ``v0``), sampled, with
-    its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``."""
+    its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``. A model
+    with a body (the unicycle): ``x0`` is its controlled point and ``start`` the
+    ``simulation.starts`` entry it comes from (``[x, y, th]``)."""
     x0 = np.asarray(x0, dtype=float)
     c0 = locate_cell(dec, x0, 1e-9 * st.scale) if start_cell is None else start_cell
-    model = loops[0].model
+    model = loops[0].model if st.dynamics is None else st.dynamics.robot
     z0 = model.start_state(x0, v0)
     traj = simulate(loops, c0, z0, goal=st.goal, arrival_tol=st.arrival_tol,
                     time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
@@ -174,18 +223,40 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
                             "design failure; " + (traj.message or traj.status))
     end = traj.segments[-1].t1 if traj.segments else 0.0
     dt = max(end, 1e-12) / st.samples
-    t, z, cells = sample(traj, loops, dt)
-    return Run(traj, _metrics(traj, loops, plan, t, z, cells), t, z, cells)
+    t, z, cells, seg_index = sample_segments(traj, loops, dt)
+    metrics = _metrics(traj, loops, plan, t, z, cells)
+    body = None
+    if st.dynamics is not None:
+        if start is None:
+            raise ValueError(f"a simulation of the {model.name} needs its start "
+                             f"[{', '.join(model.start_values)}]")
+        fields = [loops[s.cell].field for s in traj.segments]
+        th, ax = model.body(traj.segments, fields, seg_index, z, start, st.dynamics)
+        clear = _clearance(st.walls, st.body_radius, ax)
+        U = np.array([loops[c].field(zk)[:2] for c, zk in zip(cells, z, strict=True)])
+        v, w = model.wheels(U[:, 0], U[:, 1], th, st.dynamics)
+        body = Body(list(map(float, start)), th, ax, clear, float(np.abs(v).max()),
+                    float(np.abs(w).max()))
+        metrics.min_clearance = float(clear.min())
+        if traj.ok and metrics.min_clearance < -1e-9 * st.scale:  # the walls' round-off
+            k = int(np.argmin(clear))
+            traj.status = "failed"
+            traj.message = (f"the body's clearance is {metrics.min_clearance:.3g} < 0 at t = "
+                            f"{t[k]:.6g} (axle ({ax[k, 0]:.6g}, {ax[k, 1]:.6g}), heading "
+                            f"{th[k]:.6g})")
+    return Run(traj, metrics, t, z, cells, body)
 
 
 def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale: float,
-                    progress=lambda it, n, label: it) -> Simulation:
+                    progress=lambda it, n, label: it, env=None) -> Simulation:
     sim, dyn = spec.simulation, spec.dynamics
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
-    st = sim_settings(dec, plan, spec, scale)
+    st = sim_settings(dec, plan, spec, scale, env)
     rng = np.random.default_rng(sim.seed)
     p1 = st.p1
-    starts = [np.array(s, dtype=float) for s in sim.starts]
+    model = dyn.robot
+    given = [np.array(s, dtype=float) for s in sim.starts]
+    starts = [model.start_point(s, dyn)[0] for s in given]  # the controlled points
     vels = [np.array(sim.start_velocity, dtype=float)] * len(starts)
     if sim.random_starts:
         pts = random_points(dec, sim.random_starts, rng)
@@ -202,8 +273,11 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
                 vels.append(np.zeros(2) if vin is None else vin)
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
-    runs = [simulate_start(dec, plan, loops, st, x0, v0)
-            for x0, v0 in progress(list(zip(starts, vels, strict=True)), len(starts), "simulate")]
+        given += model.random_starts(pts, rng, dyn)  # the unicycle: a random heading each
+    runs = [simulate_start(dec, plan, loops, st, x0, v0, start=s0)
+            for x0, v0, s0 in progress(list(zip(starts, vels, given, strict=True)),
+                                       len(starts), "simulate")]
     return Simulation(name, dyn.order, plan.objective,
                       None if st.goal is None else st.goal.tolist(), dyn.input_bound,
-                      dyn.velocity_bound, st.time_limit, st.arrival_tol, st.lap_cell, runs)
+                      dyn.velocity_bound, st.time_limit, st.arrival_tol, st.lap_cell, runs,
+                      ctrl.dynamics)

@@ -88,6 +88,10 @@ class Model(ABC):
     needs_bounds: ClassVar[dict[str, str]]
     #: the ``dynamics`` keys it computes from the others (given by the map: refused, with why)
     derived_bounds: ClassVar[dict[str, str]] = {}
+    #: the robot's body is not its controlled point (the unicycle): its simulation follows
+    #: the heading and the body's clearance, and its export takes the pose ``(x, y, th)``
+    #: and returns its own inputs (:meth:`wheels`)
+    has_body: ClassVar[bool] = False
     #: the numbers of a ``simulation.starts`` entry (``[x, y]``; the unicycle ``[x, y, th]``)
     start_values: ClassVar[tuple[str, ...]] = ("x", "y")
     #: the closed loop is ``zdot = -s z + c`` (``M = -s I``): ``simulate.py`` propagates it
@@ -145,6 +149,24 @@ class Model(ABC):
         """The controlled point of a ``simulation.starts`` entry (its :attr:`start_values`),
         and how a message names the start ("" when the start is that point)."""
         return np.asarray(start[:2], dtype=float), ""
+
+    def random_starts(self, points: np.ndarray, rng: np.random.Generator,
+                      dyn: Any) -> list[np.ndarray]:
+        """Random ``simulation.starts`` entries (:attr:`start_values`) for random controlled
+        points ``points`` (N, 2), drawn after them from ``rng`` (the chains draw nothing)."""
+        return list(points)
+
+    def body(self, segments, fields, seg_index: np.ndarray, z: np.ndarray, start, dyn):
+        """A robot whose body is not its controlled point (the unicycle): ``(headings,
+        axle positions)`` at the samples ``z`` (segment ``seg_index`` of ``segments``;
+        ``fields[k]``: the closed-loop field of segment ``k``'s cell) of a trajectory from
+        ``start`` (a ``simulation.starts`` entry); None for the chains."""
+        return None
+
+    def wheels(self, u0, u1, th, dyn: Any):
+        """A robot with a body (the unicycle): its own inputs ``(v, omega)`` of the
+        controlled point's input ``u`` at heading ``th``; the chains have none."""
+        raise NotImplementedError(f"the {self.name} has no wheels")
 
     def erosion(self, dyn: Any) -> float:
         """How much farther than ``robot.radius`` the walls are from the controlled point

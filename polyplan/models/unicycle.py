@@ -89,6 +89,7 @@ class Unicycle(SingleIntegrator):
     derived_bounds = {"input_bound": " (the unicycle's box of u is derived: "
                                      "min(v_max, lookahead * omega_max) / sqrt(2))"}
     start_values = ("x", "y", "th")
+    has_body = True
     field_label = "look-ahead velocity u(p)"
 
     def derive_bounds(self, dynamics: Mapping[str, Any]) -> dict[str, float]:
@@ -105,6 +106,38 @@ class Unicycle(SingleIntegrator):
         p = np.array(lookahead_point(x, y, th, float(dyn.lookahead)))
         return p, (f"the start with axle ({x:.10g}, {y:.10g}) and heading {th:.10g} has its "
                    f"look-ahead point at ({p[0]:.10g}, {p[1]:.10g}), and ")
+
+    def random_starts(self, points, rng, dyn):
+        """The axle and a heading uniform in ``[-pi, pi)`` for each random look-ahead point."""
+        th = rng.uniform(-np.pi, np.pi, size=len(points))
+        ax = axle(points, th, float(dyn.lookahead))
+        return [np.array([a[0], a[1], h]) for a, h in zip(ax, th, strict=True)]
+
+    def body(self, segments, fields, seg_index, z, start, dyn):
+        """The heading at every sample, exact (:func:`heading_along` segment by segment: in
+        a cell ``p`` moves on a straight line, in the direction of ``u`` at the segment's
+        start), and the axle ``p - l (cos th, sin th)``."""
+        lookahead = float(dyn.lookahead)
+        th = np.empty(len(z))
+        th0 = float(start[2])
+        for k, seg in enumerate(segments):
+            sel = np.flatnonzero(seg_index == k)
+            z0 = np.asarray(seg.z0, dtype=float)[:2]
+            u = np.asarray(fields[k](np.asarray(seg.z0, dtype=float)), dtype=float)[:2]
+            speed = float(np.hypot(*u))
+            if speed == 0.0:  # at rest (the goal): the heading stays
+                th[sel] = th0
+                continue
+            d = u / speed
+            th[sel] = heading_along(th0, d, np.hypot(*(z[sel, :2] - z0).T), lookahead)
+            z1 = np.asarray(seg.z1, dtype=float)[:2]
+            th0 = float(heading_along(th0, d, np.array([np.hypot(*(z1 - z0))]), lookahead)[0])
+        th = np.angle(np.exp(1j * th))  # in (-pi, pi]
+        return th, axle(z[:, :2], th, lookahead)
+
+    def wheels(self, u0, u1, th, dyn):
+        """:func:`wheel_input` with the map's look-ahead."""
+        return wheel_input(u0, u1, th, float(dyn.lookahead))
 
     def erosion(self, dyn) -> float:
         """``p`` is ``l`` ahead of the axle: the body is within ``radius + l`` of it."""

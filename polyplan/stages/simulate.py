@@ -46,7 +46,8 @@ def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> Simulation:
     from ..trajectories import run_simulations
 
     dec, plan, ctrl, _ = final(up)
-    return run_simulations(s.name, dec, plan, ctrl, s, s.environment.scale, ctx.progress)
+    return run_simulations(s.name, dec, plan, ctrl, s, s.environment.scale, ctx.progress,
+                           env=s.environment)
 
 
 def files(s: Settings, sim: Simulation, up: dict[str, Any]) -> dict[str, bytes]:
