@@ -15,7 +15,7 @@ import jsonschema
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from design_cache import MAP_IDS, MAPS, ROOT, design
+from design_cache import MAPS, ROOT, design
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
@@ -30,6 +30,10 @@ from polyplan.planning import locate_cell, plan_stabilize
 from polyplan.simulate import cell_loop
 from polyplan.trajectories import random_points
 
+#: the maps whose exported law takes the position (and velocity): every map but the
+#: unicycle's, whose export takes the pose (x, y, th) (tests/test_unicycle.py)
+LAW_MAPS = [p for p in MAPS if "model: unicycle" not in p.read_text()]
+LAW_IDS = [p.stem for p in LAW_MAPS]
 N_POINTS = 10_000
 RTOL = 1e-12
 CC = shutil.which("gcc") or shutil.which("cc")
@@ -105,7 +109,7 @@ def _compile_shared(tmp_path, d: polyplan.Design, name="polyplan_controller"):
 
 
 @pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
-@pytest.mark.parametrize("path", MAPS, ids=MAP_IDS)
+@pytest.mark.parametrize("path", LAW_MAPS, ids=LAW_IDS)
 def test_compiled_c_equals_python(tmp_path, path):
     d = design(str(path))
     X, V, n_inside = _points(d)
@@ -119,7 +123,7 @@ def test_compiled_c_equals_python(tmp_path, path):
     assert np.all(U_c[C_c == -1] == 0)
 
 
-@pytest.mark.parametrize("path", MAPS, ids=MAP_IDS)
+@pytest.mark.parametrize("path", LAW_MAPS, ids=LAW_IDS)
 def test_reloaded_casadi_equals_python(tmp_path, path):
     d = design(str(path))
     X, V, _ = _points(d, seed=1)
@@ -134,7 +138,7 @@ def test_reloaded_casadi_equals_python(tmp_path, path):
     assert _rel(U, d.controller(X, V)) <= RTOL
 
 
-@pytest.mark.parametrize("path", MAPS, ids=MAP_IDS)
+@pytest.mark.parametrize("path", LAW_MAPS, ids=LAW_IDS)
 def test_python_law_is_the_simulators_field(path):
     """The law's cell is the (only) cell holding an interior point, and its u is the
     closed-loop field the simulator integrates (cell_loop), up to round-off of the sums."""
@@ -154,7 +158,7 @@ def test_python_law_is_the_simulators_field(path):
         assert np.abs(U[i] - ref).max() <= 1e-13 * terms.max()
 
 
-@pytest.mark.parametrize("path", MAPS, ids=MAP_IDS)
+@pytest.mark.parametrize("path", LAW_MAPS, ids=LAW_IDS)
 def test_points_on_faces_follow_the_switching_rule(path):
     """On every face: the acting cell holds the point (within tol); on an exit face the
     cell being left acts only while the point is strictly inside its half-plane (the
