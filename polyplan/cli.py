@@ -326,7 +326,8 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
     """Synthesize and check MAP in memory, then write its switched law to OUT.
 
     The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
-    cell (docs/api.md). Exits 1, writing nothing, if the design is not certified, unless
+    cell (docs/api.md); the unicycle's maps the pose (x, y, th) to (vw, cell), vw = (v,
+    omega). Exits 1, writing nothing, if the design is not certified, unless
     --allow-infeasible.
     """
     from .api import load_map, synthesize

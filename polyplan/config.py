@@ -1530,5 +1530,5 @@ def describe(cfg: MapConfig) -> str:
     what = describe_objective(cfg.objective)
     return (f"{cfg.path}: ok — map '{cfg.name}', boundary of {len(env.boundary)} vertices, "
             f"{len(env.holes)} hole(s), free area {env.area:.6g}, {what}, "
-            f"order {cfg.spec.dynamics.order}"
+            f"{cfg.spec.dynamics.robot.selector}"
             + (f" (note: {cfg.name_note})" if cfg.name_note else ""))

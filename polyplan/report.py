@@ -25,7 +25,7 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         f"# polyplan report: {cfg.name}",
         "",
         f"Map file `{cfg.path}`: boundary of {len(env.boundary)} vertices, {len(env.holes)} "
-        f"hole(s), free area {env.area:.6g}; objective: {what}; order {cfg.spec.dynamics.order}.",
+        f"hole(s), free area {env.area:.6g}; objective: {what}; {cfg.spec.dynamics.robot.selector}.",
         "",
         "| stage | result |",
         "|---|---|",
@@ -107,8 +107,8 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
     the map's folder) linked."""
     lines = [f"# polyplan report: {cfg.name} — the design failed", "",
              f"**{err.detail}**", "",
-             f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; order "
-             f"{cfg.spec.dynamics.order}. The stages after the failed one did not run; "
+             f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; "
+             f"{cfg.spec.dynamics.robot.selector}. The stages after the failed one did not run; "
              "every stage below wrote its artifacts.", ""]
     figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design", "start_speed"],
                "refine": ["cells"],
