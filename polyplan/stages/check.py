@@ -55,9 +55,10 @@ def counts(rep: CheckReport) -> dict[str, Any]:
     out = {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
     w = rep.wheel_limits
     if w is not None:  # the unicycle: the line says how its input box was chosen
-        out["wheel limits"] = (f"|u_i| <= {w['input_bound']:.4g} = min(v_max, l omega_max)/"
-                               f"sqrt(2): |v| <= {w['max_speed']:.4g}, |omega| <= "
-                               f"{w['max_turn_rate']:.4g}" + ("" if w["holds"] else " EXCEEDED"))
+        key = "within the wheel limits" if w["holds"] else "EXCEEDING the wheel limits"
+        out[key] = (f"|v| <= {w['max_speed']:.4g} and |omega| <= {w['max_turn_rate']:.4g} at "
+                    f"every u of the box |u_i| <= {w['input_bound']:.4g} = min(v_max, l "
+                    "omega_max)/sqrt(2):")
     return out
 
 
