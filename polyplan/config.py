@@ -497,11 +497,12 @@ class SynthesisSpec(_Strict):
     #: ``auto`` (``margin_fraction * delta*`` per cell) or an absolute speed; default 0.
     velocity_error: Radius = 0.0
 
-    def design_for(self, order: int) -> str:
-        """The design of the map's cells: the one it names, or its robot model's default."""
+    def design_for(self, model: str | int) -> str:
+        """The design of the map's cells: the one it names, or its robot model's default
+        (``model``: the model's name, or the order of an integrator chain)."""
         from .models import model_for
 
-        return self.design or model_for(order).default_design
+        return self.design or model_for(model).default_design
 
     @model_validator(mode="after")
     def _plugins(self) -> SynthesisSpec:
@@ -666,7 +667,6 @@ class MapSpec(_Strict):
         velocity (inside its velocity set), and one of its designs."""
         from .models import MODELS
 
-        order = self.dynamics.order
         model = self.dynamics.robot
         who = model.selector
         for key in GainsSpec.model_fields:
@@ -700,7 +700,7 @@ class MapSpec(_Strict):
                                  f"a start of the {model.name} is [{', '.join(values)}], got "
                                  f"{len(start)} value(s)")
         syn = self.synthesis
-        design = syn.design_for(model.key if not model.by_order else order)
+        design = syn.design_for(model.key)
         if design not in model.designs:
             users = [m for m in MODELS.values() if design in m.designs]
             others = "".join(f" or '{d}'" for d in model.designs if d != model.default_design)

@@ -130,7 +130,7 @@ def _to_map(q: float | None, frame: Frame, power: int) -> float | None:
 def design_walls(dec: Decomposition, plan: Plan, spec):
     """What the map's design computes once for the whole map before any cell (the handoff
     design's walls), or None; a parallel run computes it once for all its workers."""
-    return DESIGNS[spec.synthesis.design_for(spec.dynamics.order)].shared(dec, plan, spec)
+    return DESIGNS[spec.synthesis.design_for(spec.dynamics.robot.key)].shared(dec, plan, spec)
 
 
 def _solve_block(how, setup: Setup, prepared, dec: Decomposition, specs: list[CellSpec],
@@ -165,7 +165,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     model = dyn.robot
     gains = model.design_gains(spec.gains)
     check_gains(gains)
-    kind = syn.design_for(dyn.order)
+    kind = syn.design_for(model.key)
     input_set = None if dyn.input_bound is None else BoxSet.box(dyn.input_bound)
     velocity_set = model.velocity_set(dyn)
     weights = syn.weights.model_dump()
