@@ -535,9 +535,27 @@ def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, n
     colors, handles = _cell_colors(plan)
     notes = _cells(ax, dec, colors, limit=SMALL_LABEL_LIMIT)
     handles += _trajectories(ax, sim)
+    handles += _bodies(ax, env, sim)
     handles += _hole_handle(env) + _goal(ax, dec) + notes
     _legend(ax, handles)
     return fig
+
+
+def _bodies(ax, env: Environment, sim) -> list:
+    """The unicycle: each trajectory's axle path (thin grey) and its body disc at the start
+    and at the end (the trajectories drawn are those of its look-ahead point)."""
+    if not sim.runs or sim.dynamics is None or any(r.body is None for r in sim.runs):
+        return []
+    from matplotlib.patches import Circle
+
+    radius = max(env.radius - float(sim.dynamics["lookahead"]), 0.0)  # robot.radius
+    ax.add_collection(LineCollection([r.body.axle for r in sim.runs], colors="0.45",
+                                     linewidths=0.6, zorder=2.5))
+    for r in sim.runs:
+        for k in (0, -1):
+            ax.add_patch(Circle(tuple(r.body.axle[k]), radius, fill=False, ec="0.3", lw=0.6,
+                                zorder=2.6))
+    return [Line2D([], [], color="0.45", lw=0.6, label="axle path; body at start and end")]
 
 
 def _field_points(env: Environment, dec: Decomposition, limit: int
