@@ -544,11 +544,12 @@ def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, n
 def _bodies(ax, env: Environment, sim) -> list:
     """The unicycle: each trajectory's axle path (thin grey) and its body disc at the start
     and at the end (the trajectories drawn are those of its look-ahead point)."""
-    if not sim.runs or sim.dynamics is None or any(r.body is None for r in sim.runs):
+    dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
+    if not sim.runs or dyn is None or any(getattr(r, "body", None) is None for r in sim.runs):
         return []
     from matplotlib.patches import Circle
 
-    radius = max(env.radius - float(sim.dynamics["lookahead"]), 0.0)  # robot.radius
+    radius = max(env.radius - float(dyn["lookahead"]), 0.0)  # robot.radius
     ax.add_collection(LineCollection([r.body.axle for r in sim.runs], colors="0.45",
                                      linewidths=0.6, zorder=2.5))
     for r in sim.runs:
@@ -592,7 +593,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     """The closed-loop field of every cell, clipped to the cell (second order: the
     acceleration at zero velocity): unit arrows on a grid of at most :data:`MAX_ARROWS`
     points, coloured by the magnitude (colorbar)."""
-    model = ctrl.model
+    model = getattr(ctrl, "model", None) or model_for(ctrl.order)  # (tests: stand-ins)
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
     notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
@@ -620,10 +621,11 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
 def states_figure(sim) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
     in the trajectories figure."""
-    model = model_for(sim.dynamics["model"] if sim.dynamics else sim.order)
+    dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
+    model = model_for(dyn["model"] if dyn else sim.order)
     labels = list(model.state_labels)
     series = [lambda r, k=k: r.z[:, k] for k in range(len(labels))]
-    if sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
+    if dyn and sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
         labels += ["heading th (rad)", "body clearance\n(map units)"]
         series += [lambda r: r.body.th, lambda r: r.body.clearance]
     rows = len(labels)
