@@ -39,7 +39,8 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         f"| check | {certified} of {len(check.certificates)} cells certified; transversal poles "
         + "; ".join(f"{k} {fmt_poles(p)}" for k, p in check.gain_poles.items()) + " |",
         f"| simulate | {ok} of {len(sim.runs)} trajectories safe and "
-        f"{'arriving' if sim.objective == 'stabilize' else 'patrolling'} |",
+        f"{'arriving' if sim.objective == 'stabilize' else 'patrolling'}"
+        + _clearance_note(sim) + " |",
         "",
         "## Decomposition",
         "",
@@ -128,3 +129,12 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
         if f"{name}/summary.md" in present:
             lines += [f"Details: [`{name}/summary.md`]({name}/summary.md).", ""]
     return "\n".join(lines)
+
+
+def _clearance_note(sim) -> str:
+    """The unicycle: the body's smallest clearance to the walls over every trajectory."""
+    runs = [r for r in sim.runs if getattr(r, "body", None) is not None]
+    if not runs or len(runs) != len(sim.runs):
+        return ""
+    return f"; smallest body clearance {min(float(r.body.clearance.min()) for r in runs):.4g}"
+

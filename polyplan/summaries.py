@@ -235,6 +235,7 @@ def simulation_summary(sim) -> str:
             f"{_f(m.path_length)} | {cells} | {_f(m.min_barrier, 3)} | {_f(m.max_input, 3)} | "
             f"{_f(m.max_speed, 3)} | {m.laps if sim.objective == 'patrol' else '—'} | "
             f"{_f(m.lap_period)} | {_f(last, 3)} |")
+    lines += _body_table(sim)
     if bad:
         lines += ["", "## Failures", ""] + [f"* {r.trajectory.message}" for r in bad]
     if sim.outside:
@@ -244,6 +245,28 @@ def simulation_summary(sim) -> str:
               "current cell along the trajectory (>= 0: never outside). Patrol: lap-to-lap "
               "distance is between consecutive crossings of the lap cell's exit face."]
     return "\n".join(lines) + "\n"
+
+
+def _body_table(sim) -> list[str]:
+    """The unicycle: per trajectory its start and end pose, the body's smallest clearance to
+    the walls as drawn and its largest wheel inputs (FORMULATION 10)."""
+    dyn = getattr(sim, "dynamics", None)
+    if not dyn or not sim.runs or any(r.body is None for r in sim.runs):
+        return []
+    lines = ["", "## The unicycle's body", "",
+             f"The trajectories above are those of the look-ahead point p ({_f(dyn['lookahead'])}"
+             " ahead of the axle). Clearance: the distance from the body disc to the walls and "
+             f"obstacles as drawn (>= 0: safe); limits v_max {_f(dyn['v_max'])}, omega_max "
+             f"{_f(dyn['omega_max'])}.", "",
+             "| # | start pose (x, y, th) | end pose | min clearance | max abs v | max abs omega |",
+             "|---:|---|---|---:|---:|---:|"]
+    for i, r in enumerate(sim.runs):
+        b = r.body
+        end = (*b.axle[-1], b.th[-1])
+        lines.append(f"| {i} | ({', '.join(f'{v:.4g}' for v in b.start)}) | "
+                     f"({', '.join(f'{v:.4g}' for v in end)}) | {_f(float(b.clearance.min()), 3)} | "
+                     f"{_f(b.max_v, 3)} | {_f(b.max_omega, 3)} |")
+    return lines
 
 
 def deform_summary(rep) -> str:
