@@ -98,7 +98,7 @@ def test_a_first_order_map_is_certified_alike_stacked_and_cell_by_cell(name):
     from design_cache import design
 
     ctrl = design(str(ROOT / "maps" / f"{name}.yaml")).controllers
-    assert certify.model_for(ctrl.order) in certify.STACKED_CERTIFICATES
+    assert ctrl.model in certify.STACKED_CERTIFICATES
     many = certify.certify_many(ctrl, list(ctrl.cells))
     one = [certify.certify_cell(ctrl, c) for c in ctrl.cells]
     assert len({len(c.spec.vertices) for c in ctrl.cells}) > 1 or name != "office"
