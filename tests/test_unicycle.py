@@ -73,9 +73,9 @@ def test_the_input_box_keeps_v_and_omega_within_their_limits(lookahead, v_max, o
     v, w = wheel_input(u[:, 0], u[:, 1], th, lookahead)
     assert np.all(np.abs(v) <= v_max * (1 + 1e-12))
     assert np.all(np.abs(w) <= omega_max * (1 + 1e-12))
-    v, w = wheel_input(ub, ub, np.pi / 4, lookahead)
-    assert max(v / v_max, 0.0) == pytest.approx(1.0) or \
-        abs(wheel_input(ub, ub, -np.pi / 4, lookahead)[1]) == pytest.approx(omega_max)
+    v = wheel_input(ub, ub, np.pi / 4, lookahead)[0]  # sqrt(2) ub
+    w = wheel_input(ub, ub, -np.pi / 4, lookahead)[1]  # sqrt(2) ub / l
+    assert max(v / v_max, w / omega_max) == pytest.approx(1.0, rel=1e-12)  # the box is tight
 
 
 def test_the_design_keeps_v_and_omega_within_the_limits_at_random_poses():
