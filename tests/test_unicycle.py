@@ -381,3 +381,36 @@ def test_the_integrator_maps_dump_their_dynamics_as_before():
         assert set(dyn.model_dump()) == {"order", "input_bound", "velocity_bound"}
     assert DynamicsSpec.model_validate({"model": "unicycle", **LIMITS}).model_dump() == \
         {"model": "unicycle", "order": 1, "velocity_bound": None, **LIMITS}
+
+
+def test_every_stage_value_of_the_lab_round_trips_through_its_files(tmp_path):
+    """As tests/test_architecture.py does for fig2: the unicycle's additions (the wheel
+    limits, the body samples, the stored dynamics) are read back from the files."""
+    from polyplan.pipeline import STAGES, RunContext, compute
+
+    cfg = load_map(LAB)
+    values = compute(cfg, "report", RunContext())
+    for name, stage in STAGES.items():
+        if name in ("deform", "report"):
+            continue
+        up = {r: values[r] for r in stage.requires}
+        settings = stage.settings(cfg)
+        files = stage.files(settings, values[name], up)
+        folder = tmp_path / name
+        folder.mkdir()
+        for fname, content in files.items():
+            (folder / fname).write_bytes(content)
+        back = stage.load(folder)
+        again = stage.files(settings, back, up)
+        for fname, content in files.items():
+            if fname.endswith(".json"):
+                assert json.loads(content) == json.loads(again[fname]), (name, fname)
+            elif fname.endswith(".npz"):
+                import io
+
+                with np.load(io.BytesIO(content)) as a, np.load(io.BytesIO(again[fname])) as b:
+                    assert sorted(a.files) == sorted(b.files)
+                    for k in a.files:
+                        np.testing.assert_array_equal(a[k], b[k])
+    assert values["check"].wheel_limits["holds"]
+    assert values["synthesize"].dynamics["model"] == "unicycle"
