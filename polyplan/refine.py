@@ -190,7 +190,7 @@ def rest_speed(ctrl: Controllers, n) -> tuple[float, str]:
     n = np.asarray(n, dtype=float)
     best = (np.inf, "")
     if ctrl.input_set is not None:
-        best = (_support(ctrl.input_set.vertices, -n), "dynamics.input_bound")
+        best = (_support(ctrl.input_set.vertices, -n), ctrl.model.input_bound_keys)
     if not ctrl.model.input_is_velocity and ctrl.velocity_set is not None \
             and "K_vel" in ctrl.gains:
         v = float(ctrl.gains["K_vel"][0]) * _support(ctrl.velocity_set.vertices, -n)
@@ -214,9 +214,10 @@ def depth_budget(ctrl: Controllers, max_cells: int) -> str | None:
     certify the map, else the line that says why not, with the numbers."""
     c = float(ctrl.gains["K_V"][0])
     # the largest speed at rest in any direction: the vertices' largest norm
-    radius = {"dynamics.input_bound": None, "gains.K_vel or dynamics.velocity_bound": None}
+    inputs = ctrl.model.input_bound_keys  # dynamics.input_bound (the unicycle: its limits)
+    radius = {inputs: None, "gains.K_vel or dynamics.velocity_bound": None}
     if ctrl.input_set is not None:
-        radius["dynamics.input_bound"] = float(np.max(np.hypot(*ctrl.input_set.vertices.T)))
+        radius[inputs] = float(np.max(np.hypot(*ctrl.input_set.vertices.T)))
     if not ctrl.model.input_is_velocity and ctrl.velocity_set is not None \
             and "K_vel" in ctrl.gains:
         radius["gains.K_vel or dynamics.velocity_bound"] = float(ctrl.gains["K_vel"][0]) * float(
@@ -236,7 +237,7 @@ def depth_budget(ctrl: Controllers, max_cells: int) -> str | None:
     reach = GROWTH * max_cells
     if need <= reach:
         return None
-    what = "the input bound" if key == "dynamics.input_bound" else "K_vel times the velocity bound"
+    what = "the input bound" if key == inputs else "K_vel times the velocity bound"
     return (f"refinement cannot certify the map: gains.K_V {_fmt(c)} needs every cell at most "
             f"{_fmt(D)} deep (at rest the CLF needs speed K_V V towards the exit, at most "
             f"{what} {_fmt(known[key])}), so at least {need:.3g} cells (cell {worst} alone "

@@ -33,6 +33,10 @@ class Tally:
     max_v_ratio: float = 0.0  # largest |v| / v_max
     max_omega_ratio: float = 0.0
     failures: list[str] = field(default_factory=list)
+    #: random maps: drawn maps refused (the goal too near a wall, the eroded space too thin)
+    #: and designs not certified, both skipped
+    refused: int = 0
+    uncertified: int = 0
 
     @property
     def ok(self) -> bool:
@@ -44,7 +48,9 @@ class Tally:
                 f"with body clearance >= 0 (smallest {self.min_clearance:.4g}), "
                 f"{self.within_limits} within the wheel limits (largest |v|/v_max "
                 f"{self.max_v_ratio:.4f}, |omega|/omega_max {self.max_omega_ratio:.4f}), "
-                f"{self.exceptions} exception(s)")
+                f"{self.exceptions} exception(s)"
+                + (f"; skipped: {self.refused} drawn map(s) refused, {self.uncertified} "
+                   "design(s) not certified" if self.refused or self.uncertified else ""))
 
 
 def unicycle_map_data(boundary, holes, goal, size: float) -> dict:
@@ -126,8 +132,11 @@ def random_maps(n_maps: int, n_starts: int) -> Tally:
         try:
             mp = polyplan.Map.from_dict(m)
         except PolyplanError:
+            t.refused += 1
             assume(False)  # the goal too near a wall for the eroded space, etc.
         d = polyplan.synthesize(mp)
+        if not d.certified:
+            t.uncertified += 1
         assume(d.certified)
         tally_design(d, n_starts, seed, t)
 

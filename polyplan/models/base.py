@@ -88,6 +88,8 @@ class Model(ABC):
     needs_bounds: ClassVar[dict[str, str]]
     #: the ``dynamics`` keys it computes from the others (given by the map: refused, with why)
     derived_bounds: ClassVar[dict[str, str]] = {}
+    #: the map keys that set the input box (what a message tells a user to raise)
+    input_bound_keys: ClassVar[str] = "dynamics.input_bound"
     #: the robot's body is not its controlled point (the unicycle): its simulation follows
     #: the heading and the body's clearance, and its export takes the pose ``(x, y, th)``
     #: and returns its own inputs (:meth:`wheels`)

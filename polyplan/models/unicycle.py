@@ -90,6 +90,7 @@ class Unicycle(SingleIntegrator):
                                      "min(v_max, lookahead * omega_max) / sqrt(2))"}
     start_values = ("x", "y", "th")
     has_body = True
+    input_bound_keys = "dynamics.v_max or dynamics.lookahead * omega_max"
     field_label = "look-ahead velocity u(p)"
 
     def derive_bounds(self, dynamics: Mapping[str, Any]) -> dict[str, float]:
