@@ -50,6 +50,9 @@ def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
         "free_space_area": env.area,
         "holes": [h.name for h in env.holes],
         "quality": quality(env, dec),
+        # the unicycle: the free space of its look-ahead point, eroded by radius + lookahead
+        **({} if env.eroded_by == "robot.radius" else
+           {"eroded_by": {"what": env.eroded_by, "distance": env.radius}}),
     }
 
 
@@ -142,6 +145,8 @@ def controllers_to_json(ctrl) -> dict:
     return {
         "map": ctrl.map, "order": ctrl.order, "dimension": 2, "gains": ctrl.gains,
         "input_set": _box_json(ctrl.input_set), "velocity_set": _box_json(ctrl.velocity_set),
+        # a robot model that is not an integrator chain (the unicycle): its name and keys
+        **({} if ctrl.dynamics is None else {"dynamics": ctrl.dynamics}),
         "solver": ctrl.solver, "tiebreak_solver": ctrl.tiebreak_solver,
         "formulation": ctrl.formulation, "design": ctrl.design, "stats": ctrl.stats,
         "cells": cells,
@@ -153,7 +158,8 @@ def controllers_from_json(data: dict):
     from .models import model_for
     from .synthesis.design import ControllerCell, Controllers
 
-    keys = model_for(data["order"]).gain_keys
+    dynamics = data.get("dynamics")
+    keys = model_for(dynamics["model"] if dynamics else data["order"]).gain_keys
     cells = []
     for c in data["cells"]:
         spec = CellSpec(
@@ -177,7 +183,7 @@ def controllers_from_json(data: dict):
     return Controllers(data["map"], data["order"], data["gains"], _box_from(data["input_set"]),
                        _box_from(data.get("velocity_set")), cells, data.get("solver", "highs"),
                        data.get("tiebreak_solver", ""), data.get("formulation", "dual"),
-                       data.get("stats", {}), data.get("design", "paper"))
+                       data.get("stats", {}), data.get("design", "paper"), dynamics)
 
 
 # ------------------------------------------------------------------- check/check.json
@@ -232,6 +238,8 @@ def check_to_json(name: str, rep) -> dict:
             "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
             **({"speed_limits": rep.speed_limits[c.cell]} if c.cell in rep.speed_limits else {}),
         } for c, st in zip(rep.certificates, rep.statuses, strict=True) for w in (c.worsts(),)],
+        # the unicycle: the wheel limits at every u of the input box and every heading
+        **({} if rep.wheel_limits is None else {"wheel_limits": rep.wheel_limits}),
     }
 
 
@@ -255,7 +263,8 @@ def check_from_json(data: dict):
                 for c in data["cells"] if c.get("handoffs")}
     limits = {c["id"]: c["speed_limits"] for c in data["cells"] if "speed_limits" in c}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
-                       [c["status"] for c in data["cells"]], handoffs, limits)
+                       [c["status"] for c in data["cells"]], handoffs, limits,
+                       data.get("wheel_limits"))
 
 
 # ------------------------------------------------------------------ simulate/
@@ -265,7 +274,18 @@ def _metrics_json(m) -> dict:
     return {"reached": m.reached, "time": m.time, "path_length": m.path_length,
             "cells": m.cells, "follows_plan": m.follows_plan, "min_barrier": m.min_barrier,
             "max_input": m.max_input, "max_speed": m.max_speed, "laps": m.laps,
-            "lap_period": m.lap_period, "lap_distances": m.lap_distances}
+            "lap_period": m.lap_period, "lap_distances": m.lap_distances,
+            **({} if m.min_clearance is None else {"min_clearance": m.min_clearance})}
+
+
+def _body_json(r) -> dict:
+    """The unicycle: its start and end pose ``[x, y, th]`` (axle and heading) and its
+    largest wheel inputs along the samples (the samples are in ``trajectories.npz``)."""
+    b = r.body
+    if b is None:
+        return {}
+    return {"start_pose": b.start, "end_pose": [*map(float, b.axle[-1]), float(b.th[-1])],
+            "max_v": b.max_v, "max_omega": b.max_omega}
 
 
 def simulation_to_json(sim) -> dict:
@@ -273,9 +293,13 @@ def simulation_to_json(sim) -> dict:
         "map": sim.map, "order": sim.order, "objective": sim.objective, "goal": sim.goal,
         "input_bound": sim.input_bound, "velocity_bound": sim.velocity_bound,
         "time_limit": sim.time_limit, "arrival_tol": sim.arrival_tol, "lap_cell": sim.lap_cell,
+        **({} if sim.dynamics is None else {
+            "dynamics": sim.dynamics,
+            "min_clearance": min((r.metrics.min_clearance for r in sim.runs), default=None)}),
         "all_ok": not sim.failed, "outside_certified_set": len(sim.outside),
         "trajectories": [{
             "id": i, "start": r.trajectory.start, "start_velocity": r.trajectory.start_velocity,
+            **_body_json(r),
             "status": r.trajectory.status, "message": r.trajectory.message,
             "certified_start": r.trajectory.certified_start,
             **_metrics_json(r.metrics),
@@ -296,6 +320,9 @@ def trajectories_npz(sim) -> bytes:
     arrays = {"starts": np.array([r.trajectory.start for r in sim.runs]).reshape(-1, 2)}
     for i, r in enumerate(sim.runs):
         arrays[f"t{i}"], arrays[f"z{i}"], arrays[f"cell{i}"] = r.t, r.z, r.cell
+        if r.body is not None:  # the unicycle: its body at the same samples
+            arrays[f"th{i}"], arrays[f"axle{i}"] = r.body.th, r.body.axle
+            arrays[f"clearance{i}"] = r.body.clearance
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return buf.getvalue()
@@ -303,7 +330,7 @@ def trajectories_npz(sim) -> bytes:
 
 def simulation_from(data: dict, npz) -> object:
     from .simulate import Segment, Trajectory
-    from .trajectories import Metrics, Run, Simulation
+    from .trajectories import Body, Metrics, Run, Simulation
 
     runs = []
     for i, tr in enumerate(data["trajectories"]):
@@ -314,11 +341,14 @@ def simulation_from(data: dict, npz) -> object:
                           tr.get("certified_start", True))
         m = Metrics(tr["reached"], tr["time"], tr["path_length"], tr["cells"], tr["follows_plan"],
                     tr["min_barrier"], tr["max_input"], tr["max_speed"], tr["laps"],
-                    tr["lap_period"], tr["lap_distances"])
-        runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"]))
+                    tr["lap_period"], tr["lap_distances"], tr.get("min_clearance"))
+        body = None if "start_pose" not in tr else Body(
+            tr["start_pose"], npz[f"th{i}"], npz[f"axle{i}"], npz[f"clearance{i}"],
+            tr["max_v"], tr["max_omega"])
+        runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"], body))
     return Simulation(data["map"], data["order"], data["objective"], data["goal"],
                       data["input_bound"], data["velocity_bound"], data["time_limit"],
-                      data["arrival_tol"], data["lap_cell"], runs)
+                      data["arrival_tol"], data["lap_cell"], runs, data.get("dynamics"))
 
 
 # ---------------------------------------------------------------------- deform/

@@ -555,9 +555,28 @@ def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, n
     colors, handles = _cell_colors(plan)
     notes = _cells(ax, dec, colors, limit=SMALL_LABEL_LIMIT)
     handles += _trajectories(ax, sim)
+    handles += _bodies(ax, env, sim)
     handles += _hole_handle(env) + _goal(ax, dec) + notes
     _legend(ax, handles)
     return fig
+
+
+def _bodies(ax, env: Environment, sim) -> list:
+    """The unicycle: each trajectory's axle path (thin grey) and its body disc at the start
+    and at the end (the trajectories drawn are those of its look-ahead point)."""
+    dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
+    if not sim.runs or dyn is None or any(getattr(r, "body", None) is None for r in sim.runs):
+        return []
+    from matplotlib.patches import Circle
+
+    radius = max(env.radius - float(dyn["lookahead"]), 0.0)  # robot.radius
+    ax.add_collection(LineCollection([r.body.axle for r in sim.runs], colors="0.45",
+                                     linewidths=0.6, zorder=2.5))
+    for r in sim.runs:
+        for k in (0, -1):
+            ax.add_patch(Circle(tuple(r.body.axle[k]), radius, fill=False, ec="0.3", lw=0.6,
+                                zorder=2.6))
+    return [Line2D([], [], color="0.45", lw=0.6, label="axle path; body at start and end")]
 
 
 def _field_points(env: Environment, dec: Decomposition, limit: int
@@ -594,7 +613,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     """The closed-loop field of every cell, clipped to the cell (second order: the
     acceleration at zero velocity): unit arrows on a grid of at most :data:`MAX_ARROWS`
     points, coloured by the magnitude (colorbar)."""
-    model = model_for(ctrl.order)
+    model = getattr(ctrl, "model", None) or model_for(ctrl.order)  # (tests: stand-ins)
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
     notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
@@ -622,7 +641,13 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
 def states_figure(sim) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
     in the trajectories figure."""
-    labels = model_for(sim.order).state_labels
+    dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
+    model = model_for(dyn["model"] if dyn else sim.order)
+    labels = list(model.state_labels)
+    series = [lambda r, k=k: r.z[:, k] for k in range(len(labels))]
+    if dyn and sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
+        labels += ["heading th (rad)", "body clearance\n(map units)"]
+        series += [lambda r: r.body.th, lambda r: r.body.clearance]
     rows = len(labels)
     fig = Figure(figsize=(8, 1.8 * rows + 0.6))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
@@ -630,12 +655,14 @@ def states_figure(sim) -> Figure:
     for k in range(rows):
         if sim.runs:
             axes[k].add_collection(LineCollection(
-                [np.column_stack([r.t, r.z[:, k]]) for r in sim.runs],
+                [np.column_stack([r.t, series[k](r)]) for r in sim.runs],
                 colors=[s[0] for s in styles], linestyles=[s[1] for s in styles],
                 linewidths=1.0))
             axes[k].autoscale_view()
         axes[k].set_ylabel(labels[k], fontsize=8)
         axes[k].grid(alpha=0.3)
+    if rows > len(model.state_labels):
+        axes[-1].axhline(0.0, color="crimson", linewidth=0.8)
     axes[-1].set_xlabel("t (time units)")
     axes[0].set_title(f"{sim.map}: states against time ({len(sim.runs)} trajectories, "
                       "colours as in trajectories)")

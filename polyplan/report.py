@@ -25,7 +25,7 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         f"# polyplan report: {cfg.name}",
         "",
         f"Map file `{cfg.path}`: boundary of {len(env.boundary)} vertices, {len(env.holes)} "
-        f"hole(s), free area {env.area:.6g}; objective: {what}; order {cfg.spec.dynamics.order}.",
+        f"hole(s), free area {env.area:.6g}; objective: {what}; {cfg.spec.dynamics.robot.selector}.",
         "",
         "| stage | result |",
         "|---|---|",
@@ -39,7 +39,8 @@ def report_md(cfg, dec, plan, ctrl, check, sim, prefix: str = "", deform=None,
         f"| check | {certified} of {len(check.certificates)} cells certified; transversal poles "
         + "; ".join(f"{k} {fmt_poles(p)}" for k, p in check.gain_poles.items()) + " |",
         f"| simulate | {ok} of {len(sim.runs)} trajectories safe and "
-        f"{'arriving' if sim.objective == 'stabilize' else 'patrolling'} |",
+        f"{'arriving' if sim.objective == 'stabilize' else 'patrolling'}"
+        + _clearance_note(sim) + " |",
         "",
         "## Decomposition",
         "",
@@ -107,8 +108,8 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
     the map's folder) linked."""
     lines = [f"# polyplan report: {cfg.name} — the design failed", "",
              f"**{err.detail}**", "",
-             f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; order "
-             f"{cfg.spec.dynamics.order}. The stages after the failed one did not run; "
+             f"Map file `{cfg.path}`; objective: {describe_objective(cfg.objective)}; "
+             f"{cfg.spec.dynamics.robot.selector}. The stages after the failed one did not run; "
              "every stage below wrote its artifacts.", ""]
     figures = {"decompose": ["cells"], "plan": ["plan"], "synthesize": ["rho_design", "start_speed"],
                "refine": ["cells"],
@@ -128,3 +129,12 @@ def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:
         if f"{name}/summary.md" in present:
             lines += [f"Details: [`{name}/summary.md`]({name}/summary.md).", ""]
     return "\n".join(lines)
+
+
+def _clearance_note(sim) -> str:
+    """The unicycle: the body's smallest clearance to the walls over every trajectory."""
+    runs = [r for r in sim.runs if getattr(r, "body", None) is not None]
+    if not runs or len(runs) != len(sim.runs):
+        return ""
+    return f"; smallest body clearance {min(float(r.body.clearance.min()) for r in runs):.4g}"
+

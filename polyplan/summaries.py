@@ -96,6 +96,16 @@ def synthesis_summary(ctrl) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _wheel_lines(w: dict | None) -> list[str]:
+    """The unicycle's wheel limits at every u of the input box and every heading."""
+    if w is None:
+        return []
+    return [f"Unicycle wheel limits (FORMULATION 10): {w['rule']}. Here input_bound "
+            f"{_f(w['input_bound'])}: |v| <= {_f(w['max_speed'])} (v_max {_f(w['v_max'])}), "
+            f"|omega| <= {_f(w['max_turn_rate'])} (omega_max {_f(w['omega_max'])}): "
+            + ("they hold." if w["holds"] else "**they do not hold**."), ""]
+
+
 def check_summary(name: str, rep: CheckReport) -> str:
     n = len(rep.certificates)
     ok = n - len(rep.failed)
@@ -107,6 +117,7 @@ def check_summary(name: str, rep: CheckReport) -> str:
         "",
         f"{ok} of {n} cells certified.",
         "",
+        *_wheel_lines(rep.wheel_limits),
         "| cell | mode | certified | progress | clf | barrier | input | velocity | "
         "landmark error margin | design radius | worst margin at it | closed-loop poles |",
         "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
@@ -224,6 +235,7 @@ def simulation_summary(sim) -> str:
             f"{_f(m.path_length)} | {cells} | {_f(m.min_barrier, 3)} | {_f(m.max_input, 3)} | "
             f"{_f(m.max_speed, 3)} | {m.laps if sim.objective == 'patrol' else '—'} | "
             f"{_f(m.lap_period)} | {_f(last, 3)} |")
+    lines += _body_table(sim)
     if bad:
         lines += ["", "## Failures", ""] + [f"* {r.trajectory.message}" for r in bad]
     if sim.outside:
@@ -233,6 +245,28 @@ def simulation_summary(sim) -> str:
               "current cell along the trajectory (>= 0: never outside). Patrol: lap-to-lap "
               "distance is between consecutive crossings of the lap cell's exit face."]
     return "\n".join(lines) + "\n"
+
+
+def _body_table(sim) -> list[str]:
+    """The unicycle: per trajectory its start and end pose, the body's smallest clearance to
+    the walls as drawn and its largest wheel inputs (FORMULATION 10)."""
+    dyn = getattr(sim, "dynamics", None)
+    if not dyn or not sim.runs or any(r.body is None for r in sim.runs):
+        return []
+    lines = ["", "## The unicycle's body", "",
+             f"The trajectories above are those of the look-ahead point p ({_f(dyn['lookahead'])}"
+             " ahead of the axle). Clearance: the distance from the body disc to the walls and "
+             f"obstacles as drawn (>= 0: safe); limits v_max {_f(dyn['v_max'])}, omega_max "
+             f"{_f(dyn['omega_max'])}.", "",
+             "| # | start pose (x, y, th) | end pose | min clearance | max abs v | max abs omega |",
+             "|---:|---|---|---:|---:|---:|"]
+    for i, r in enumerate(sim.runs):
+        b = r.body
+        end = (*b.axle[-1], b.th[-1])
+        lines.append(f"| {i} | ({', '.join(f'{v:.4g}' for v in b.start)}) | "
+                     f"({', '.join(f'{v:.4g}' for v in end)}) | {_f(float(b.clearance.min()), 3)} | "
+                     f"{_f(b.max_v, 3)} | {_f(b.max_omega, 3)} |")
+    return lines
 
 
 def deform_summary(rep) -> str:
@@ -329,4 +363,8 @@ def decomposition_summary(name: str, env, dec) -> str:
         f"| {_f(q['median_min_angle_deg'])} | {q['cells_below_5_deg']} "
         f"| {_f(q['max_aspect_ratio'])} | {q['reflex_vertices']} | {_f(per)} "
         f"| {q['lower_bound']} | {_f(q['cells_over_bound'])} |", "",
+        *([f"The free space is the map eroded by {env.eroded_by} = {_f(env.radius)}: every "
+           "point of the robot's body is within that distance of its controlled point "
+           "(the look-ahead point; docs/formulation.md, the unicycle).", ""]
+          if env.eroded_by != "robot.radius" else []),
         *(["## The map as read", "", *(f"- {n}" for n in env.notes), ""] if env.notes else [])])

@@ -28,7 +28,8 @@ def _parts(geom) -> list[Polygon]:
 
 
 def inflate(env: Environment, radius: float, keep=None,
-            notes: list[str] | None = None) -> tuple[Environment, Polygon]:
+            notes: list[str] | None = None,
+            what: str = "robot.radius") -> tuple[Environment, Polygon]:
     """The free space of a robot of ``radius``, and the original free space (for figures).
 
     ``keep``: a point (the goal) whose part is kept when the shrunk space falls apart; by
@@ -42,7 +43,8 @@ def inflate(env: Environment, radius: float, keep=None,
     where = "robot.radius"
     if not parts:
         raise GeometryError(f"a robot of radius {fmt_num(radius)} does not fit anywhere in "
-                            "the free space", where=where)
+                            "the free space" + ("" if what == where else f" ({what})"),
+                            where=where)
     if len(parts) > 1:
         if keep is not None:
             p = Point(keep)
@@ -50,7 +52,8 @@ def inflate(env: Environment, radius: float, keep=None,
             if not inside:
                 raise GeometryError(
                     f"objective.goal {fmt_point(keep)} is closer than the robot radius "
-                    f"{fmt_num(radius)} to a wall or an obstacle", where=where)
+                    f"{fmt_num(radius)} to a wall or an obstacle"
+                    + ("" if what == where else f" ({what})"), where=where)
             part = inside[0]
         else:
             part = max(parts, key=lambda g: g.area)
@@ -58,8 +61,8 @@ def inflate(env: Environment, radius: float, keep=None,
         part = parts[0]
     if notes is not None:
         dropped = [g for g in parts if g is not part]
-        notes.append(f"robot.radius {fmt_num(radius)}: the free space of the robot's centre "
-                     f"has area {part.area:.6g}; {len(dropped)} part(s) of area "
+        notes.append(f"{what} {fmt_num(radius)}: the free space of the robot's controlled "
+                     f"point has area {part.area:.6g}; {len(dropped)} part(s) of area "
                      f"{sum(g.area for g in dropped):.6g} cut off by gaps narrower than the "
                      "robot dropped")
     part = shapely.set_precision(part, 0.0)

@@ -52,7 +52,14 @@ def load(folder: Path) -> CheckReport:
 
 
 def counts(rep: CheckReport) -> dict[str, Any]:
-    return {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
+    out = {"cells": len(rep.certificates), "certified": len(rep.certificates) - len(rep.failed)}
+    w = rep.wheel_limits
+    if w is not None:  # the unicycle: the line says how its input box was chosen
+        key = "within the wheel limits" if w["holds"] else "EXCEEDING the wheel limits"
+        out[key] = (f"|v| <= {w['max_speed']:.4g} and |omega| <= {w['max_turn_rate']:.4g} at "
+                    f"every u of the box |u_i| <= {w['input_bound']:.4g} = min(v_max, l "
+                    "omega_max)/sqrt(2):")
+    return out
 
 
 def summary(s: Settings, rep: CheckReport) -> str:
