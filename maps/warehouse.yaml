@@ -2,8 +2,14 @@
 # an occupancy grid (ROS map_server format, maps/grids/). 20 m x 12 m at 5 cm per pixel:
 # three rows of shelves, a pallet stack, an unobserved patch (unknown: not free), a noisy
 # top wall and noise pixels (dropped: below min_obstacle_area), and a side room behind a
-# one-pixel gap (narrower than the robot: dropped after the erosion by robot.radius).
-# The robot is a single integrator (dynamics.order 1) of radius 0.2 m at 0.5 m/s.
+# one-pixel gap (narrower than the robot: dropped after the erosion).
+# The robot is differential-drive (dynamics.model unicycle) with the limits of a ROBOTIS
+# TurtleBot3 Waffle Pi (its published specification: maximum translational velocity
+# 0.26 m/s, maximum rotational velocity 1.82 rad/s; its 281 mm x 306 mm footprint fits in a
+# disc of radius 0.21 m). The controlled point is 0.1 m ahead of the axle, so the free
+# space of that point is the floor eroded by 0.21 + 0.1 = 0.31 m, and its input box is
+# |u_i| <= min(0.26, 0.1 * 1.82) / sqrt(2) = 0.1287 m/s (docs/formulation.md, the unicycle).
+# Starts are [x, y, heading] of the axle.
 name: warehouse
 environment:
   occupancy: grids/warehouse.yaml
@@ -12,10 +18,10 @@ environment:
 objective:
   kind: stabilize
   goal: [1.2, 10.8]
-dynamics: {order: 1, input_bound: 0.5}
-robot: {radius: 0.2}
+dynamics: {model: unicycle, lookahead: 0.1, v_max: 0.26, omega_max: 1.82}
+robot: {radius: 0.21}
 gains: {K_h: [1.0], K_V: [0.05]}
 simulation:
-  starts: [[18.5, 10.5], [10.0, 1.0], [6.5, 4.6], [15.8, 7.3]]
+  starts: [[18.5, 10.5, 3.1416], [10.0, 1.0, 1.5708], [6.5, 4.6, 0.0], [15.8, 7.3, -1.5708]]
   random_starts: 10
   seed: 0

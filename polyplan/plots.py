@@ -336,8 +336,9 @@ def _goal(ax, dec: Decomposition) -> list:
 
 
 def _hole_handle(env: Environment) -> list:
+    grown = "the robot radius" if env.eroded_by == "robot.radius" else env.eroded_by
     out = [Patch(facecolor=_HOLE, label="hole" if env.original is None
-                 else "hole, grown by the robot radius")] if env.holes else []
+                 else f"hole, grown by {grown}")] if env.holes else []
     if env.original is not None:
         out += [Patch(facecolor="#bbbbbb", edgecolor="#555555", label="obstacle as drawn"),
                 Line2D([], [], color="#555555", ls="--", label="wall as drawn")]
@@ -551,7 +552,9 @@ def _trajectories(ax, sim, ids: bool = True) -> list:
 
 def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str) -> Figure:
     """Trajectories over the cells (the paper's Fig. 3, 5, 7a)."""
-    fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories (order {sim.order})")
+    robot = (sim.dynamics or {}).get("model")
+    fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories "
+                    + (f"({robot})" if robot else f"(order {sim.order})"))
     colors, handles = _cell_colors(plan)
     notes = _cells(ax, dec, colors, limit=SMALL_LABEL_LIMIT)
     handles += _trajectories(ax, sim)
