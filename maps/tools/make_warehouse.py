@@ -106,7 +106,7 @@ objective:
   goal: [1.2, 10.8]
 dynamics: {model: unicycle, lookahead: 0.1, v_max: 0.26, omega_max: 1.82}
 robot: {radius: 0.21}
-gains: {K_h: [1.0], K_V: [0.05]}
+gains: {K_h: [1.0], K_V: [0.01]}
 simulation:
   starts: [[18.5, 10.5, 3.1416], [10.0, 1.0, 1.5708], [6.5, 4.6, 0.0], [15.8, 7.3, -1.5708]]
   random_starts: 10
