@@ -69,7 +69,7 @@ def _fake_sim(dec, n: int, order: int = 1):
             z = np.hstack([z, np.tile(g - s, (50, 1))])
         runs.append(SimpleNamespace(t=t, z=z, trajectory=SimpleNamespace(
             start=s, ok=i != n - 1)))
-    return SimpleNamespace(runs=runs, order=order, map="fake")
+    return SimpleNamespace(runs=runs, order=order, map="fake", dynamics=None)
 
 
 def _fake_variant(dec, label="scaled"):

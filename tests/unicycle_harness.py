@@ -101,11 +101,12 @@ def tally_design(d, n: int, seed: int, tally: Tally) -> None:
                                   f"clearance {clear:.3g}")
 
 
-def lab(n: int, seed: int = 0) -> Tally:
+def lab(n: int, seed: int = 0, path: Path = LAB) -> Tally:
+    """``n`` random starts with random headings on the map ``path`` (a unicycle map)."""
     import polyplan
 
     t = Tally()
-    tally_design(polyplan.synthesize(LAB), n, seed, t)
+    tally_design(polyplan.synthesize(path), n, seed, t)
     return t
 
 
@@ -149,12 +150,17 @@ if __name__ == "__main__":
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     ap = argparse.ArgumentParser()
-    ap.add_argument("--starts", type=int, default=1000, help="starts on maps/unicycle-lab.yaml")
+    ap.add_argument("--map", type=Path, default=LAB, help="a unicycle map (default "
+                    "maps/unicycle-lab.yaml)")
+    ap.add_argument("--starts", type=int, default=1000, help="starts on --map")
     ap.add_argument("--maps", type=int, default=50, help="random maps")
     ap.add_argument("--map-starts", type=int, default=20, help="starts per random map")
     a = ap.parse_args()
-    for label, tally in (("unicycle-lab", lab(a.starts)),
-                         ("random maps", random_maps(a.maps, a.map_starts))):
+    runs = [(a.map.stem, lambda: lab(a.starts, path=a.map))]
+    if a.maps > 0:
+        runs.append(("random maps", lambda: random_maps(a.maps, a.map_starts)))
+    for label, run in runs:
+        tally = run()
         print(f"{label}: {tally.line()}")
         for f in tally.failures[:10]:
             print("   ", f)
