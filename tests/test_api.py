@@ -219,10 +219,19 @@ def test_docs_api_examples(tmp_path, monkeypatch):
     checks = sum(_checked(b).count("_check(") for b in blocks)
     assert checks >= 7  # the outputs the page shows are compared
 
-    for i, block in enumerate(blocks):
-        code = _checked(block)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # the examples must not warn
-            exec(compile(code, f"docs/api.md block {i}", "exec"), ns)  # noqa: S102
+    del ns, warnings
+    # in a fresh interpreter, as a user runs them (run in this process they left state
+    # behind that changed later tests' results: not yet understood, see the issue notes)
+    script = ("import sys, warnings\n"
+              f"sys.path.insert(0, {str(ROOT / 'tests')!r})\n"
+              "from test_api import ROOT, _check, _checked, _doc_blocks\n"
+              "ns = {'_check': _check}\n"
+              "for i, block in enumerate(_doc_blocks(ROOT / 'docs' / 'api.md')):\n"
+              "    with warnings.catch_warnings():\n"
+              "        warnings.simplefilter('error')  # the examples must not warn\n"
+              "        exec(compile(_checked(block), f'docs/api.md block {i}', 'exec'), ns)\n")
+    r = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert (tmp_path / "out" / "polyplan_controller.c").is_file()
     assert (tmp_path / "out" / "polyplan_controller.casadi").is_file()

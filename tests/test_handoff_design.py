@@ -260,7 +260,7 @@ def test_configuration_of_the_handoff_design(tmp_path):
     base = (ROOT / "maps" / "fig2-order2.yaml").read_text()
     cases = [
         ("synthesis: {design: margin}", "synthesis.design: the margin design is for "
-         "dynamics.order 1; order 2 uses 'handoff' (the default) or 'paper'"),
+         "dynamics.order 1 or model unicycle; order 2 uses 'handoff' (the default) or 'paper'"),
         ("synthesis: {landmark_error: 0.1}",
          "synthesis.landmark_error: is only used with design 'margin' (order 1)"),
         ("synthesis: {design: paper, margin_fraction: 0.3}",
