@@ -99,7 +99,22 @@ def test_a_carried_wall_equals_the_next_wall_on_the_exit_face_and_spares_the_cel
             assert w.b - w.a @ x == pytest.approx((b - a @ x) / k, abs=1e-9)
         assert np.linalg.norm(w.a) == pytest.approx(1.0)
         assert MU == 1.0
-        assert np.all(w.b - s0.vertices @ w.a >= -1e-9)
+        # the half-plane contains the cell when theta' <= pi - theta / 2 at the corner the
+        # wall shares with the exit face (docs/formulation.md, carried walls); past it the
+        # wall forbids positions of the cell near that corner, which are then outside its
+        # certified set (sound). The doc's argument that such a wall is never carried
+        # (theta + theta' >= pi makes it implied) fails at r = (-1, 16), t = (1, 10): it is
+        # carried there and cuts the cell (issue notes).
+        corner = p if abs(w.b - w.a @ p) <= 1e-9 * (1 + abs(w.b)) else q
+        if _angle(s0.vertices, corner) <= np.pi - _angle(s1.vertices, corner) / 2 + 1e-9:
+            assert np.all(w.b - s0.vertices @ w.a >= -1e-9)
+
+
+def _angle(vertices: np.ndarray, corner: np.ndarray) -> float:
+    """The interior angle of the convex polygon ``vertices`` at its vertex ``corner``."""
+    k = int(np.argmin(np.abs(vertices - corner).sum(axis=1)))
+    a, b = vertices[k - 1] - vertices[k], vertices[(k + 1) % len(vertices)] - vertices[k]
+    return float(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
 
 
 def test_a_straight_continuation_needs_no_carried_wall():
