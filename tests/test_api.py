@@ -220,8 +220,8 @@ def test_docs_api_examples(tmp_path, monkeypatch):
     assert checks >= 7  # the outputs the page shows are compared
 
     del ns, warnings
-    # in a fresh interpreter, as a user runs them (run in this process they left state
-    # behind that changed later tests' results: not yet understood, see the issue notes)
+    # in a fresh interpreter, as a user runs them (they write files and import modules;
+    # nothing of theirs stays in the test process)
     script = ("import sys, warnings\n"
               f"sys.path.insert(0, {str(ROOT / 'tests')!r})\n"
               "from test_api import ROOT, _check, _checked, _doc_blocks\n"
