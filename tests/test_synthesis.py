@@ -70,8 +70,36 @@ def test_a_vertex_a_billionth_from_another_keeps_its_lp():
         assert dual.lp_objective == pytest.approx(clp.lp_objective, rel=1e-7, abs=1e-9)
 
 
+#: Cells on which the dual and the vertex LP disagree (not yet understood; issue 22's notes):
+#: a face 1e-12 off the vertical, whose normal has a component of 1e-13. HiGHS fails on the
+#: first one's vertex LP; on the second its vertex LP gives -3.3802, the dual -3.3819, and CLP's
+#: vertex LP -0.279.
+NEAR_VERTICAL = [
+    [[19.984375, 8.0], [1e-12, 6.0], [0.0, 0.0], [19.984375, -1.0]],
+    [[19.75, 13.0], [1e-12, 8.0], [0.0, 0.0], [4.0, -1.25]],
+]
+
+
+@pytest.mark.xfail(strict=True, reason="dual and vertex LPs disagree on a face 1e-12 off an "
+                   "axis (open): the test fails the day they agree, so that the property "
+                   "test below takes such cells again")
+@pytest.mark.parametrize("ring", NEAR_VERTICAL)
+def test_dual_and_vertex_agree_on_a_face_a_trillionth_off_an_axis(ring):
+    from polyplan.cellspec import cell_spec
+
+    prob = problem(cell_spec(0, np.array(ring), "exit", 3, None, 1), 1)
+    dual, vert = solve(prob, formulation="dual"), solve(prob, formulation="vertex")
+    assert dual.lp_objective == pytest.approx(vert.lp_objective, rel=1e-7, abs=1e-9)
+    clp = solve(prob, formulation="vertex", solver="clp")
+    assert dual.lp_objective == pytest.approx(clp.lp_objective, rel=1e-7, abs=1e-9)
+
+
 @given(random_cell(), st.sampled_from([1, 2]))
 def test_dual_and_vertex_formulations_agree(cell, order):
+    # (faces whose normal has a component of round-off size but not zero: the known
+    # disagreement above)
+    small = np.abs(cell.A)
+    assume(not np.any((small > 0) & (small < 1e-9)))
     prob = problem(cell, order)
     dual = solve(prob, formulation="dual")
     vert = solve(prob, formulation="vertex")
