@@ -7,13 +7,13 @@ from __future__ import annotations
 import copy
 import ctypes
 import json
-import shutil
 import subprocess
 
 import casadi as ca
 import jsonschema
 import numpy as np
 import pytest
+from c_export import CC, DP, load_controller
 from click.testing import CliRunner
 from design_cache import MAPS, ROOT, design
 from hypothesis import given, settings
@@ -36,7 +36,6 @@ LAW_MAPS = [p for p in MAPS if "model: unicycle" not in p.read_text()]
 LAW_IDS = [p.stem for p in LAW_MAPS]
 N_POINTS = 10_000
 RTOL = 1e-12
-CC = shutil.which("gcc") or shutil.which("cc")
 
 
 def _points(d: polyplan.Design, seed: int = 0):
@@ -75,24 +74,11 @@ def _rel(u, ref) -> float:
 
 
 def _compile_shared(tmp_path, d: polyplan.Design, name="polyplan_controller"):
-    files = d.export(tmp_path, format="c", name=name)
-    lib = tmp_path / f"lib{name}.so"
-    subprocess.run([CC, "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(lib),
-                    str(files[0]), "-lm"], check=True, capture_output=True)
-    so = ctypes.CDLL(str(lib))
-    fn = getattr(so, name)
-    dp = ctypes.POINTER(ctypes.c_double)
-    fn.argtypes = [ctypes.POINTER(dp), ctypes.POINTER(dp), ctypes.POINTER(ctypes.c_longlong),
-                   dp, ctypes.c_int]
-    fn.restype = ctypes.c_int
-    sizes = [ctypes.c_longlong() for _ in range(4)]
-    getattr(so, f"{name}_work")(*[ctypes.byref(s) for s in sizes])
-    iw = (ctypes.c_longlong * max(sizes[2].value, 1))()
-    w = (ctypes.c_double * max(sizes[3].value, 1))()
+    fn, iw, w, files = load_controller(tmp_path, d, name)
     x, v, u, cell = (ctypes.c_double * 2)(), (ctypes.c_double * 2)(), (ctypes.c_double * 2)(), \
         (ctypes.c_double * 1)()
-    args = (dp * 2)(ctypes.cast(x, dp), ctypes.cast(v, dp))
-    res = (dp * 2)(ctypes.cast(u, dp), ctypes.cast(cell, dp))
+    args = (DP * 2)(ctypes.cast(x, DP), ctypes.cast(v, DP))
+    res = (DP * 2)(ctypes.cast(u, DP), ctypes.cast(cell, DP))
 
     def call(X, V):
         U, C = np.empty((len(X), 2)), np.empty(len(X), dtype=int)

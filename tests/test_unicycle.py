@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import shutil
 import subprocess
 from math import sqrt
 
@@ -15,6 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import yaml
+from c_export import CC, DP, load_controller
 from click.testing import CliRunner
 from design_cache import ROOT, design
 from hypothesis import given, settings
@@ -36,7 +36,7 @@ from polyplan.simulate import Propagator, cell_loop
 from polyplan.trajectories import random_points
 
 N = 10_000
-CC = shutil.which("gcc") or shutil.which("cc")
+
 LIMITS = {"lookahead": 0.08, "v_max": 0.22, "omega_max": 2.84}  # the lab map's
 
 
@@ -236,23 +236,10 @@ def test_cli_run_certifies_the_lab_and_says_how_the_box_was_chosen():
 
 
 def _compile(tmp_path, d, name="polyplan_controller"):
-    files = d.export(tmp_path, format="c", name=name)
-    lib = tmp_path / f"lib{name}.so"
-    subprocess.run([CC, "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(lib),
-                    str(files[0]), "-lm"], check=True, capture_output=True)
-    so = ctypes.CDLL(str(lib))
-    fn = getattr(so, name)
-    dp = ctypes.POINTER(ctypes.c_double)
-    fn.argtypes = [ctypes.POINTER(dp), ctypes.POINTER(dp), ctypes.POINTER(ctypes.c_longlong),
-                   dp, ctypes.c_int]
-    fn.restype = ctypes.c_int
-    sizes = [ctypes.c_longlong() for _ in range(4)]
-    getattr(so, f"{name}_work")(*[ctypes.byref(s) for s in sizes])
-    iw = (ctypes.c_longlong * max(sizes[2].value, 1))()
-    w = (ctypes.c_double * max(sizes[3].value, 1))()
+    fn, iw, w, files = load_controller(tmp_path, d, name)
     pose, vw, cell = (ctypes.c_double * 3)(), (ctypes.c_double * 2)(), (ctypes.c_double * 1)()
-    args = (dp * 1)(ctypes.cast(pose, dp))
-    res = (dp * 2)(ctypes.cast(vw, dp), ctypes.cast(cell, dp))
+    args = (DP * 1)(ctypes.cast(pose, DP))
+    res = (DP * 2)(ctypes.cast(vw, DP), ctypes.cast(cell, DP))
 
     def call(P):
         VW, C = np.empty((len(P), 2)), np.empty(len(P), dtype=int)
