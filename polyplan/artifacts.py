@@ -45,6 +45,10 @@ def decomposition_to_json(dec: Decomposition, env: Environment) -> dict:
         "adjacency": [list(a) for a in dec.adjacency],
         "method": dec.method,
         "goal_vertex": dec.goal_vertex,
+        # a goal region (FORMULATION 4e): the goal, the region's cell and its radius
+        **({} if dec.goal_point is None else
+           {"goal_region": {"goal": list(dec.goal_point), "cell": dec.goal_cell,
+                            "radius": dec.goal_radius}}),
         "anchors": [{"vertex": a.vertex, "a": a.a, "b": a.b, "t": a.t} for a in dec.anchors],
         "wall_points": dec.wall_points,
         "free_space_area": env.area,
@@ -65,11 +69,14 @@ def decomposition_from_json(data: dict) -> Decomposition:
         anchors=tuple(Anchor(int(a["vertex"]), int(a["a"]), int(a["b"]), float(a["t"]))
                       for a in data.get("anchors", ())),
         wall_points=int(data.get("wall_points", 0)),
+        goal_point=None if "goal_region" not in data else
+        tuple(float(x) for x in data["goal_region"]["goal"]),
+        goal_radius=None if "goal_region" not in data else float(data["goal_region"]["radius"]),
     )
 
 
 def plan_to_json(plan: Plan, dec: Decomposition) -> dict:
-    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex].tolist()
+    goal = None if dec.goal is None else dec.goal.tolist()
     return {
         "objective": plan.objective,
         "goal": goal,
@@ -139,6 +146,9 @@ def controllers_to_json(ctrl) -> dict:
         cell["delta_design"] = c.delta_design
         cell["goal_offset_per_error"] = c.goal_offset_per_error
         cell["goal_offset_per_velocity_error"] = c.goal_offset_per_velocity_error
+        if s.goal_point is not None:  # a goal region (4e): its goal and certified ball
+            cell["goal"] = s.goal_point.tolist()
+            cell["goal_ball_radius"] = c.goal_ball_radius
         if c.entry_set is not None:
             cell["entry_set"] = c.entry_set.to_json()
         cells.append(cell)
@@ -168,7 +178,8 @@ def controllers_from_json(data: dict):
             landmarks=np.array(c["landmarks"], dtype=float), mode=c["mode"],
             exit_face=c["exit_face"], goal_vertex=c["goal_vertex"], next_cell=c["next_cell"],
             n=np.array(c["n"], dtype=float), v0=float(c["v0"]),
-            barrier_faces=tuple(c["barrier_faces"]))
+            barrier_faces=tuple(c["barrier_faces"]),
+            goal_point=None if c.get("goal") is None else np.array(c["goal"], dtype=float))
         gains = {k: np.array(c[k], dtype=float) for k in keys}
         cells.append(ControllerCell(spec, c["status"], gains, c["slacks"], c["objective"],
                                     c.get("lp_objective"), c.get("solve_time_s", 0.0),

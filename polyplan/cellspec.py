@@ -33,10 +33,20 @@ class CellSpec:
     n: np.ndarray  # (2,)
     v0: float
     barrier_faces: tuple[int, ...]
+    #: a goal region's goal (FORMULATION 4e: a point inside the cell, which has no goal
+    #: vertex, no exit and no Lyapunov direction: ``n = 0``, ``v0 = 0``)
+    goal_point: np.ndarray | None = None
 
     @property
     def goal(self) -> np.ndarray | None:
+        if self.goal_point is not None:
+            return self.goal_point
         return None if self.goal_vertex is None else self.vertices[self.goal_vertex]
+
+    @property
+    def is_region(self) -> bool:
+        """A goal region (FORMULATION 4e): its law holds the goal as its equilibrium."""
+        return self.goal_point is not None
 
     def translated(self, offset: np.ndarray) -> CellSpec:
         """The same cell in coordinates whose origin is ``offset`` (x' = x - offset).
@@ -47,7 +57,8 @@ class CellSpec:
         return CellSpec(self.id, self.vertices - o, self.A, self.b - self.A @ o,
                         self.landmarks - o, self.mode, self.exit_face, self.goal_vertex,
                         self.next_cell, self.n, float(self.v0 + self.n @ o),
-                        self.barrier_faces)
+                        self.barrier_faces,
+                        None if self.goal_point is None else self.goal_point - o)
 
     def in_frame(self, frame: Frame, rounded: bool = False) -> CellSpec:
         """The same cell in the nondimensional ``frame`` (:mod:`polyplan.frame`): translated
@@ -63,21 +74,25 @@ class CellSpec:
             f = frame.inverse
             lm = snap(t.landmarks * f)
             return cell_spec(t.id, snap(t.vertices * f), t.mode, t.exit_face, t.goal_vertex,
-                             t.next_cell, lm, t.barrier_faces)
+                             t.next_cell, lm, t.barrier_faces,
+                             None if t.goal_point is None else snap(t.goal_point * f))
         if frame.unit == 1.0:
             return t
         f = frame.inverse
         return CellSpec(t.id, t.vertices * f, t.A, t.b * f, t.landmarks * f, t.mode,
                         t.exit_face, t.goal_vertex, t.next_cell, t.n, float(t.v0 * f),
-                        t.barrier_faces)
+                        t.barrier_faces, None if t.goal_point is None else t.goal_point * f)
 
 
 def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,
              exit_face: int | None, goal_vertex: int | None) -> tuple[np.ndarray, float]:
     """``(n, v0)`` of FORMULATION 3: the inward normal of the exit face with ``v0 = b_e``, or
-    for a goal cell the normalized inward bisector at the goal with ``v0 = -n . g``."""
+    for a goal cell the normalized inward bisector at the goal with ``v0 = -n . g``; a goal
+    region (no goal vertex, FORMULATION 4e) has none: ``(0, 0)``."""
     if mode == EXIT:
         return -A[exit_face], float(b[exit_face])
+    if goal_vertex is None:
+        return np.zeros(2), 0.0
     d = len(vertices)
     i2 = goal_vertex  # face starting at g
     i1 = (goal_vertex - 1) % d  # face ending at g
@@ -89,14 +104,16 @@ def lyapunov(A: np.ndarray, b: np.ndarray, vertices: np.ndarray, mode: str,
 def cell_spec(c: int, vertices: np.ndarray, mode: str, exit_face: int | None,
               goal_vertex: int | None, next_cell: int | None,
               landmarks: np.ndarray | None = None,
-              barrier: tuple[int, ...] | None = None) -> CellSpec:
+              barrier: tuple[int, ...] | None = None,
+              goal_point: np.ndarray | None = None) -> CellSpec:
     vertices = np.asarray(vertices, dtype=float)
     A, b = halfspaces(vertices)
     n, v0 = lyapunov(A, b, vertices, mode, exit_face, goal_vertex)
     if barrier is None:
         barrier = tuple(i for i in range(len(vertices)) if mode == GOAL or i != exit_face)
     return CellSpec(c, vertices, A, b, vertices.copy() if landmarks is None else landmarks,
-                    mode, exit_face, goal_vertex, next_cell, n, v0, barrier)
+                    mode, exit_face, goal_vertex, next_cell, n, v0, barrier,
+                    None if goal_point is None else np.asarray(goal_point, dtype=float))
 
 
 def cell_specs(dec: Decomposition, plan: Plan,
@@ -104,5 +121,7 @@ def cell_specs(dec: Decomposition, plan: Plan,
     """The control problem of every cell (or of the cells at positions ``index`` of the
     plan, in that order); landmarks are the cell's own vertices."""
     cells = plan.cells if index is None else [plan.cells[i] for i in index]
+    region = dec.goal_cell
     return [cell_spec(p.cell, dec.cell_vertices(p.cell), p.mode, p.exit_face, p.goal_vertex,
-                      p.next_cell) for p in cells]
+                      p.next_cell, goal_point=dec.goal if p.cell == region else None)
+            for p in cells]

@@ -236,7 +236,7 @@ def _drop_goal(cell: CellSpec, X: np.ndarray, practical: bool,
                tol: float = 0.0) -> np.ndarray | None:
     """Rows of the evaluation points that sit at the goal vertex (practical goal check;
     within ``tol``: the vertices of a certified set are computed)."""
-    if not practical or cell.mode != GOAL:
+    if not practical or cell.mode != GOAL or cell.is_region:
         return None
     return np.all(np.abs(X - cell.vertices[cell.goal_vertex]) <= tol, axis=1)
 
@@ -281,7 +281,12 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     drop = _drop_goal(cell, P, practical)
     umag = Umag.sum(1)
     family, index, rows = [], [], []  # rows: (direction w, values, magnitudes) at the vertices
-    if drop is None:
+    if cell.is_region:  # 4e: the rate 1^T k >= c_V; no error reaches it
+        ones = np.ones(len(P))
+        family.append("clf")
+        index.append(None)
+        rows.append((np.zeros(2), (c_V - sk) * ones, (abs(c_V) + np.abs(k).sum()) * ones))
+    elif drop is None:
         family += ["progress", "clf"]
         index += [None, None]
         rows += [(cell.n, nu, umag), (cell.n, nu + c_V * V, umag + c_V * np.abs(V))]
@@ -307,9 +312,34 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
                        frame, w1)
     A_cl = -sk * np.eye(2)
     eq = frame.point_to_map(Yk / sk).tolist() if abs(sk) > 1e-300 else None
+    if cell.is_region and sk > 0:
+        margins += _arrival_margins(cell, Yk / sk, sk, k1, frame)
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
                        eq if cell.mode == GOAL else None, rho=float(rho), delta=float(delta))
-    return _finish(cert, glob, "progress", drop is not None)
+    return _finish(cert, glob, "progress", drop is not None or (practical and cell.is_region))
+
+
+def _arrival_margins(cell: CellSpec, eq: np.ndarray, rate: float, k1: float,
+                     frame: Frame) -> list[Margin]:
+    """A goal region's arrival claim (FORMULATION 4e), one row per face ``i``: the inf-norm
+    box about the goal that holds the equilibrium ``eq`` and, under errors ``(rho, delta)``,
+    every state the trajectory settles to (``xdot = rate (eq - x) + e``, ``||e||_inf <=
+    k1 rho + delta``: each coordinate settles within ``(k1 rho + delta) / rate`` of ``eq``)
+    lies in the region: ``h_i(g) - ||a_i||_1 (||eq - g||_inf + (k1 rho + delta) / rate)
+    >= 0``. Its margin is the value at no error; ``robust_margin`` subtracts the errors'
+    part, as for every row."""
+    g = cell.goal_point
+    off = float(np.max(np.abs(eq - g)))
+    out = []
+    for i in range(len(cell.vertices)):
+        a = cell.A[i]
+        w1 = float(np.abs(a).sum())
+        h = float(cell.b[i] - a @ g)
+        values = np.array([[w1 * off - h]])
+        mags = np.array([[abs(cell.b[i]) + w1 * (float(np.abs(g).max()) + abs(off))]])
+        out += _margins(["arrival"], [i], values, mags, g[None], [w1 * k1 / rate], frame,
+                        [w1 / rate])
+    return out
 
 
 def _plain(x, shape: tuple[int, ...]) -> bool:
@@ -324,6 +354,8 @@ def stackable_first_order(cell: CellSpec, k: np.ndarray) -> tuple | None:
     barrier faces counted), or None when its arrays are not laid out as the stacked
     evaluator assumes (then :func:`certify_first_order` evaluates it)."""
     d, m = len(cell.vertices), len(cell.landmarks)
+    if cell.is_region:  # its own rows (FORMULATION 4e): certify_first_order
+        return None
     if not (_plain(cell.vertices, (d, 2)) and _plain(cell.A, (d, 2)) and _plain(cell.b, (d,))
             and _plain(cell.landmarks, (m, 2)) and _plain(cell.n, (2,))
             and _plain(k, (m,)) and d >= 1 and m >= 1):

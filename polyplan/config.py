@@ -339,12 +339,16 @@ class StabilizeObjective(_Strict):
 
     kind: Literal["stabilize"] = "stabilize"
     goal: Point
+    #: FORMULATION 4e (the margin design): the radius of the goal region about the goal, in
+    #: map units, or ``auto`` (half the goal's clearance to the walls)
+    goal_radius: Literal["auto"] | Positive = "auto"
 
 
 class PatrolObjective(_Strict):
     """``kind: patrol``: circle the hole ``around`` or visit ``waypoints`` in order."""
 
-    elsewhere = {"goal": "'goal' is only used with kind 'stabilize'"}
+    elsewhere = {"goal": "'goal' is only used with kind 'stabilize'",
+                 "goal_radius": "'goal_radius' is only used with kind 'stabilize'"}
     null_elsewhere = frozenset({"goal"})
 
     kind: Literal["patrol"] = "patrol"
@@ -710,6 +714,17 @@ class MapSpec(_Strict):
     deformations: List(DeformationSpec) = []
     figures: FiguresSpec = FiguresSpec()
 
+    @property
+    def goal_region(self) -> float | str | None:
+        """The goal region's radius (``auto`` or a length) when the map has one (FORMULATION
+        4e: a stabilization objective with the margin design), else None (the goal is a
+        vertex of the cells around it)."""
+        if self.objective.kind != "stabilize":
+            return None
+        if self.synthesis.design_for(self.dynamics.robot.key) != "margin":
+            return None
+        return self.objective.goal_radius
+
     @model_validator(mode="after")
     def _gain_lengths(self) -> MapSpec:
         """What the order's robot model needs from the map (``polyplan.models``): each gain
@@ -757,6 +772,12 @@ class MapSpec(_Strict):
             raise _PathError(("synthesis", "design"), f"the {design} design is for dynamics."
                              f"{_users(users)}; {who} uses '{model.default_design}' "
                              f"(the default){others}")
+        if design != "margin" and self.objective.kind == "stabilize" \
+                and self.objective.goal_radius != "auto":
+            raise _PathError(("objective", "goal_radius"), "is only used with design 'margin' "
+                             "(a goal region, FORMULATION 4e); the " + design + " design keeps "
+                             "the goal as a vertex of the cells around it: remove goal_radius "
+                             "or use design 'margin'")
         if design in ("paper", "handoff"):
             keys = ("landmark_error", "velocity_error") + (
                 ("margin_fraction",) if design == "paper" else ())
@@ -1587,7 +1608,8 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     user = None if cells is None else [(f"decomposition.cells[{i}]", c) for i, c in enumerate(cells)]
     goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
     dec = once(decompose, env, spec.decomposition.method, goal, user,  # the stages reuse them
-               spec.decomposition.min_angle, spec.decomposition.max_cell_diameter)
+               spec.decomposition.min_angle, spec.decomposition.max_cell_diameter,
+               spec.goal_region)
     once(make_plan, dec, env, spec.objective)
 
 

@@ -97,8 +97,11 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
     """The stored gains on the deformed cells (landmarks = the moved vertices). A handoff
     design (order 2) gets its certified sets again, for the deformed geometry: they are
     geometry, not gains, and the certificate then checks them against the stored gains."""
+    region = dec.goal_cell  # a goal region's goal moves with its law (FORMULATION 4e)
+    goal = None if region is None else moved_goal(ctrl, dec, vertices)
     specs = [cell_spec(p.cell, vertices[list(dec.cells[p.cell])], p.mode, p.exit_face,
-                       p.goal_vertex, p.next_cell) for p in plan.cells]
+                       p.goal_vertex, p.next_cell,
+                       goal_point=goal if p.cell == region else None) for p in plan.cells]
     entries = {}
     if any(c.entry_set is not None for c in ctrl.cells):
         from .synthesis.entry import carry_walls, entry_sets, propagation_order
@@ -113,6 +116,21 @@ def deformed_controllers(ctrl: Controllers, dec: Decomposition, plan: Plan,
     return Controllers(ctrl.map, ctrl.order, ctrl.gains, ctrl.input_set, ctrl.velocity_set,
                        cells, ctrl.solver, ctrl.tiebreak_solver, ctrl.formulation,
                        design=ctrl.design, dynamics=ctrl.dynamics)
+
+
+def moved_goal(ctrl: Controllers, dec: Decomposition, vertices: np.ndarray) -> np.ndarray:
+    """Where a goal region's goal is on the deformed map ``vertices``: the equilibrium of
+    its stored law on the moved landmarks, ``Y' k / (1^T k)`` (the law holds ``Y k = (1^T k)
+    g``, so ``k / (1^T k)`` are weights of the landmarks that give the goal; an affine map
+    takes the goal where it takes them). The goal itself when the law has no rate."""
+    c = dec.goal_cell
+    g = np.asarray(dec.goal, dtype=float)
+    k = np.asarray(ctrl.cells[c].gains.get("k", ()), dtype=float)
+    ids = list(dec.cells[c])
+    if k.shape != (len(ids),) or not k.sum() > 0:
+        return g
+    # g plus the landmarks' moves weighted: exactly g when they do not move
+    return g + ((vertices[ids] - dec.vertices[ids]).T @ k) / k.sum()
 
 
 def _goal_region(dctrl: Controllers):
@@ -288,7 +306,10 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
 
 
 def _simulate(cfg, dec: Decomposition, plan: Plan, dctrl: Controllers, v: Variant):
-    ddec = Decomposition(v.vertices, dec.cells, dec.method, dec.goal_vertex)
+    ddec = Decomposition(v.vertices, dec.cells, dec.method, dec.goal_vertex,
+                         goal_point=None if dec.goal_point is None else
+                         tuple(float(x) for x in dctrl.cells[dec.goal_cell].spec.goal_point),
+                         goal_radius=dec.goal_radius)
     starts = [np.asarray(s, dtype=float) for s in cfg.spec.simulation.starts]
     if v.affine is not None:
         A, b = v.affine

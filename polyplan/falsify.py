@@ -53,7 +53,7 @@ def falsify(dec, plan, ctrl, starts: int, rng: np.random.Generator, scale: float
     rep = check_controllers(ctrl)
     certs = {c.cell: c for c in rep.certificates}
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
-    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    goal = dec.goal
     lap_cell = plan.cycle[0] if plan.cycle else None
     model = ctrl.model
     p1 = psi_rate(ctrl.gains["K_h"]) if model.hands_off else 0.0

@@ -78,15 +78,24 @@ def _exits_towards(g: nx.Graph, targets: list[int]) -> tuple[dict[int, int], dic
 
 
 def plan_stabilize(dec: Decomposition) -> Plan:
-    if dec.goal_vertex is None:
+    """The goal cells (those with the goal vertex, or the goal region: FORMULATION 4e) and
+    every other cell's exit on a shortest path to one."""
+    if dec.goal_vertex is None and dec.goal_cell is None:
         raise PlanError("the decomposition has no goal vertex", where="plan")
     g = adjacency_graph(dec)
-    goal_cells = [c for c, cell in enumerate(dec.cells) if dec.goal_vertex in cell]
+    if dec.goal_cell is not None:
+        goal_cells = [dec.goal_cell]
+    else:
+        goal_cells = [c for c, cell in enumerate(dec.cells) if dec.goal_vertex in cell]
     succ, dist = _exits_towards(g, goal_cells)
+    if dec.goal_cell is not None:  # a cell that touches the goal region exits into it
+        for c in g.neighbors(dec.goal_cell):
+            succ[c] = dec.goal_cell
     cells = []
     for c, cell in enumerate(dec.cells):
         if c in goal_cells:
-            cells.append(CellPlan(c, "goal", None, None, cell.index(dec.goal_vertex), 0.0))
+            cells.append(CellPlan(c, "goal", None, None, None if dec.goal_vertex is None
+                                  else cell.index(dec.goal_vertex), 0.0))
         else:
             n = succ[c]
             cells.append(CellPlan(c, "exit", g.edges[c, n]["face"][c], n, None, float(dist[c])))

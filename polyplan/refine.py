@@ -384,9 +384,11 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
         # failures no cut can fix are left alone: a cell whose rows hold and only its
         # handoff fails (second order, FORMULATION 5b: the design, not the geometry), and
         # the margin design's "no room" when the map asks for zero radii itself
+        # and the goal region (FORMULATION 4e), which a cut would destroy
         failing = [c.cell for c in rep.failed
                    if (ctrl.cells[c.cell].status != OPTIMAL or not c.rows_certified
                        or c.handoff_failure is None)
+                   and not ctrl.cells[c.cell].spec.is_region
                    and not (no_room_by_choice and c.failures
                             and all("no room for errors" in f for f in c.failures))]
         if not rep.failed:
@@ -421,6 +423,9 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
             out.stopped = "min_cell_size"
             break
         res = split(dec, cuts, env.tol)
+        if dec.goal_cell is not None and dec.goal_cell in res.repaired_cells:
+            out.stopped = "no_cut"  # a cut would put a vertex on the goal region's face
+            break
         if not res.cut_cells:
             out.stopped = "no_cut"  # every cut would have made a degenerate piece
             break

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .cellspec import CellSpec, lyapunov
-from .geometry.polygon import halfspaces
+from .geometry.polygon import fmt_point, halfspaces
 from .tolerances import STRUCTURE_TOL
 from .vocab import EXIT
 
@@ -62,6 +62,12 @@ def cell_failures(s: CellSpec, by_id: dict[int, CellSpec]) -> list[str]:
         if s.exit_face is None or not 0 <= s.exit_face < d:
             return bad(f"exit face {s.exit_face} is not a face of the cell")
         want = tuple(i for i in range(d) if i != s.exit_face)
+    elif s.goal_point is not None:  # a goal region (FORMULATION 4e): the goal inside it
+        if s.goal_vertex is not None:
+            return bad("it has both a goal vertex and a goal region's goal")
+        if not float(np.min(b - A @ np.asarray(s.goal_point, dtype=float))) > tol:
+            return bad(f"the goal {fmt_point(s.goal_point)} is not inside the goal region")
+        want = tuple(range(d))
     else:
         if s.goal_vertex is None or not 0 <= s.goal_vertex < d:
             return bad(f"goal vertex {s.goal_vertex} is not a vertex of the cell")

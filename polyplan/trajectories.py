@@ -166,7 +166,7 @@ def sim_settings(dec: Decomposition, plan: Plan, spec, scale: float, env=None) -
     model with a body (the unicycle: its clearance is measured to ``env.original``)."""
     sim, dyn = spec.simulation, spec.dynamics
     model = dyn.robot
-    goal = None if dec.goal_vertex is None else dec.vertices[dec.goal_vertex]
+    goal = dec.goal
     vchar = model.characteristic_speed(dyn.input_bound, dyn.velocity_bound)
     lap_cell = plan.cycle[0] if plan.cycle else None
     return SimSettings(goal, sim.time_limit or 50.0 * scale / vchar,

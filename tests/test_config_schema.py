@@ -128,12 +128,12 @@ def test_the_discriminator_refuses_an_unknown_kind_naming_the_path(kind):
      "objective: 'direction' is only used with kind 'patrol'"),
     ({"kind": "stabilize"}, "objective: kind 'stabilize' needs 'goal: [x, y]'"),
     ({"kind": "stabilize", "goal": [90, 30], "gaol": 1},
-     "objective: unknown key 'gaol' (allowed: kind, goal); did you mean 'goal'?"),
+     "objective: unknown key 'gaol' (allowed: kind, goal, goal_radius); did you mean 'goal'?"),
     ({"kind": "patrol", "aroud": "pillar"},
      "objective: unknown key 'aroud' (allowed: kind, around, waypoints, direction); "
      "did you mean 'around'?"),
-    ({"knd": "patrol"}, "objective: unknown key 'knd' (allowed: kind, goal, around, "
-     "waypoints, direction); did you mean 'kind'?"),
+    ({"knd": "patrol"}, "objective: unknown key 'knd' (allowed: kind, goal, goal_radius, "
+     "around, waypoints, direction); did you mean 'kind'?"),
     ({"kind": "stabilize", "goal": [90, True]}, "objective.goal: expected a number, got True"),
     ({"kind": "stabilize", "goal": [1, 2, 3]}, "objective.goal: a point is [x, y], got [1, 2, 3]"),
     ({"kind": "stabilize", "goal": ["a"]}, "objective.goal: a point is [x, y], got ['a']"),

@@ -156,9 +156,10 @@ def test_goal_cell_offset_per_error_is_the_closed_form():
     ctrl = compute(cfg, "synthesize")["synthesize"]
     goal = [c for c in ctrl.cells if c.spec.mode == "goal"]
     assert goal
-    for c in goal:
+    for c in goal:  # the goal region (FORMULATION 4e): room like an exit cell
         k = c.gains["k"]
-        assert c.rho_max == 0.0 and c.rho_design == 0.0
+        assert c.spec.goal_point is not None
+        assert c.rho_max > 0 and c.rho_design == pytest.approx(0.5 * c.rho_max)
         assert c.goal_offset_per_error == pytest.approx(np.abs(k).sum() / k.sum())
         # the worst equilibrium shift under errors of radius r is exactly r times it
         r = 0.1

@@ -70,6 +70,32 @@ class Decomposition:
     #: the vertex is ``(1 - t) p_a + t p_b``; deformations carry it along that edge
     anchors: tuple[Anchor, ...] = ()
     wall_points: int = 0  # the first anchors: points the sliver repair added on walls
+    #: the goal of a goal region (FORMULATION 4e): a point inside the region, the last
+    #: cell made by :func:`~polyplan.geometry.goal_region.carve_goal_region` (then
+    #: ``goal_vertex`` is None), and the region's radius
+    goal_point: tuple[float, float] | None = None
+    goal_radius: float | None = None
+
+    @property
+    def goal(self) -> np.ndarray | None:
+        """The stabilization goal: the goal vertex, or the goal region's point."""
+        if self.goal_point is not None:
+            return np.asarray(self.goal_point, dtype=float)
+        return None if self.goal_vertex is None else self.vertices[self.goal_vertex]
+
+    @cached_property
+    def goal_cell(self) -> int | None:
+        """The goal region's cell: the one with the goal point in its interior."""
+        if self.goal_point is None:
+            return None
+        g = np.asarray(self.goal_point, dtype=float)
+        best, where = -np.inf, None
+        for c in range(len(self.cells)):
+            A, b = self.halfspaces(c)
+            slack = float(np.min(b - A @ g))
+            if slack > best:
+                best, where = slack, c
+        return where
 
     @cached_property
     def adjacency(self) -> tuple[Adjacency, ...]:
@@ -721,14 +747,16 @@ def _steiner_anchors(env: Environment, vertices: np.ndarray, steiner: dict) -> t
 
 def decompose(env: Environment, method: str = "auto", goal=None,
               user_cells: list[tuple[str, np.ndarray]] | None = None,
-              min_angle: float = 0.0, max_cell_diameter: float | None = None
-              ) -> Decomposition:
+              min_angle: float = 0.0, max_cell_diameter: float | None = None,
+              goal_radius: float | str | None = None) -> Decomposition:
     """The decompose stage (pure): environment -> strictly convex conforming cells.
 
     ``min_angle`` (degrees, not for user cells): when a cell has a smaller angle, Steiner
     points are added on the walls (:func:`sliver_steiner_points`) and the free space is
     triangulated and merged once more. ``max_cell_diameter``: cells with a longer diagonal
-    are halved across it (neighbours fanned to stay conforming) until none is left."""
+    are halved across it (neighbours fanned to stay conforming) until none is left.
+    ``goal_radius`` (``auto`` or a length; None: the goal is a vertex): the cells around the
+    goal then give up a goal region (FORMULATION 4e, :mod:`.goal_region`), the last cell."""
     if method not in METHODS:
         raise GeometryError(f"unknown method '{method}' (use one of {', '.join(METHODS)})",
                             where="decomposition.method")
@@ -750,7 +778,7 @@ def decompose(env: Environment, method: str = "auto", goal=None,
                     cells = merge_convex(vertices, cells, env.tol)
                 anchors = _steiner_anchors(env, vertices, steiner)
     goal_id = None
-    if goal is not None:
+    if goal is not None and goal_radius is None:
         vertices, cells, goal_id = split_at_goal(vertices, cells, goal, env.tol,
                                                  merge=method != "triangles")
     dec = Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
@@ -758,7 +786,28 @@ def decompose(env: Environment, method: str = "auto", goal=None,
                         wall_points=len(anchors))
     if max_cell_diameter is not None:
         dec = limit_diameter(dec, max_cell_diameter, env.tol)
+    if goal is not None and goal_radius is not None:
+        dec = _with_goal_region(env, dec, goal, goal_radius)
     return dec
+
+
+def _with_goal_region(env: Environment, dec: Decomposition, goal, radius) -> Decomposition:
+    """``dec`` (with no goal vertex) with the goal region carved out (:mod:`.goal_region`)."""
+    from .goal_region import carve_goal_region, clearance_of
+
+    table, _ = _vertex_table(env)
+    lo = table.min(axis=0)
+    extent = float(np.max(np.ptp(table, axis=0)))
+    vertices, cells, r, kept = carve_goal_region(
+        dec.vertices, dec.cells, goal, radius, clearance_of(env.polygon, goal), env.tol, lo,
+        extent)
+    new_id = {int(old): i for i, old in enumerate(kept) if old >= 0}
+    anchors = tuple(Anchor(new_id[a.vertex], new_id[a.a], new_id[a.b], a.t) for a in dec.anchors
+                    if a.vertex in new_id and a.a in new_id and a.b in new_id)
+    walls = sum(1 for a in dec.anchors[:dec.wall_points] if a.vertex in new_id)
+    return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
+                         method=dec.method, goal_vertex=None, anchors=anchors, wall_points=walls,
+                         goal_point=(float(goal[0]), float(goal[1])), goal_radius=float(r))
 
 
 #: Halving rounds of :func:`limit_diameter` at most (each halves the longest cells).

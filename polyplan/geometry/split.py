@@ -247,7 +247,8 @@ def split(dec: Decomposition, cuts: list[Cut], tol: float) -> SplitResult:
     V = np.array(b.V, dtype=float)
     new = Decomposition(vertices=V, cells=tuple(tuple(int(i) for i in r) for r in out),
                         method=dec.method, goal_vertex=dec.goal_vertex,
-                        anchors=dec.anchors + tuple(b.anchors), wall_points=dec.wall_points)
+                        anchors=dec.anchors + tuple(b.anchors), wall_points=dec.wall_points,
+                        goal_point=dec.goal_point, goal_radius=dec.goal_radius)
     return SplitResult(new, tuple(parents), frozenset(cut_cells), frozenset(repaired),
                        tuple(b.anchors))
 

@@ -49,6 +49,11 @@ def first_order(cell: CellSpec, frame, K_h, K_V, input_set: BoxSet,
     epigraph variables), ``"factors"`` as one box factor per landmark and one for the
     velocity error (the generic dualizer; the same rows, several times larger: the tests
     cross-check the two)."""
+    if cell.is_region:
+        prob = goal_region(cell, frame, K_h, K_V, input_set, weights)
+        if rho == 0 and delta == 0:
+            return prob
+        return with_errors(prob, rho, delta, None, error_form)
     (c_h,), (c_V,) = K_h, K_V
     Y = cell.landmarks.T  # (2, m)
     m = Y.shape[1]
@@ -86,6 +91,54 @@ def first_order(cell: CellSpec, frame, K_h, K_V, input_set: BoxSet,
     if rho == 0 and delta == 0 and not progress_rho:
         return prob
     return with_errors(prob, rho, delta, progress_rho, error_form)
+
+
+def goal_region(cell: CellSpec, frame, K_h, K_V, input_set: BoxSet,
+                weights: dict[str, float]) -> CellProblem:
+    """FORMULATION 4e: the goal region's LP. Its law ``u = Y k - (1^T k) x`` holds the
+    goal ``g`` as its equilibrium, ``Y k = (1^T k) g`` (two equalities, each as a pair of
+    rows that no error reaches), so that ``u = (1^T k) (g - x)`` and every coordinate of
+    ``x - g`` decays at the rate ``1^T k``; the rate row ``c_V - 1^T k <= S_l`` asks for at
+    least the map's CLF rate ``K_V``. The barrier rows of every face and the input rows are
+    those of an exit cell (4a), robust to errors like them (4d). No progress row: the region
+    has no exit."""
+    (c_h,), (c_V,) = K_h, K_V
+    Y = cell.landmarks.T  # (2, m)
+    m = Y.shape[1]
+    g = np.asarray(cell.goal_point, dtype=float)
+    bf = list(cell.barrier_faces)
+    nb = len(bf)
+    lay = Layout.of(k=m, S_l=1, S_b=nb)
+    n = lay.size
+    kb = lay.blocks["k"]
+    ne = 4  # the equilibrium's two equalities, as pairs of rows
+    W = np.vstack([np.zeros((ne + 1, 2)), cell.A[bf].reshape(-1, 2), input_set.A])  # (K, 2)
+    K = len(W)
+    C = np.zeros((K, 2, n))
+    C[ne + 1:, :, kb] = -W[ne + 1:, :, None]
+    D = np.zeros((K, n))
+    D[ne + 1:, kb] = np.matmul(Y.T[None], W[ne + 1:, :, None])[:, :, 0]
+    for c in range(2):  # +-(Y k - (1^T k) g)_c <= 0
+        D[2 * c, kb] = Y[c] - g[c]
+        D[2 * c + 1, kb] = -(Y[c] - g[c])
+    D[ne, kb] = -1.0  # c_V - 1^T k <= S_l
+    c0 = np.zeros((K, 2))
+    c0[ne + 1:ne + 1 + nb] = c_h * cell.A[bf].reshape(-1, 2)
+    d0 = np.concatenate([np.zeros(ne), [c_V], -c_h * cell.b[bf], -input_set.b]).astype(float)
+    C_mask = np.zeros((K, 2, n), dtype=bool)
+    C_mask[ne + 1:, :, kb] = True
+    D_mask = np.zeros((K, n), dtype=bool)
+    D_mask[:, kb] = True
+    own = [lay.index("S_l")] + [lay.index("S_b", j) for j in range(nb)]
+    D[ne + np.arange(len(own)), own] = -1.0
+    D_mask[ne + np.arange(len(own)), own] = True
+    family = ["equilibrium"] * ne + ["clf"] + ["barrier"] * nb + ["input"] * len(input_set.A)
+    index = [0, 0, 1, 1, None] + bf + list(range(len(input_set.A)))
+    Q = Polytope(cell.A, cell.b, cell.vertices)
+    lb, ub = slack_bounds(lay, ("S_l", "S_b"))
+    rset = RobustSet(Q, C, c0, D, d0, family, index, C_mask, D_mask)
+    return CellProblem(cell, Frame.coerce(frame), 1, lay, lb, ub, cost_vector(lay, weights),
+                       [rset], ("k",), ("S_l", "S_b"), {"K_h": list(K_h), "K_V": list(K_V)}, W)
 
 
 def with_errors(prob: CellProblem, rho: float, delta: float, progress_rho: float | None = None,

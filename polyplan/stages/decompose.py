@@ -25,6 +25,8 @@ class Settings:
     min_angle: float
     max_cell_diameter: float | None
     figures: FiguresSpec
+    #: the goal region's radius (``auto`` or a length), or None: the goal is a vertex
+    goal_radius: float | str | None = None
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:
@@ -32,7 +34,7 @@ class Settings:
         return cls(cfg.name, cfg.environment, d.method,
                    cfg.objective.goal if cfg.objective.kind == STABILIZE else None,
                    None if d.cells is None else tuple(d.cells), d.min_angle,
-                   d.max_cell_diameter, cfg.spec.figures)
+                   d.max_cell_diameter, cfg.spec.figures, cfg.spec.goal_region)
 
 
 def compute(s: Settings, up: dict[str, Any], ctx) -> Decomposition:
@@ -43,7 +45,7 @@ def compute(s: Settings, up: dict[str, Any], ctx) -> Decomposition:
                                          for i, c in enumerate(s.cells)]
     # the decomposition validation computed, if any (memo.py)
     return once(decompose, s.environment, s.method, s.goal, user, s.min_angle,
-                s.max_cell_diameter)
+                s.max_cell_diameter, s.goal_radius)
 
 
 def files(s: Settings, dec: Decomposition, up: dict[str, Any]) -> dict[str, bytes]:

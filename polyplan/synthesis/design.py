@@ -62,6 +62,17 @@ class ControllerCell:
     entry_set: EntrySet | None = None  # order 2, handoff design: the certified set (5b)
 
     @property
+    def goal_ball_radius(self) -> float | None:
+        """A goal region's certified arrival radius (FORMULATION 4e; the inf-norm ball about
+        the goal): under errors of the design radii the state settles within
+        ``goal_offset_per_error * rho_design + goal_offset_per_velocity_error *
+        delta_design`` of the goal. None for other cells."""
+        if self.spec.goal_point is None or self.goal_offset_per_error is None:
+            return None
+        return (self.goal_offset_per_error * self.rho_design
+                + (self.goal_offset_per_velocity_error or 0.0) * self.delta_design)
+
+    @property
     def key(self) -> tuple:
         """What the cell's LP depends on besides the map's options (ids excluded)."""
         return cell_key(self.spec, self.entry_set)
@@ -70,6 +81,8 @@ class ControllerCell:
 def cell_key(spec: CellSpec, entry: EntrySet | None = None) -> tuple:
     key = (spec.vertices.tobytes(), spec.landmarks.tobytes(), spec.mode, spec.exit_face,
            spec.goal_vertex)
+    if spec.goal_point is not None:  # a goal region (FORMULATION 4e)
+        key += (spec.goal_point.tobytes(),)
     if entry is not None:  # the handoff design: the set depends on the cells after this one
         key += (entry.G.tobytes(), entry.h.tobytes())
     return key

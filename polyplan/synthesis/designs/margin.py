@@ -71,7 +71,7 @@ class MarginDesign(Design):
 
     def solve(self, setup, cell, local, frame, prepared):
         nominal = setup.nominal(local, frame)
-        if local.mode == GOAL:
+        if local.mode == GOAL and not local.is_region:
             return (res := setup.solve(nominal)), goal_margins(res)
         radii = Radii(nominal, setup.cache, setup.syn.solver)
         r_star, rho_d, d_star, delta_d, bad = _radii(radii, setup.syn, local.id, nominal.frame)
@@ -79,7 +79,12 @@ class MarginDesign(Design):
                                                   _progress_rho(rho_d, r_star)))
         if bad:
             res.status = "infeasible"
-        return res, Margins(r_star, rho_d, d_star, delta_d, None, bad)
+        margins = Margins(r_star, rho_d, d_star, delta_d, None, bad)
+        if local.is_region and res.theta is not None:  # 4e: how far the state may settle
+            offsets = goal_margins(res)
+            margins.goal_offset_per_error = offsets.goal_offset_per_error
+            margins.goal_offset_per_velocity_error = offsets.goal_offset_per_velocity_error
+        return res, margins
 
     def solve_block(self, setup, items, prepared):
         """The first-order exit cells of the block, the cells of each structure together
