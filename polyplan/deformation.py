@@ -197,6 +197,8 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
         elif cert.certified:
             goal_ok += 1
             goal_exact += 1
+        elif cell.spec.is_region:  # a goal region is judged exactly (FORMULATION 4e)
+            failures.append(f"goal region {cid}: {cert.failures[0]}")
         else:
             why = _goal_practical(dctrl, cell, region, tol)
             if why is None:
@@ -207,7 +209,8 @@ def _evaluate(v: Variant, dec, plan, ctrl, tol) -> tuple[VariantResult, Controll
     return VariantResult(v.label, v.magnitude, v.vertices, bad, certified, len(dec.cells),
                          worst, failures, exit_cells=len(dctrl.cells) - n_goal,
                          exit_certified=exit_ok, goal_cells=n_goal, goal_practical=goal_ok,
-                         goal_exact=goal_exact, strict_goals=hands_off), dctrl
+                         goal_exact=goal_exact,
+                         strict_goals=hands_off or dec.goal_cell is not None), dctrl
 
 
 def _paper_design(cfg, dec: Decomposition, plan: Plan) -> Controllers:
@@ -289,7 +292,7 @@ def run_deformations(cfg, dec: Decomposition, plan: Plan, ctrl: Controllers,
         if d.kind == "jitter":  # Monte Carlo: many samples, none simulated
             out = _evaluate_samples(vs, dec, plan, ctrl, tol, jobs, scheduler)
             curve = _curve(out, lambda v: v.all_certified)
-            goal_curve = _curve(out, lambda v: v.goals_ok)
+            goal_curve = [] if dec.goal_cell is not None else _curve(out, lambda v: v.goals_ok)
             if ctrl.design == MARGIN:  # (a first-order design: config.py)
                 paper = paper or _paper_design(cfg, dec, plan)
                 paper_curve = _curve(_evaluate_samples(vs, dec, plan, paper, tol, jobs, scheduler),

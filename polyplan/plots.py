@@ -27,7 +27,7 @@ from matplotlib import colormaps  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch, PathPatch  # noqa: E402
+from matplotlib.patches import Patch, PathPatch, Polygon, Rectangle  # noqa: E402
 from matplotlib.path import Path as MPath  # noqa: E402
 
 from .geometry.decompose import Decomposition  # noqa: E402
@@ -326,13 +326,28 @@ def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
     return _labels(ax, dec, limit)
 
 
-def _goal(ax, dec: Decomposition) -> list:
-    if dec.goal_vertex is None:
+def _goal(ax, dec: Decomposition, ball: float | None = None) -> list:
+    """The goal's star; with a goal region (FORMULATION 4e) its outline, and ``ball``: the
+    certified arrival box about the goal (the inf-norm ball of that radius)."""
+    g = dec.goal
+    if g is None:
         return []
-    g = dec.vertices[dec.goal_vertex]
+    out = []
+    if dec.goal_cell is not None:
+        P = dec.cell_vertices(dec.goal_cell)
+        ax.add_patch(Polygon(P, closed=True, fill=False, edgecolor="#d62728", linewidth=1.6,
+                             zorder=7))
+        out.append(Line2D([], [], color="#d62728", linewidth=1.6,
+                          label=f"goal region (radius {dec.goal_radius:.3g})"))
+        if ball is not None and ball > 0:
+            ax.add_patch(Rectangle((g[0] - ball, g[1] - ball), 2 * ball, 2 * ball, fill=False,
+                                   edgecolor="#d62728", linewidth=1.0, linestyle="--",
+                                   zorder=7))
+            out.append(Line2D([], [], color="#d62728", linewidth=1.0, linestyle="--",
+                              label=f"certified arrival box (radius {ball:.3g})"))
     ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, ls="none")
-    return [Line2D([], [], marker="*", ms=12, color="#d62728", mec="black", ls="none",
-                   label="goal")]
+    return out + [Line2D([], [], marker="*", ms=12, color="#d62728", mec="black", ls="none",
+                         label="goal")]
 
 
 def _hole_handle(env: Environment) -> list:
@@ -550,8 +565,10 @@ def _trajectories(ax, sim, ids: bool = True) -> list:
     return handles
 
 
-def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str) -> Figure:
-    """Trajectories over the cells (the paper's Fig. 3, 5, 7a)."""
+def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, name: str,
+                        ball: float | None = None) -> Figure:
+    """Trajectories over the cells (the paper's Fig. 3, 5, 7a); ``ball``: a goal region's
+    certified arrival radius (drawn as its box about the goal)."""
     robot = (sim.dynamics or {}).get("model")
     fig, ax = _axes(env, f"{name}: {len(sim.runs)} trajectories "
                     + (f"({robot})" if robot else f"(order {sim.order})"))
@@ -559,7 +576,7 @@ def trajectories_figure(env: Environment, dec: Decomposition, plan: Plan, sim, n
     notes = _cells(ax, dec, colors, limit=SMALL_LABEL_LIMIT)
     handles += _trajectories(ax, sim)
     handles += _bodies(ax, env, sim)
-    handles += _hole_handle(env) + _goal(ax, dec) + notes
+    handles += _hole_handle(env) + _goal(ax, dec, ball) + notes
     _legend(ax, handles)
     return fig
 
@@ -676,7 +693,8 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
                        title: str) -> Figure:
     """Original and deformed map side by side, with trajectories (Fig. 4, 6, 8); both
     panels share their axis limits."""
-    deformed = Decomposition(variant.vertices, dec.cells, dec.method, dec.goal_vertex)
+    deformed = Decomposition(variant.vertices, dec.cells, dec.method, dec.goal_vertex,
+                             goal_point=dec.goal_point, goal_radius=dec.goal_radius)
     lo, hi = _bounds(np.vstack([env.boundary, dec.vertices, deformed.vertices]))
     w, h = _figsize(lo, hi, 6.0)
     fig = Figure(figsize=(2 * w + 1.5, h))

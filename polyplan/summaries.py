@@ -281,12 +281,16 @@ def deform_summary(rep) -> str:
     for d in rep.results:
         if d.kind == "jitter":
             curve = ", ".join(f"r = {r:.3g}: {100 * f:.0f}%" for r, f in d.jitter_curve)
-            curve += " (exit cells); goal cells, practical criterion: " + ", ".join(
-                f"{100 * f:.0f}%" for _, f in d.goal_curve)
+            if d.goal_curve:
+                curve += " (exit cells); goal cells, practical criterion: " + ", ".join(
+                    f"{100 * f:.0f}%" for _, f in d.goal_curve)
+            else:  # a goal region: every cell, the region by the exact criterion
+                curve += " (every cell, the goal region by the exact criterion)"
             if d.paper_curve:
                 curve += "; the paper's design on the same samples: " + ", ".join(
                     f"{100 * f:.0f}%" for _, f in d.paper_curve)
-            lines.append(f"| {d.name} (jitter) | fraction of samples with every exit cell "
+            what = "exit cell" if d.goal_curve else "cell"
+            lines.append(f"| {d.name} (jitter) | fraction of samples with every {what} "
                          f"certified: {curve} | | | | | — |")
             continue
         for v in d.variants:
@@ -294,7 +298,7 @@ def deform_summary(rep) -> str:
                 f"{len(v.simulation.runs) - len(v.simulation.failed)} of {len(v.simulation.runs)}"
                 " safe" + (f" ({v.skipped_starts} starts outside)" if v.skipped_starts else ""))
             goals = "" if not v.goal_cells else (
-                f"; goal cells {v.goal_exact} of {v.goal_cells} (exactly: order 2)"
+                f"; goal cells {v.goal_exact} of {v.goal_cells} (exactly)"
                 if v.strict_goals else
                 f"; goal cells {v.goal_practical} of {v.goal_cells} (practical)")
             lines.append(f"| {v.label} | exit cells {v.exit_certified} of {v.exit_cells}{goals} | "

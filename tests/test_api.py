@@ -39,7 +39,7 @@ def test_design_of_a_map_file():
                        "(85, 45))")
     d = polyplan.synthesize(m)
     assert d.certified and d.failures == []
-    assert repr(d) == "Design('fig2': order 1, 7 cells, certified)"
+    assert repr(d) == "Design('fig2': order 1, 12 cells, certified)"
     assert d.require_certified() is d
     x = [10.0, 45.0]
     c = d.cell_of(x)
@@ -114,8 +114,8 @@ def test_failed_design_is_typed_and_never_silent(tmp_path):
     assert len(d.failures) == 7 and all(isinstance(f, polyplan.Failure) for f in d.failures)
     assert {f.kind for f in d.failures} == {"infeasible"}
     assert d.failures[0].cell == 0 and "CLF decrease fails" in str(d.failures[0])
-    assert repr(d) == "Design('fig2-too-fast': order 1, 7 cells, NOT certified: 7 failure(s), see .failures)"
-    with pytest.raises(polyplan.DesignError, match="7 of 7 cells fail; first: cell 0") as e:
+    assert repr(d) == "Design('fig2-too-fast': order 1, 12 cells, NOT certified: 12 failure(s), see .failures)"
+    with pytest.raises(polyplan.DesignError, match="12 of 12 cells fail; first: cell 0") as e:
         d.require_certified()
     assert e.value.exit_code == 1
     with pytest.raises(polyplan.DesignError, match="allow_uncertified"):

@@ -62,10 +62,17 @@ def files(s: Settings, sim: Simulation, up: dict[str, Any]) -> dict[str, bytes]:
         "summary.md": summary(s, sim).encode(),
         "trajectories.npz": artifacts.trajectories_npz(sim),
         **figure(s, "trajectories",
-                 lambda: plots.trajectories_figure(env, dec, plan, sim, s.name)),
+                 lambda: plots.trajectories_figure(env, dec, plan, sim, s.name,
+                                                   _goal_ball(dec, ctrl))),
         **figure(s, "vector_field", lambda: plots.vector_field_figure(env, dec, ctrl, loops)),
         **figure(s, "states", lambda: plots.states_figure(sim)),
     }
+
+
+def _goal_ball(dec, ctrl) -> float | None:
+    """A goal region's certified arrival radius (FORMULATION 4e), or None."""
+    c = dec.goal_cell
+    return None if c is None else ctrl.cells[c].goal_ball_radius
 
 
 def load(folder: Path) -> Simulation:
