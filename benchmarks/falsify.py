@@ -1,6 +1,7 @@
 """Falsification benchmark: certified must imply safe, on many random maps.
 
     .venv/bin/python benchmarks/falsify.py [--maps N] [--starts K] [--seed S] [--scales 1e-6,1,1e6]
+                                           [--errors none,constant,piecewise]
 
 Random polygons with holes (a star-shaped outer ring with up to three star-shaped holes),
 each designed with both decompositions (auto, triangles), both objectives (stabilize at a
@@ -15,6 +16,14 @@ the scale: the same problems in other units, issue 22), one table row per order 
 a crash is a crossing by more than 1e-9 of the map's diagonal (the simulator's face
 tolerance). The test suite runs the same harness at a tenth of the size
 (tests/test_falsify.py).
+
+``--errors`` (issue 23) repeats every design under simulated errors at each cell's design
+radii (``rho_design``, ``delta_design``; polyplan.perturb), constant per trajectory or
+piecewise constant (redrawn after exponential times of mean time_limit / 50): one table row
+per order, scale and error model. The columns add the fraction of cells with
+``rho_design > 0``, stabilization runs that neither crash nor arrive ("not arriving") and
+the **certified-but-not-arriving** count (covered by the certificates, yet not in the goal
+cell's certified ball by the time limit), which must be 0 too.
 """
 
 from __future__ import annotations
@@ -95,43 +104,62 @@ def main() -> None:
     ap.add_argument("--orders", default="1,2", help="orders to run (default 1,2)")
     ap.add_argument("--scales", default="1e-6,1,1e6",
                     help="the maps' units: every length and speed times each (default 1e-6,1,1e6)")
+    ap.add_argument("--errors", default="none",
+                    help="error models, comma-separated: none, constant, piecewise "
+                         "(default none; each at the design radii)")
     args = ap.parse_args()
+    models = [None if e == "none" else e for e in args.errors.split(",")]
+    bad = [e for e in models if e not in (None, "constant", "piecewise")]
+    if bad:
+        ap.error(f"--errors: unknown error model {bad[0]!r} (none, constant, piecewise)")
     specs = {1: load_map(ROOT / "maps" / "fig2.yaml").spec,
              2: load_map(ROOT / "maps" / "fig2-order2.yaml").spec}
     specs = {o: specs[o] for o in map(int, args.orders.split(","))}
     scales = [float(x) for x in args.scales.split(",")]
-    rows = {(o, u): dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
-                         crashes=0, unsafe=0, seconds=0.0) for o in specs for u in scales}
+    rows = {(o, u, e): dict(designs=0, cells=0, certified=0, maps_certified=0, trajectories=0,
+                            crashes=0, unsafe=0, seconds=0.0, with_rho=0, not_arriving=0,
+                            unarrived=0)
+            for o in specs for u in scales for e in models}
     examples = []
     for unit in scales:
         rng = np.random.default_rng(args.seed)  # the same maps and starts at every scale
         for order, env, dec, plan, ctrl, sp in (d for _ in range(args.maps)
                                                 for d in designs(rng, specs, unit)):
-            t0 = time.perf_counter()
-            res = falsify(dec, plan, ctrl, args.starts, rng, env.scale, sp.dynamics.velocity_bound,
-                          time_limit=20.0 * env.scale / (sp.dynamics.velocity_bound
-                                                         or sp.dynamics.input_bound))
-            r = rows[order, unit]
-            r["designs"] += 1
-            r["cells"] += res.cells
-            r["certified"] += res.certified
-            r["maps_certified"] += res.map_certified
-            r["trajectories"] += res.trajectories
-            r["crashes"] += res.crashes
-            r["unsafe"] += res.guaranteed_crashes
-            r["seconds"] += time.perf_counter() - t0
-            examples += res.counterexamples
-    head = (f"{'order':>5} {'scale':>6} {'design':>7} {'designs':>7} {'cells certified':>15} "
-            f"{'maps certified':>14} {'trajectories':>12} {'crashes':>7} "
-            f"{'certified-but-unsafe':>20} {'s':>7}")
+            for model in models:
+                t0 = time.perf_counter()
+                res = falsify(dec, plan, ctrl, args.starts, rng, env.scale,
+                              sp.dynamics.velocity_bound,
+                              time_limit=20.0 * env.scale / (sp.dynamics.velocity_bound
+                                                             or sp.dynamics.input_bound),
+                              errors=model)
+                r = rows[order, unit, model]
+                r["designs"] += 1
+                r["cells"] += res.cells
+                r["certified"] += res.certified
+                r["maps_certified"] += res.map_certified
+                r["trajectories"] += res.trajectories
+                r["crashes"] += res.crashes
+                r["unsafe"] += res.guaranteed_crashes
+                r["with_rho"] += sum(c.rho_design > 0 for c in ctrl.cells)
+                r["not_arriving"] += res.not_arriving
+                r["unarrived"] += res.guaranteed_not_arriving
+                r["seconds"] += time.perf_counter() - t0
+                examples += res.counterexamples
+                examples += res.not_arriving_examples
+    head = (f"{'order':>5} {'scale':>6} {'design':>7} {'errors':>9} {'designs':>7} "
+            f"{'cells certified':>15} {'rho_design>0':>12} {'maps certified':>14} "
+            f"{'trajectories':>12} {'crashes':>7} {'certified-but-unsafe':>20} "
+            f"{'not arriving':>12} {'certified-but-not-arriving':>26} {'s':>7}")
     print(head)
     print("-" * len(head))
-    for (order, unit), r in rows.items():
+    for (order, unit, model), r in rows.items():
         kind = specs[order].synthesis.design_for(order)
-        print(f"{order:>5} {unit:>6g} {kind:>7} {r['designs']:>7} "
-              f"{r['certified'] / max(r['cells'], 1):>14.1%} "
+        n = max(r["cells"], 1)
+        print(f"{order:>5} {unit:>6g} {kind:>7} {model or 'none':>9} {r['designs']:>7} "
+              f"{r['certified'] / n:>14.1%} {r['with_rho'] / n:>11.1%} "
               f"{r['maps_certified'] / max(r['designs'], 1):>14.1%} {r['trajectories']:>12} "
-              f"{r['crashes']:>7} {r['unsafe']:>20} {r['seconds']:>7.1f}")
+              f"{r['crashes']:>7} {r['unsafe']:>20} {r['not_arriving']:>12} "
+              f"{r['unarrived']:>26} {r['seconds']:>7.1f}")
     for e in examples[:5]:
         print("counterexample:", e)
 

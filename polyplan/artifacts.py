@@ -297,6 +297,8 @@ def simulation_to_json(sim) -> dict:
             "dynamics": sim.dynamics,
             "min_clearance": min((r.metrics.min_clearance for r in sim.runs), default=None)}),
         "all_ok": not sim.failed, "outside_certified_set": len(sim.outside),
+        # simulated errors only: their settings, and per trajectory its draws (docs/simulation.md)
+        **({} if sim.errors is None else {"errors": sim.errors}),
         "trajectories": [{
             "id": i, "start": r.trajectory.start, "start_velocity": r.trajectory.start_velocity,
             **_body_json(r),
@@ -308,6 +310,7 @@ def simulation_to_json(sim) -> dict:
                        for s in r.trajectory.segments],
             "lap_times": [lp[0] for lp in r.trajectory.laps],
             "lap_points": [lp[1] for lp in r.trajectory.laps],
+            **({} if r.trajectory.errors is None else {"errors": r.trajectory.errors}),
         } for i, r in enumerate(sim.runs)],
     }
 
@@ -338,7 +341,7 @@ def simulation_from(data: dict, npz) -> object:
                         e["end"]) for e in tr["events"]]
         traj = Trajectory(tr["start"], tr["start_velocity"], tr["status"], tr["message"], segs,
                           tr["time"], list(zip(tr["lap_times"], tr["lap_points"], strict=True)),
-                          tr.get("certified_start", True))
+                          tr.get("certified_start", True), tr.get("errors"))
         m = Metrics(tr["reached"], tr["time"], tr["path_length"], tr["cells"], tr["follows_plan"],
                     tr["min_barrier"], tr["max_input"], tr["max_speed"], tr["laps"],
                     tr["lap_period"], tr["lap_distances"], tr.get("min_clearance"))
@@ -348,7 +351,8 @@ def simulation_from(data: dict, npz) -> object:
         runs.append(Run(traj, m, npz[f"t{i}"], npz[f"z{i}"], npz[f"cell{i}"], body))
     return Simulation(data["map"], data["order"], data["objective"], data["goal"],
                       data["input_bound"], data["velocity_bound"], data["time_limit"],
-                      data["arrival_tol"], data["lap_cell"], runs, data.get("dynamics"))
+                      data["arrival_tol"], data["lap_cell"], runs, data.get("dynamics"),
+                      data.get("errors"))
 
 
 # ---------------------------------------------------------------------- deform/

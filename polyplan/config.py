@@ -169,6 +169,25 @@ Radius = Annotated[
     BeforeValidator(_auto_or_radius)]
 
 
+def _design_or_radius(x: Any) -> Any:
+    """``design`` or a number >= 0 (``simulation.landmark_error``, ``velocity_error``): as
+    :func:`_auto_or_radius`, with the word ``design``."""
+    if isinstance(x, str) and x != "design":
+        raise ValueError(f"expected 'design' or a number >= 0, got {_clip(x)}")
+    if isinstance(x, int | float) and not isinstance(x, bool) and -MAX_MAGNITUDE <= x < 0:
+        raise ValueError(f"must be 'design' or >= 0, got {_clip(x)}")
+    return x
+
+
+#: A simulated error radius: a number >= 0, or ``design`` (each cell's own design radius,
+#: ``rho_design`` / ``delta_design`` of ``controllers.json``).
+ErrorRadius = Annotated[
+    Union[Annotated[Literal["design"], Tag("design")],  # noqa: UP007
+          Annotated[NonNegative, Tag("number")]],
+    Discriminator(lambda x: "design" if isinstance(x, str) else "number"),
+    BeforeValidator(_design_or_radius)]
+
+
 #: Longest echo of a user's value in a message (a huge value must not become a huge line).
 ECHO_LIMIT = 60
 
@@ -504,12 +523,30 @@ class SimulationSpec(_Strict):
     arrival_tol: Positive | None = None
     laps: Bounded(1_000) = 5
     samples: Bounded(1_000_000) = 2000
+    #: simulated landmark-measurement errors (FORMULATION 4d): ``||delta_j||_inf <= r``, map
+    #: units, or ``design`` (each cell's ``rho_design``); 0: none (docs/simulation.md)
+    landmark_error: ErrorRadius = 0.0
+    #: simulated velocity (order 2: acceleration) errors ``||d||_inf <= d``, or ``design``
+    velocity_error: ErrorRadius = 0.0
+    #: ``constant`` (one draw per trajectory) or ``piecewise`` (redrawn at the events of a
+    #: Poisson process of mean spacing ``error_dwell``)
+    error_model: Literal["constant", "piecewise"] = "constant"
+    #: piecewise errors: the mean time between redraws (default: time_limit / 50)
+    error_dwell: Positive | None = None
 
     @model_validator(mode="after")
     def _samples(self) -> SimulationSpec:
         if self.samples < 10:
             raise ValueError("'samples' must be at least 10")
+        if self.error_dwell is not None and self.error_model != "piecewise":
+            raise _PathError(("simulation", "error_dwell"),
+                             "is only used with error_model 'piecewise'")
         return self
+
+    @property
+    def with_errors(self) -> bool:
+        """The map asks for simulated errors (a radius > 0, or ``design``)."""
+        return self.landmark_error != 0 or self.velocity_error != 0
 
 
 class WeightsSpec(_Strict):

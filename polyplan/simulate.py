@@ -246,7 +246,9 @@ class Segment:
     t1: float
     z0: np.ndarray
     z1: np.ndarray
-    end: str  # "exit" | "arrived" | "time" | "barrier" | "velocity"
+    end: str  # "exit" | "arrived" | "time" | "barrier" | "velocity" | "error" (a redraw)
+    #: simulated errors (polyplan.perturb): the segment's perturbed loop (else the cell's)
+    loop: CellLoop | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -260,9 +262,14 @@ class Trajectory:
     laps: list[tuple[float, list[float]]] = field(default_factory=list)  # (time, point)
     certified_start: bool = True  # models that hand off: the start is in its cell's set E (5b)
 
+    #: simulated errors: the draws, their seed and the goal ball (``ErrorPath.to_json``)
+    errors: dict | None = None
+
     @property
     def cells(self) -> list[int]:
-        return [s.cell for s in self.segments]
+        """The cells visited, in order (a redraw of the errors is no visit)."""
+        segs = self.segments
+        return [s.cell for i, s in enumerate(segs) if i == 0 or segs[i - 1].end != "error"]
 
     @property
     def ok(self) -> bool:
@@ -290,10 +297,20 @@ def _face_rows(loop: CellLoop, n: int):
     return np.array(rows), names
 
 
+def segment_loop(seg: Segment, loops: list[CellLoop]) -> CellLoop:
+    """The closed loop a segment followed: its perturbed one under simulated errors."""
+    return loops[seg.cell] if seg.loop is None else seg.loop
+
+
 def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=None,
              arrival_tol: float, time_limit: float, scale: float,
-             lap_cell: int | None = None, laps_wanted: int = 0) -> Trajectory:
-    """Follow the switched closed loop from ``z0`` in ``start_cell``."""
+             lap_cell: int | None = None, laps_wanted: int = 0, errors=None) -> Trajectory:
+    """Follow the switched closed loop from ``z0`` in ``start_cell``.
+
+    ``errors`` (a :class:`polyplan.perturb.ErrorPath`): simulated landmark and velocity
+    errors. Each piece's loop is the perturbed one, a redraw ends a segment (``end`` "error")
+    and the trajectory goes on in the same cell; arrival is then the entry into the goal
+    cell's certified ball (the inf-norm box of radius ``ball + arrival_tol`` about the goal)."""
     model = loops[0].model
     n = model.state_dim
     traj = Trajectory(list(map(float, z0[model.position])), model.start_velocity(z0), "failed",
@@ -304,14 +321,23 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
     switch_times: list[float] = []
     face_tol = FACE_TOL * scale
     for _ in range(MAX_SWITCHES):
-        loop = loops[cell]
+        t_end, seg_loop = time_limit, None
+        if errors is None:
+            loop = loops[cell]
+        else:
+            loop, t_switch = errors.at(loops, cell, t)
+            seg_loop, t_end = loop, min(time_limit, t_switch)
         spec = loop.spec
         prop = Propagator(loop, z)
-        horizon = time_limit - t
+        horizon = t_end - t
         # arrival in a goal cell
         t_arr = None
         if spec.mode == GOAL and goal is not None:
-            t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
+            if errors is None:
+                t_arr = _arrival_time(prop, goal, arrival_tol, horizon)
+            else:
+                t_arr = _arrival_time_box(prop, goal, errors.settings.ball(cell) + arrival_tol,
+                                          horizon)
         Q, names = _face_rows(loop, n)
         level = np.full(len(Q), -face_tol)
         if loop.vel_b is not None:  # velocity rows: a tolerance in velocity units
@@ -325,13 +351,18 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
             hit = first_crossing_linear(prop, Q, level, search, scale_t=max(search, 1.0))
         if t_arr is not None and (hit is None or t_arr <= hit[0]):
             z1 = prop.z(t_arr)
-            traj.segments.append(Segment(cell, t, t + t_arr, z, z1, "arrived"))
+            traj.segments.append(Segment(cell, t, t + t_arr, z, z1, "arrived", seg_loop))
             traj.status, traj.time = "arrived", t + t_arr
             traj.message = f"arrived at t = {t + t_arr:.6g}"
             return traj
+        if hit is None and t_end < time_limit:  # the errors are redrawn: same cell, new loop
+            z1 = prop.z(horizon)
+            traj.segments.append(Segment(cell, t, t_end, z, z1, "error", seg_loop))
+            t, z = t_end, z1
+            continue
         if hit is None:
             z1 = prop.z(horizon)
-            traj.segments.append(Segment(cell, t, time_limit, z, z1, "time"))
+            traj.segments.append(Segment(cell, t, time_limit, z, z1, "time", seg_loop))
             traj.time = time_limit
             if lap_cell is not None and len(traj.laps) > max(laps_wanted, 1):
                 traj.status = "patrolling"
@@ -346,13 +377,13 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
         t1 = t + dt
         traj.time = t1
         if kind == "velocity":
-            traj.segments.append(Segment(cell, t, t1, z, z1, "velocity"))
+            traj.segments.append(Segment(cell, t, t1, z, z1, "velocity", seg_loop))
             traj.message = (f"start {fmt_point(traj.start)}: the velocity leaves the velocity "
                             f"set (row {i}) in cell {cell} at t = {t1:.6g}, "
                             f"{fmt_point(z1[:2])}")
             return traj
         if spec.mode == EXIT and i == spec.exit_face:
-            traj.segments.append(Segment(cell, t, t1, z, z1, "exit"))
+            traj.segments.append(Segment(cell, t, t1, z, z1, "exit", seg_loop))
             if lap_cell is not None and cell == lap_cell:
                 traj.laps.append((t1, z1[:2].tolist()))
                 if laps_wanted and len(traj.laps) > laps_wanted:
@@ -371,7 +402,7 @@ def simulate(loops: list[CellLoop], start_cell: int, z0: np.ndarray, *, goal=Non
             entry_face = _shared_face(loops[nxt].spec, spec, i)
             cell, t, z = nxt, t1, z1
             continue
-        traj.segments.append(Segment(cell, t, t1, z, z1, "barrier"))
+        traj.segments.append(Segment(cell, t, t1, z, z1, "barrier", seg_loop))
         what = ("turns back through the face it entered by (chattering)"
                 if i == entry_face else f"crosses barrier face {i}")
         traj.message = (f"start {fmt_point(traj.start)}: in cell {cell} the trajectory {what} "
@@ -436,6 +467,52 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
     return None
 
 
+def _arrival_time_box(prop: Propagator, goal, radius: float, horizon: float) -> float | None:
+    """First time the position is in the box ``||x - g||_inf <= radius`` (the certified goal
+    ball under simulated errors)."""
+    g = np.asarray(goal, dtype=float)
+    x0 = prop.z0[:2]
+    if np.max(np.abs(x0 - g)) <= radius:
+        return 0.0
+    if prop.closed_form:
+        # x(t) = x* + d E, E = e^{-s t} falling from 1: each coordinate is in the box for E in
+        # an interval; the first entry is at the largest E of their intersection
+        if prop.xstar is None or prop.s <= 0:
+            return None
+        d, e = x0 - prop.xstar, prop.xstar - g
+        lo, hi = 0.0, 1.0
+        for di, ei in zip(d.tolist(), e.tolist(), strict=True):
+            if di == 0.0:
+                if abs(ei) > radius:
+                    return None
+                continue
+            a, b = (-radius - ei) / di, (radius - ei) / di
+            lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
+        if hi <= 0.0 or lo > hi:
+            return None
+        t = -log(hi) / prop.s
+        return t if t <= horizon else None
+    # the double integrator: the speed bound of _arrival_time, with the Euclidean distance
+    # to the box (a convex set: it changes no faster than the speed)
+    M = prop.loop.M
+    mu = max(_lognorm(M), 0.0)
+    cap = (log(2.0) / mu) if mu > 0 else horizon
+    eps = 1e-6 * radius
+    t = 0.0
+    for _ in range(MAX_STEPS):
+        z = prop.z(t)
+        d = float(np.linalg.norm(np.maximum(np.abs(z[:2] - g) - radius, 0.0)))
+        if d <= eps:
+            return t
+        speed = float(np.linalg.norm(M @ z + prop.loop.c)) * np.exp(mu * cap)
+        if speed == 0.0:
+            return None
+        t += min(d / speed, cap)
+        if t > horizon:
+            return None
+    return None
+
+
 def sample(traj: Trajectory, loops: list[CellLoop], dt: float):
     """Points along the trajectory every ``dt`` (plus each segment's ends), for plots and
     metrics: ``(t, z, cell)`` arrays."""
@@ -448,7 +525,7 @@ def sample_segments(traj: Trajectory, loops: list[CellLoop], dt: float):
     total = traj.segments[-1].t1 if traj.segments else 0.0
     dt = max(dt, total / 1e6, 1e-300)
     for k, seg in enumerate(traj.segments):
-        prop = Propagator(loops[seg.cell], seg.z0)
+        prop = Propagator(segment_loop(seg, loops), seg.z0)
         n = max(2, int(np.ceil((seg.t1 - seg.t0) / dt)) + 1)
         for tau in np.linspace(0.0, seg.t1 - seg.t0, n):
             ts.append(seg.t0 + tau)

@@ -16,8 +16,9 @@ import numpy as np
 
 from .geometry.decompose import Decomposition
 from .handoff import entry_margin, entry_row, into_entry_set, psi_rate
+from .perturb import ErrorPath, ErrorSettings, error_settings
 from .planning import Plan, locate_cell
-from .simulate import CellLoop, Trajectory, cell_loop, sample_segments, simulate
+from .simulate import CellLoop, Trajectory, cell_loop, sample_segments, segment_loop, simulate
 from .tolerances import START_TOL
 
 
@@ -82,6 +83,9 @@ class Simulation:
     runs: list[Run]
     #: a robot model that is not an integrator chain (``Controllers.dynamics``: the unicycle)
     dynamics: dict | None = None
+    #: simulated errors (``simulation.landmark_error`` / ``velocity_error``): what the
+    #: trajectories share (``ErrorSettings.to_json``); None without errors
+    errors: dict | None = None
 
     @property
     def failed(self) -> list[Run]:
@@ -112,7 +116,8 @@ def random_points(dec: Decomposition, n: int, rng: np.random.Generator) -> np.nd
     return t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
 
 
-def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -> Metrics:
+def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells,
+             seg_index=None) -> Metrics:
     model = loops[0].model
     # barrier values: exact at the segment ends (closed-form models: monotone), plus the samples
     hmin = np.inf
@@ -122,13 +127,15 @@ def _metrics(traj: Trajectory, loops: list[CellLoop], plan: Plan, t, z, cells) -
         h = spec.b - spec.A @ z[k, :2]
         bf = list(spec.barrier_faces)
         hmin = min(hmin, float(h[bf].min()))
-        zdot = loops[cells[k]].field(z[k])
+        loop = loops[cells[k]] if seg_index is None else \
+            segment_loop(traj.segments[seg_index[k]], loops)  # the perturbed loop under errors
+        zdot = loop.field(z[k])
         umax = max(umax, float(np.abs(zdot[model.input_rows]).max()))
         vmax = max(vmax, float(np.abs(model.velocity_of(z[k], zdot)).max()))
     length = float(np.sum(np.hypot(*np.diff(z[:, :2], axis=0).T))) if len(t) > 1 else 0.0
     seq = traj.cells
     follows = all(plan.cells[a].next_cell == b for a, b in zip(seq, seq[1:], strict=False)) \
-        and all(s.end in ("exit", "arrived", "time") for s in traj.segments)
+        and all(s.end in ("exit", "arrived", "time", "error") for s in traj.segments)
     laps = traj.laps
     period = None
     dists = []
@@ -198,18 +205,25 @@ def _clearance(walls, radius: float, points: np.ndarray) -> np.ndarray:
 
 
 def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: SimSettings,
-                   x0, v0=None, start_cell: int | None = None, start=None) -> Run:
+                   x0, v0=None, start_cell: int | None = None, start=None,
+                   errors=None) -> Run:
     """One exact trajectory from ``x0`` (second order: with velocity ``v0``), sampled, with
     its metrics. ``start_cell`` defaults to the lowest-id cell containing ``x0``. A model
     with a body (the unicycle): ``x0`` is its controlled point and ``start`` the
-    ``simulation.starts`` entry it comes from (``[x, y, th]``)."""
+    ``simulation.starts`` entry it comes from (``[x, y, th]``). ``errors``: the
+    trajectory's simulated errors (:class:`polyplan.perturb.ErrorPath`), recorded in
+    ``Trajectory.errors``."""
     x0 = np.asarray(x0, dtype=float)
     c0 = locate_cell(dec, x0, 1e-9 * st.scale) if start_cell is None else start_cell
     model = loops[0].model if st.dynamics is None else st.dynamics.robot
     z0 = model.start_state(x0, v0)
     traj = simulate(loops, c0, z0, goal=st.goal, arrival_tol=st.arrival_tol,
                     time_limit=st.time_limit, scale=st.scale, lap_cell=st.lap_cell,
-                    laps_wanted=st.laps)
+                    laps_wanted=st.laps, errors=errors)
+    if errors is not None:
+        last = traj.segments[-1] if traj.segments else None
+        goal_cell = None if last is None or last.cell not in errors.settings.balls else last.cell
+        traj.errors = errors.to_json(traj.time, goal_cell)
     if model.hands_off and c0 is not None:  # FORMULATION 5b: is the start in E?
         es = loops[c0].entry_set
         v = z0[model.velocity]
@@ -224,16 +238,16 @@ def simulate_start(dec: Decomposition, plan: Plan, loops: list[CellLoop], st: Si
     end = traj.segments[-1].t1 if traj.segments else 0.0
     dt = max(end, 1e-12) / st.samples
     t, z, cells, seg_index = sample_segments(traj, loops, dt)
-    metrics = _metrics(traj, loops, plan, t, z, cells)
+    metrics = _metrics(traj, loops, plan, t, z, cells, None if errors is None else seg_index)
     body = None
     if st.dynamics is not None:
         if start is None:
             raise ValueError(f"a simulation of the {model.name} needs its start "
                              f"[{', '.join(model.start_values)}]")
-        fields = [loops[s.cell].field for s in traj.segments]
+        fields = [segment_loop(s, loops).field for s in traj.segments]
         th, ax = model.body(traj.segments, fields, seg_index, z, start, st.dynamics)
         clear = _clearance(st.walls, st.body_radius, ax)
-        U = np.array([loops[c].field(zk)[:2] for c, zk in zip(cells, z, strict=True)])
+        U = np.array([fields[k](zk)[:2] for k, zk in zip(seg_index, z, strict=True)])
         v, w = model.wheels(U[:, 0], U[:, 1], th, st.dynamics)
         body = Body(list(map(float, start)), th, ax, clear, float(np.abs(v).max()),
                     float(np.abs(w).max()))
@@ -274,10 +288,22 @@ def run_simulations(name: str, dec: Decomposition, plan: Plan, ctrl, spec, scale
         else:
             vels += [np.array(sim.start_velocity, dtype=float)] * sim.random_starts
         given += model.random_starts(pts, rng, dyn)  # the unicycle: a random heading each
-    runs = [simulate_start(dec, plan, loops, st, x0, v0, start=s0)
-            for x0, v0, s0 in progress(list(zip(starts, vels, given, strict=True)),
-                                       len(starts), "simulate")]
+    errs = map_errors(ctrl, sim, st.time_limit)
+    paths = [None] * len(starts) if errs is None else \
+        [ErrorPath(errs, i) for i in range(len(starts))]
+    runs = [simulate_start(dec, plan, loops, st, x0, v0, start=s0, errors=ep)
+            for x0, v0, s0, ep in progress(list(zip(starts, vels, given, paths, strict=True)),
+                                           len(starts), "simulate")]
     return Simulation(name, dyn.order, plan.objective,
                       None if st.goal is None else st.goal.tolist(), dyn.input_bound,
                       dyn.velocity_bound, st.time_limit, st.arrival_tol, st.lap_cell, runs,
-                      ctrl.dynamics)
+                      ctrl.dynamics, None if errs is None else errs.to_json())
+
+
+def map_errors(ctrl, sim, time_limit: float) -> ErrorSettings | None:
+    """The simulated errors the map's ``simulation`` section asks for (None: none), with
+    ``error_dwell`` defaulting to ``time_limit / 50``."""
+    if not sim.with_errors:
+        return None
+    return error_settings(ctrl, sim.landmark_error, sim.velocity_error, sim.error_model,
+                          sim.seed, sim.error_dwell or time_limit / 50.0)
