@@ -204,6 +204,19 @@ def check_summary(name: str, rep: CheckReport) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _errors_lines(sim) -> list[str]:
+    """Simulated errors (docs/simulation.md, "Errors"): what was drawn, and the balls."""
+    e = getattr(sim, "errors", None)
+    if e is None:
+        return []
+    balls = ", ".join(f"cell {c}: {'uncertified' if r is None else _f(r, 3)}"
+                      for c, r in e["goal_balls"].items())
+    dwell = "" if e["dwell"] is None else f", redrawn every {_f(e['dwell'], 3)} on average"
+    return ["", f"Errors ({e['model']}{dwell}): landmark {e['landmark_error']}, velocity "
+            f"{e['velocity_error']} (`design`: each cell's design radius). Arrival is entering "
+            f"the goal cell's certified ball (inf-norm, plus the arrival tolerance): {balls}."]
+
+
 def simulation_summary(sim) -> str:
     n = len(sim.runs)
     bad = sim.failed
@@ -218,6 +231,7 @@ def simulation_summary(sim) -> str:
         + ". Time limit "
         f"{sim.time_limit:.6g}, arrival tolerance {sim.arrival_tol:.3g}. Input bound "
         f"{_f(sim.input_bound)}" + (f", velocity bound {_f(vb)}" if vb else "") + ".",
+        *_errors_lines(sim),
         "",
         "| # | start | status | time | path length | cells | min barrier | max input | "
         "max speed | laps | lap period | last lap-to-lap distance |",

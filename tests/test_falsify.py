@@ -1,6 +1,7 @@
 """Falsification harness (FORMULATION 5, 5b): on random polygons with holes, both
 decompositions, both objectives and both orders, an exact simulation from random admissible
-starts never crosses a barrier where the certificates promise safety. The same harness at
+starts never crosses a barrier where the certificates promise safety (and, under errors at
+the design radii, never fails to reach the certified goal ball). The same harness at
 10x the size is benchmarks/falsify.py."""
 
 from pathlib import Path
@@ -56,6 +57,22 @@ def test_certified_implies_no_barrier_crossing(data, goal_s, method, objective, 
     assert res.guaranteed_crashes == 0, res.counterexamples
     if res.map_certified:
         assert res.crashes == 0
+
+
+@given(environments(max_holes=2, touching=False), st.floats(0, 1),
+       st.sampled_from(["auto", "triangles"]), st.sampled_from(["stabilize", "patrol"]),
+       st.sampled_from(["constant", "piecewise"]), st.integers(0, 2**16))
+@settings(max_examples=15, deadline=None)
+def test_certified_implies_safe_and_arriving_under_design_radius_errors(data, goal_s, method,
+                                                                       objective, errors, seed):
+    """Issue 23: under landmark and velocity errors at each cell's design radii (first
+    order; order 2 has no radii yet, so its design errors are 0), no crash and no
+    stabilization run outside the certified goal ball where the certificates cover it."""
+    env, dec, plan, ctrl, spec = random_design(data, goal_s, method, objective, 1)
+    res = falsify(dec, plan, ctrl, 8, np.random.default_rng(seed), env.scale, errors=errors)
+    assert res.errors == errors
+    assert res.guaranteed_crashes == 0, res.counterexamples
+    assert res.guaranteed_not_arriving == 0, res.not_arriving_examples
 
 
 def test_the_harness_on_the_uncertified_second_order_map():
