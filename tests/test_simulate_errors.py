@@ -99,6 +99,11 @@ def test_exact_trajectory_under_errors_agrees_with_solve_ivp(name, model_name, s
             assert sol.t_events[0][0] == pytest.approx(
                 span, rel=1e-6, abs=1e-8 * scale / max(rate, 1e-12))
         np.testing.assert_allclose(sol.sol(span), seg.z1, rtol=1e-6, atol=1e-6 * scale)
+        if seg.end == "arrived":  # the first entry into the certified box
+            R = errs.ball(seg.cell) + 1e-3 * scale
+            assert abs(np.max(np.abs(seg.z1[:2] - goal)) - R) <= 1e-7 * scale
+            before = sol.sol(np.linspace(0.0, span * (1 - 1e-6), 400))[:2].T
+            assert np.all(np.max(np.abs(before - goal), axis=1) >= R - 1e-6 * scale)
         z = np.asarray(seg.z1, dtype=float)  # the next segment from the exact state
 
 
