@@ -270,3 +270,20 @@ def test_bad_error_keys_are_one_line_naming_the_path_exit_2(tmp_path, line, expe
     assert r.exit_code == 2, (r.exit_code, r.output)
     err = r.stderr.strip()
     assert "\n" not in err and expected in err, err
+
+
+def test_errors_beyond_the_certificate_are_seen_crossing_a_goal_cells_barrier():
+    """fig2's goal cells (the goal as a vertex) have rho* = 0 (FORMULATION 4d): landmark errors
+    of 0.5 there are beyond their certificate, and the simulation shows it (a goal cell's
+    barrier crossed near the goal), where the same starts without errors all arrive."""
+    cfg, dec, plan, ctrl = _design("fig2")
+    spec = _with(cfg, landmark_error=0.5, random_starts=40, seed=1)
+    sim = run_simulations("fig2", dec, plan, ctrl, spec, cfg.environment.scale)
+    base = run_simulations("fig2", dec, plan, ctrl, _with(cfg, random_starts=40, seed=1),
+                           cfg.environment.scale)
+    assert not base.failed
+    bad = [r for r in sim.failed if "crosses barrier face" in r.trajectory.message]
+    assert bad
+    for r in bad:
+        cell = r.trajectory.segments[-1].cell
+        assert ctrl.cells[cell].spec.mode == "goal" and ctrl.cells[cell].rho_design == 0
