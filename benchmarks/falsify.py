@@ -6,7 +6,9 @@
 Random polygons with holes (a star-shaped outer ring with up to three star-shaped holes),
 each designed with both decompositions (auto, triangles), both objectives (stabilize at a
 random point, patrol around the first hole) and both orders, with the gains of maps/fig2.yaml
-and maps/fig2-order2.yaml (the handoff design; bounds scaled with the map). From K random admissible
+and maps/fig2-order2.yaml (the handoff design; bounds scaled with the map); first order
+stabilizes into a goal region (FORMULATION 4e, the margin design's), second order at the goal
+as a vertex. From K random admissible
 starts per design (order 2: random velocities scaled into the start cell's certified set), the
 switched closed loop is simulated exactly (polyplan.falsify). Printed per order: designs, the
 fraction of cells and of whole maps certified, trajectories, crashes anywhere, and the
@@ -81,13 +83,17 @@ def designs(rng, specs, unit: float = 1.0):
         for objective in ("stabilize", "patrol"):
             if objective == "patrol" and not env.holes:
                 continue
-            try:
-                dec = decompose(env, method, goal=goal if objective == "stabilize" else None)
-                plan = (plan_stabilize(dec) if objective == "stabilize"
-                        else plan_patrol_around(dec, env, env.holes[0].name, "ccw"))
-            except PolyplanError:
-                continue
             for order, spec in specs.items():
+                # the margin design (order 1) stabilizes into a goal region (FORMULATION 4e),
+                # the handoff design (order 2) at the goal as a vertex
+                region = spec.goal_region if objective == "stabilize" else None
+                try:
+                    dec = decompose(env, method, goal=goal if objective == "stabilize" else None,
+                                    goal_radius=region)
+                    plan = (plan_stabilize(dec) if objective == "stabilize"
+                            else plan_patrol_around(dec, env, env.holes[0].name, "ccw"))
+                except PolyplanError:
+                    continue
                 dyn = spec.dynamics
                 dyn = dyn.model_copy(update={
                     "input_bound": dyn.input_bound * s,

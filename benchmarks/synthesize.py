@@ -13,7 +13,8 @@ CasADi's call included); in-solver ms: the solvers' own clocks (CasADi's t_wall_
 every LP and QP); wall / in-solver (the issue's aim: at most 1.5); cvxpy: the same dual LPs
 (without tie-break) solved with cvxpy + HiGHS on a sample of cells, wall ms per cell and ms
 inside its solver. First order runs ``paper`` (one LP and the tie-break) and ``margin``
-(the radius LPs rho* and delta*, the robust LP and its tie-break; FORMULATION 4d); second
+(the radius LPs rho* and delta*, the robust LP and its tie-break; FORMULATION 4d; with its
+goal region of 4e, so its map has a few cells more around the goal); second
 order ``paper`` (4b) and ``handoff`` (5b: its certified sets, the best ECLF slack, the LP
 and the tie-break)."""
 
@@ -119,10 +120,13 @@ def main() -> None:
     print("-" * len(head))
     for k in ks:
         env, goal = pillar_hall(k)
-        dec = decompose(env, "auto", goal)
-        plan = plan_stabilize(dec)
+        vertex_goal = decompose(env, "auto", goal)
         for d in designs:
             sp = spec(args.order, d)
+            # the margin design's goal region (FORMULATION 4e): its own decomposition
+            dec = vertex_goal if sp.goal_region is None else \
+                decompose(env, "auto", goal, goal_radius=sp.goal_region)
+            plan = plan_stabilize(dec)
             t0 = time.perf_counter()
             ctrl = design("bench", dec, plan, sp)
             wall = time.perf_counter() - t0

@@ -64,7 +64,7 @@ def test_exact_trajectory_under_errors_agrees_with_solve_ivp(name, model_name, s
 
     c0 = locate_cell(dec, x0, 1e-9 * scale)
     z0 = model.start_state(x0, np.zeros(2)) if model.velocity is not None else x0
-    goal = dec.vertices[dec.goal_vertex]
+    goal = dec.goal
     path = ErrorPath(errs, 0)
     tr = simulate(loops, c0, z0, goal=goal, arrival_tol=1e-3 * scale, time_limit=2000.0,
                   scale=scale, errors=path)
@@ -116,7 +116,7 @@ def test_first_order_equilibrium_under_constant_errors_is_the_closed_form(seed, 
     errs = error_settings(ctrl, r, d, "constant", seed, None)
     path = ErrorPath(errs, seed % 7)
     loops = [cell_loop(ctrl, c) for c in ctrl.cells]
-    g = dec.vertices[dec.goal_vertex]
+    g = dec.goal
     for i, c in enumerate(ctrl.cells):
         if c.spec.mode != "goal":
             continue
@@ -272,11 +272,35 @@ def test_bad_error_keys_are_one_line_naming_the_path_exit_2(tmp_path, line, expe
     assert "\n" not in err and expected in err, err
 
 
-def test_errors_beyond_the_certificate_are_seen_crossing_a_goal_cells_barrier():
-    """fig2's goal cells (the goal as a vertex) have rho* = 0 (FORMULATION 4d): landmark errors
-    of 0.5 there are beyond their certificate, and the simulation shows it (a goal cell's
-    barrier crossed near the goal), where the same starts without errors all arrive."""
+def _paper(name):
+    """The map with ``design: paper`` (the goal a vertex of its cells: FORMULATION 4d)."""
+    import dataclasses
+
+    cfg = load_map(ROOT / "maps" / f"{name}.yaml")
+    syn = cfg.spec.synthesis.model_copy(update={"design": "paper"})
+    cfg = dataclasses.replace(cfg, spec=cfg.spec.model_copy(update={"synthesis": syn}))
+    dec, plan, ctrl = synthesize_map(cfg)
+    return cfg, dec, plan, ctrl
+
+
+def test_errors_at_the_design_radii_keep_fig2_safe_and_arriving_in_its_goal_ball():
+    """fig2's margin design (a goal region, FORMULATION 4e): errors at every cell's design
+    radii, constant and piecewise, from 40 random starts: none crashes and every run ends
+    in the goal region's certified box."""
     cfg, dec, plan, ctrl = _design("fig2")
+    assert dec.goal_cell is not None and ctrl.cells[dec.goal_cell].goal_ball_radius > 0
+    for model in ("constant", "piecewise"):
+        spec = _with(cfg, landmark_error="design", error_model=model, random_starts=40, seed=2)
+        sim = run_simulations("fig2", dec, plan, ctrl, spec, cfg.environment.scale)
+        assert not sim.failed, [r.trajectory.message for r in sim.failed][:3]
+
+
+def test_errors_beyond_the_certificate_are_seen_crossing_a_goal_cells_barrier():
+    """fig2's goal cells with the paper's design (the goal as a vertex) have rho* = 0
+    (FORMULATION 4d): landmark errors of 0.5 there are beyond their certificate, and the
+    simulation shows it (a goal cell's barrier crossed near the goal), where the same starts
+    without errors all arrive."""
+    cfg, dec, plan, ctrl = _paper("fig2")
     spec = _with(cfg, landmark_error=0.5, random_starts=40, seed=1)
     sim = run_simulations("fig2", dec, plan, ctrl, spec, cfg.environment.scale)
     base = run_simulations("fig2", dec, plan, ctrl, _with(cfg, random_starts=40, seed=1),
