@@ -216,6 +216,9 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
         if practical:  # the caller judges where the equilibrium is
             return cert
         g = cell.goal
+        if g is None:  # a stored goal cell with neither a goal vertex nor a goal
+            cert.failures.append("the goal cell has no goal (no goal vertex, no goal point)")
+            return cert
         diam = float(np.max(np.ptp(cell.vertices, axis=0)))
         if cert.equilibrium is None or not np.all(np.isfinite(cert.equilibrium)):
             cert.failures.append("the closed loop has no unique equilibrium")
@@ -820,11 +823,22 @@ def check_controllers(ctrl, jobs: int = 1) -> CheckReport:
             if line not in cert.failures:  # a certified set's exit cell says it already
                 cert.failures.append(line)
     for cert, c in zip(certs, ctrl.cells, strict=True):
+        radii = (c.rho_design, c.delta_design)
+        if not all(isinstance(r, (int, float)) and np.isfinite(r) and r >= 0 for r in radii):
+            cert.failures.append(f"the stored cell is inconsistent: its design radii "
+                                 f"rho_design {c.rho_design}, delta_design {c.delta_design} are "
+                                 "not finite numbers >= 0")
         # (not "== 0": a hand-edited NaN or negative radius skips _finish's robust rows)
-        if c.design == MARGIN and c.spec.mode == EXIT \
+        elif c.design == MARGIN and c.spec.mode == EXIT \
                 and not (c.rho_design > 0 or c.delta_design > 0):
             cert.failures.append("the margin design left this exit cell no room for errors "
                                  f"(largest landmark-error radius {c.rho_max})")
+        elif c.design == MARGIN and c.spec.is_region \
+                and not (c.rho_design > 0 or c.delta_design > 0):  # FORMULATION 4e: room too
+            cert.failures.append(
+                "the margin design left the goal region no room for errors (largest "
+                f"landmark-error radius {c.rho_max}): give objective.goal_radius a smaller "
+                "value, lower gains.K_V or raise the input bound")
     by_cell = {cert.cell: cert for cert in certs}
     for cid, lines in structure_failures(ctrl).items():
         by_cell[cid].failures.extend(lines)

@@ -569,6 +569,9 @@ TIEBREAK_SOLVERS = ("qpoases", "highs")
 _SOLVERS = {"solver": LP_SOLVERS, "tiebreak_solver": TIEBREAK_SOLVERS}
 
 DESIGNS = ("margin", "paper", "handoff")
+#: ``goal_radius: auto`` uses at most this fraction of the speed the input bound gives the
+#: goal region's law at ``K_V`` (MapSpec.goal_radius_limit)
+GOAL_SPEED_FRACTION = 0.5
 
 
 class SynthesisSpec(_Strict):
@@ -762,6 +765,16 @@ class MapSpec(_Strict):
             return None
         return self.objective.goal_radius
 
+    @property
+    def goal_radius_limit(self) -> float | None:
+        """The largest goal region the gains can drive (FORMULATION 4e): its law
+        ``u = (1^T k) (g - x)`` with ``1^T k >= K_V`` needs speed ``K_V r`` at its corners, so
+        ``r`` must stay below ``input_bound / K_V``; ``auto`` takes at most half of that
+        (the other half is room for errors). None without a goal region."""
+        if self.goal_region is None or self.dynamics.input_bound is None:
+            return None
+        return GOAL_SPEED_FRACTION * float(self.dynamics.input_bound) / float(self.gains.K_V[0])
+
     @model_validator(mode="after")
     def _gain_lengths(self) -> MapSpec:
         """What the order's robot model needs from the map (``polyplan.models``): each gain
@@ -815,6 +828,15 @@ class MapSpec(_Strict):
                              "(a goal region, FORMULATION 4e); the " + design + " design keeps "
                              "the goal as a vertex of the cells around it: remove goal_radius "
                              "or use design 'margin'")
+        limit = self.goal_radius_limit
+        if limit is not None and self.objective.goal_radius != "auto" \
+                and not self.objective.goal_radius < limit / GOAL_SPEED_FRACTION:
+            r, c, u = self.objective.goal_radius, self.gains.K_V[0], self.dynamics.input_bound
+            raise _PathError(("objective", "goal_radius"),
+                             f"{r:g} is too large for the gains: the goal region's law needs "
+                             f"speed K_V x goal_radius = {c * r:g} at its corners, and the input "
+                             f"bound is {u:g}; use at most {limit:g} (half of input bound / "
+                             "K_V, room for errors), or 'auto'")
         if design in ("paper", "handoff"):
             keys = ("landmark_error", "velocity_error") + (
                 ("margin_fraction",) if design == "paper" else ())
@@ -1646,7 +1668,7 @@ def check_design(spec: MapSpec, env: Environment) -> None:
     goal = spec.objective.goal if spec.objective.kind == "stabilize" else None
     dec = once(decompose, env, spec.decomposition.method, goal, user,  # the stages reuse them
                spec.decomposition.min_angle, spec.decomposition.max_cell_diameter,
-               spec.goal_region)
+               spec.goal_region, spec.goal_radius_limit)
     once(make_plan, dec, env, spec.objective)
 
 

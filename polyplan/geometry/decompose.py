@@ -748,7 +748,8 @@ def _steiner_anchors(env: Environment, vertices: np.ndarray, steiner: dict) -> t
 def decompose(env: Environment, method: str = "auto", goal=None,
               user_cells: list[tuple[str, np.ndarray]] | None = None,
               min_angle: float = 0.0, max_cell_diameter: float | None = None,
-              goal_radius: float | str | None = None) -> Decomposition:
+              goal_radius: float | str | None = None,
+              goal_radius_limit: float | None = None) -> Decomposition:
     """The decompose stage (pure): environment -> strictly convex conforming cells.
 
     ``min_angle`` (degrees, not for user cells): when a cell has a smaller angle, Steiner
@@ -787,27 +788,62 @@ def decompose(env: Environment, method: str = "auto", goal=None,
     if max_cell_diameter is not None:
         dec = limit_diameter(dec, max_cell_diameter, env.tol)
     if goal is not None and goal_radius is not None:
-        dec = _with_goal_region(env, dec, goal, goal_radius)
+        dec = _with_goal_region(env, dec, goal, goal_radius, goal_radius_limit,
+                                max_cell_diameter, merge=method != "triangles")
     return dec
 
 
-def _with_goal_region(env: Environment, dec: Decomposition, goal, radius) -> Decomposition:
-    """``dec`` (with no goal vertex) with the goal region carved out (:mod:`.goal_region`)."""
+def _with_goal_region(env: Environment, dec: Decomposition, goal, radius, limit: float | None,
+                      max_cell_diameter: float | None, merge: bool = True) -> Decomposition:
+    """``dec`` (with no goal vertex) with the goal region carved out (:mod:`.goal_region`);
+    ``limit``: the largest radius ``auto`` may take; with ``max_cell_diameter`` the region
+    is at most that wide and the cells around it are halved again (never across the region's
+    faces)."""
     from .goal_region import carve_goal_region, clearance_of
 
     table, _ = _vertex_table(env)
     lo = table.min(axis=0)
     extent = float(np.max(np.ptp(table, axis=0)))
+    caps = [c for c in (limit, None if max_cell_diameter is None else 0.5 * max_cell_diameter)
+            if c is not None]
     vertices, cells, r, kept = carve_goal_region(
         dec.vertices, dec.cells, goal, radius, clearance_of(env.polygon, goal), env.tol, lo,
-        extent)
+        extent, cap=min(caps) if caps else None, merge=merge)
     new_id = {int(old): i for i, old in enumerate(kept) if old >= 0}
     anchors = tuple(Anchor(new_id[a.vertex], new_id[a.a], new_id[a.b], a.t) for a in dec.anchors
                     if a.vertex in new_id and a.a in new_id and a.b in new_id)
     walls = sum(1 for a in dec.anchors[:dec.wall_points] if a.vertex in new_id)
-    return Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
-                         method=dec.method, goal_vertex=None, anchors=anchors, wall_points=walls,
-                         goal_point=(float(goal[0]), float(goal[1])), goal_radius=float(r))
+    out = Decomposition(vertices=vertices, cells=tuple(tuple(int(i) for i in c) for c in cells),
+                        method=dec.method, goal_vertex=None, anchors=anchors, wall_points=walls,
+                        goal_point=(float(goal[0]), float(goal[1])), goal_radius=float(r))
+    if max_cell_diameter is not None:
+        out = limit_diameter(out, max_cell_diameter, env.tol)
+    return out
+
+
+def _beside_region(dec: Decomposition, c: int, region: int | None, cut):
+    """``cut`` of cell ``c``, or, when it would cross a face the cell shares with the goal
+    region (and so put a vertex on the region), the cut parallel to that face half-way
+    through the cell."""
+    from .split import Cut
+
+    if region is None:
+        return cut
+    G = dec.cells[region]
+    cell = dec.cells[c]
+    w = np.asarray(cut.normal, dtype=float)
+    for k in range(len(cell)):
+        u, v = cell[k], cell[(k + 1) % len(cell)]
+        if (v, u) not in zip(G, G[1:] + G[:1]):
+            continue
+        su, sv = (w @ dec.vertices[u] - cut.offset, w @ dec.vertices[v] - cut.offset)
+        if su * sv >= 0:
+            continue  # the cut does not cross the shared face
+        d = dec.vertices[v] - dec.vertices[u]
+        n = np.array([-d[1], d[0]]) / float(np.hypot(*d))  # into the cell (CCW: left)
+        depth = float(np.max((dec.cell_vertices(c) - dec.vertices[u]) @ n))
+        return Cut(c, (float(n[0]), float(n[1])), float(n @ dec.vertices[u] + 0.5 * depth))
+    return cut
 
 
 #: Halving rounds of :func:`limit_diameter` at most (each halves the longest cells).
@@ -820,8 +856,10 @@ def limit_diameter(dec: Decomposition, limit: float, tol: float) -> Decompositio
     from .split import halving_cut, split
 
     for _ in range(MAX_HALVINGS):
-        cuts = [halving_cut(c, dec.cell_vertices(c)) for c in range(len(dec.cells))
-                if diameter(dec.cell_vertices(c))[0] > limit]
+        region = dec.goal_cell  # a goal region is never cut, nor given a vertex on a face
+        cuts = [_beside_region(dec, c, region, halving_cut(c, dec.cell_vertices(c)))
+                for c in range(len(dec.cells))
+                if c != region and diameter(dec.cell_vertices(c))[0] > limit]
         if not cuts:
             return dec
         res = split(dec, cuts, tol)

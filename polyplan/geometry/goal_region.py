@@ -42,16 +42,22 @@ REACH = 0.25
 
 
 def region_radius(radius: float | str, clearance: float, g: np.ndarray, tol: float,
-                  where: str = "objective.goal_radius") -> float:
-    """The radius of the region: ``auto``'s, or the map's checked against the clearance."""
+                  where: str = "objective.goal_radius", cap: float | None = None) -> float:
+    """The radius of the region: ``auto``'s (at most ``cap``: what the gains can drive, half
+    of ``decomposition.max_cell_diameter``), or the map's checked against the clearance and
+    ``cap``."""
     if not clearance > tol:
         raise GeometryError(
             f"the goal {fmt_point(g)} is on a wall: a goal region needs free space all around "
             "the goal (move the goal into the free space, or use 'design: paper')",
             where="objective.goal")
     if radius == "auto":
-        return AUTO_FRACTION * clearance
+        return AUTO_FRACTION * clearance if cap is None else min(AUTO_FRACTION * clearance, cap)
     r = float(radius)
+    if cap is not None and r > cap:
+        raise GeometryError(f"{fmt_num(r)} is wider than decomposition.max_cell_diameter allows "
+                            f"(the region is 2 x goal_radius across and never cut); use at most "
+                            f"{fmt_num(cap)}", where=where)
     if not r < MAX_FRACTION * clearance:
         raise GeometryError(
             f"{fmt_num(r)} does not fit: the goal {fmt_point(g)} is {fmt_num(clearance)} from "
@@ -95,17 +101,20 @@ def _boundary_rings(cells) -> list[list[int]]:
 
 
 def carve_goal_region(vertices: np.ndarray, cells, goal, radius: float | str,
-                      clearance: float, tol: float, lo: np.ndarray, extent: float):
+                      clearance: float, tol: float, lo: np.ndarray, extent: float,
+                      cap: float | None = None, merge: bool = True):
     """The decomposition ``(vertices, cells)`` with the goal region carved out.
 
     ``clearance``: the goal's distance to the walls; ``lo``, ``extent``: the canonical grid
-    of the map (``decompose.canonical_points``). Returns ``(vertices, cells, r, kept)``: the
+    of the map (``decompose.canonical_points``); ``cap``: the largest radius (``auto`` takes
+    at most it); ``merge``: the new triangles merged into convex cells (not for ``method:
+    triangles``). Returns ``(vertices, cells, r, kept)``: the
     region is the last cell, ``r`` its radius, and ``kept`` the old id of every vertex of
     the new table (the region's ``SIDES`` new vertices, last, have -1)."""
     from .decompose import canonical_points, merge_convex
 
     g = np.asarray(goal, dtype=float)
-    r = region_radius(radius, clearance, g, tol)
+    r = region_radius(radius, clearance, g, tol, cap=cap)
     ring = region_ring(g, r)
     G = Polygon(ring)
     near = G.buffer(REACH * r, quad_segs=4)
@@ -138,7 +147,9 @@ def carve_goal_region(vertices: np.ndarray, cells, goal, radius: float | str,
     a, b, c = V[ids[:, 0]], V[ids[:, 1]], V[ids[:, 2]]
     ccw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 0
     ids[~ccw] = ids[~ccw][:, [0, 2, 1]]
-    new = merge_convex(V, [tuple(t) for t in ids.tolist()], tol)
+    new = [tuple(t) for t in ids.tolist()]
+    if merge:
+        new = merge_convex(V, new, tol)
     out: list[tuple[int, ...]] = []
     for k, cell in enumerate(cells):
         if k == taken[0]:

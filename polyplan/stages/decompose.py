@@ -27,6 +27,8 @@ class Settings:
     figures: FiguresSpec
     #: the goal region's radius (``auto`` or a length), or None: the goal is a vertex
     goal_radius: float | str | None = None
+    #: the largest radius ``auto`` may take (what the gains can drive: FORMULATION 4e)
+    goal_radius_limit: float | None = None
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:
@@ -34,7 +36,8 @@ class Settings:
         return cls(cfg.name, cfg.environment, d.method,
                    cfg.objective.goal if cfg.objective.kind == STABILIZE else None,
                    None if d.cells is None else tuple(d.cells), d.min_angle,
-                   d.max_cell_diameter, cfg.spec.figures, cfg.spec.goal_region)
+                   d.max_cell_diameter, cfg.spec.figures, cfg.spec.goal_region,
+                   cfg.spec.goal_radius_limit)
 
 
 def compute(s: Settings, up: dict[str, Any], ctx) -> Decomposition:
@@ -45,7 +48,7 @@ def compute(s: Settings, up: dict[str, Any], ctx) -> Decomposition:
                                          for i, c in enumerate(s.cells)]
     # the decomposition validation computed, if any (memo.py)
     return once(decompose, s.environment, s.method, s.goal, user, s.min_angle,
-                s.max_cell_diameter, s.goal_radius)
+                s.max_cell_diameter, s.goal_radius, s.goal_radius_limit)
 
 
 def files(s: Settings, dec: Decomposition, up: dict[str, Any]) -> dict[str, bytes]:

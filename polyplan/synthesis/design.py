@@ -66,11 +66,16 @@ class ControllerCell:
         """A goal region's certified arrival radius (FORMULATION 4e; the inf-norm ball about
         the goal): under errors of the design radii the state settles within
         ``goal_offset_per_error * rho_design + goal_offset_per_velocity_error *
-        delta_design`` of the goal. None for other cells."""
+        delta_design`` of the law's equilibrium ``Y k / (1^T k)``, which is the goal up to
+        round-off: that offset is added. None for other cells."""
         if self.spec.goal_point is None or self.goal_offset_per_error is None:
             return None
+        k = np.asarray(self.gains.get("k", ()), dtype=float)
+        off = 0.0  # the equilibrium's own offset from the goal (round-off of Y k = (1^T k) g)
+        if k.shape == (len(self.spec.landmarks),) and k.sum() > 0:
+            off = float(np.max(np.abs(self.spec.landmarks.T @ k / k.sum() - self.spec.goal_point)))
         return (self.goal_offset_per_error * self.rho_design
-                + (self.goal_offset_per_velocity_error or 0.0) * self.delta_design)
+                + (self.goal_offset_per_velocity_error or 0.0) * self.delta_design + off)
 
     @property
     def key(self) -> tuple:
