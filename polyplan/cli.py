@@ -43,11 +43,17 @@ def _no_progress(it, length: int, label: str):
     return it
 
 
-def _verbosity(f):
-    """-q / -v, on the group and on every command that runs stages (the command's wins)."""
+_VERBOSE_HELP = ("Also print every stage's Markdown tables (they are always written to its "
+                 "summary.md).")
+
+
+def _verbosity(f=None, *, verbose_help: str = _VERBOSE_HELP):
+    """-q / -v, on the group and on every command, after its other options (either place
+    counts; together they are an error)."""
+    if f is None:
+        return lambda g: _verbosity(g, verbose_help=verbose_help)
     f = click.option("-v", "--verbose", "verbose", is_flag=True, default=False,
-                     help="Also print every stage's Markdown tables (they are always written "
-                          "to its summary.md).")(f)
+                     help=verbose_help)(f)
     f = click.option("-q", "--quiet", "quiet", is_flag=True, default=False,
                      help="Print nothing but errors and warnings (no stage lines, no progress "
                           "bar).")(f)
@@ -88,9 +94,24 @@ def _run_context(**kw):
             RunContext(progress=_progress if level else _no_progress, verbose=level >= 2, **kw))
 
 
-_out = click.option("--out", "out", default="artifacts", show_default=True,
-                    type=click.Path(path_type=Path),
-                    help="Folder for the artifacts; each map gets OUT/<map name>/<stage>/.")
+def _folder(ctx, param, value: Path | None) -> Path | None:
+    """--out must name a folder (created if missing): an existing file is one error line."""
+    if value is not None and value.exists() and not value.is_dir():
+        from .errors import PipelineError
+
+        _fail(PipelineError(f"cannot write the artifacts: {value} is a file, and "
+                            f"{param.opts[0]} must name a folder (created if missing)",
+                            where=str(value)))
+    return value
+
+
+def _out_option(help: str, default: str | None = "artifacts"):
+    return click.option("--out", "out", default=default, required=default is None,
+                        show_default=default is not None, type=click.Path(path_type=Path),
+                        callback=_folder, help=help)
+
+
+_out = _out_option("Folder for the artifacts; each map gets OUT/<map name>/<stage>/.")
 _force = click.option("--force", is_flag=True,
                       help="Rerun stages even when their inputs did not change.")
 _map = click.argument("map_file", metavar="MAP", type=click.Path(path_type=Path))
@@ -132,7 +153,8 @@ def main(allow_geometry_outside: bool, quiet: bool, verbose: bool) -> None:
 
 @main.command()
 @_map
-@_verbosity
+@_verbosity(verbose_help="Accepted, like on every command; validate prints the same summary "
+                         "line.")
 def validate(map_file: Path, quiet: bool, verbose: bool) -> None:
     """Check MAP (keys, types, geometry, objective) and write nothing."""
     from .config import describe, load_map
@@ -170,19 +192,26 @@ def _run(map_file: Path, out: Path, force: bool, until: str | None,
         _fail(err)
 
 
-def _synthesis_options(f):
+_ALLOW_INFEASIBLE = ("Exit 0 even if some cells are infeasible (their diagnostics are still "
+                     "written); a feasible cell whose certificate fails still exits 1.")
+
+
+def _synthesis_options(f=None, *, allow_help: str = _ALLOW_INFEASIBLE):
+    if f is None:
+        return lambda g: _synthesis_options(g, allow_help=allow_help)
     f = click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
                      help="A running Dask scheduler, e.g. tcp://host:8786: the synthesize "
-                          "stage's blocks of cells (maps of 128 cells or more) and the jitter "
-                          "samples run on its workers instead of --jobs local processes. No "
-                          "result depends on it.")(f)
-    f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
-                     help="Processes for the synthesize stage (default: all cores; maps of "
-                          "fewer than 128 cells run serially). The gains do not depend on "
+                          "stage's blocks of cells (maps of 128 cells or more) and the deform "
+                          "stage's jitter samples (those this command runs) run on its "
+                          "workers instead of --jobs local processes. No result depends on "
                           "it.")(f)
-    f = click.option("--allow-infeasible", is_flag=True,
-                     help="Exit 0 even if some cells are infeasible (their diagnostics are "
-                          "still written).")(f)
+    f = click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
+                     help="Processes for the synthesize stage's cells, the check stage's "
+                          "second-order certificates and the deform stage's jitter samples "
+                          "(those this command runs; default: all cores; below 128 cells, 512 "
+                          "cells and 8 samples they stay in this process). No result depends "
+                          "on it.")(f)
+    f = click.option("--allow-infeasible", is_flag=True, help=allow_help)(f)
     f = click.option("--formulation", type=click.Choice(["dual", "vertex"]), default=None,
                      help="LP formulation: the dual (default) or the vertex-enumerated primal "
                           "(for cross-checking). Overrides synthesis.formulation.")(f)
@@ -245,7 +274,9 @@ def run_cmd(map_file: Path, pipeline: Path | None, until: str | None, out: Path,
 @main.command()
 @click.argument("pipeline_file", metavar="PIPELINE", type=click.Path(path_type=Path),
                 default=Path("pipelines/paper.yaml"))
-@_out
+@_out_option("Folder for the artifacts: OUT/paper/report.md, and each experiment's runs in "
+             "OUT/paper/<experiment>/<map name>/<stage>/ (with margins: "
+             "OUT/paper/<experiment>-margin/).")
 @_force
 @_verbosity
 def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: bool) -> None:
@@ -267,7 +298,9 @@ def paper(pipeline_file: Path, out: Path, force: bool, quiet: bool, verbose: boo
 @click.option("--grid", "grid", multiple=True, metavar="KEY=V1,V2,...",
               help="A grid axis, e.g. gains.K_V=0.01,0.02 (repeatable; replaces the same key "
                    "of the sweep file). Values are YAML: [0.06,0.5] is one list.")
-@_out
+@_out_option("Folder for the sweep: OUT/<sweep>/sweep.csv, sweep.md and sweep.png, and one "
+             "run per point in OUT/<sweep>/<map>-<i>/<map name>/<stage>/ (<sweep>: the "
+             "sweep file's name, its stem, or 'sweep').")
 @_force
 @click.option("--jobs", "jobs", type=click.IntRange(min=1), default=None,
               help="Worker processes of the local cluster (default: all cores).")
@@ -318,14 +351,18 @@ def sweep_cmd(maps: tuple[Path, ...], sweep_file: Path | None, grid: tuple[str, 
 @click.option("--format", "fmt", type=click.Choice(["c", "casadi", "json"]), required=True,
               help="c: C source, header and example main (CasADi code generation); casadi: "
                    "a serialized casadi.Function; json: controllers.json and its JSON Schema.")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Folder to write the files into (created if needed).")
+@_out_option("Folder to write the files into (created if needed).", default=None)
 @click.option("--name", "name", default="polyplan_controller", show_default=True,
               help="Name of the function (and of the files): a C identifier.")
-@_synthesis_options
+@_synthesis_options(allow_help="Export the design even if it is not certified (infeasible "
+                               "cells, failed certificates): the files then hold an "
+                               "uncertified law. Without it such a design exits 1 and writes "
+                               "nothing.")
+@_verbosity(verbose_help="Also print the synthesis and check tables of the design (the "
+                         "summary.md tables of synthesize and check).")
 def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | None,
                formulation: str | None, allow_infeasible: bool, jobs: int | None,
-               scheduler: str | None) -> None:
+               scheduler: str | None, quiet: bool, verbose: bool) -> None:
     """Synthesize and check MAP in memory, then write its switched law to OUT.
 
     The function maps x (order 2: x, v) to (u, cell); cell is -1 and u = 0 outside every
@@ -336,24 +373,35 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
     from .api import load_map, synthesize
 
     try:
+        level = _level()
         if scheduler:
             from .cluster import check_address
 
             check_address(scheduler)
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
         d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores(),
-                       scheduler=scheduler or None)
+                       scheduler=scheduler or None,
+                       progress=_progress if level else _no_progress)
+        if level >= 2:  # -v: the tables of the stages that ran in memory
+            from . import summaries
+
+            click.echo(summaries.synthesis_summary(d.controllers))
+            click.echo(summaries.check_summary(m.name, d.check))
         for f in d.export(out, format=fmt, name=name, allow_uncertified=allow_infeasible):
-            click.echo(f"wrote {f}")
+            if level:
+                click.echo(f"wrote {f}")
     except PolyplanError as err:
         _fail(err)
 
 
 @main.command()
-def stages() -> None:
-    """List the stages, in the order they run."""
+@_verbosity(verbose_help="Accepted, like on every command; the list is the same.")
+def stages(quiet: bool, verbose: bool) -> None:
+    """List the stages, in the order they run (-q: print nothing)."""
     from .pipeline import STAGES
 
+    if not _level():
+        return
     for s in STAGES.values():
         req = f" (after {', '.join(s.requires)})" if s.requires else ""
         click.echo(f"{s.name:<10} {s.help}{req}")

@@ -348,6 +348,14 @@ def test_output_folder_that_cannot_be_written(tmp_path):
     for out in (f, f / "sub"):
         err = _one_line_error(_cli("run", m, "--until", "decompose", "--out", out))
         assert "cannot write the artifacts" in err, err
+        assert f"{f} is a file" in err and "must" in err and "folder" in err, err
+    # OUT/<map> and OUT/<map>/<stage> taken by files: the message names the file
+    for blocking in (tmp_path / "o1" / "t", tmp_path / "o2" / "t" / "decompose"):
+        blocking.parent.mkdir(parents=True)
+        blocking.write_text("x")
+        out = blocking.parent if blocking.name == "t" else blocking.parent.parent
+        err = _one_line_error(_cli("run", m, "--until", "decompose", "--out", out))
+        assert f"{blocking} is a file, and it must be a folder" in err, err
     assert f.read_text() == "x"
 
 

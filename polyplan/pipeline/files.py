@@ -32,8 +32,23 @@ def inside(base: Path, path: Path) -> Path:
     return p
 
 
+def _file_in_the_way(path: Path) -> Path | None:
+    """The first of ``path`` and its parents that exists and is not a folder, or None."""
+    for p in [*reversed(path.parents), path]:
+        if p.exists() and not p.is_dir():
+            return p
+    return None
+
+
 def os_error(err: OSError, what: str) -> PipelineError:
     where = err.filename if err.filename is not None else what
+    # a file where a folder goes (--out itself, OUT/<map> or a stage's folder)
+    if isinstance(err, FileExistsError | NotADirectoryError | IsADirectoryError):
+        blocking = _file_in_the_way(Path(where))
+        if blocking is not None:
+            return PipelineError(f"cannot write the artifacts: {blocking} is a file, and it "
+                                 "must be a folder (move it, or choose another --out)",
+                                 where=str(where))
     return PipelineError(f"cannot write the artifacts: {err.strerror or err}", where=str(where))
 
 
