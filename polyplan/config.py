@@ -1178,9 +1178,23 @@ def read_yaml_text(text: str, where: str) -> Any:
         mark = getattr(err, "problem_mark", None)
         at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise ConfigError(f"{at}YAML syntax error: {_shorten(problem)}", where=where) from None
+        raise ConfigError(f"{at}YAML syntax error: {_shorten(problem)}"
+                          f"{_tab_hint(text, mark, problem)}", where=where) from None
     except (ValueError, OverflowError, RecursionError, MemoryError) as err:
         raise ConfigError(f"cannot read the YAML: {_shorten(str(err))}", where=where) from None
+
+
+def _tab_hint(text: str, mark, problem: str) -> str:
+    """The hint for a YAML error that a tab in the indentation causes (YAML indents with
+    spaces only; the parser's own message does not say so), naming the tab's line."""
+    upto = mark.line + 1 if mark is not None else None
+    for i, line in enumerate(text.splitlines()[:upto], start=1):
+        indent = line[:len(line) - len(line.lstrip(" \t"))]
+        if "\t" in indent:
+            return f" (line {i} is indented with a tab: indent with spaces, YAML allows no tabs)"
+    if "\\t" in problem or "tab" in problem:
+        return " (a tab: use spaces, YAML allows no tabs there)"
+    return ""
 
 
 def _shorten(text: str, limit: int = 200) -> str:

@@ -114,3 +114,23 @@ def test_lists_of_decimals_read_as_pyyaml_reads_them(text):
     if "q" in plain:
         assert (ours["q"][0] is ours["q"][1] is ours["p"]) == (
             plain["q"][0] is plain["q"][1] is plain["p"])
+
+
+@pytest.mark.parametrize("text, line", [
+    ("name: x\n\tgains: 1\n", 2),
+    ("name: x\ngains:\n\tK_V: 1\n", 3),
+    ("a:\n\t- 1\n", 2),
+    ("name: x\ngains:\n  K_V: [1\n  \tK_h: 2\n", 4),
+])
+def test_a_tab_in_the_indentation_says_indent_with_spaces_and_its_line(text, line):
+    with pytest.raises(ConfigError) as e:
+        config.read_yaml_text(text, "m.yaml")
+    msg = str(e.value)
+    assert msg.startswith("m.yaml: line ") and "\n" not in msg
+    assert f"line {line} is indented with a tab: indent with spaces" in msg, msg
+
+
+def test_a_yaml_error_without_tabs_has_no_tab_hint():
+    with pytest.raises(ConfigError) as e:
+        config.read_yaml_text("a: b: c\n", "m.yaml")
+    assert "tab" not in str(e.value)
