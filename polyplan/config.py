@@ -1497,8 +1497,8 @@ def _environment(spec: MapSpec, base: Path, allow_geometry_outside: bool = False
     elif env_spec.geometry is not None:
         geo = _load_geometry_file(base, env_spec.geometry, allow_geometry_outside)
         src = f"environment.geometry ({env_spec.geometry})"
-        b = RingInput(f"{src} {geo.boundary.where}", geo.boundary.vertices)
-        holes = [RingInput(f"{src} {h.where} ({h.name})", h.vertices, h.name) for h in geo.holes]
+        b = RingInput(f"{src}: {geo.boundary.where}", geo.boundary.vertices)
+        holes = [RingInput(f"{src}: {h.where}", h.vertices, h.name) for h in geo.holes]
     else:
         b = RingInput("environment.boundary", np.array(env_spec.boundary, dtype=float))
         holes = []

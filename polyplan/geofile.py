@@ -5,7 +5,12 @@ once symlinks are resolved (no absolute path, no ``..`` escape) unless the calle
 it (``allow_outside``: the API's ``allow_geometry_outside``, the CLI's
 ``--allow-geometry-outside``); a symlink loop, a missing file, something that is not a
 regular file and a file over :data:`MAX_BYTES` are refused. Error messages name the file
-and the place in it (``features[2].geometry``) but never repeat the file's content.
+and the place in it but never repeat the file's content. Every place-in-the-file error has
+one form, ``environment.geometry (FILE): PLACE: what is wrong``, where PLACE is the JSON path
+into a GeoJSON file with the feature's name after its index (``features[2] (desk-b).
+properties.role``, ``features[0] (room).geometry.coordinates[0]``), ``exterior`` /
+``interior 0 (hole0)`` in WKT, ``entity 3 (LWPOLYLINE) (desk)`` in DXF; the geometry checks
+of the rings (a ring that crosses itself, overlapping holes) name the same places.
 
 Formats, by suffix:
 
@@ -51,7 +56,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 class Ring:
     """One ring read from the file: where it is in the file, its points, its hole name."""
 
-    where: str  # e.g. "features[2]" or "interior 0"
+    where: str  # e.g. "features[2] (desk).geometry.coordinates[0]" or "interior 0 (hole0)"
     vertices: np.ndarray  # (k, 2)
     name: str | None = None
 
@@ -134,7 +139,7 @@ def load_geometry(base: Path, rel: str, *, allow_outside: bool = False,
                 boundary, holes, notes = _read_geojson(text)
     except _Fail as f:
         at = f"{f.at}: " if f.at else ""
-        raise ConfigError(f"'{rel}': {at}{f.message}", where=where) from None
+        raise ConfigError(f"{at}{f.message}", where=f"{where} ({rel})") from None
     for note in notes:
         warnings.warn(f"{label}: {note}", GeometryWarning, stacklevel=2)
     return Geometry(path, boundary, tuple(_named(holes)))
@@ -151,18 +156,31 @@ def _read_text(path: Path) -> str:
         raise _Fail("", "not UTF-8 text") from None
 
 
+#: Where a hole's name goes in its place (``Ring.where``), filled in by :func:`_named`.
+_NAME_SLOT = "\0"
+
+
+def _label(place: str, name: str | None) -> str:
+    """``place`` with ``(name)`` after it, or the slot :func:`_named` fills in."""
+    return f"{place} ({name})" if name is not None else place + _NAME_SLOT
+
+
 def _named(holes: list[Ring]) -> list[Ring]:
-    """Unnamed holes become ``hole<i>`` (i: position; skipping names already used)."""
+    """Unnamed holes become ``hole<i>`` (i: position; skipping names already used); every
+    hole's place names it (the slot of :func:`_label`)."""
     taken = {h.name for h in holes if h.name is not None}
     out = []
     for i, h in enumerate(holes):
-        if h.name is None:
+        name = h.name
+        if name is None:
             k = i
             while f"hole{k}" in taken:
                 k += 1
             taken.add(f"hole{k}")
-            h = Ring(h.where, h.vertices, f"hole{k}")
-        out.append(h)
+            name = f"hole{k}"
+        where = h.where.replace(_NAME_SLOT, f" ({name})") if _NAME_SLOT in h.where \
+            else h.where
+        out.append(Ring(where, h.vertices, name))
     return out
 
 
@@ -204,12 +222,10 @@ def _read_geojson(text: str):
     if len(polys) != 1:
         raise _Fail(at, f"a MultiPolygon of {len(polys)} parts; the room is one polygon")
     rings = polys[0]
-    return (Ring(_join(at, "exterior"), rings[0]),
-            [Ring(_join(at, f"interior {i}"), r) for i, r in enumerate(rings[1:])], z.note())
-
-
-def _join(a: str, b: str) -> str:
-    return f"{a} {b}" if a else b
+    at = f"{at}.coordinates" if at else "coordinates"
+    return (Ring(f"{at}[0]", rings[0]),
+            [Ring(_label(f"{at}[{i + 1}]", None), r) for i, r in enumerate(rings[1:])],
+            z.note())
 
 
 def _collection(data: dict, z: _Z):
@@ -218,6 +234,7 @@ def _collection(data: dict, z: _Z):
         raise _Fail("features", "a FeatureCollection needs a non-empty 'features' list")
     items = []  # (index, role, name, polygons)
     names: dict[str, int] = {}
+    labels: list[str] = []  # features[i], with its name when it has a valid one
     for i, f in enumerate(feats):
         at = f"features[{i}]"
         if not isinstance(f, dict) or f.get("type") != "Feature":
@@ -225,26 +242,28 @@ def _collection(data: dict, z: _Z):
         props = f.get("properties") or {}
         if not isinstance(props, dict):
             raise _Fail(f"{at}.properties", "must be an object or null")
-        role = props.get("role")
-        if role not in (None, "room", "obstacle"):
-            raise _Fail(f"{at}.properties.role", "must be 'room' or 'obstacle'")
         name = props.get("name")
         if name is not None:
             if not isinstance(name, str) or not _NAME.match(name):
                 raise _Fail(f"{at}.properties.name", "a hole name must be letters, digits, "
                                                      "'_', '.' or '-', starting with a letter or digit")
+            at = f"{at} ({name})"
             if name in names:
-                raise _Fail(f"{at}.properties.name", f"the same name as features[{names[name]}]; "
+                raise _Fail(f"{at}.properties.name", f"the same name as {labels[names[name]]}; "
                                                      "hole names must be unique")
             names[name] = i
+        labels.append(at)
+        role = props.get("role")
+        if role not in (None, "room", "obstacle"):
+            raise _Fail(f"{at}.properties.role", "must be 'room' or 'obstacle'")
         geom = f.get("geometry")
         if geom is None:
             raise _Fail(f"{at}.geometry", "the feature has no geometry (null)")
         items.append((i, role, name, _polygons(geom, f"{at}.geometry", z)))
     rooms = [it for it in items if it[1] == "room"]
     if len(rooms) > 1:
-        raise _Fail(f"features[{rooms[1][0]}].properties.role",
-                    f"a second room (features[{rooms[0][0]}] is the room); exactly one "
+        raise _Fail(f"{labels[rooms[1][0]]}.properties.role",
+                    f"a second room ({labels[rooms[0][0]]} is the room); exactly one "
                     "feature may have role 'room'")
     if rooms:
         room = rooms[0]
@@ -254,22 +273,25 @@ def _collection(data: dict, z: _Z):
         best = max(area(it) for it in items)
         room = next(it for it in items if area(it) == best)
     if len(room[3]) != 1:
-        raise _Fail(f"features[{room[0]}].geometry",
+        raise _Fail(f"{labels[room[0]]}.geometry",
                     f"the room is a MultiPolygon of {len(room[3])} parts; it must be one polygon")
-    at = f"features[{room[0]}]"
+    at = labels[room[0]] if room[2] is not None else f"features[{room[0]}] (room)"
     rings = room[3][0]
-    boundary = Ring(f"{at} (room) exterior", rings[0])
-    holes = [Ring(f"{at} (room) interior {k}", r) for k, r in enumerate(rings[1:])]
+    boundary = Ring(f"{at}.geometry.coordinates[0]", rings[0])
+    holes = [Ring(_label(f"{at}.geometry.coordinates[{k + 1}]", None), r)
+             for k, r in enumerate(rings[1:])]
     for i, _role, name, polys in items:
         if i == room[0]:
             continue
         for k, p in enumerate(polys):
-            where = f"features[{i}]" + (f" part {k}" if len(polys) > 1 else "")
-            if len(p) > 1:
-                raise _Fail(where, "an obstacle with interior rings (free space inside an "
-                                   "obstacle cannot be reached); draw it as a separate map")
             part = name if name is None or len(polys) == 1 else f"{name}-{k + 1}"
-            holes.append(Ring(where, p[0], part))
+            coords = f".geometry.coordinates[{k}]" if len(polys) > 1 else ".geometry.coordinates"
+            where = _label(f"features[{i}]", part) + coords
+            if len(p) > 1:
+                raise _Fail(where.replace(_NAME_SLOT, ""),
+                            "an obstacle with interior rings (free space inside an obstacle "
+                            "cannot be reached); draw it as a separate map")
+            holes.append(Ring(f"{where}[0]", p[0], part))
     return boundary, holes
 
 
@@ -341,7 +363,8 @@ def _read_wkt(text: str):
         z.dropped = int(shapely.get_num_coordinates(geom))
         geom = shapely.force_2d(geom)
     return (Ring("exterior", np.array(geom.exterior.coords)),
-            [Ring(f"interior {i}", np.array(r.coords)) for i, r in enumerate(geom.interiors)],
+            [Ring(_label(f"interior {i}", None), np.array(r.coords))
+             for i, r in enumerate(geom.interiors)],
             z.note())
 
 
@@ -392,7 +415,7 @@ def _read_dxf(path: Path):
     areas = [_area(r[1]) for r in rings]
     k = int(np.argmax(areas))
     boundary = Ring(f"{rings[k][0]} (room)", rings[k][1])
-    holes = [Ring(at, r, name) for j, (at, r, name) in enumerate(rings) if j != k]
+    holes = [Ring(_label(at, None), r, name) for j, (at, r, name) in enumerate(rings) if j != k]
     names = [h.name for h in holes if h.name is not None]
     if len(set(names)) != len(names):  # several obstacles on one layer: number them
         count: dict[str, int] = {}
@@ -400,7 +423,7 @@ def _read_dxf(path: Path):
         for h in holes:
             if h.name is not None and names.count(h.name) > 1:
                 count[h.name] = count.get(h.name, 0) + 1
-                h = Ring(h.where, h.vertices, f"{h.name}-{count[h.name]}")
+                h = Ring(h.where, h.vertices, f"{h.name}-{count[h.name]}")  # named in _named
             renamed.append(h)
         holes = renamed
     notes = z.note()

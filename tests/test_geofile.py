@@ -85,16 +85,18 @@ def test_role_room_and_unnamed_obstacles(tmp_path):
     two = _collection(_feature(ROOM, role="room"), _feature(ROOM, role="room"))
     (tmp_path / "b.geojson").write_text(json.dumps(two))
     p = _map(tmp_path, "b.geojson")
-    _one_line_error(_validate(p), p, "'b.geojson': features[1].properties.role: a second room")
+    _one_line_error(_validate(p), p, "environment.geometry (b.geojson): features[1].properties.role: a second room")
 
 
 @pytest.mark.parametrize("doc,expected", [
     (_collection(_feature(ROOM), {"type": "Feature", "properties": {"name": "x"}, "geometry": None}),
-     "'g.geojson': features[1].geometry: the feature has no geometry (null)"),
+     "environment.geometry (g.geojson): features[1] (x).geometry: the feature has no geometry "
+     "(null)"),
     ({"type": "Feature", "properties": {}, "geometry": None},
-     "'g.geojson': geometry: the feature has no geometry (null)"),
+     "environment.geometry (g.geojson): geometry: the feature has no geometry (null)"),
     (_collection(_feature(ROOM), _feature(PILLAR, name="p"), _feature(DESK, name="p")),
-     "features[2].properties.name: the same name as features[1]; hole names must be unique"),
+     "features[2] (p).properties.name: the same name as features[1] (p); hole names must be "
+     "unique"),
     (_collection(_feature(ROOM), _feature(PILLAR, name=SECRET + " !")),
      "features[1].properties.name: a hole name must be letters"),
     (_collection(_feature(ROOM), _feature(PILLAR, role=SECRET)),
@@ -109,9 +111,9 @@ def test_role_room_and_unnamed_obstacles(tmp_path):
      "features[0].geometry.coordinates[0][2]: coordinates must be finite numbers"),
     (_collection(_feature([[0, 0], [1, 0]])),
      "features[0].geometry.coordinates[0]: a ring needs at least 3 positions, got 2"),
-    (_collection(), "'g.geojson': features: a FeatureCollection needs a non-empty 'features' list"),
+    (_collection(), "environment.geometry (g.geojson): features: a FeatureCollection needs a non-empty 'features' list"),
     ({"type": "MultiPolygon", "coordinates": [[ROOM], [PILLAR]]},
-     "'g.geojson': a MultiPolygon of 2 parts; the room is one polygon"),
+     "environment.geometry (g.geojson): a MultiPolygon of 2 parts; the room is one polygon"),
     ([SECRET], "not a GeoJSON object"),
 ])
 def test_geojson_errors_are_one_line(tmp_path, doc, expected):
@@ -123,10 +125,10 @@ def test_geojson_errors_are_one_line(tmp_path, doc, expected):
 def test_parse_errors_never_echo_the_file(tmp_path):
     for fname, content, expected in [
         ("bad.geojson", '{"type": "Feature", ' + SECRET, "not valid JSON (line 1, column 21"),
-        ("bad.wkt", f"POLYGON (({SECRET}))", "'bad.wkt': not valid WKT"),
-        ("bin.geojson", b"\xff\xfe\x00" + SECRET.encode(), "'bin.geojson': not UTF-8 text"),
-        ("bad.dxf", f"0\nSECTION\n{SECRET}\n", "'bad.dxf': not a readable DXF file"),
-        ("pts.wkt", "POINT (1 2)", "'pts.wkt': must hold one POLYGON, found Point"),
+        ("bad.wkt", f"POLYGON (({SECRET}))", "environment.geometry (bad.wkt): not valid WKT"),
+        ("bin.geojson", b"\xff\xfe\x00" + SECRET.encode(), "environment.geometry (bin.geojson): not UTF-8 text"),
+        ("bad.dxf", f"0\nSECTION\n{SECRET}\n", "environment.geometry (bad.dxf): not a readable DXF file"),
+        ("pts.wkt", "POINT (1 2)", "environment.geometry (pts.wkt): must hold one POLYGON, found Point"),
         ("x.txt", SECRET, "'x.txt': unknown format '.txt' (known: .geojson, .json, .wkt, .dxf)"),
     ]:
         f = tmp_path / fname
@@ -219,4 +221,30 @@ def test_dxf_closed_polylines(tmp_path):
     doc.modelspace().add_lwpolyline([(0, 0, 0, 0, 0.5), (10, 0), (10, 10)], format="xyseb", close=True)
     doc.saveas(tmp_path / "arc.dxf")
     p = _map(tmp_path, "arc.dxf")
-    _one_line_error(_validate(p), p, "'arc.dxf': entity 0 (LWPOLYLINE): has arc segments (bulges)")
+    _one_line_error(_validate(p), p, "environment.geometry (arc.dxf): entity 0 (LWPOLYLINE): has arc segments (bulges)")
+
+
+def _lab(tmp_path, desk_b, **props_b):
+    room = _feature([[0, 0], [30, 0], [30, 20], [15, 20], [15, 30], [0, 30], [0, 0]],
+                    role="room")
+    doc = _collection(room, _feature(DESK, name="desk-a"), _feature(desk_b, **props_b))
+    (tmp_path / "lab.geojson").write_text(json.dumps(doc))
+    return _map(tmp_path, "lab.geojson", "{kind: stabilize, goal: [2, 2]}")
+
+
+@pytest.mark.parametrize("desk_b, props, place, what", [
+    # a reading error and the geometry checks' errors: one format, the feature's name
+    # after its index, then the JSON path into the file
+    ([[20, 3], [24, 3], [24, 5], [20, 5], [20, 3]], {"name": "desk-b", "role": "desk"},
+     "features[2] (desk-b).properties.role", "must be 'room' or 'obstacle'"),
+    ([[20, 3], [24, 5], [24, 3], [20, 5], [20, 3]], {"name": "desk-b"},
+     "features[2] (desk-b).geometry.coordinates[0]", "intersects itself"),
+    ([[13, 4], [17, 4], [17, 8], [13, 8], [13, 4]], {"name": "desk-b"},
+     "features[2] (desk-b).geometry.coordinates[0]", "overlap"),
+    ([[13, 4], [17, 4], [17, 8], [13, 8], [13, 4]], {},
+     "features[2] (hole1).geometry.coordinates[0]", "overlap"),
+])
+def test_geojson_errors_have_one_format(tmp_path, desk_b, props, place, what):
+    p = _lab(tmp_path, desk_b, **props)
+    r = _validate(p)
+    _one_line_error(r, p, f"environment.geometry (lab.geojson): {place}: ", what)
