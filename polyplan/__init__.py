@@ -8,18 +8,17 @@ The public API (``docs/api.md``)::
     d.controller([10.0, 45.0])
 """
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
+import typing as _typing
 
 __version__ = "0.1.0"
 
 __all__ = ["ConfigError", "Design", "DesignError", "Failure", "GeometryError",
            "GeometryWarning", "Map", "PolyplanError", "load_map", "synthesize"]
 
-if TYPE_CHECKING:  # the names below are imported on first use (the CLI stays fast)
+if _typing.TYPE_CHECKING:  # the names below are imported on first use (the CLI stays fast)
     from .api import Design, Failure, Map, load_map, synthesize
     from .errors import ConfigError, DesignError, GeometryError, GeometryWarning, PolyplanError
+del _typing  # the namespace holds only public names (and the submodules once imported)
 
 
 def __getattr__(name: str):
@@ -35,4 +34,5 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])
+    """The public names (``__all__`` and ``__version__``), not the submodules."""
+    return sorted([*__all__, "__version__"])

@@ -6,6 +6,7 @@
     d.certified, d.failures
     d.controller([10.0, 45.0])          # u at a position (order 2: d.controller(x, v))
     d.cell_of([10.0, 45.0])             # cell id, None outside the free space
+    d.in_certified_set([10.0, 45.0])    # the cells whose certified set holds it, () if none
     d.simulate([10.0, 45.0])            # the exact trajectory, with the stage's metrics
     d.to_casadi()                       # casadi.Function (x[, v]) -> (u, cell)
     d.export("out/", format="c")        # C source + header (CasADi code generation)
@@ -256,6 +257,54 @@ class Design:
             c = int(cells[0])
             return None if c == OUTSIDE else c
         return cells
+
+    def in_certified_set(self, x, v=None) -> tuple[int, ...]:
+        """The cells whose certified set holds the state, in increasing order; ``()`` when
+        none does (no certificate covers the state). Truthy exactly when some cell's does,
+        so ``if d.in_certified_set(x, v):`` is the yes/no question.
+
+        Order 1: ``x`` (the unicycle: the pose ``[x, y, th]``, whose look-ahead point is
+        the certified one, or that point ``[x, y]``) lies in the cell, closed (several cells
+        on a shared face). Order 2: ``(x, v)`` lies in the cell's certified set ``E``
+        (FORMULATION 5b; the handoff design) or, with the paper's design, ``x`` in the cell
+        and ``v`` in the velocity set (4b). Both with the map's geometric tolerance. Only
+        cells that are certified count: an infeasible cell or one whose certificate fails
+        certifies nothing."""
+        X = np.asarray(x, dtype=float)
+        model = self.map.config.spec.dynamics.robot
+        if X.shape == (len(model.start_values),) and X.shape != (2,):  # a unicycle's pose
+            X = model.start_point(X, self.map.config.spec.dynamics)[0]
+        if X.shape != (2,):
+            raise ValueError(f"x must be one position [x, y] (the unicycle: or a pose [x, y, "
+                             f"th]), got shape {X.shape}")
+        ctrl = self.controllers
+        has_velocity = ctrl.model.velocity is not None
+        if has_velocity and v is None:
+            raise ValueError("this design is second order: call in_certified_set(x, v)")
+        if not has_velocity and v is not None:
+            raise ValueError("this design is first order: call in_certified_set(x) without v")
+        V = None if v is None else np.asarray(v, dtype=float)
+        if V is not None and V.shape != (2,):
+            raise ValueError(f"v must be one velocity [vx, vy], got shape {V.shape}")
+        tol = self.map.config.environment.tol
+        failed = {c.cell for c in self.check.failed} | {c.spec.id for c in ctrl.infeasible}
+        out = []
+        for cell in ctrl.cells:
+            i = cell.spec.id
+            if i in failed:
+                continue
+            if np.any(np.asarray(cell.spec.A, float) @ X - np.asarray(cell.spec.b, float)
+                      > tol):
+                continue
+            if V is not None:
+                if cell.entry_set is not None:
+                    if cell.entry_set.margin(X, V)[0] < -tol:
+                        continue
+                elif ctrl.velocity_set is not None and np.any(
+                        ctrl.velocity_set.A @ V - ctrl.velocity_set.b > tol):
+                    continue
+            out.append(i)
+        return tuple(sorted(out))
 
     def controller(self, x, v=None) -> np.ndarray:
         """The input ``u`` at position ``x`` (order 2: and velocity ``v``): shape (2,),

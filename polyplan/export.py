@@ -73,7 +73,7 @@ class LawCell:
         return [f for f in range(len(self.b)) if f != self.exit_face]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class SwitchedLaw:
     """The state-feedback law of a whole design (see the module docstring for the rule)."""
 
@@ -82,6 +82,10 @@ class SwitchedLaw:
     tol: float
     #: a model that is not an integrator chain (``Controllers.dynamics``: the unicycle)
     dynamics: dict | None = None
+
+    def __repr__(self) -> str:  # one line: the cells' arrays are in .cells
+        model = self.dynamics["model"] if self.dynamics else f"order {self.order}"
+        return f"SwitchedLaw({model}, {len(self.cells)} cells, tol {self.tol:.3g})"
 
     @property
     def model(self) -> Model:

@@ -20,7 +20,7 @@ from .errors import PlanError
 from .geometry.decompose import Decomposition
 from .geometry.polygon import Environment, fmt_point
 from .tolerances import GEOM_TOL
-from .vocab import STABILIZE, Mode, ObjectiveKind
+from .vocab import GOAL, STABILIZE, Mode, ObjectiveKind
 
 
 @dataclass(frozen=True)
@@ -33,13 +33,21 @@ class CellPlan:
     cost: float  # path length to the goal cells / the cycle (0 on them)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Plan:
     objective: ObjectiveKind
     cells: tuple[CellPlan, ...]
     cycle: tuple[int, ...] | None = None  # patrol: cells in travel order
     direction: str | None = None  # patrol: "ccw" | "cw" (around a hole), None for waypoints
     around: str | None = None  # patrol: hole name
+
+    def __repr__(self) -> str:  # one line: the cells' plans are in .cells
+        goal = sum(c.mode == GOAL for c in self.cells)
+        cycle = "" if self.cycle is None else f", a cycle of {len(self.cycle)} cells"
+        around = "" if self.around is None else f" around {self.around!r}"
+        way = "" if self.direction is None else f" ({self.direction})"
+        return (f"Plan({self.objective}: {len(self.cells)} cells, {goal} goal cell(s)"
+                f"{cycle}{around}{way})")
 
 
 def adjacency_graph(dec: Decomposition) -> nx.Graph:

@@ -127,7 +127,7 @@ class SplitRecord:
     reason: str
 
 
-@dataclass
+@dataclass(repr=False)
 class Refinement:
     """The final design after refinement, and how it was reached."""
 
@@ -152,6 +152,12 @@ class Refinement:
     @property
     def certified(self) -> bool:
         return not self.check.failed
+
+    def __repr__(self) -> str:  # one line: the stage values are its attributes
+        what = ("certified" if self.certified else
+                f"{len(self.check.failed)} cell(s) not certified, stopped: {self.stopped}")
+        return (f"Refinement({self.rounds} round(s), {self.cells_before} -> "
+                f"{len(self.decomposition.cells)} cells, {len(self.splits)} split(s), {what})")
 
 
 def _depth_cuts(spec, c_V: float, u_max: float, least: int = 0) -> list[Cut]:

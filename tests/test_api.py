@@ -235,3 +235,114 @@ def test_docs_api_examples(tmp_path, monkeypatch):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert (tmp_path / "out" / "polyplan_controller.c").is_file()
     assert (tmp_path / "out" / "polyplan_controller.casadi").is_file()
+
+
+def test_the_package_namespace_holds_only_public_names():
+    """No helper of the package's own code (``TYPE_CHECKING``, ``annotations``) in
+    ``polyplan``'s namespace: its public names, ``__version__`` and (once imported) the
+    submodules; ``dir()`` lists only the public names. In a fresh interpreter, and here."""
+    import types
+
+    code = ("import polyplan, types; print(sorted(k for k, v in vars(polyplan).items() "
+            "if not k.startswith('_') and not isinstance(v, types.ModuleType))); "
+            "print(dir(polyplan))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "[]", out[0]
+    assert out[1] == repr(sorted([*polyplan.__all__, "__version__"]))
+    extra = [k for k, v in vars(polyplan).items()
+             if not k.startswith("_") and not isinstance(v, types.ModuleType)]
+    assert extra == [] and "TYPE_CHECKING" not in dir(polyplan)
+    assert dir(polyplan) == sorted([*polyplan.__all__, "__version__"])
+
+
+def test_result_objects_have_short_reprs():
+    """One line each, whatever the map's size (repr(design.refinement) was 132 kB)."""
+    d = design(str(FIG2))
+    objects = {"map": d.map, "design": d, "plan": d.plan, "refinement": d.refinement,
+               "law": d.law, "run": d.simulate([10.0, 45.0])}
+    for what, obj in objects.items():
+        text = repr(obj)
+        assert "\n" not in text and len(text) < 200, (what, len(text), text[:300])
+    assert repr(d.refinement) == "Refinement(0 round(s), 7 -> 7 cells, 0 split(s), certified)"
+    assert repr(d.plan) == "Plan(stabilize: 7 cells, 3 goal cell(s))"
+    assert repr(d.law).startswith("SwitchedLaw(order 1, 7 cells, tol ")
+    bad = polyplan.synthesize(TOO_FAST)
+    assert repr(bad.refinement).endswith("7 cell(s) not certified, stopped: disabled)")
+
+
+@pytest.mark.xfail(strict=True, reason="Decomposition, Controllers and CheckReport are "
+                   "dataclasses with the default repr (geometry/, synthesis/, certify.py: "
+                   "issue 26, for their owners)")
+def test_stage_value_reprs_are_short_too():
+    d = design(str(FIG2))
+    for obj in (d.decomposition, d.controllers, d.check):
+        assert len(repr(obj)) < 200, (type(obj).__name__, len(repr(obj)))
+
+
+def test_in_certified_set_first_order():
+    d = design(str(FIG2))
+    x = [10.0, 45.0]
+    assert d.in_certified_set(x) == (d.cell_of(x),)
+    assert d.in_certified_set([-50.0, 0.0]) == () and not d.in_certified_set([-50.0, 0.0])
+    # a point on a shared face: both cells' sets hold it (the law picks one of them)
+    dec = d.decomposition
+    i, j, fi, _ = dec.adjacency[0]
+    a, b = dec.cells[i][fi], dec.cells[i][(fi + 1) % len(dec.cells[i])]
+    mid = 0.5 * (dec.vertices[a] + dec.vertices[b])
+    assert d.in_certified_set(mid) == tuple(sorted((i, j)))
+    assert d.cell_of(mid) in (i, j)
+    with pytest.raises(ValueError, match="first order"):
+        d.in_certified_set(x, [0.0, 0.0])
+    with pytest.raises(ValueError, match="one position"):
+        d.in_certified_set([[1.0, 2.0]])
+    # a cell whose certificate fails certifies nothing
+    ctrl = dataclasses.replace(d.controllers, cells=list(d.controllers.cells))
+    c = d.cell_of(x)
+    ctrl.cells[c] = dataclasses.replace(ctrl.cells[c], gains={"k": ctrl.cells[c].gains["k"] * 40})
+    from polyplan.certify import check_controllers
+
+    bad = polyplan.Design(d.map, d.decomposition, d.plan, ctrl, check_controllers(ctrl))
+    assert c in {f.cell for f in bad.failures}
+    assert bad.in_certified_set(x) == ()
+
+
+def test_in_certified_set_second_order_is_the_set_E():
+    d = design(str(ROOT / "maps" / "fig2-order2.yaml"))
+    x = [10.0, 45.0]
+    c = d.cell_of(x)
+    E = d.controllers.cells[c].entry_set
+    assert E is not None
+    assert d.in_certified_set(x, [0.0, 0.0]) == (c,)
+    assert E.margin(x, [0.0, 0.0])[0] >= 0
+    # the fastest speed the set allows at x, in every direction of the box: just inside
+    # holds, twice over does not
+    r = float(E.safe_speed([x])[0])
+    assert r > 0
+    assert d.in_certified_set(x, [0.99 * r, 0.99 * r]) == (c,)
+    far = [4 * r + 1, 4 * r + 1]
+    assert E.margin(x, far)[0] < 0 and d.in_certified_set(x, far) == ()
+    with pytest.raises(ValueError, match=r"in_certified_set\(x, v\)"):
+        d.in_certified_set(x)
+    # a state the set holds is one the exact simulation takes safely to the goal
+    run = d.simulate(x, [0.99 * r, 0.99 * r])
+    assert run.trajectory.status == "arrived"
+    assert run.metrics.min_barrier >= -1e-9 * d.map.config.environment.scale  # round-off
+
+
+def test_in_certified_set_skips_the_cells_of_a_failed_handoff():
+    d = polyplan.synthesize(ROOT / "maps" / "uncertified" / "fig2-order2-paper.yaml")
+    failed = {f.cell for f in d.failures}
+    assert failed
+    for cell in d.controllers.cells:
+        P = cell.spec.vertices
+        inside = d.in_certified_set(P.mean(axis=0), [0.0, 0.0])
+        assert inside == (() if cell.spec.id in failed else (cell.spec.id,))
+
+
+def test_in_certified_set_of_a_unicycle_pose_is_its_look_ahead_point():
+    d = design(str(ROOT / "maps" / "unicycle-lab.yaml"))
+    dyn = d.map.config.spec.dynamics
+    start = d.map.config.spec.simulation.starts[0]
+    p, _ = dyn.robot.start_point(start, dyn)
+    assert d.in_certified_set(start) == d.in_certified_set(p) == (d.cell_of(p),)
