@@ -389,7 +389,43 @@ class Design:
         self._guard(allow_uncertified)
         fn = casadi_function(self.law, name)
         return export_files(fn, self.law, self.to_json() if format == "json" else None,
-                            Path(out), format)
+                            Path(out), format, provenance=self.provenance())
+
+    def provenance(self) -> list[str]:
+        """Where the design comes from, one line each (the header comment of the C
+        export): the map and the SHA-256 of its file, the design's inputs hash (the refine
+        stage's ``input_hash``, as ``refine/manifest.json`` of ``polyplan run`` records it
+        for the same map and options), the design and gains, whether it is certified, and
+        the versions of polyplan and CasADi."""
+        import casadi
+
+        from . import __version__
+        from .pipeline.cache import sha256_file
+        from .pipeline.runner import input_hashes
+
+        cfg, ctrl = self.map.config, self.controllers
+        path = Path(cfg.path)
+        where = (f"file {path}, sha256 {sha256_file(path)}" if path.is_file()
+                 else "built in memory, no file")
+        model = ctrl.dynamics["model"] if ctrl.dynamics else f"order {ctrl.order}"
+        gains = ", ".join(f"{k} = {np.asarray(v, dtype=float).tolist()}"
+                          for k, v in ctrl.gains.items())
+        f = self.failures
+        if not f:
+            verdict = "yes (every cell's LP is solved and its vertex certificate holds)"
+        else:
+            verdict = (f"NO: {len(f)} of {len(ctrl.cells)} cells fail, exported anyway "
+                       f"(allow_uncertified / --allow-infeasible); first: {f[0].message}")
+        return [
+            f"map:        {cfg.name} ({where})",
+            f"inputs:     sha256 {input_hashes(cfg, 'refine')['refine']} (the refine stage's "
+            "input hash: refine/manifest.json)",
+            f"design:     {ctrl.design}, {model}, {len(ctrl.cells)} cells, solver "
+            f"{ctrl.solver} ({ctrl.formulation})",
+            f"gains:      {gains}",
+            f"certified:  {verdict}",
+            f"polyplan:   {__version__} (casadi {casadi.__version__})",
+        ]
 
 
 def _positions(x) -> np.ndarray:

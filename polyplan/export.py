@@ -325,9 +325,22 @@ def main_c(name: str, order: int | str, work: tuple[int, int] = (1, 1)) -> str:
                           n_in=1 + len(rest), varg=varg)
 
 
+def provenance_comment(name: str, lines: list[str]) -> str:
+    """A C block comment, ``lines`` one per line, that cannot end early (no ``*/``) and
+    holds printable ASCII only (a map file's path may hold anything)."""
+    def clean(text: str) -> str:
+        text = "".join(ch if " " <= ch <= "~" else "?" for ch in text)
+        return text.replace("*/", "* /")
+
+    body = "".join(f" * {clean(ln)}".rstrip() + "\n" for ln in lines)
+    return (f"/* {clean(name)}: the switched feedback law of a polyplan design "
+            f"(generated; do not edit).\n *\n{body} */\n")
+
+
 def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,
-                 fmt: str) -> list[Path]:
-    """Write the export of format ``fmt`` into ``out``; return the files written."""
+                 fmt: str, provenance: list[str] | None = None) -> list[Path]:
+    """Write the export of format ``fmt`` into ``out``; return the files written. The C
+    files start with ``provenance`` as a comment (:func:`provenance_comment`)."""
     out = Path(out)
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format '{fmt}' (known: {', '.join(FORMATS)})",
@@ -348,7 +361,12 @@ def export_files(fn, law: SwitchedLaw, controllers_json: dict | None, out: Path,
         main = out / f"{name}_main.c"
         key = law.dynamics["model"] if law.dynamics else law.order
         main.write_text(main_c(name, key, (fn.sz_iw(), fn.sz_w())), encoding="utf-8")
-        return [out / f"{name}.c", out / f"{name}.h", main]
+        files = [out / f"{name}.c", out / f"{name}.h", main]
+        if provenance:
+            head = provenance_comment(name, provenance)
+            for f in files:
+                f.write_text(head + f.read_text(encoding="utf-8"), encoding="utf-8")
+        return files
     if controllers_json is None:
         raise ConfigError("the json format needs the design's controllers", where="format")
     path = out / "controllers.json"

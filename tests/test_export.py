@@ -379,3 +379,48 @@ def test_cli_export(tmp_path):
     r = CliRunner().invoke(main, ["export", str(ROOT / "maps" / "fig7.yaml"), "--format",
                                   "c", "--out", str(tmp_path), "--name", "1bad"])
     assert r.exit_code == 2 and "not a C identifier" in r.stderr
+
+
+def _header(path) -> list[str]:
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("/* polyplan_controller: the switched feedback law")
+    return text[:text.index("*/")].splitlines()
+
+
+def test_c_export_states_its_provenance(tmp_path):
+    """Every C file starts with where the law comes from: the map and its file's hash, the
+    design's inputs hash (the one refine/manifest.json records), the design, the gains,
+    whether it is certified, polyplan's version."""
+    import hashlib
+
+    from polyplan.pipeline import run
+
+    path = ROOT / "maps" / "fig2.yaml"
+    d = design(str(path))
+    files = d.export(tmp_path / "c", format="c")
+    heads = [_header(f) for f in files]
+    assert heads[0] == heads[1] == heads[2]
+    head = "\n".join(heads[0])
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert f"map:        fig2 (file {path}, sha256 {digest})" in head
+    assert "design:     margin, order 1, 7 cells" in head
+    assert "gains:      K_h = [1.0], K_V = [0.02]" in head
+    assert "certified:  yes" in head
+    assert f"polyplan:   {polyplan.__version__} (casadi {ca.__version__})" in head
+    run(d.map.config, out=tmp_path / "art", until="refine")
+    manifest = json.loads((tmp_path / "art" / "fig2" / "refine" / "manifest.json").read_text())
+    assert f"inputs:     sha256 {manifest['input_hash']} " in head
+    # an uncertified export says so, with the first failure
+    bad = polyplan.synthesize(ROOT / "maps" / "infeasible" / "fig2-too-fast.yaml")
+    head = "\n".join(_header(bad.export(tmp_path / "bad", format="c",
+                                        allow_uncertified=True)[0]))
+    assert "certified:  NO: 7 of 7 cells fail, exported anyway" in head
+    assert "first: cell 0: CLF decrease fails" in head
+
+
+def test_provenance_comment_cannot_end_early():
+    from polyplan.export import provenance_comment
+
+    text = provenance_comment("f", ["map: x (file a*/b\n\u00e9.yaml)"])
+    assert text.count("*/") == 1 and text.endswith(" */\n")
+    assert all(" " <= ch <= "~" or ch == "\n" for ch in text)

@@ -50,6 +50,17 @@ def compute(cfg: MapConfig, until: str, ctx: RunContext | None = None) -> dict[s
     return values
 
 
+def input_hashes(cfg: MapConfig, until: str) -> dict[str, str]:
+    """Every stage's input hash up to ``until``, as :func:`run` computes them and the
+    stages' ``manifest.json`` record them (``input_hash``)."""
+    order = registry.stage_order(None, until)
+    settings = _settings(cfg, order)
+    hashes: dict[str, str] = {}
+    for name in order:
+        hashes[name] = input_hash(registry.STAGES[name], settings[name], hashes)
+    return hashes
+
+
 @dataclass
 class StageReport:
     stage: str
