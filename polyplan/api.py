@@ -235,8 +235,11 @@ class Design:
         """``self`` if certified, else :class:`DesignError` naming the first failure."""
         f = self.failures
         if f:
+            ref = self.refinement
+            why = "" if ref is None or not ref.stop_reason else (
+                f" (after {ref.rounds} refinement round(s): {ref.stop_reason})")
             raise DesignError(f"{len(f)} of {len(self.controllers.cells)} cells fail; first: "
-                              f"{f[0].message}", where=self.map.name)
+                              f"{f[0].message}{why}", where=self.map.name)
         return self
 
     def __repr__(self) -> str:

@@ -261,6 +261,12 @@ def check_from_json(data: dict):
                                   None if h.get("source") is None else tuple(h["source"]))
                           for h in c["handoffs"]]
                 for c in data["cells"] if c.get("handoffs")}
+    for cert in certs:  # the worst failed handoff, as certify.check_controllers names it
+        bad = [h for h in handoffs.get(cert.cell, []) if not h.holds]
+        if bad:
+            line = min(bad, key=lambda h: h.value).line()
+            if line in cert.failures:
+                cert.handoff_failure = line
     limits = {c["id"]: c["speed_limits"] for c in data["cells"] if "speed_limits" in c}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
                        [c["status"] for c in data["cells"]], handoffs, limits,

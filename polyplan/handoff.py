@@ -94,20 +94,23 @@ class Handoff:
             return (f"handoff to cell {self.next_cell} fails: no state of the cell's certified "
                     "set lies on the exit face moving out, although the CLF says the robot gets "
                     "there: the set and the exit face disagree numerically")
-        if self.row is None:
+        if self.row is None:  # no certified sets: the paper's design
             return (f"handoff to cell {self.next_cell} fails: leaving through its exit face at "
                     f"{fmt_point(self.x)} with velocity {fmt_point(self.v)}, the robot enters "
-                    f"cell {self.next_cell} outside its certified set (psi of face {self.face} = "
-                    f"{self.value:.3g} < 0): it may cross that face; slow down near this corner")
+                    f"cell {self.next_cell} outside its certified set, too fast towards its "
+                    f"face {self.face} for that distance (psi = {self.value:.3g} < 0): it may "
+                    f"cross that face; the speed near {fmt_point(self.x)} must be lower: "
+                    "synthesis.design: handoff (the default) limits it there, or lower "
+                    "dynamics.velocity_bound")
         if not np.isfinite(self.value):
             return (f"handoff to cell {self.next_cell} fails: the states leaving through the "
                     "exit face are unbounded (the cell's certified set is not bounded)")
         return (f"handoff to cell {self.next_cell} fails: leaving through its exit face at "
                 f"{fmt_point(self.x)} with velocity {fmt_point(self.v)}, the robot enters cell "
                 f"{self.next_cell} outside its certified set ({self.what()} violated by "
-                f"{-self.value:.3g}): the next cell's rows do not cover that state; the "
-                "certified sets must chain (this cell's smaller there, or the next one's "
-                "larger)")
+                f"{-self.value:.3g}): the next cell's set does not hold that state (a smaller "
+                f"speed near {fmt_point(self.x)} would be: lower dynamics.velocity_bound or "
+                "gains.K_V)")
 
 
 def entry_states(spec, W_A, W_b, p1: float):

@@ -32,9 +32,10 @@ that names the map key to change, and ``docs/synthesis.md`` explains them):
 * ``max_rounds``, ``max_cells`` (no round starts with that many cells), ``min_cell_size``
   (every failing cell's longest diagonal is below it), ``no_cut`` (every cut would make a
   degenerate piece);
-* ``not_geometric``: the only failures left are ones no cut can fix: second-order handoffs
-  (FORMULATION 5b: the rows of the cell hold, the design does not hand over safely) and the
-  margin design's "no room" when the map itself sets both error radii to 0;
+* ``not_geometric``: the only failures left are ones no cut can fix (:func:`refinable`):
+  second-order handoffs (FORMULATION 5b: the rows of the cell hold, the design does not hand
+  over safely) and the margin design's "no room" when the map itself sets both error radii
+  to 0; :func:`not_refinable_line` says what fixes them instead;
 * ``solver``: a round's design raised a solver failure (the previous round's design is
   kept and the failure is the line);
 * ``disabled``: ``decomposition.refine`` is off.
@@ -94,7 +95,7 @@ from .geometry.polygon import diameter
 from .geometry.split import Cut, halving_cut, split
 from .planning import Plan, make_plan
 from .synthesis.design import Controllers, design
-from .vocab import OPTIMAL, Stopped
+from .vocab import OPTIMAL, PAPER, Stopped
 
 #: A cell is cut into slabs when its depth needs more than this fraction of the input
 #: bound's speed towards the exit (the barriers and the error margins need the rest).
@@ -264,14 +265,14 @@ def _violation_hint(ctrl: Controllers) -> str:
     if ctrl.input_set is not None:
         u_max = float(np.max(np.abs(ctrl.input_set.vertices)))
         if c1 * v_max > u_max:
-            bad.append(f"K_V[1] velocity_bound <= input_bound ({_fmt(c1 * v_max)} > "
-                       f"{_fmt(u_max)})")
+            bad.append(f"gains.K_V[1] x dynamics.velocity_bound <= dynamics.input_bound "
+                       f"({_fmt(c1 * v_max)} > {_fmt(u_max)})")
     if c1 > 2 * c_w:
-        bad.append(f"K_V[1] <= 2 K_vel ({_fmt(c1)} > {_fmt(2 * c_w)})")
+        bad.append(f"gains.K_V[1] <= 2 gains.K_vel ({_fmt(c1)} > {_fmt(2 * c_w)})")
     if not bad:
         return ""
     return ("; where the robot may move away from the exit at full speed (along walls) the "
-            "ECLF needs " + " and ".join(bad) + " whatever the cell's size")
+            "second-order CLF needs " + " and ".join(bad) + " whatever the cell's size")
 
 
 @dataclass(frozen=True)
@@ -349,13 +350,75 @@ def stop_line(ref: Refinement, *, max_rounds: int | None = None,
                          f"gains.K_h)",
         "no_cut": f"refinement stopped: every cut of the {k} failing cell(s) would make a "
                   f"degenerate piece; change the gains (gains.K_V, gains.K_h), not the cells",
-        "not_geometric": "refinement stopped: the failures left are not a matter of cell "
-                         "size (second-order handoffs, see check/summary.md, or margins for "
-                         "the errors the map sets to 0); change synthesis.design, "
-                         "synthesis.landmark_error or the gains, not the cells",
+        "not_geometric": not_refinable_line(ref.controllers.design, ref.check),
         "disabled": "decomposition.refine is off; set it to true to split the failing cells",
     }
-    return lines.get(ref.stopped, f"refinement stopped ({ref.stopped})")
+    return lines.get(ref.stopped, "refinement stopped")
+
+
+def _no_room(cert) -> bool:
+    return bool(cert.failures) and all("no room for errors" in f for f in cert.failures)
+
+
+def refinable(cert, status: str, no_room_by_choice: bool) -> bool:
+    """Whether refinement addresses this failed certificate by splitting its cell: an
+    infeasible cell or one whose own rows fail. Not: a cell whose rows hold and only its
+    handoff fails (second order, FORMULATION 5b: the design, not the geometry), nor the
+    margin design's "no room" when the map asks for zero error radii itself."""
+    if status == OPTIMAL and cert.rows_certified and cert.handoff_failure is not None:
+        return False
+    return not (no_room_by_choice and _no_room(cert))
+
+
+def not_refinable_line(design: str, rep: CheckReport) -> str:
+    """What fixes the failures that no cut can (the ``not_geometric`` stop), naming the
+    map keys: one line (``design``: the cells' design, ``vocab.DesignKind``)."""
+    failed = list(rep.failed)
+    handoff = [c for c, st in zip(rep.certificates, rep.statuses, strict=True)
+               if not c.certified and st == OPTIMAL and c.rows_certified
+               and c.handoff_failure is not None]
+    parts = []
+    if handoff:
+        cells = ", ".join(str(c.cell) for c in handoff[:5]) + (", ..." if len(handoff) > 5 else "")
+        if design == PAPER:
+            parts.append(f"cell(s) {cells} meet every row but hand the robot to the next cell "
+                         "too fast near a corner (synthesis.design: paper certifies each cell, "
+                         "not what it hands over): set synthesis.design: handoff (the "
+                         "default), whose certified sets limit the speed near corners, or "
+                         "lower dynamics.velocity_bound")
+        else:
+            parts.append(f"cell(s) {cells} hand the robot to the next cell outside its "
+                         "certified set: lower dynamics.velocity_bound or gains.K_V")
+    if any(_no_room(c) for c in failed):
+        parts.append("exit cells have no room for landmark errors because the map sets "
+                     "synthesis.landmark_error and synthesis.velocity_error to 0: set "
+                     "synthesis.landmark_error (auto by default), or synthesis.design: paper "
+                     "for a design without error margins")
+    if not parts:
+        parts.append("change the gains (gains.K_V, gains.K_h)")
+    return "refinement cannot fix this, smaller cells do not change it: " + "; ".join(parts)
+
+
+def refine_hint(design: str, rep: CheckReport | None, *, enabled: bool,
+                ctrl: Controllers | None = None, max_cells: int = 100_000,
+                no_room_by_choice: bool = False) -> str:
+    """For a stage that fails before refinement ran (synthesize: its ``ctrl``; check: its
+    ``rep``): whether ``polyplan refine`` would split the failing cells, or what fixes them
+    instead (the ``depth`` rule's line when no refinement within ``max_cells`` can; the
+    design or the keys when no cut can)."""
+    if rep is not None:
+        if not any(refinable(c, st, no_room_by_choice)
+                   for c, st in zip(rep.certificates, rep.statuses, strict=True)
+                   if not c.certified):
+            return not_refinable_line(design, rep)
+    hopeless = None if ctrl is None else depth_budget(ctrl, max_cells)
+    if hopeless is not None:
+        return hopeless
+    if not enabled:
+        return ("set decomposition.refine: true and `polyplan refine` (or `polyplan run`) "
+                "splits the failing cells and solves them again")
+    return ("`polyplan refine` (or `polyplan run`, whose refine stage does it) splits the "
+            "failing cells and solves them again")
 
 
 def _first_failure(rep: CheckReport, ctrl: Controllers, c: int) -> str:
@@ -391,10 +454,7 @@ def refine(name: str, env, objective, spec, dec: Decomposition, plan: Plan,
         # handoff fails (second order, FORMULATION 5b: the design, not the geometry), and
         # the margin design's "no room" when the map asks for zero radii itself
         failing = [c.cell for c in rep.failed
-                   if (ctrl.cells[c.cell].status != OPTIMAL or not c.rows_certified
-                       or c.handoff_failure is None)
-                   and not (no_room_by_choice and c.failures
-                            and all("no room for errors" in f for f in c.failures))]
+                   if refinable(c, ctrl.cells[c.cell].status, no_room_by_choice)]
         if not rep.failed:
             break
         if not failing:

@@ -88,8 +88,8 @@ def test_an_order2_gain_no_cell_size_fixes_stalls_with_the_depth_and_why(tmp_pat
     line = p.stderr.strip()
     assert "refinement stalled after round" in line
     assert "cells must be at most 1.29 deep at rest" in line
-    assert "K_V[1] velocity_bound <= input_bound (5 > 1)" in line
-    assert "K_V[1] <= 2 K_vel (5 > 2)" in line
+    assert "gains.K_V[1] x dynamics.velocity_bound <= dynamics.input_bound (5 > 1)" in line
+    assert "gains.K_V[1] <= 2 gains.K_vel (5 > 2)" in line
     assert "lower gains.K_V" in line
     ref = json.loads((tmp_path / "o" / "corridor-fast" / "refine" / "refinement.json")
                      .read_text())

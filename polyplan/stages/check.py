@@ -18,10 +18,20 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class Settings:
     name: str  # the certificates read only the stored controllers
+    # what the failure line says refinement would do (decomposition.refine), whether the map asks for zero error radii (synthesis.landmark_error and
+    # .velocity_error both 0: the margin design's "no room" is then not refinement's), and
+    # the design (the fix of a failed handoff names it)
+    refine: bool = True
+    no_room_by_choice: bool = False
+    design: str = "margin"  # synthesis.design, or the model's default
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:
-        return cls(cfg.name)
+        sp = cfg.spec
+        syn = sp.synthesis
+        return cls(cfg.name, sp.decomposition.refine,
+                   syn.landmark_error == 0 and syn.velocity_error == 0,
+                   syn.design_for(sp.dynamics.robot.key))
 
 
 def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> CheckReport:
@@ -75,9 +85,13 @@ def uncertified(rep: CheckReport, ctx: RunContext) -> list:
 def verdict(s: Settings, rep: CheckReport, ctx: RunContext) -> None:
     failed = uncertified(rep, ctx)
     if failed and not ctx.refining:
+        from ..refine import refine_hint
+
         c = failed[0]
+        hint = refine_hint(s.design, rep, enabled=s.refine,
+                           no_room_by_choice=s.no_room_by_choice)
         raise DesignError(f"{len(failed)} cell(s) not certified (see check/summary.md); cell "
-                          f"{c.cell}: {c.failures[0]}", where=s.name)
+                          f"{c.cell}: {c.failures[0]}; {hint}", where=s.name)
 
 
 STAGE = Stage(

@@ -27,11 +27,14 @@ class Settings:
     gains: GainsSpec
     synthesis: SynthesisSpec
     figures: FiguresSpec
+    refine: bool = True  # decomposition.refine and .max_cells: what the failure line says
+    max_cells: int = 100_000
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:
         sp = cfg.spec
-        return cls(cfg.name, cfg.environment, sp.dynamics, sp.gains, sp.synthesis, sp.figures)
+        return cls(cfg.name, cfg.environment, sp.dynamics, sp.gains, sp.synthesis, sp.figures,
+                   sp.decomposition.refine, sp.decomposition.max_cells)
 
 
 def compute(s: Settings, up: dict[str, Any], ctx: RunContext) -> Controllers:
@@ -101,9 +104,13 @@ def verdict(s: Settings, ctrl: Controllers, ctx: RunContext) -> None:
             f"cell {bad[0].spec.id}: the solver finds the LP infeasible, but no constraint "
             "fails measurably at the cell's vertices (numerically ill-posed: gains, bounds "
             "and map size of very different magnitudes)")
+        from ..refine import refine_hint
+
+        hint = refine_hint(ctrl.design, None, ctrl=ctrl, enabled=s.refine,
+                           max_cells=s.max_cells)
         raise DesignError(f"{len(bad)} of {len(ctrl.cells)} cells are infeasible (see "
-                          f"synthesize/summary.md); first: {first}; --allow-infeasible "
-                          "continues anyway", where=s.name)
+                          f"synthesize/summary.md); first: {first}; {hint}; "
+                          "--allow-infeasible continues anyway", where=s.name)
 
 
 STAGE = Stage(
