@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import warnings
@@ -41,6 +42,13 @@ def _progress(it, length: int, label: str):
 
 def _no_progress(it, length: int, label: str):
     return it
+
+
+def _heartbeat(label: str):
+    """A line on stderr every 10 s in which a long stage printed nothing else."""
+    from .progress import Heartbeat
+
+    return Heartbeat(label, sys.stderr)
 
 
 _VERBOSE_HELP = ("Also print every stage's Markdown tables (they are always written to its "
@@ -90,6 +98,8 @@ def _run_context(**kw):
     from .pipeline import RunContext
 
     level = _level()
+    if level:
+        kw["heartbeat"] = _heartbeat
     return (click.echo if level else None,
             RunContext(progress=_progress if level else _no_progress, verbose=level >= 2, **kw))
 
@@ -379,9 +389,10 @@ def export_cmd(map_file: Path, fmt: str, out: Path, name: str, solver: str | Non
 
             check_address(scheduler)
         m = load_map(map_file, allow_geometry_outside=_geometry_outside())
-        d = synthesize(m, solver=solver, formulation=formulation, jobs=jobs or _all_cores(),
-                       scheduler=scheduler or None,
-                       progress=_progress if level else _no_progress)
+        with _heartbeat("[export]") if level else contextlib.nullcontext():
+            d = synthesize(m, solver=solver, formulation=formulation,
+                           jobs=jobs or _all_cores(), scheduler=scheduler or None,
+                           progress=_progress if level else _no_progress)
         if level >= 2:  # -v: the tables of the stages that ran in memory
             from . import summaries
 

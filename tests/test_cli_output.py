@@ -133,10 +133,103 @@ def test_progress_bar_is_time_based_with_eta():
     assert out.getvalue().endswith("5/10 elapsed 0:05 ETA 0:05\n")
 
 
-def test_progress_draws_nothing_off_a_terminal():
+def test_progress_off_a_terminal_is_a_line_every_few_seconds():
+    """A log (a pipe, CI) gets whole lines, no redraws: none for a short loop, then one per
+    log_every seconds of a slow one (a real slow loop, not a mocked clock), and the end."""
+    import time
+
     out = io.StringIO()
     assert list(progress(range(5), 5, "x", out, delay=0.0, every=0.0)) == list(range(5))
-    assert out.getvalue() == ""
+    assert out.getvalue() == ""  # fast: nothing (the default is a line every 5 s)
+
+    def slow(n):
+        for i in range(n):
+            time.sleep(0.05)
+            yield i
+
+    out = io.StringIO()
+    t0 = time.monotonic()
+    assert list(progress(slow(24), 24, "synthesize", out, log_every=0.3)) == list(range(24))
+    seconds = time.monotonic() - t0
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue() and out.getvalue().endswith("\n")
+    assert 2 <= len(lines) <= seconds / 0.3 + 2, (len(lines), seconds)
+    assert all(ln.startswith("synthesize [") and " elapsed " in ln for ln in lines)
+    assert lines[-1].startswith("synthesize [" + "#" * 30 + "] 24/24 ")
+
+
+def test_heartbeat_reports_a_silent_stage_every_few_seconds():
+    """A stage without a bar (a real busy loop and a sleep) gets a line every ``every``
+    seconds; one whose bar logs more often gets none."""
+    import time
+
+    from polyplan.progress import Heartbeat
+
+    out = io.StringIO()
+    with Heartbeat("[refine]", out, every=0.3, tick=0.05) as hb:
+        assert hb.active
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.7:  # busy Python code
+            sum(range(1000))
+        time.sleep(0.5)  # and a blocking call
+    lines = out.getvalue().splitlines()
+    assert 3 <= len(lines) <= 6, lines
+    assert all(ln.startswith("[refine] still running, 0:0") and ln.endswith(" elapsed")
+               for ln in lines)
+    import signal
+
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # the timer is gone
+
+    def slow(n):
+        for i in range(n):
+            time.sleep(0.05)
+            yield i
+
+    out = io.StringIO()
+    with Heartbeat("[synthesize]", out, every=0.5, tick=0.05):
+        list(progress(slow(20), 20, "synthesize", out, log_every=0.2))
+    assert "still running" not in out.getvalue()
+    assert out.getvalue().count("synthesize [") >= 3
+
+
+def test_a_slow_stage_is_never_silent_for_long(tmp_path, monkeypatch):
+    """Through the pipeline: a stage (plan, made slow) reports that it is still running."""
+    import dataclasses
+    import time
+
+    from polyplan import pipeline
+    from polyplan.config import load_map
+    from polyplan.pipeline import registry
+    from polyplan.progress import Heartbeat
+
+    plan = registry.STAGES["plan"]
+
+    def slow_compute(s, up, ctx):
+        time.sleep(1.0)
+        return plan.compute(s, up, ctx)
+
+    stages = dict(registry.STAGES, plan=dataclasses.replace(plan, compute=slow_compute))
+    monkeypatch.setattr(registry, "STAGES", stages)
+    err = io.StringIO()
+    lines = []
+    ctx = pipeline.RunContext(heartbeat=lambda label: Heartbeat(label, err, every=0.3,
+                                                                tick=0.05))
+    pipeline.run(load_map(FIG2), out=tmp_path, until="plan", echo=lines.append, ctx=ctx)
+    beats = err.getvalue().splitlines()
+    assert any(b.startswith("[plan] still running") for b in beats), beats
+    assert all(b.split("]")[0] in ("[decompose", "[plan", "[writing the artifacts")
+               and "] still running, 0:0" in b for b in beats), beats  # (a busy machine)
+    assert [ln.split("]")[0] for ln in lines] == ["[decompose", "[plan"]
+
+
+def test_the_cli_reports_long_stages_unless_quiet():
+    from polyplan.cli import _run_context
+    from polyplan.progress import Heartbeat
+
+    with main.make_context("polyplan", ["run", str(FIG2)]) as ctx, ctx.scope():
+        assert isinstance(_run_context()[1].heartbeat("[x]"), Heartbeat)
+    with main.make_context("polyplan", ["-q", "run", str(FIG2)]) as ctx, ctx.scope():
+        assert not isinstance(_run_context()[1].heartbeat("[x]"), Heartbeat)
 
 
 def test_quiet_silences_the_qp_solver_too(tmp_path):

@@ -45,8 +45,9 @@ def compute(cfg: MapConfig, until: str, ctx: RunContext | None = None) -> dict[s
     values: dict[str, Any] = {}
     for name in order:
         stage = registry.STAGES[name]
-        values[name] = stage.compute(settings[name], {r: values[r] for r in stage.requires},
-                                     ctx)
+        with ctx.heartbeat(f"[{name}]"):
+            values[name] = stage.compute(settings[name],
+                                         {r: values[r] for r in stage.requires}, ctx)
     return values
 
 
@@ -132,7 +133,8 @@ def _run_locked(cfg: MapConfig, out: Path, root: Path, order: list[str],
         with contextlib.suppress(Exception):  # the run's own error is the one to report
             writers.wait()
         raise
-    writers.wait()
+    with ctx.heartbeat("[writing the artifacts]"):
+        writers.wait()
     return reports
 
 
@@ -143,36 +145,12 @@ def _run_stages(cfg: MapConfig, out: Path, root: Path, order: list[str],
     hashes: dict[str, str] = {}
     reports = []
     for name in order:
+        with ctx.heartbeat(f"[{name}]"):  # a line now and then while the stage works
+            rep = _run_stage(cfg, out, root, name, settings, force, echo, ctx, writers,
+                             values, hashes)
+        reports.append(rep)
         stage = registry.STAGES[name]
         s = settings[name]
-        folder = root / name
-        io.inside(out, folder)
-        digest = input_hash(stage, s, hashes)
-        hashes[name] = digest
-        up = {r: values[r] for r in stage.requires}
-        cached, why = (False, None) if force else cache_problem(folder, digest)
-        if cached:
-            try:
-                values[name] = stage.load(folder)
-            except Exception as err:  # noqa: BLE001 - any damage means: compute it again
-                cached, why = False, f"cannot read the files back ({type(err).__name__})"
-        if cached:
-            rep = StageReport(name, "skipped", folder, 0.0, stage.counts(values[name]))
-        else:
-            if why and echo is not None:
-                echo(f"[{name}] recomputing: {why}")
-            t0 = time.perf_counter()
-            take_reused()
-            value = stage.compute(s, up, ctx)
-            seconds = time.perf_counter() - t0 + take_reused()  # + validation's share
-            counts = stage.counts(value)
-            job = functools.partial(_write_stage, stage, cfg, s, value, up, root, folder,
-                                    digest, {r: hashes[r] for r in stage.requires}, seconds,
-                                    counts)
-            writers.submit(name, job, int(counts.get("cells", 0) or 0))
-            values[name] = value
-            rep = StageReport(name, "ran", folder, seconds, counts)
-        reports.append(rep)
         if echo is not None:
             echo(rep.line())
             if rep.status == "ran" and stage.summary is not None and ctx.verbose:
@@ -188,6 +166,44 @@ def _run_stages(cfg: MapConfig, out: Path, root: Path, order: list[str],
                 if echo is not None:
                     echo(f"[{name}] {err} (continuing)")
     return reports
+
+
+def _run_stage(cfg: MapConfig, out: Path, root: Path, name: str, settings: dict[str, Any],
+               force: bool, echo, ctx: RunContext, writers: Writers,
+               values: dict[str, Any], hashes: dict[str, str]) -> StageReport:
+    """One stage of :func:`run`: read back from its folder when its inputs did not change
+    and its files match their manifest, else computed and handed to the writers. Sets
+    ``values[name]`` and ``hashes[name]``."""
+    stage = registry.STAGES[name]
+    s = settings[name]
+    folder = root / name
+    io.inside(out, folder)
+    digest = input_hash(stage, s, hashes)
+    hashes[name] = digest
+    up = {r: values[r] for r in stage.requires}
+    cached, why = (False, None) if force else cache_problem(folder, digest)
+    if cached:
+        try:
+            values[name] = stage.load(folder)
+        except Exception as err:  # noqa: BLE001 - any damage means: compute it again
+            cached, why = False, f"cannot read the files back ({type(err).__name__})"
+    if cached:
+        rep = StageReport(name, "skipped", folder, 0.0, stage.counts(values[name]))
+    else:
+        if why and echo is not None:
+            echo(f"[{name}] recomputing: {why}")
+        t0 = time.perf_counter()
+        take_reused()
+        value = stage.compute(s, up, ctx)
+        seconds = time.perf_counter() - t0 + take_reused()  # + validation's share
+        counts = stage.counts(value)
+        job = functools.partial(_write_stage, stage, cfg, s, value, up, root, folder,
+                                digest, {r: hashes[r] for r in stage.requires}, seconds,
+                                counts)
+        writers.submit(name, job, int(counts.get("cells", 0) or 0))
+        values[name] = value
+        rep = StageReport(name, "ran", folder, seconds, counts)
+    return rep
 
 
 def _failure_files(out: Path, root: Path, err: DesignError, values: dict[str, Any],

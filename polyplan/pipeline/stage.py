@@ -10,6 +10,7 @@ settings is not hashed, and cannot be read.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -65,6 +66,9 @@ class RunContext:
     #: a Dask scheduler's address: the synthesize stage's blocks run on its workers instead
     #: (the results do not depend on it either)
     scheduler: str | None = None
+    #: ``heartbeat("[stage]")``: a context manager around each stage's work that reports
+    #: it is still running when nothing else did for a while (``progress.Heartbeat``)
+    heartbeat: Callable[[str], Any] = lambda label: contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
