@@ -350,9 +350,10 @@ def stop_line(ref: Refinement, *, max_rounds: int | None = None,
                          f"gains.K_h)",
         "no_cut": f"refinement stopped: every cut of the {k} failing cell(s) would make a "
                   f"degenerate piece; change the gains (gains.K_V, gains.K_h), not the cells",
-        "not_geometric": not_refinable_line(ref.controllers.design, ref.check),
         "disabled": "decomposition.refine is off; set it to true to split the failing cells",
     }
+    if ref.stopped == "not_geometric":
+        return not_refinable_line(ref.controllers.design, ref.check)
     return lines.get(ref.stopped, "refinement stopped")
 
 

@@ -124,8 +124,9 @@ def test_value_maps_without_any_value_draw_without_warnings(recwarn):
 def test_every_stop_has_a_line_that_names_a_map_key():
     class Ref:  # what stop_line reads
         stop_reason = ""
-        check = type("C", (), {"failed": [1, 2]})()
+        check = type("C", (), {"failed": [], "certificates": [], "statuses": []})()
         decomposition = type("D", (), {"cells": [0] * 7})()
+        controllers = type("K", (), {"design": "paper"})()
 
     for word in STOPPED:
         if word in ("certified", "depth", "stalled", "solver"):
