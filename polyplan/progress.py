@@ -13,6 +13,7 @@ CLI share it.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import threading
@@ -115,6 +116,16 @@ def progress(it: Iterable[T], length: int, label: str, stream: IO[str] | None = 
         for i, x in enumerate(it):
             yield x
             bar.update(i + 1)
+
+
+_PROGRESS_LINE = re.compile(r"^\S.* \[[#-]*\] \d+/\d+ elapsed \d+:\d\d(:\d\d)? ETA \S+$"
+                            r"|^\[[^\]]+\] still running, \d+:\d\d(:\d\d)? elapsed$")
+
+
+def is_progress_line(line: str) -> bool:
+    """Whether a line of stderr is one of this module's (a logged bar or a heartbeat), not
+    an error or a warning: what a caller that reads stderr (a test, a log filter) drops."""
+    return bool(_PROGRESS_LINE.match(line.rstrip("\n")))
 
 
 class Heartbeat:

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from polyplan.cli import main
-from polyplan.progress import Progress, progress
+from polyplan.progress import Progress, is_progress_line, progress
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG2 = ROOT / "maps" / "fig2.yaml"
@@ -155,6 +155,7 @@ def test_progress_off_a_terminal_is_a_line_every_few_seconds():
     assert "\r" not in out.getvalue() and out.getvalue().endswith("\n")
     assert 2 <= len(lines) <= seconds / 0.3 + 2, (len(lines), seconds)
     assert all(ln.startswith("synthesize [") and " elapsed " in ln for ln in lines)
+    assert all(is_progress_line(ln) for ln in lines)
     assert lines[-1].startswith("synthesize [" + "#" * 30 + "] 24/24 ")
 
 
@@ -175,7 +176,8 @@ def test_heartbeat_reports_a_silent_stage_every_few_seconds():
     lines = out.getvalue().splitlines()
     assert 3 <= len(lines) <= 6, lines
     assert all(ln.startswith("[refine] still running, 0:0") and ln.endswith(" elapsed")
-               for ln in lines)
+               and is_progress_line(ln) for ln in lines)
+    assert not is_progress_line("error: m.yaml: gains.K_V: still running, 0:01 elapsed")
     import signal
 
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # the timer is gone

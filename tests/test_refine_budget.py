@@ -56,13 +56,20 @@ def _polyplan(*args, timeout=120):
     return p, time.perf_counter() - t0
 
 
+def _lines(p) -> list[str]:
+    """stderr without the progress lines (a bar's or a heartbeat's, when a stage is slow)."""
+    from polyplan.progress import is_progress_line
+
+    return [ln for ln in p.stderr.splitlines() if not is_progress_line(ln)]
+
+
 def test_a_hopeless_first_order_gain_stops_before_any_round(tmp_path):
     m = _write(tmp_path, HOPELESS)
     p, seconds = _polyplan("run", m, "--out", tmp_path / "o", "--until", "refine")
     assert p.returncode == 1, p.stderr
     assert seconds < 30
     errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
-    assert len(errors) == 1 and p.stderr.count("\n") == 1, p.stderr
+    assert len(errors) == 1 and len(_lines(p)) == 1, p.stderr
     line = errors[0]
     assert "after 0 refinement round(s)" in line
     assert "refinement cannot certify the map: gains.K_V 1e+06 needs every cell at most " \
@@ -75,7 +82,7 @@ def test_a_hopeless_first_order_gain_stops_before_any_round(tmp_path):
     assert "No round ran (depth): refinement cannot certify the map" in summary
     # skipped on a second run: the same line, read back from refinement.json
     q, _ = _polyplan("run", m, "--out", tmp_path / "o", "--until", "refine")
-    assert q.returncode == 1 and q.stderr == p.stderr
+    assert q.returncode == 1 and _lines(q) == _lines(p)
 
 
 def test_an_order2_gain_no_cell_size_fixes_stalls_with_the_depth_and_why(tmp_path):
@@ -84,8 +91,8 @@ def test_an_order2_gain_no_cell_size_fixes_stalls_with_the_depth_and_why(tmp_pat
     assert p.returncode == 1, p.stderr
     assert seconds < 30, seconds
     # nothing but polyplan's own error line (no library warning, no traceback)
-    assert p.stderr.count("\n") == 1 and p.stderr.startswith("error: corridor-fast: "), p.stderr
-    line = p.stderr.strip()
+    assert len(_lines(p)) == 1 and _lines(p)[0].startswith("error: corridor-fast: "), p.stderr
+    line = _lines(p)[0]
     assert "refinement stalled after round" in line
     assert "cells must be at most 1.29 deep at rest" in line
     assert "gains.K_V[1] x dynamics.velocity_bound <= dynamics.input_bound (5 > 1)" in line

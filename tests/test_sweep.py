@@ -170,7 +170,9 @@ def test_local_cluster_gives_the_serial_table_and_writes_only_under_out(tmp_path
                         "--out", str(tmp_path / "out")], cwd=cwd, env=env, capture_output=True,
                        text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert p.stderr == "", p.stderr
+    from polyplan.progress import is_progress_line  # the bar's lines (a line every 5 s)
+
+    assert [ln for ln in p.stderr.splitlines() if not is_progress_line(ln)] == [], p.stderr
     assert _table(tmp_path / "out" / "sweep") == _table(serial)
     for d in ("TMPDIR", "HOME", "cwd"):
         assert list((tmp_path / d).iterdir()) == [], d
