@@ -85,7 +85,8 @@ def test_role_room_and_unnamed_obstacles(tmp_path):
     two = _collection(_feature(ROOM, role="room"), _feature(ROOM, role="room"))
     (tmp_path / "b.geojson").write_text(json.dumps(two))
     p = _map(tmp_path, "b.geojson")
-    _one_line_error(_validate(p), p, "environment.geometry (b.geojson): features[1].properties.role: a second room")
+    _one_line_error(_validate(p), p,
+                    "environment.geometry (b.geojson): features[1].properties.role: a second room")
 
 
 @pytest.mark.parametrize("doc,expected", [
@@ -111,7 +112,8 @@ def test_role_room_and_unnamed_obstacles(tmp_path):
      "features[0].geometry.coordinates[0][2]: coordinates must be finite numbers"),
     (_collection(_feature([[0, 0], [1, 0]])),
      "features[0].geometry.coordinates[0]: a ring needs at least 3 positions, got 2"),
-    (_collection(), "environment.geometry (g.geojson): features: a FeatureCollection needs a non-empty 'features' list"),
+    (_collection(), "environment.geometry (g.geojson): features: a FeatureCollection needs a "
+                    "non-empty 'features' list"),
     ({"type": "MultiPolygon", "coordinates": [[ROOM], [PILLAR]]},
      "environment.geometry (g.geojson): a MultiPolygon of 2 parts; the room is one polygon"),
     ([SECRET], "not a GeoJSON object"),
@@ -126,7 +128,8 @@ def test_parse_errors_never_echo_the_file(tmp_path):
     for fname, content, expected in [
         ("bad.geojson", '{"type": "Feature", ' + SECRET, "not valid JSON (line 1, column 21"),
         ("bad.wkt", f"POLYGON (({SECRET}))", "environment.geometry (bad.wkt): not valid WKT"),
-        ("bin.geojson", b"\xff\xfe\x00" + SECRET.encode(), "environment.geometry (bin.geojson): not UTF-8 text"),
+        ("bin.geojson", b"\xff\xfe\x00" + SECRET.encode(),
+         "environment.geometry (bin.geojson): not UTF-8 text"),
         ("bad.dxf", f"0\nSECTION\n{SECRET}\n", "environment.geometry (bad.dxf): not a readable DXF file"),
         ("pts.wkt", "POINT (1 2)", "environment.geometry (pts.wkt): must hold one POLYGON, found Point"),
         ("x.txt", SECRET, "'x.txt': unknown format '.txt' (known: .geojson, .json, .wkt, .dxf)"),
@@ -221,7 +224,8 @@ def test_dxf_closed_polylines(tmp_path):
     doc.modelspace().add_lwpolyline([(0, 0, 0, 0, 0.5), (10, 0), (10, 10)], format="xyseb", close=True)
     doc.saveas(tmp_path / "arc.dxf")
     p = _map(tmp_path, "arc.dxf")
-    _one_line_error(_validate(p), p, "environment.geometry (arc.dxf): entity 0 (LWPOLYLINE): has arc segments (bulges)")
+    _one_line_error(_validate(p), p, "environment.geometry (arc.dxf): entity 0 (LWPOLYLINE): has "
+                    "arc segments (bulges)")
 
 
 def _lab(tmp_path, desk_b, **props_b):

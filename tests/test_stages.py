@@ -107,10 +107,8 @@ CHANGES = [
      {"decompose", "plan", "refine", "report"}),
     ("decomposition.min_angle", _set("decomposition", "min_angle", value=4.0), {"decompose"}),
     ("decomposition.max_rounds", _set("decomposition", "max_rounds", value=3), {"refine"}),
-    # (synthesize's and check's failure lines say whether polyplan refine would split the
-    # cells: they read it too)
-    ("decomposition.refine", _set("decomposition", "refine", value=False),
-     {"synthesize", "check", "refine"}),
+    # (synthesize's and check's failure lines read it too, as unhashed wording)
+    ("decomposition.refine", _set("decomposition", "refine", value=False), {"refine"}),
     ("deformations", lambda d: d["deformations"].pop(), {"deform"}),
     ("environment", lambda d: d["environment"]["boundary"].__setitem__(
         0, [d["environment"]["boundary"][0][0] - 1, d["environment"]["boundary"][0][1]]),

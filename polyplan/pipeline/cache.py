@@ -33,15 +33,16 @@ _PACKAGES = ("numpy", "shapely", "scipy", "networkx", "pydantic", "matplotlib", 
 
 def canonical(value: Any, where: str = "settings") -> Any:
     """``value`` as plain JSON data, the same for equal values: dataclasses (every field,
-    by name), pydantic models (their JSON dump), numpy arrays and scalars, shapely
-    geometries (WKB), paths, enums, sequences and string-keyed mappings. Anything else is a
+    by name, but the :func:`~polyplan.pipeline.stage.wording` ones), pydantic models (their
+    JSON dump), numpy arrays and scalars, shapely geometries (WKB), paths, enums, sequences
+    and string-keyed mappings. Anything else is a
     ``TypeError``: a setting that cannot be hashed must not be read either."""
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {"__type__": type(value).__qualname__,
                 **{f.name: canonical(getattr(value, f.name), f"{where}.{f.name}")
-                   for f in dataclasses.fields(value)}}
+                   for f in dataclasses.fields(value) if f.metadata.get("hashed", True)}}
     if isinstance(value, BaseModel):
         return {"__type__": type(value).__qualname__, **value.model_dump(mode="json")}
     if isinstance(value, (list, tuple)):

@@ -5,7 +5,9 @@ the map's formats, modules imported on first use).
 A stage never sees the map: the pipeline builds the stage's *settings* from it (a frozen
 dataclass holding only what the stage reads, ``Stage.settings(cfg)``), hashes them, and
 passes them to ``compute``, ``files``, ``summary`` and ``verdict``. What is not in the
-settings is not hashed, and cannot be read.
+settings is not hashed, and cannot be read. A field declared with :func:`wording` only
+words the verdict's failure line (e.g. whether ``polyplan refine`` would split the cells):
+the value does not depend on it, so it is not hashed and changing it reruns nothing.
 """
 
 from __future__ import annotations
@@ -47,6 +49,11 @@ def lazy(module: str, name: str):
 
 
 plots, summaries = Lazy(".plots"), Lazy(".summaries")
+
+
+def wording(default: Any) -> Any:
+    """A settings field that only the verdict's line reads: not in the input hash."""
+    return dataclasses.field(default=default, metadata={"hashed": False})
 
 
 @dataclass

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import DesignError
-from ..pipeline.stage import RunContext, Stage, json_bytes, read_json, summaries
+from ..pipeline.stage import RunContext, Stage, json_bytes, read_json, summaries, wording
 from ..vocab import OPTIMAL
 
 if TYPE_CHECKING:
@@ -18,12 +18,13 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class Settings:
     name: str  # the certificates read only the stored controllers
-    # what the failure line says refinement would do (decomposition.refine), whether the map asks for zero error radii (synthesis.landmark_error and
-    # .velocity_error both 0: the margin design's "no room" is then not refinement's), and
-    # the design (the fix of a failed handoff names it)
-    refine: bool = True
-    no_room_by_choice: bool = False
-    design: str = "margin"  # synthesis.design, or the model's default
+    # the failure line's wording (not hashed): whether refinement would run
+    # (decomposition.refine), whether the map asks for zero error radii
+    # (synthesis.landmark_error and .velocity_error both 0: the margin design's "no room" is
+    # then not refinement's), and the design (the fix of a failed handoff names it)
+    refine: bool = wording(True)
+    no_room_by_choice: bool = wording(False)
+    design: str = wording("margin")  # synthesis.design, or the model's default
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:

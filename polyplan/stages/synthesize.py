@@ -7,7 +7,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import DesignError
-from ..pipeline.stage import RunContext, Stage, figure, json_bytes, plots, read_json, summaries
+from ..pipeline.stage import (
+    RunContext,
+    Stage,
+    figure,
+    json_bytes,
+    plots,
+    read_json,
+    summaries,
+    wording,
+)
 from ..vocab import MARGIN, OPTIMAL
 
 if TYPE_CHECKING:
@@ -27,8 +36,9 @@ class Settings:
     gains: GainsSpec
     synthesis: SynthesisSpec
     figures: FiguresSpec
-    refine: bool = True  # decomposition.refine and .max_cells: what the failure line says
-    max_cells: int = 100_000
+    # decomposition.refine and .max_cells: what the failure line says refinement would do
+    refine: bool = wording(True)
+    max_cells: int = wording(100_000)
 
     @classmethod
     def from_map(cls, cfg: MapConfig) -> Settings:
