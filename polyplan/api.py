@@ -6,6 +6,7 @@
     d.certified, d.failures
     d.controller([10.0, 45.0])          # u at a position (order 2: d.controller(x, v))
     d.cell_of([10.0, 45.0])             # cell id, None outside the free space
+    d.in_certified_set([10.0, 45.0])    # the cells whose certified set holds it, () if none
     d.simulate([10.0, 45.0])            # the exact trajectory, with the stage's metrics
     d.to_casadi()                       # casadi.Function (x[, v]) -> (u, cell)
     d.export("out/", format="c")        # C source + header (CasADi code generation)
@@ -234,8 +235,11 @@ class Design:
         """``self`` if certified, else :class:`DesignError` naming the first failure."""
         f = self.failures
         if f:
+            ref = self.refinement
+            why = "" if ref is None or not ref.stop_reason else (
+                f" (after {ref.rounds} refinement round(s): {ref.stop_reason})")
             raise DesignError(f"{len(f)} of {len(self.controllers.cells)} cells fail; first: "
-                              f"{f[0].message}", where=self.map.name)
+                              f"{f[0].message}{why}", where=self.map.name)
         return self
 
     def __repr__(self) -> str:
@@ -256,6 +260,54 @@ class Design:
             c = int(cells[0])
             return None if c == OUTSIDE else c
         return cells
+
+    def in_certified_set(self, x, v=None) -> tuple[int, ...]:
+        """The cells whose certified set holds the state, in increasing order; ``()`` when
+        none does (no certificate covers the state). Truthy exactly when some cell's does,
+        so ``if d.in_certified_set(x, v):`` is the yes/no question.
+
+        Order 1: ``x`` (the unicycle: the pose ``[x, y, th]``, whose look-ahead point is
+        the certified one, or that point ``[x, y]``) lies in the cell, closed (several cells
+        on a shared face). Order 2: ``(x, v)`` lies in the cell's certified set ``E``
+        (FORMULATION 5b; the handoff design) or, with the paper's design, ``x`` in the cell
+        and ``v`` in the velocity set (4b). Both with the map's geometric tolerance. Only
+        cells that are certified count: an infeasible cell or one whose certificate fails
+        certifies nothing."""
+        X = np.asarray(x, dtype=float)
+        model = self.map.config.spec.dynamics.robot
+        if X.shape == (len(model.start_values),) and X.shape != (2,):  # a unicycle's pose
+            X = model.start_point(X, self.map.config.spec.dynamics)[0]
+        if X.shape != (2,):
+            raise ValueError(f"x must be one position [x, y] (the unicycle: or a pose [x, y, "
+                             f"th]), got shape {X.shape}")
+        ctrl = self.controllers
+        has_velocity = ctrl.model.velocity is not None
+        if has_velocity and v is None:
+            raise ValueError("this design is second order: call in_certified_set(x, v)")
+        if not has_velocity and v is not None:
+            raise ValueError("this design is first order: call in_certified_set(x) without v")
+        V = None if v is None else np.asarray(v, dtype=float)
+        if V is not None and V.shape != (2,):
+            raise ValueError(f"v must be one velocity [vx, vy], got shape {V.shape}")
+        tol = self.map.config.environment.tol
+        failed = {c.cell for c in self.check.failed} | {c.spec.id for c in ctrl.infeasible}
+        out = []
+        for cell in ctrl.cells:
+            i = cell.spec.id
+            if i in failed:
+                continue
+            if np.any(np.asarray(cell.spec.A, float) @ X - np.asarray(cell.spec.b, float)
+                      > tol):
+                continue
+            if V is not None:
+                if cell.entry_set is not None:
+                    if cell.entry_set.margin(X, V)[0] < -tol:
+                        continue
+                elif ctrl.velocity_set is not None and np.any(
+                        ctrl.velocity_set.A @ V - ctrl.velocity_set.b > tol):
+                    continue
+            out.append(i)
+        return tuple(sorted(out))
 
     def controller(self, x, v=None) -> np.ndarray:
         """The input ``u`` at position ``x`` (order 2: and velocity ``v``): shape (2,),
@@ -340,7 +392,43 @@ class Design:
         self._guard(allow_uncertified)
         fn = casadi_function(self.law, name)
         return export_files(fn, self.law, self.to_json() if format == "json" else None,
-                            Path(out), format)
+                            Path(out), format, provenance=self.provenance())
+
+    def provenance(self) -> list[str]:
+        """Where the design comes from, one line each (the header comment of the C
+        export): the map and the SHA-256 of its file, the design's inputs hash (the refine
+        stage's ``input_hash``, as ``refine/manifest.json`` of ``polyplan run`` records it
+        for the same map and options), the design and gains, whether it is certified, and
+        the versions of polyplan and CasADi."""
+        import casadi
+
+        from . import __version__
+        from .pipeline.cache import sha256_file
+        from .pipeline.runner import input_hashes
+
+        cfg, ctrl = self.map.config, self.controllers
+        path = Path(cfg.path)
+        where = (f"file {path}, sha256 {sha256_file(path)}" if path.is_file()
+                 else "built in memory, no file")
+        model = ctrl.dynamics["model"] if ctrl.dynamics else f"order {ctrl.order}"
+        gains = ", ".join(f"{k} = {np.asarray(v, dtype=float).tolist()}"
+                          for k, v in ctrl.gains.items())
+        f = self.failures
+        if not f:
+            verdict = "yes (every cell's LP is solved and its vertex certificate holds)"
+        else:
+            verdict = (f"NO: {len(f)} of {len(ctrl.cells)} cells fail, exported anyway "
+                       f"(allow_uncertified / --allow-infeasible); first: {f[0].message}")
+        return [
+            f"map:        {cfg.name} ({where})",
+            f"inputs:     sha256 {input_hashes(cfg, 'refine')['refine']} (the refine stage's "
+            "input hash: refine/manifest.json)",
+            f"design:     {ctrl.design}, {model}, {len(ctrl.cells)} cells, solver "
+            f"{ctrl.solver} ({ctrl.formulation})",
+            f"gains:      {gains}",
+            f"certified:  {verdict}",
+            f"polyplan:   {__version__} (casadi {casadi.__version__})",
+        ]
 
 
 def _positions(x) -> np.ndarray:

@@ -248,6 +248,7 @@ def check_to_json(name: str, rep) -> dict:
             "rho_design": c.rho, "delta_design": c.delta, "robust_margin": c.robust_margin,
             "handoffs": [_handoff_json(h) for h in rep.handoffs.get(c.cell, [])],
             **({"speed_limits": rep.speed_limits[c.cell]} if c.cell in rep.speed_limits else {}),
+            **({"goal_region": True} if c.region else {}),
         } for c, st in zip(rep.certificates, rep.statuses, strict=True) for w in (c.worsts(),)],
         # the unicycle: the wheel limits at every u of the input box and every heading
         **({} if rep.wheel_limits is None else {"wheel_limits": rep.wheel_limits}),
@@ -264,7 +265,8 @@ def check_from_json(data: dict):
                                  m.get("detail", ""))
                           for m in c["margins"]],
                          _poles_from(c["closed_loop_poles"]), c["equilibrium"], list(c["failures"]),
-                         c.get("rho_design", 0.0), c.get("delta_design", 0.0))
+                         c.get("rho_design", 0.0), c.get("delta_design", 0.0),
+                         region=bool(c.get("goal_region", False)))
              for c in data["cells"]]
     handoffs = {c["id"]: [Handoff(c["id"], h["next_cell"], h["face"],
                                   float("-inf") if h["value"] is None else h["value"], h["x"],
@@ -272,6 +274,12 @@ def check_from_json(data: dict):
                                   None if h.get("source") is None else tuple(h["source"]))
                           for h in c["handoffs"]]
                 for c in data["cells"] if c.get("handoffs")}
+    for cert in certs:  # the worst failed handoff, as certify.check_controllers names it
+        bad = [h for h in handoffs.get(cert.cell, []) if not h.holds]
+        if bad:
+            line = min(bad, key=lambda h: h.value).line()
+            if line in cert.failures:
+                cert.handoff_failure = line
     limits = {c["id"]: c["speed_limits"] for c in data["cells"] if "speed_limits" in c}
     return CheckReport({k: _poles_from(v) for k, v in data["gain_poles"].items()}, certs,
                        [c["status"] for c in data["cells"]], handoffs, limits,

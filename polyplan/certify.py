@@ -97,6 +97,7 @@ class Certificate:
     rho: float = 0.0  # the design's landmark-error radius the certificate also covers (4d)
     delta: float = 0.0  # the design's velocity-error radius
     handoff_failure: str | None = None  # order 2: the worst failed handoff (also in failures)
+    region: bool = False  # a goal region's (FORMULATION 4e): never split by refinement
 
     @property
     def rows_certified(self) -> bool:
@@ -318,7 +319,8 @@ def certify_first_order(cell: CellSpec, k, K_h, K_V, input_A, input_b, rho: floa
     if cell.is_region and sk > 0:
         margins += _arrival_margins(cell, Yk / sk, sk, k1, frame)
     cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl),
-                       eq if cell.mode == GOAL else None, rho=float(rho), delta=float(delta))
+                       eq if cell.mode == GOAL else None, rho=float(rho), delta=float(delta),
+                       region=cell.is_region)
     return _finish(cert, glob, "progress", drop is not None or (practical and cell.is_region))
 
 

@@ -107,6 +107,7 @@ CHANGES = [
      {"decompose", "plan", "refine", "report"}),
     ("decomposition.min_angle", _set("decomposition", "min_angle", value=4.0), {"decompose"}),
     ("decomposition.max_rounds", _set("decomposition", "max_rounds", value=3), {"refine"}),
+    # (synthesize's and check's failure lines read it too, as unhashed wording)
     ("decomposition.refine", _set("decomposition", "refine", value=False), {"refine"}),
     ("deformations", lambda d: d["deformations"].pop(), {"deform"}),
     ("environment", lambda d: d["environment"]["boundary"].__setitem__(

@@ -5,11 +5,14 @@ the map's formats, modules imported on first use).
 A stage never sees the map: the pipeline builds the stage's *settings* from it (a frozen
 dataclass holding only what the stage reads, ``Stage.settings(cfg)``), hashes them, and
 passes them to ``compute``, ``files``, ``summary`` and ``verdict``. What is not in the
-settings is not hashed, and cannot be read.
+settings is not hashed, and cannot be read. A field declared with :func:`wording` only
+words the verdict's failure line (e.g. whether ``polyplan refine`` would split the cells):
+the value does not depend on it, so it is not hashed and changing it reruns nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -48,6 +51,11 @@ def lazy(module: str, name: str):
 plots, summaries = Lazy(".plots"), Lazy(".summaries")
 
 
+def wording(default: Any) -> Any:
+    """A settings field that only the verdict's line reads: not in the input hash."""
+    return dataclasses.field(default=default, metadata={"hashed": False})
+
+
 @dataclass
 class RunContext:
     """What a run passes to every stage besides its inputs: a progress wrapper
@@ -65,6 +73,9 @@ class RunContext:
     #: a Dask scheduler's address: the synthesize stage's blocks run on its workers instead
     #: (the results do not depend on it either)
     scheduler: str | None = None
+    #: ``heartbeat("[stage]")``: a context manager around each stage's work that reports
+    #: it is still running when nothing else did for a while (``progress.Heartbeat``)
+    heartbeat: Callable[[str], Any] = lambda label: contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
