@@ -669,6 +669,10 @@ class CheckReport:
     #: (:func:`wheel_limits`); None for other models
     wheel_limits: dict | None = None
 
+    def __repr__(self) -> str:
+        n = len(self.certificates)
+        return f"CheckReport({n} cells, {n - len(self.failed)} certified)"
+
     @property
     def failed(self) -> list[Certificate]:
         return [c for c in self.certificates if not c.certified]

@@ -39,7 +39,7 @@ def test_design_of_a_map_file():
                        "(85, 45))")
     d = polyplan.synthesize(m)
     assert d.certified and d.failures == []
-    assert repr(d) == "Design('fig2': order 1, 12 cells, certified)"
+    assert repr(d) == "Design('fig2': order 1, 18 cells, certified)"
     assert d.require_certified() is d
     x = [10.0, 45.0]
     c = d.cell_of(x)
@@ -111,11 +111,11 @@ def test_second_order_needs_the_velocity():
 def test_failed_design_is_typed_and_never_silent(tmp_path):
     d = polyplan.synthesize(TOO_FAST)
     assert not d.certified
-    assert len(d.failures) == 7 and all(isinstance(f, polyplan.Failure) for f in d.failures)
+    assert len(d.failures) == 16 and all(isinstance(f, polyplan.Failure) for f in d.failures)
     assert {f.kind for f in d.failures} == {"infeasible"}
     assert d.failures[0].cell == 0 and "CLF decrease fails" in str(d.failures[0])
-    assert repr(d) == "Design('fig2-too-fast': order 1, 12 cells, NOT certified: 12 failure(s), see .failures)"
-    with pytest.raises(polyplan.DesignError, match="12 of 12 cells fail; first: cell 0") as e:
+    assert repr(d) == "Design('fig2-too-fast': order 1, 17 cells, NOT certified: 16 failure(s), see .failures)"
+    with pytest.raises(polyplan.DesignError, match="16 of 17 cells fail; first: cell 0") as e:
         d.require_certified()
     assert e.value.exit_code == 1
     with pytest.raises(polyplan.DesignError, match="allow_uncertified"):
@@ -264,16 +264,13 @@ def test_result_objects_have_short_reprs():
     for what, obj in objects.items():
         text = repr(obj)
         assert "\n" not in text and len(text) < 200, (what, len(text), text[:300])
-    assert repr(d.refinement) == "Refinement(0 round(s), 7 -> 7 cells, 0 split(s), certified)"
-    assert repr(d.plan) == "Plan(stabilize: 7 cells, 3 goal cell(s))"
-    assert repr(d.law).startswith("SwitchedLaw(order 1, 7 cells, tol ")
+    assert repr(d.refinement) == "Refinement(0 round(s), 18 -> 18 cells, 0 split(s), certified)"
+    assert repr(d.plan) == "Plan(stabilize: 18 cells, 1 goal cell(s))"
+    assert repr(d.law).startswith("SwitchedLaw(order 1, 18 cells, tol ")
     bad = polyplan.synthesize(TOO_FAST)
-    assert repr(bad.refinement).endswith("7 cell(s) not certified, stopped: disabled)")
+    assert repr(bad.refinement).endswith("16 cell(s) not certified, stopped: disabled)")
 
 
-@pytest.mark.xfail(strict=True, reason="Decomposition, Controllers and CheckReport are "
-                   "dataclasses with the default repr (geometry/, synthesis/, certify.py: "
-                   "issue 26, for their owners)")
 def test_stage_value_reprs_are_short_too():
     d = design(str(FIG2))
     for obj in (d.decomposition, d.controllers, d.check):

@@ -68,7 +68,7 @@ def test_a_real_scheduler_gives_the_serial_controllers_even_when_a_worker_dies(t
         assert stats["scheduler"] == address and stats["jobs"] == 2
         assert json.dumps(remote) == json.dumps(serial)  # equal text is equal bits
 
-        # fig2's jitter Monte Carlo (50 samples; its 12 cells are solved locally)
+        # fig2's jitter Monte Carlo (50 samples; its 18 cells are solved locally)
         for args, folder in (([], "local"), (["--scheduler", address], "jitter")):
             p = subprocess.run([str(BIN / "polyplan"), "deform", str(FIG2), "--jobs", "1", *args,
                                 "--out", str(tmp_path / folder)], env=_env(),

@@ -246,6 +246,7 @@ def test_shared_face_tie_rule_in_python_and_c(tmp_path):
         "environment": {"boundary": [[0, 0], [2, 0], [2, 1], [0, 1]]},
         "objective": {"kind": "stabilize", "goal": [2, 1]},
         "gains": {"K_h": [1.0], "K_V": [0.02]},
+        "synthesis": {"design": "paper"},  # the goal a vertex: the two squares stay the cells
         "decomposition": {"method": "cells",
                           "cells": [[[0, 0], [1, 0], [1, 1], [0, 1]], [[1, 0], [2, 0], [2, 1], [1, 1]]]},
     })
@@ -403,7 +404,7 @@ def test_c_export_states_its_provenance(tmp_path):
     head = "\n".join(heads[0])
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     assert f"map:        fig2 (file {path}, sha256 {digest})" in head
-    assert "design:     margin, order 1, 7 cells" in head
+    assert "design:     margin, order 1, 18 cells" in head
     assert "gains:      K_h = [1.0], K_V = [0.02]" in head
     assert "certified:  yes" in head
     assert f"polyplan:   {polyplan.__version__} (casadi {ca.__version__})" in head
@@ -414,7 +415,7 @@ def test_c_export_states_its_provenance(tmp_path):
     bad = polyplan.synthesize(ROOT / "maps" / "infeasible" / "fig2-too-fast.yaml")
     head = "\n".join(_header(bad.export(tmp_path / "bad", format="c",
                                         allow_uncertified=True)[0]))
-    assert "certified:  NO: 7 of 7 cells fail, exported anyway" in head
+    assert "certified:  NO: 16 of 17 cells fail, exported anyway" in head
     assert "first: cell 0: CLF decrease fails" in head
 
 

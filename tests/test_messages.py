@@ -48,7 +48,7 @@ def assert_no_internal_words(line: str) -> None:
 def test_infeasible_cells_refinement_can_split_say_so(tmp_path):
     m = _map(tmp_path, "fig2-kv", **{"K_V: [0.02]": "K_V: [0.1]"})
     line = _error("synthesize", m, "--out", tmp_path / "o")
-    assert "7 of 7 cells are infeasible" in line and SPLITS in line, line
+    assert "17 of 18 cells are infeasible" in line and SPLITS in line, line
     assert_no_internal_words(line)
     # and it is true: the refine stage certifies every cell
     r = CliRunner().invoke(main, ["run", str(m), "--until", "refine", "--out",

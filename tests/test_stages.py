@@ -95,12 +95,13 @@ def _set(*keys, value):
 CHANGES = [
     ("simulation.random_starts", _set("simulation", "random_starts", value=3),
      {"simulate", "deform"}),
+    # (K_V and the input bound limit the goal region's radius: the decompose stage reads them)
     ("gains.K_V", _set("gains", "K_V", value=[0.025]),
-     {"synthesize", "refine", "simulate", "deform"}),
+     {"decompose", "synthesize", "refine", "simulate", "deform"}),
     ("synthesis.margin_fraction", _set("synthesis", "margin_fraction", value=0.4),
      {"synthesize", "refine", "deform"}),
     ("dynamics.input_bound", _set("dynamics", "input_bound", value=1.5),
-     {"synthesize", "refine", "simulate", "deform", "report"}),
+     {"decompose", "synthesize", "refine", "simulate", "deform", "report"}),
     ("figures.dpi", _set("figures", "dpi", value=100),
      {"decompose", "plan", "synthesize", "refine", "simulate", "deform"}),
     ("objective.goal", _set("objective", "goal", value=[80, 40]),
@@ -234,21 +235,21 @@ def test_a_new_stage_is_one_file_plus_one_line(tmp_path, with_example_stage):
     assert [(r.stage, r.status) for r in reports] == [
         ("decompose", "ran"), ("plan", "ran"), ("modes", "ran")]
     folder = tmp_path / "fig2" / "modes"
-    assert json.loads((folder / "modes.json").read_text()) == {"exit": 4, "goal": 3}
+    assert json.loads((folder / "modes.json").read_text()) == {"exit": 17, "goal": 1}
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["files"] == ["modes.json"] and manifest["counts"] == {"modes": 2}
     again = pipeline.run(cfg, out=tmp_path, stages=["modes"], ctx=ctx)
     assert [r.status for r in again] == ["skipped"] * 3
     # in memory
-    assert pipeline.compute(cfg, "modes")["modes"] == {"exit": 4, "goal": 3}
+    assert pipeline.compute(cfg, "modes")["modes"] == {"exit": 17, "goal": 1}
     # the CLI: a pipeline file naming it (its verdict: simulation.laps is 5 by default,
-    # more than the 3 goal cells), and `polyplan stages`
+    # more than the 1 goal cell), and `polyplan stages`
     pipe = tmp_path / "p.yaml"
     pipe.write_text("stages: [plan, modes]\n")
     r = CliRunner().invoke(main, ["run", str(FIG2), "--pipeline", str(pipe), "--out",
                                   str(tmp_path / "cli")])
     assert r.exit_code == 1 and "[modes] ran" in r.stdout, r.output
-    assert "error: fig2: only 3 goal cells" in r.stderr
+    assert "error: fig2: only 1 goal cells" in r.stderr
     r = CliRunner().invoke(main, ["stages"])
     assert "modes      count the plan's cells per mode (after plan)" in r.stdout
 

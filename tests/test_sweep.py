@@ -62,11 +62,11 @@ def test_local_sweep_writes_the_table_and_suggests_the_pareto_best(serial):
     assert [r["point"] for r in rows] == ["fig2-000", "fig2-001"]
     assert [r["gains.K_V"] for r in rows] == ["[0.01]", "[0.03]"]
     ok, fast = rows
-    # K_V 0.03 is too fast for two of fig2's cells as decomposed; the refine stage splits
-    # them, so the point certifies with more cells: faster, with less room for errors, and
-    # both points are on the front (robustness against arrival time)
+    # K_V 0.03 certifies too (the refine stage would split a cell too deep for it): faster,
+    # with less room for errors, and both points are on the front (robustness against
+    # arrival time)
     assert float(ok["certified_fraction"]) == 1 and float(fast["certified_fraction"]) == 1
-    assert int(ok["cells"]) == 7 and int(fast["cells"]) > 7
+    assert int(ok["cells"]) == 18 and int(fast["cells"]) >= 18
     assert float(ok["min_rho_design"]) > float(fast["min_rho_design"]) > 0
     assert float(ok["mean_arrival_time"]) > float(fast["mean_arrival_time"]) > 0
     assert float(ok["arrived"]) == 1 and float(ok["mean_path_length"]) > 0

@@ -76,6 +76,13 @@ class Decomposition:
     goal_point: tuple[float, float] | None = None
     goal_radius: float | None = None
 
+    def __repr__(self) -> str:
+        goal = ("" if self.goal_point is None and self.goal_vertex is None else
+                f", goal vertex {self.goal_vertex}" if self.goal_point is None else
+                f", goal region of radius {self.goal_radius:.4g} (cell {self.goal_cell})")
+        return (f"Decomposition({len(self.cells)} cells, {len(self.vertices)} vertices, "
+                f"method {self.method}{goal})")
+
     @property
     def goal(self) -> np.ndarray | None:
         """The stabilization goal: the goal vertex, or the goal region's point."""

@@ -11,7 +11,8 @@ interior, carved out of a decomposition.
 * **The neighbours.** The cells that come within :data:`REACH` ``r`` of ``G`` are taken out,
   and the region they covered, minus ``G``, is triangulated again (constrained Delaunay, on
   the decomposition's canonical grid) and merged into strictly convex cells (Hertel-Mehlhorn,
-  ``decompose.merge_convex``). No point is added: that region's outer boundary keeps every
+  ``decompose.merge_convex``), but for the triangle on each of ``G``'s faces, which stays
+  whole: its exit is that face (a cell reaching far from a short exit has little room). No point is added: that region's outer boundary keeps every
   vertex it had, so the cells outside it, which share those faces, stay conforming; ``G``'s
   faces are faces of the new cells, whole. Every other cell is unchanged.
 
@@ -148,8 +149,18 @@ def carve_goal_region(vertices: np.ndarray, cells, goal, radius: float | str,
     ccw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 0
     ids[~ccw] = ids[~ccw][:, [0, 2, 1]]
     new = [tuple(t) for t in ids.tolist()]
-    if merge:
-        new = merge_convex(V, new, tol)
+    if merge:  # the triangles on the region's faces stay whole: their exits are the faces
+        gset = set(gids)
+        on_g = [sum(v in gset for v in t) == 2 for t in new]
+        edges = set()
+        for t, touching in zip(new, on_g, strict=True):
+            if not touching:
+                edges.update((min(t[k], t[(k + 1) % 3]), max(t[k], t[(k + 1) % 3]))
+                             for k in range(3))
+        edges -= {e for t, touching in zip(new, on_g, strict=True) if touching
+                  for e in ((min(t[k], t[(k + 1) % 3]), max(t[k], t[(k + 1) % 3]))
+                            for k in range(3))}
+        new = merge_convex(V, new, tol, candidates=edges)
     out: list[tuple[int, ...]] = []
     for k, cell in enumerate(cells):
         if k == taken[0]:

@@ -110,6 +110,11 @@ class Controllers:
     #: the unicycle's model name, look-ahead and limits); None for the integrator chains
     dynamics: dict | None = None
 
+    def __repr__(self) -> str:
+        ok = sum(c.status == OPTIMAL for c in self.cells)
+        return (f"Controllers({self.map!r}: order {self.order}, {self.design} design, "
+                f"{len(self.cells)} cells, {ok} optimal)")
+
     @property
     def model(self) -> Model:
         """The robot model (:mod:`polyplan.models`): the named one, or the chain of ``order``."""
