@@ -214,6 +214,14 @@ def _finish(cert: Certificate, cell: CellSpec, strict_family: str,
     else:
         if np.any(cert.poles.real >= 0):
             cert.failures.append(f"the closed loop is not Hurwitz: poles {fmt_poles(cert.poles)}")
+        arrival = [m for m in cert.margins if m.family == "arrival"]
+        if arrival and (cert.rho > 0 or cert.delta > 0):  # a goal region (4e): room in it
+            m = min(arrival, key=lambda m: m.robust_margin(cert.rho, cert.delta))
+            r = m.robust_margin(cert.rho, cert.delta)
+            if -m.tol <= r <= m.tol:
+                cert.failures.append(
+                    f"the certified ball touches the goal region's face {m.index} (margin "
+                    f"{r:.3g}): no room at the design radii; use a margin_fraction below 1")
         if practical:  # the caller judges where the equilibrium is
             return cert
         g = cell.goal

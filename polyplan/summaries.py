@@ -57,9 +57,11 @@ def margin_line(ctrl) -> str:
         return "Design `margin`: no exit cells."
     return (f"Design `margin` (FORMULATION 4d): exit cells are robust to landmark measurement "
             f"errors of radius rho design, min {_f(st['min'])}, median {_f(st['median'])}, "
-            f"max {_f(st['max'])} (limited by cell {st['limiting_cell']}); goal cells keep the "
-            "nominal design (their equilibrium moves by at most the goal offset per error times "
-            "the error).")
+            f"max {_f(st['max'])} (limited by cell {st['limiting_cell']}); "
+            + ("the goal region (4e) is robust too, and its state settles in the certified "
+               "ball about the goal." if any(c.spec.is_region for c in ctrl.cells) else
+               "goal cells keep the nominal design (their equilibrium moves by at most the goal "
+               "offset per error times the error)."))
 
 
 def synthesis_summary(ctrl) -> str:
