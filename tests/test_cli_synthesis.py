@@ -82,7 +82,9 @@ def test_infeasible_map_exits_1_with_diagnostics_unless_allowed(tmp_path):
     assert "lower K_V" in err and "--allow-infeasible" in err
     # the artifacts that explain it are written
     data = json.loads((tmp_path / "fig2-too-fast" / "synthesize" / "controllers.json").read_text())
-    assert all(c["status"] == "infeasible" and c["violations"] for c in data["cells"])
+    # (every exit cell: the goal region's law, u = (1^T k) (g - x), needs no speed K_V V)
+    assert all(c["status"] == "infeasible" and c["violations"] for c in data["cells"]
+               if c["mode"] == "exit")
     # a second run (cached) fails the same way
     r = _run("synthesize", TOO_FAST, "--out", tmp_path)
     assert r.exit_code == 1 and "[synthesize] skipped" in r.stdout

@@ -320,7 +320,8 @@ def test_a_margin_design_cell_with_a_meaningless_radius_is_not_certified(rho):
     cells = list(ctrl.cells)
     cells[i] = dataclasses.replace(cells[i], rho_design=rho, delta_design=0.0)
     cert = check_controllers(dataclasses.replace(ctrl, cells=cells)).certificates[i]
-    assert not cert.certified and "no room for errors" in cert.failures[-1]
+    assert not cert.certified
+    assert any("rho_design" in f and "not finite numbers >= 0" in f for f in cert.failures)
 
 
 def test_margin_at_the_design_velocity_error():
