@@ -701,14 +701,15 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
     bad = set(getattr(variant, "invalid", {}))
     ok = set(variant.certified)
-    traj, goal_handles = [], []
+    traj, goal_handles, failed_handles = [], [], []
     for ax, d, s, name in ((axes[0], dec, sim, "original"),
                            (axes[1], deformed, variant.simulation, variant.label)):
         if d is dec:
             _map_axes(ax, env, lo, hi)
             colors = [_GOAL if p.mode == GOAL else _CELL for p in plan.cells]
-        else:  # the deformed holes are the gaps between the deformed cells
+        else:  # the deformed holes are the gaps between the deformed cells (grey)
             _frame(ax, lo, hi)
+            _deformed_holes(ax, d)
             colors = [_INVALID if c in bad else _NOT_CERTIFIED if c not in ok
                       else (_GOAL if p.mode == GOAL else _CELL)
                       for c, p in enumerate(plan.cells)]
@@ -716,17 +717,69 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
         if s is not None:
             traj = _trajectories(ax, s, ids=False) or traj
         goal_handles = _goal(ax, d) or goal_handles
+        if s is not None and d is not dec:
+            failed_handles = _failure_marks(ax, s, d)
         ax.set_title(name)
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="certified cell")]
     if any(p.mode == GOAL for p in plan.cells):
         handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="certified goal cell"))
     handles += [Patch(facecolor=_NOT_CERTIFIED, edgecolor=_EDGE, label="not certified"),
                 Patch(facecolor=_INVALID, edgecolor=_EDGE, label="invalid deformation"),
-                *_hole_handle(env), *traj, *goal_handles, *notes]
+                *_hole_handle(env), *traj, *failed_handles, *goal_handles, *notes]
     _legend(axes[1], handles)
     fig.suptitle(f"{title}: {len(ok):,} of {len(dec.cells):,} cells certified, "
                  f"{len(bad):,} invalid")
     return fig
+
+
+def _deformed_holes(ax, dec: Decomposition) -> None:
+    """The gaps between the deformed cells, filled in the hole grey (gid ``deformed-holes``),
+    and the deformed boundary (the outline of the cells' union)."""
+    import shapely
+
+    polys = [shapely.Polygon(dec.cell_vertices(c)).buffer(0) for c in range(len(dec.cells))]
+    union = shapely.unary_union([p for p in polys if not p.is_empty])
+    parts = getattr(union, "geoms", [union])
+    outer = [np.asarray(p.exterior.coords)[:-1] for p in parts if not p.is_empty]
+    inner = [np.asarray(r.coords)[:-1] for p in parts if not p.is_empty for r in p.interiors]
+    if inner:
+        patch = PathPatch(_rings(inner), facecolor=_HOLE, edgecolor=_HOLE, linewidth=0.5,
+                          zorder=3)
+        patch.set_gid("deformed-holes")
+        ax.add_artist(patch)
+    for ring in outer:
+        closed = np.vstack([ring, ring[:1]])
+        ax.plot(closed[:, 0], closed[:, 1], color="black", lw=1.8, zorder=4)
+
+
+def _failure_marks(ax, sim, dec: Decomposition) -> list:
+    """Each failed trajectory's last point as a large black-edged cross drawn above the goal
+    star (gid ``failure-marks``), with its id on a leader line pushed away from the goal."""
+    from .summaries import failed_trajectories
+
+    rows = failed_trajectories(sim)
+    if not rows:
+        return []
+    pts = np.array([f["point"] for f in rows], dtype=float)
+    marks = ax.scatter(pts[:, 0], pts[:, 1], marker="X", s=110, color="red", edgecolors="black",
+                       linewidths=1.0, zorder=11)
+    marks.set_gid("failure-marks")
+    g = None if dec.goal is None else np.asarray(dec.goal, dtype=float)
+    if len(rows) <= TRAJ_LABEL_LIMIT:
+        for k, (f, p) in enumerate(zip(rows, pts, strict=True)):
+            away = p - g if g is not None else np.array([1.0, 1.0])
+            n = float(np.hypot(*away))
+            ang = np.arctan2(away[1], away[0]) if n > 0 else 0.0
+            ang += 0.5 * (k - 0.5 * (len(rows) - 1))  # fan out failures that share a point
+            off = 32.0 * np.array([np.cos(ang), np.sin(ang)])
+            ax.annotate(f"#{f['index']}", p, xytext=tuple(off), textcoords="offset points",
+                        fontsize=7, color="darkred", ha="center", va="center", zorder=12,
+                        annotation_clip=True,
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "darkred",
+                              "lw": 0.5, "alpha": 0.9},
+                        arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.6})
+    return [Line2D([], [], marker="X", ms=9, color="red", mec="black", ls="none",
+                   label=f"failed trajectory ({len(rows)}): where it stopped, #id")]
 
 
 def value_map_figure(env: Environment, dec: Decomposition, values, label: str,

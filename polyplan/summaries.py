@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import TYPE_CHECKING
 
 from .poles import fmt_poles
@@ -283,6 +284,60 @@ def _body_table(sim) -> list[str]:
     return lines
 
 
+#: Failed trajectories listed per deformation (the rest are in deform.json).
+FAILED_LIMIT = 30
+
+_FACE = re.compile(r"(barrier face|row) (\d+)")
+
+
+def failed_trajectories(sim) -> list[dict]:
+    """Where and why each failed trajectory of ``sim`` stopped: its index, start, the cell
+    and face (or velocity row) of its last segment, the time and the reason, read from its
+    segments and message (``deform.json`` holds the same message)."""
+    out = []
+    for i, r in enumerate(getattr(sim, "runs", None) or []):
+        tr = r.trajectory
+        if tr.ok or not getattr(tr, "certified_start", True):
+            continue
+        segs = getattr(tr, "segments", None) or []
+        last = segs[-1] if segs else None
+        end = last.end if last is not None else None
+        m = _FACE.search(tr.message or "")
+        if end == "barrier":
+            where = (f"face {m.group(2)}" if m and m.group(1) == "barrier face"
+                     else "the face it entered by (chattering)")
+            why = "crosses a barrier face"
+        elif end == "velocity":
+            where = f"velocity row {m.group(2)}" if m else "velocity set"
+            why = "leaves the velocity set"
+        elif end == "time":
+            where, why = "—", "no arrival by the time limit"
+        else:
+            where, why = "—", (tr.message or tr.status).split(": ", 1)[-1]
+        point = last.z1[:2] if last is not None else r.z[-1, :2]
+        out.append({"index": i, "start": list(tr.start[:2]),
+                    "cell": None if last is None else int(last.cell), "where": where,
+                    "time": float(tr.time), "point": [float(point[0]), float(point[1])],
+                    "why": why})
+    return out
+
+
+def _failed_lines(label: str, sim) -> list[str]:
+    rows = failed_trajectories(sim)
+    if not rows:
+        return []
+    lines = ["", f"### {label}: {len(rows)} failed trajectories", "",
+             "| # | start | cell | face | time | at | why |", "|---:|---|---:|---|---:|---|---|"]
+    for f in rows[:FAILED_LIMIT]:
+        s, p = f["start"], f["point"]
+        lines.append(f"| {f['index']} | ({s[0]:.4g}, {s[1]:.4g}) | "
+                     f"{'—' if f['cell'] is None else f['cell']} | {f['where']} | "
+                     f"{_f(f['time'], 4)} | ({p[0]:.4g}, {p[1]:.4g}) | {f['why']} |")
+    if len(rows) > FAILED_LIMIT:
+        lines.append(f"| … | | | | | | {len(rows) - FAILED_LIMIT} more in deform.json |")
+    return lines
+
+
 def deform_summary(rep) -> str:
     lines = [f"# Deformations: {rep.map}", ""]
     if not rep.results:
@@ -328,6 +383,13 @@ def deform_summary(rep) -> str:
              for f in v.failures[:3]]
     if fails:
         lines += ["", "## Where it stops working", ""] + [f"* {lab}: {f}" for _, lab, f in fails]
+    sims = [(v.label, v.simulation) for d in rep.results if d.kind != "jitter"
+            for v in d.variants if v.simulation is not None]
+    failed = [ln for lab, sim in sims for ln in _failed_lines(lab, sim)]
+    if failed:
+        lines += ["", "## Failed trajectories", "",
+                  "Where each trajectory on a deformed map stopped: the cell and face it "
+                  "crossed (or the velocity row it left), the time and the point.", *failed]
     return "\n".join(lines) + "\n"
 
 

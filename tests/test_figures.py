@@ -376,3 +376,102 @@ def test_bad_figures_section_is_exit_2_with_the_yaml_path(tmp_path, figures, whe
     assert len(lines) == 1
     assert lines[0].startswith(f"error: {m}: {where}: ") and what in lines[0], lines[0]
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------- issue 26: figures
+
+
+def _failing_sim(dec, goal_cell: int, n: int = 3):
+    """``n`` trajectories that all stop on barrier face 0 of ``goal_cell``, at the goal (the
+    star's spot): a stand-in for a deformed map's simulation."""
+    g = np.asarray(dec.goal, dtype=float)
+    runs = []
+    for i in range(n):
+        s = plots.centroids(dec)[i]
+        t = np.linspace(0.0, 2.0 + i, 30)
+        z = s + np.outer(np.linspace(0, 1, 30), g - s)
+        seg = SimpleNamespace(cell=goal_cell, end="barrier", z1=g.copy())
+        runs.append(SimpleNamespace(t=t, z=z, trajectory=SimpleNamespace(
+            start=list(s), ok=False, certified_start=True, segments=[seg], time=2.0 + i,
+            status="failed", message=f"start ({s[0]:.4g}, {s[1]:.4g}): in cell {goal_cell} "
+                                     f"the trajectory crosses barrier face 0 at t = {2.0 + i}")))
+    ok = SimpleNamespace(t=np.linspace(0, 1, 5), z=np.tile(g, (5, 1)), trajectory=SimpleNamespace(
+        start=list(g), ok=True, certified_start=True, segments=[], time=1.0, status="arrived",
+        message=""))
+    return SimpleNamespace(runs=[ok, *runs], order=1, map="fake", dynamics=None,
+                           failed=runs and [r for r in runs])
+
+
+def test_failed_trajectories_are_listed_with_start_cell_face_and_time(fig2):
+    import dataclasses
+
+    from polyplan import summaries
+
+    cfg, v = fig2
+    dec = v["decompose"]
+    sim = _failing_sim(dec, dec.goal_cell)
+    rows = summaries.failed_trajectories(sim)
+    assert [f["index"] for f in rows] == [1, 2, 3]
+    assert all(f["cell"] == dec.goal_cell and f["where"] == "face 0" for f in rows)
+    assert [f["time"] for f in rows] == [2.0, 3.0, 4.0]
+    rep = v["deform"]
+    d = next(d for d in rep.results if d.kind != "jitter")
+    bad = dataclasses.replace(d.variants[-1], simulation=sim)
+    rep2 = dataclasses.replace(rep, results=[dataclasses.replace(d, variants=[bad])])
+    text = summaries.deform_summary(rep2)
+    assert "## Failed trajectories" in text and f"{bad.label}: 3 failed trajectories" in text
+    s = sim.runs[1].trajectory.start
+    assert f"| 1 | ({s[0]:.4g}, {s[1]:.4g}) | {dec.goal_cell} | face 0 | 2 |" in text
+    # report.md embeds the deform summary
+    from polyplan.report import report_md
+
+    md = report_md(cfg, dec, v["plan"], v["synthesize"], v["check"], v["simulate"], "", rep2,
+                   v["refine"])
+    assert f"{bad.label}: 3 failed trajectories" in md and "| 1 | (" in md
+    # the real fig2 run has no failure: no section
+    assert "Failed trajectories" not in summaries.deform_summary(rep)
+
+
+def test_deformation_figure_marks_failures_above_the_goal_star(fig2):
+    cfg, v = fig2
+    dec = v["decompose"]
+    variant = _fake_variant(dec)
+    variant.simulation = _failing_sim(dec, dec.goal_cell)
+    fig = plots.deformation_figure(cfg.environment, dec, v["plan"], v["simulate"], variant, "t")
+    ax = fig.axes[1]
+    (marks,) = [c for c in ax.collections if c.get_gid() == "failure-marks"]
+    assert len(marks.get_offsets()) == 3
+    star = max(ln.get_zorder() for ln in ax.lines if ln.get_marker() == "*")
+    assert marks.get_zorder() > star
+    ids = {t.get_text() for t in ax.texts}
+    assert {"#1", "#2", "#3"} <= ids
+    # the ids sit off the star: their boxes do not overlap the star's marker box
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    r = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(r)
+    g = ax.transData.transform(np.asarray(dec.goal, dtype=float))
+    for t in ax.texts:
+        if t.get_text().startswith("#"):
+            bb = Text.get_window_extent(t, r)  # the id, not its leader line
+            assert not (bb.x0 - 8 < g[0] < bb.x1 + 8 and bb.y0 - 8 < g[1] < bb.y1 + 8)
+    assert any(s.startswith("failed trajectory (3)") for s in _legend_labels(fig))
+    plots.to_png(fig)
+
+
+def test_deformed_panel_draws_holes_grey_as_its_legend_says():
+    env, dec, plan = _pillar_hall(2)
+    variant = SimpleNamespace(vertices=dec.vertices * 1.02, certified=list(range(len(dec.cells))),
+                              invalid={}, simulation=None, label="scaled")
+    fig = plots.deformation_figure(env, dec, plan, None, variant, "t")
+    ax = fig.axes[1]
+    (holes,) = [p for p in ax.patches if p.get_gid() == "deformed-holes"]
+    from matplotlib.colors import to_hex
+
+    assert to_hex(holes.get_facecolor()) == plots._HOLE
+    legend = [p for p in fig.axes[1].get_legend().legend_handles if p.get_label() == "hole"]
+    assert to_hex(legend[0].get_facecolor()) == plots._HOLE
+    # one hole per pillar, each about the pillar's (scaled) area
+    path = holes.get_path()
+    assert sum(1 for c in path.codes if c == path.MOVETO) == len(env.holes)
