@@ -296,23 +296,145 @@ def _edge_width(n: int) -> float:
     return 0.7 if n <= 500 else 0.35 if n <= 3000 else 0.15
 
 
-def _labels(ax, dec: Decomposition, limit: int) -> list:
+#: The goal star's marker size (points) and the room kept free around it for labels.
+GOAL_MS = 16
+#: Cells whose id does not fit are listed in the legend note up to this many.
+SKIPPED_LIST_LIMIT = 20
+
+
+def _text_size(text: str, size: float) -> tuple[float, float]:
+    """Width and height (points) of ``text`` at font ``size`` (the default font)."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import TextToPath
+
+    w, h, _ = TextToPath().get_text_width_height_descent(text, FontProperties(size=size),
+                                                         ismath=False)
+    return w, h
+
+
+def _candidates(poly, k: int = 81) -> np.ndarray:
+    """Label positions in a cell, best first: its pole of inaccessibility (shapely's
+    ``polylabel``), then points of a grid over the cell by their distance to its boundary."""
+    import shapely
+    from shapely.ops import polylabel
+
+    x0, y0, x1, y1 = poly.bounds
+    size = max(x1 - x0, y1 - y0)
+    try:
+        pole = polylabel(poly, tolerance=max(size * 1e-3, 1e-12))
+        first = [(pole.x, pole.y)]
+    except Exception:  # noqa: BLE001 - a degenerate cell: the grid below
+        first = []
+    n = 9
+    gx, gy = np.meshgrid(np.linspace(x0, x1, n + 2)[1:-1], np.linspace(y0, y1, n + 2)[1:-1])
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = shapely.points(grid)
+    inside = shapely.contains(poly, pts)
+    grid, pts = grid[inside], pts[inside]
+    depth = shapely.distance(poly.exterior, pts)
+    grid = grid[np.argsort(-depth)][:k]
+    return np.vstack([np.array(first).reshape(-1, 2), grid])
+
+
+def _overlaps(box: np.ndarray, boxes: np.ndarray) -> bool:
+    """Whether ``box`` (x0, y0, x1, y1) meets any of ``boxes`` (k, 4)."""
+    if not len(boxes):
+        return False
+    return bool(np.any((box[0] < boxes[:, 2]) & (boxes[:, 0] < box[2])
+                       & (box[1] < boxes[:, 3]) & (boxes[:, 1] < box[3])))
+
+
+def _contrast(rgba) -> str:
+    """Black or white, whichever reads better on the colour ``rgba`` (WCAG luminance)."""
+    from matplotlib.colors import to_rgba
+
+    r, g, b, _ = to_rgba(rgba)
+    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in (r, g, b)]
+    lum = 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    return "black" if (lum + 0.05) / 0.05 >= 1.05 / (lum + 0.05) else "white"
+
+
+def _labels(ax, dec: Decomposition, limit: int, colors=None, avoid=()) -> list:
     """Cell ids on the cells up to ``limit`` cells; beyond it, a legend note that says
-    they are omitted (``cells.json`` has them)."""
+    they are omitted (``cells.json`` has them).
+
+    Each id goes where its box fits inside its cell without touching the goal star, the
+    points ``avoid`` (data coordinates, each kept free like the star) or an id placed
+    before: the cell's pole of inaccessibility first, then other points deep in the cell,
+    at the normal font size and then a smaller one. Cells where none fits are listed in a
+    legend note. ``colors``: each cell's fill colour (the id is black or white on it). Call
+    it once the axes' size is final (after any colorbar): it measures in points."""
+    import shapely
+
     n = len(dec.cells)
     if n > limit:
         return [_note(f"cell ids omitted ({n:,} cells > {limit})")]
-    size = 8 if n <= 60 else 5
-    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-    for c, p in enumerate(centroids(dec)):
-        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
-            continue  # a text far outside the axes would blow up the rendering
-        ax.text(p[0], p[1], str(c), ha="center", va="center", fontsize=size, zorder=6,
-                clip_on=True)
-    return []
+    sizes = (8, 6.5, 5) if n <= 60 else (5, 4)
+    fig = ax.figure
+    ax.apply_aspect()
+    to_pt = 72.0 / fig.dpi
+    T = ax.transData
+
+    def pts(xy):  # data -> points
+        return T.transform(np.atleast_2d(xy)) * to_pt
+
+    ax_box = ax.get_window_extent().get_points().ravel() * to_pt
+    keep = [np.asarray(p, dtype=float) for p in avoid]
+    if dec.goal is not None:
+        keep.append(np.asarray(dec.goal, dtype=float))
+    r = 0.5 * GOAL_MS + 1.0
+    taken = [np.r_[q - r, q + r] for q in pts(np.array(keep))] if keep else []
+    for t in ax.texts:  # e.g. hole names: centred texts already on the axes
+        w, h = _text_size(t.get_text(), t.get_fontsize())
+        q = pts(t.get_position())[0]
+        taken.append(np.r_[q[0] - 0.5 * w, q[1] - 0.5 * h, q[0] + 0.5 * w, q[1] + 0.5 * h])
+    placed = np.array(taken).reshape(-1, 4)
+    polys = [shapely.Polygon(dec.cell_vertices(c)) for c in range(n)]
+    area = _geometry(dec)[1]
+    skipped = []
+    for c in np.argsort(-area, kind="stable"):  # big cells first: small ones take what is left
+        poly = polys[c]
+        if not poly.is_valid:
+            poly = poly.buffer(0)
+        if poly.is_empty:
+            skipped.append(int(c))
+            continue
+        cand = _candidates(poly)
+        cand_pt = pts(cand)
+        outline = shapely.Polygon(pts(np.asarray(poly.exterior.coords)))
+        done = False
+        for size in sizes:
+            w, h = _text_size(str(c), size)
+            hw, hh = 0.5 * w + 0.5, 0.5 * h + 0.5
+            for xy, q in zip(cand, cand_pt, strict=True):
+                box = np.r_[q[0] - hw, q[1] - hh, q[0] + hw, q[1] + hh]
+                if (box[0] < ax_box[0] or box[2] > ax_box[2] or box[1] < ax_box[1]
+                        or box[3] > ax_box[3]):
+                    continue
+                if not outline.contains(shapely.box(*box)) or _overlaps(box, placed):
+                    continue
+                placed = np.vstack([placed, box])
+                color = "black" if colors is None else _contrast(colors[c])
+                t = ax.text(xy[0], xy[1], str(c), ha="center", va="center", fontsize=size,
+                            zorder=6, clip_on=True, color=color)
+                t.set_gid("cell-label")
+                done = True
+                break
+            if done:
+                break
+        if not done:
+            skipped.append(int(c))
+    if not skipped:
+        return []
+    skipped.sort()
+    shown = ", ".join(map(str, skipped[:SKIPPED_LIST_LIMIT]))
+    more = f" and {len(skipped) - SKIPPED_LIST_LIMIT} more" if len(skipped) > SKIPPED_LIST_LIMIT else ""
+    return [_note(f"no room for the id of cell{'s' if len(skipped) > 1 else ''} "
+                  f"{shown}{more}")]
 
 
-def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
+def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT, labels: bool = True,
+           avoid=()) -> list:
     """The cells, one compound patch per fill colour (``colors``: one colour, or one per
     cell), and their ids (:func:`_labels`). Returns the legend notes."""
     n = len(dec.cells)
@@ -323,7 +445,7 @@ def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
     for col, ids in groups.items():
         ax.add_artist(PathPatch(_cell_rings(dec, ids), facecolor=col, edgecolor=_EDGE,
                                linewidth=_edge_width(n), zorder=1))
-    return _labels(ax, dec, limit)
+    return _labels(ax, dec, limit, per_cell, avoid) if labels else []
 
 
 def _goal(ax, dec: Decomposition, ball: float | None = None) -> list:
@@ -345,7 +467,7 @@ def _goal(ax, dec: Decomposition, ball: float | None = None) -> list:
                                    zorder=7))
             out.append(Line2D([], [], color="#d62728", linewidth=1.0, linestyle="--",
                               label=f"certified arrival box (radius {ball:.3g})"))
-    ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, ls="none")
+    ax.plot(*g, marker="*", ms=GOAL_MS, color="#d62728", mec="black", zorder=8, ls="none")
     return out + [Line2D([], [], marker="*", ms=12, color="#d62728", mec="black", ls="none",
                          label="goal")]
 
@@ -635,7 +757,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     points, coloured by the magnitude (colorbar)."""
     model = getattr(ctrl, "model", None) or model_for(ctrl.order)  # (tests: stand-ins)
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
-    notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
+    _cells(ax, dec, _CELL, labels=False)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
     M = np.stack([loop.M for loop in loops])[cells]
     c = np.stack([loop.c for loop in loops])[cells]
@@ -648,6 +770,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
                   angles="xy", scale_units="xy", scale=1.0 / (0.8 * step), width=0.002,
                   zorder=6)
     _colorbar(fig, ax, q, f"|u| ({model.input_unit})")
+    notes = _labels(ax, dec, SMALL_LABEL_LIMIT, [_CELL] * len(dec.cells))
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
                Line2D([], [], color=colormaps["viridis"](0.6), marker=">", ms=6, lw=1.0,
                       label="direction of u\n(unit length; colour: |u|)"), *_hole_handle(env),
@@ -713,7 +836,10 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
             colors = [_INVALID if c in bad else _NOT_CERTIFIED if c not in ok
                       else (_GOAL if p.mode == GOAL else _CELL)
                       for c, p in enumerate(plan.cells)]
-        notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT)
+        from .summaries import failed_trajectories
+
+        stops = [] if s is None or d is dec else [f["point"] for f in failed_trajectories(s)]
+        notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT, avoid=stops)
         if s is not None:
             traj = _trajectories(ax, s, ids=False) or traj
         goal_handles = _goal(ax, d) or goal_handles
@@ -796,11 +922,12 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
                           array=np.ma.masked_invalid(vals), cmap=cmap, edgecolors=_EDGE,
                           linewidths=_edge_width(len(dec.cells)), zorder=1)
     ax.add_collection(coll)
-    notes = _labels(ax, dec, LABEL_LIMIT)
     # the limits are set here: autoscaling a wholly masked array converts a masked element
     # to NaN, and numpy warns about it
     coll.set_clim(*_limits(vals[finite]))
     _colorbar(fig, ax, coll, label)
+    fills = [cmap(coll.norm(v)) if np.isfinite(v) else _NO_VALUE for v in vals]
+    notes = _labels(ax, dec, LABEL_LIMIT, fills)
     handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
     if not finite.all():
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,

@@ -110,6 +110,23 @@ def _legend_labels(fig) -> list[str]:
             for t in ax.get_legend().get_texts()]
 
 
+def _unlabelled(fig, more_ok: bool = False) -> set[int]:
+    """The cells the legend note lists as too small for their id (with ``more_ok``, also
+    how many more it counts, as negative numbers)."""
+    import re
+
+    out = set()
+    for s in _legend_labels(fig):
+        if s.startswith("no room for the id of cell"):
+            m = re.search(r" and (\d+) more$", s)
+            assert more_ok or m is None, s
+            if m:
+                s = s[:m.start()]
+                out |= {-k for k in range(1, int(m.group(1)) + 1)}
+            out |= {int(x) for x in re.findall(r"\d+", s)}
+    return out
+
+
 def _arrows(fig) -> int:
     """Vector-field arrows (a quiver) and exit arrows (one compound patch of heads)."""
     return (sum(len(c.U) for ax in fig.axes for c in ax.collections if isinstance(c, Quiver))
@@ -274,7 +291,7 @@ def test_huge_coordinates_render(offset, unit):
     # the ids sit inside their cells
     fig = plots.cells_figure(env, dec, "m")
     texts = [t for t in fig.axes[0].texts if t.get_text().isdigit()]
-    assert len(texts) == len(dec.cells)
+    assert {int(t.get_text()) for t in texts} | _unlabelled(fig) == set(range(len(dec.cells)))
     lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
     for t in texts:
         x, y = t.get_position()
@@ -475,3 +492,83 @@ def test_deformed_panel_draws_holes_grey_as_its_legend_says():
     # one hole per pillar, each about the pillar's (scaled) area
     path = holes.get_path()
     assert sum(1 for c in path.codes if c == path.MOVETO) == len(env.holes)
+
+
+def _label_boxes(fig):
+    """Per axes: the cell ids' text boxes (display pixels, drawn), the goal star's box and the
+    other texts' boxes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    r = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(r)
+    out = []
+    for ax in fig.axes:
+        labels = [t for t in ax.texts if t.get_gid() == "cell-label"]
+        if not labels:
+            continue
+        half = 0.5 * plots.GOAL_MS * fig.dpi / 72.0
+        stars = [ax.transData.transform(np.column_stack(ln.get_data()))[0] for ln in ax.lines
+                 if ln.get_marker() == "*"]
+        others = [t.get_window_extent(r) for t in ax.texts if t.get_gid() != "cell-label"]
+        out.append((ax, labels, [t.get_window_extent(r) for t in labels],
+                    [(s[0] - half, s[1] - half, s[0] + half, s[1] + half) for s in stars], others))
+    return out
+
+
+def _meet(a, b) -> bool:
+    ax0, ay0, ax1, ay1 = a if isinstance(a, tuple) else (a.x0, a.y0, a.x1, a.y1)
+    bx0, by0, bx1, by1 = b if isinstance(b, tuple) else (b.x0, b.y0, b.x1, b.y1)
+    tol = 0.5  # pixels
+    return ax0 < bx1 - tol and bx0 < ax1 - tol and ay0 < by1 - tol and by0 < ay1 - tol
+
+
+def _assert_labels_apart(fig, dec, what):
+    import shapely
+
+    found = _label_boxes(fig)
+    assert found, what
+    for ax, labels, boxes, stars, others in found:
+        for i, a in enumerate(boxes):
+            for b in boxes[i + 1:]:
+                assert not _meet(a, b), (what, labels[i].get_text())
+            for s in stars:
+                assert not _meet(a, s), (what, "goal star", labels[i].get_text())
+            for o in others:
+                assert not _meet(a, o), (what, "text", labels[i].get_text())
+        for t in labels:  # each id inside its own cell
+            assert shapely.Polygon(dec.cell_vertices(int(t.get_text()))).contains(
+                shapely.Point(t.get_position())), (what, t.get_text())
+        ids = {int(t.get_text()) for t in labels}
+        rest = _unlabelled(fig, more_ok=True)
+        assert not ids & rest and len(ids) + len(rest) == len(dec.cells), what
+        assert len(ids) >= 0.7 * len(dec.cells), what  # most cells get their id (office: door slivers)
+
+
+def _goal_loops(dec):
+    g = np.asarray(dec.goal, dtype=float)
+    return [SimpleNamespace(M=-np.eye(2), c=g.copy()) for _ in dec.cells]
+
+
+@pytest.mark.parametrize("which", ["fig2", "office", "hall"])
+def test_cell_ids_do_not_overlap_each_other_the_goal_or_hole_names(which):
+    if which == "hall":
+        env, dec, plan = _pillar_hall(7)  # ~150 cells: labelled, at the smaller font size
+        assert 100 < len(dec.cells) <= plots.LABEL_LIMIT
+    else:
+        cfg = load_map(ROOT / "maps" / f"{which}.yaml")
+        v = pipeline.compute(cfg, "plan")
+        env, dec, plan = cfg.environment, v["decompose"], v["plan"]
+    n = len(dec.cells)
+    ref = SimpleNamespace(decomposition=dec, cells_before=n, rounds=1,
+                          how=["cut" if c % 3 == 0 else "kept" for c in range(n)])
+    figs = {"cells": plots.cells_figure(env, dec, "m"),
+            "refine/cells": plots.refinement_figure(env, dec, ref, "m"),
+            "plan": plots.plan_figure(env, dec, plan, "m"),
+            "rho_design": plots.value_map_figure(env, dec, np.linspace(0, 1, n), "rho", "m")}
+    if n <= plots.SMALL_LABEL_LIMIT:
+        figs["vector_field"] = plots.vector_field_figure(
+            env, dec, SimpleNamespace(order=1, map="m"), _goal_loops(dec))
+    for what, fig in figs.items():
+        _assert_labels_apart(fig, dec, f"{which} {what}")
+    if which == "fig2":  # every cell of fig2 gets its id
+        assert not _unlabelled(figs["cells"])
