@@ -909,9 +909,11 @@ def _failure_marks(ax, sim, dec: Decomposition) -> list:
 
 
 def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
-                     name: str) -> Figure:
+                     name: str, goal_cells=None) -> Figure:
     """Cells coloured by one value per cell (e.g. ``rho_design``), with a colorbar labelled
-    ``label``; NaN (no value) is grey."""
+    ``label``; NaN (no value) is grey. The goal cells (``goal_cells``; default: the goal
+    region) are hatched (gid ``goal-cells``) and the legend gives their values; ids are black
+    or white, whichever reads on their cell's colour."""
     vals = np.asarray(values, dtype=float).ravel()
     if len(vals) != len(dec.cells):
         raise ValueError(f"{len(vals)} values for {len(dec.cells)} cells")
@@ -928,7 +930,25 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
     _colorbar(fig, ax, coll, label)
     fills = [cmap(coll.norm(v)) if np.isfinite(v) else _NO_VALUE for v in vals]
     notes = _labels(ax, dec, LABEL_LIMIT, fills)
+    if goal_cells is None:
+        goal_cells = [] if dec.goal_cell is None else [dec.goal_cell]
+    goal_cells = sorted(int(c) for c in goal_cells)
     handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
+    if goal_cells:
+        hatch = PathPatch(_cell_rings(dec, goal_cells), facecolor="none", edgecolor="#d62728",
+                          hatch="//", linewidth=0.0, zorder=1.5)
+        hatch.set_gid("goal-cells")
+        ax.add_artist(hatch)
+        gv = vals[goal_cells]
+        what = label.split(" ", 1)[0]
+        shown = ("no value" if not np.isfinite(gv).any() else
+                 f"{what} {np.nanmin(gv):.3g}" if np.nanmin(gv) == np.nanmax(gv) else
+                 f"{what} {np.nanmin(gv):.3g} to {np.nanmax(gv):.3g}")
+        kind = ("goal region" if goal_cells == [dec.goal_cell] else
+                "goal cell" if len(goal_cells) == 1 else f"{len(goal_cells)} goal cells")
+        handles.insert(0, Patch(facecolor="none", edgecolor="#d62728", hatch="//",
+                                label=f"{kind}: {shown}"
+                                + (" (0 by design)" if np.nanmax(gv) == 0 else "")))
     if not finite.all():
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
                                 label=f"no value ({int((~finite).sum()):,} cells)"))

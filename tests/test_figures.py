@@ -572,3 +572,39 @@ def test_cell_ids_do_not_overlap_each_other_the_goal_or_hole_names(which):
         _assert_labels_apart(fig, dec, f"{which} {what}")
     if which == "fig2":  # every cell of fig2 gets its id
         assert not _unlabelled(figs["cells"])
+
+
+def _luminance(rgba) -> float:
+    from matplotlib.colors import to_rgba
+
+    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in to_rgba(rgba)[:3]]
+    return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+
+
+def test_rho_design_ids_contrast_with_their_cell_and_the_goal_region_is_marked(fig2):
+    from polyplan.vocab import GOAL, OPTIMAL
+
+    cfg, v = fig2
+    dec, ctrl = v["decompose"], v["synthesize"]
+    vals = np.array([c.rho_design if c.status == OPTIMAL else np.nan for c in ctrl.cells])
+    goals = [c.spec.id for c in ctrl.cells if c.spec.mode == GOAL]
+    assert goals == [dec.goal_cell] and vals[dec.goal_cell] > 0  # fig2: a goal region
+    fig = plots.value_map_figure(cfg.environment, dec, vals, "rho_design (x)", "m", goals)
+    ax = fig.axes[0]
+    (coll,) = [c for c in ax.collections if c.get_array() is not None]
+    fills = coll.to_rgba(np.asarray(vals))
+    labels = [t for t in ax.texts if t.get_gid() == "cell-label"]
+    assert len(labels) == len(dec.cells)
+    colours = set()
+    for t in labels:
+        a, b = _luminance(t.get_color()), _luminance(fills[int(t.get_text())])
+        assert (max(a, b) + 0.05) / (min(a, b) + 0.05) >= 4.5, t.get_text()  # WCAG AA
+        colours.add(t.get_color())
+    assert colours == {"black", "white"}  # fig2 has dark and light cells
+    (hatch,) = [p for p in ax.patches if p.get_gid() == "goal-cells"]
+    assert hatch.get_hatch() == "//"
+    assert f"goal region: rho_design {vals[dec.goal_cell]:.3g}" in _legend_labels(fig)
+    # goal cells at 0 by design (no goal region) say so
+    plain = plots.value_map_figure(cfg.environment, dec, np.where(np.arange(len(vals)) == 3, 0.0,
+                                                                   vals), "rho (x)", "m", [3])
+    assert "goal cell: rho 0 (0 by design)" in _legend_labels(plain)

@@ -17,7 +17,7 @@ from ..pipeline.stage import (
     summaries,
     wording,
 )
-from ..vocab import MARGIN, OPTIMAL
+from ..vocab import GOAL, MARGIN, OPTIMAL
 
 if TYPE_CHECKING:
     from ..config import DynamicsSpec, FiguresSpec, GainsSpec, MapConfig, SynthesisSpec
@@ -64,7 +64,7 @@ def radius_figure(s, dec, ctrl: Controllers) -> dict[str, bytes]:
     """With certified sets (the handoff design): the speed certified in every direction
     (``start_speed``, 5b). Else, for a model with radii (first order): the map coloured by
     each cell's design radius (margin design) or its largest radius (paper design),
-    FORMULATION 4d; goal cells have 0. ``s``: settings with ``name``, ``environment`` and
+    FORMULATION 4d; goal cells (0 by design; a goal region has its own radius) are hatched. ``s``: settings with ``name``, ``environment`` and
     ``figures``."""
     if any(c.entry_set is not None for c in ctrl.cells):
         return figure(s, "start_speed", lambda: plots.start_speed_figure(
@@ -78,8 +78,9 @@ def radius_figure(s, dec, ctrl: Controllers) -> dict[str, bytes]:
                      (c.rho_design if margin else (c.rho_max or 0.0)) for c in ctrl.cells])
     label = ("rho_design (landmark error tolerated, map units)" if margin
              else "rho* (largest landmark error any gains could tolerate, map units)")
+    goals = [c.spec.id for c in ctrl.cells if c.spec.mode == GOAL]
     return figure(s, "rho_design", lambda: plots.value_map_figure(
-        s.environment, dec, vals, label, s.name))
+        s.environment, dec, vals, label, s.name, goals))
 
 
 def files(s: Settings, ctrl: Controllers, up: dict[str, Any]) -> dict[str, bytes]:
