@@ -781,9 +781,41 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     return fig
 
 
-def states_figure(sim) -> Figure:
+def _speed_and_input(sim, model, loops) -> tuple[list, list] | None:
+    """Per run: the speed |v| and max_i |u_i| at its samples, from each sample's cell's
+    closed loop (the nominal loop: under simulated errors the drawn loop differs a little);
+    without ``loops``: the speed alone, from the samples (|u| is None)."""
+    speeds, inputs = [], []
+    if loops:
+        Ms = np.stack([lp.M for lp in loops])
+        cs = np.stack([lp.c for lp in loops])
+    for r in sim.runs:
+        z = np.asarray(r.z, dtype=float)
+        cell = getattr(r, "cell", None)
+        if loops and cell is not None and z.shape[1] == Ms.shape[1]:
+            cell = np.asarray(cell, dtype=int)
+            zdot = np.einsum("nij,nj->ni", Ms[cell], z) + cs[cell]
+            v = model.velocity_of(z.T, zdot.T).T
+            inputs.append(np.abs(zdot[:, model.input_rows]).max(axis=1))
+        elif z.shape[1] >= 4:  # (stand-ins) second order: the velocity is in the state
+            v = z[:, 2:4]
+            inputs.append(None)
+        else:
+            t = np.asarray(r.t, dtype=float)  # forward differences (samples may repeat a time)
+            dt = np.diff(t)[:, None]
+            d = np.divide(np.diff(z[:, :2], axis=0), dt, out=np.full((len(dt), 2), np.nan),
+                          where=dt > 0)
+            v = np.vstack([d, d[-1:]]) if len(d) else np.zeros((len(t), 2))
+            inputs.append(None)
+        speeds.append(np.hypot(v[:, 0], v[:, 1]))
+    return speeds, inputs
+
+
+def states_figure(sim, loops=None) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
-    in the trajectories figure."""
+    in the trajectories figure, a legend of trajectory ids (up to :data:`TRAJ_LABEL_LIMIT`),
+    then the speed |v| and, with the closed ``loops`` of the cells, max_i |u_i| against the
+    input bound."""
     dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
     model = model_for(dyn["model"] if dyn else sim.order)
     labels = list(model.state_labels)
@@ -791,24 +823,54 @@ def states_figure(sim) -> Figure:
     if dyn and sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
         labels += ["heading th (rad)", "body clearance\n(map units)"]
         series += [lambda r: r.body.th, lambda r: r.body.clearance]
+    n_state = len(labels)
+    speeds, inputs = _speed_and_input(sim, model, loops) if sim.runs else ([], [])
+    labels.append("speed |v|\n(map units / time)")
+    series.append(lambda r, i: speeds[i])
+    has_u = bool(inputs) and all(u is not None for u in inputs)
+    if has_u:
+        labels.append("max_i |u_i|\n(" + getattr(model, "input_unit", "input") + ")")
+        series.append(lambda r, i: inputs[i])
     rows = len(labels)
-    fig = Figure(figsize=(8, 1.8 * rows + 0.6))
+    fig = Figure(figsize=(8, 1.6 * rows + 0.6))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     styles = [_traj_style(i) for i in range(len(sim.runs))]
     for k in range(rows):
         if sim.runs:
+            get = series[k]
+            ys = [get(r) if k < n_state else get(r, i) for i, r in enumerate(sim.runs)]
             axes[k].add_collection(LineCollection(
-                [np.column_stack([r.t, series[k](r)]) for r in sim.runs],
+                [np.column_stack([r.t, y]) for r, y in zip(sim.runs, ys, strict=True)],
                 colors=[s[0] for s in styles], linestyles=[s[1] for s in styles],
                 linewidths=1.0))
             axes[k].autoscale_view()
         axes[k].set_ylabel(labels[k], fontsize=8)
         axes[k].grid(alpha=0.3)
-    if rows > len(model.state_labels):
-        axes[-1].axhline(0.0, color="crimson", linewidth=0.8)
+    if n_state > len(model.state_labels):  # the body's clearance: >= 0 is safe
+        axes[n_state - 1].axhline(0.0, color="crimson", linewidth=0.8)
+    bound = getattr(sim, "input_bound", None)
+    if has_u and bound:
+        ax_u = axes[-1]
+        ax_u.axhline(bound, color="crimson", linewidth=1.0, ls="--", gid="input-bound")
+        ax_u.set_ylim(0.0, 1.08 * max(bound, max(float(u.max()) for u in inputs if len(u))))
+        ax_u.legend(handles=[Line2D([], [], color="crimson", ls="--",
+                                    label=f"input bound {bound:.3g}")],
+                    loc="lower right", fontsize=7)
     axes[-1].set_xlabel("t (time units)")
     axes[0].set_title(f"{sim.map}: states against time ({len(sim.runs)} trajectories, "
                       "colours as in trajectories)")
+    if sim.runs and len(sim.runs) <= TRAJ_LABEL_LIMIT:
+        handles = [Line2D([], [], color=c, ls=ls, lw=1.2,
+                          label=f"#{i}" + ("" if sim.runs[i].trajectory.ok else " (failed)"))
+                   for i, (c, ls) in enumerate(styles)]
+        axes[0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                       fontsize=7, frameon=False, borderaxespad=0.0, handlelength=1.8,
+                       ncol=1 + len(handles) // 16, title="trajectory", title_fontsize=7)
+        axes[0].get_legend().set_gid("trajectory-ids")
+    elif sim.runs:
+        axes[0].legend(handles=[_note(f"{len(sim.runs):,} trajectories: ids in the "
+                                      "trajectories figure's order")],
+                       loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     return fig
 
 

@@ -608,3 +608,33 @@ def test_rho_design_ids_contrast_with_their_cell_and_the_goal_region_is_marked(f
     plain = plots.value_map_figure(cfg.environment, dec, np.where(np.arange(len(vals)) == 3, 0.0,
                                                                    vals), "rho (x)", "m", [3])
     assert "goal cell: rho 0 (0 by design)" in _legend_labels(plain)
+
+
+@pytest.mark.parametrize("name", ["fig2", "fig2-order2"])
+def test_states_figure_has_ids_a_speed_panel_and_u_against_the_input_bound(name):
+    from polyplan.simulate import cell_loop
+    from polyplan.stages.refine import final
+
+    cfg = load_map(ROOT / "maps" / f"{name}.yaml")
+    v = pipeline.compute(cfg, "simulate")
+    _, _, ctrl, _ = final(v)
+    sim = v["simulate"]
+    fig = plots.states_figure(sim, [cell_loop(ctrl, c) for c in ctrl.cells])
+    ids = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert ids == [f"#{i}" for i in range(len(sim.runs))]
+    assert fig.axes[-2].get_ylabel().startswith("speed |v|")
+    ax_u = fig.axes[-1]
+    assert ax_u.get_ylabel().startswith("max_i |u_i|")
+    (bound,) = [ln for ln in ax_u.lines if ln.get_gid() == "input-bound"]
+    assert bound.get_ydata()[0] == sim.input_bound
+    assert f"input bound {sim.input_bound:.3g}" in [t.get_text()
+                                                    for t in ax_u.get_legend().get_texts()]
+    # the curves are the simulation's: the largest |u_i| and |v| of each run are its metrics'
+    (us,) = ax_u.collections
+    (vs,) = fig.axes[-2].collections
+    for r, u, sp in zip(sim.runs, us.get_segments(), vs.get_segments(), strict=True):
+        assert u[:, 1].max() == pytest.approx(r.metrics.max_input, rel=1e-6)
+        assert sp[:, 1].max() >= r.metrics.max_speed * (1 - 1e-6)  # |v| >= max_i |v_i|
+        assert sp[:, 1].max() <= r.metrics.max_speed * np.sqrt(2) * (1 + 1e-6)
+    assert u[:, 1].max() <= sim.input_bound * (1 + 1e-9)
+    assert plots.to_png(fig)[:4] == b"\x89PNG"

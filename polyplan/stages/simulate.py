@@ -65,7 +65,7 @@ def files(s: Settings, sim: Simulation, up: dict[str, Any]) -> dict[str, bytes]:
                  lambda: plots.trajectories_figure(env, dec, plan, sim, s.name,
                                                    _goal_ball(dec, ctrl))),
         **figure(s, "vector_field", lambda: plots.vector_field_figure(env, dec, ctrl, loops)),
-        **figure(s, "states", lambda: plots.states_figure(sim)),
+        **figure(s, "states", lambda: plots.states_figure(sim, loops)),
     }
 
 
