@@ -1091,7 +1091,7 @@ def sweep_figure(result, name: str) -> Figure:
 
 
 def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: str) -> Figure:
-    """A parameter sweep: robustness (smallest design radius of the exit cells) against the
+    """A parameter sweep (``name``: its title, ``sweep.sweep_title``): robustness (smallest design radius of the exit cells) against the
     mean arrival time, one point per setting; the Pareto front joined, the suggested point
     ringed, points that are not fully certified (or do not all arrive) greyed."""
     fig = Figure(figsize=(6.5, 4.5))
@@ -1107,10 +1107,11 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
     if ok:
         ax.scatter([rows[i]["mean_arrival_time"] for i in ok],
                    [rows[i]["min_rho_design"] for i in ok], color="#4c72b0", label="settings")
-    if front:
+    if front:  # a marker on each point: a front of one point is drawn (and in the legend)
         f = sorted(front, key=lambda i: rows[i]["mean_arrival_time"])
         ax.plot([rows[i]["mean_arrival_time"] for i in f], [rows[i]["min_rho_design"] for i in f],
-                "-", color="#dd8452", lw=1.5, zorder=1, label="Pareto front")
+                "-D", color="#dd8452", lw=1.5, ms=9, mfc="none", mew=1.5, zorder=1,
+                label="Pareto front" + (" (one point)" if len(f) == 1 else ""), gid="pareto-front")
     if best is not None:
         b = rows[best]
         ax.scatter([b["mean_arrival_time"]], [b["min_rho_design"]], s=220, facecolors="none",
@@ -1124,7 +1125,7 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
         ax.annotate(",".join(ids), xy, textcoords="offset points", xytext=(5, 5), fontsize=7,
                     color="#444444")
     ax.margins(0.12)
-    ax.set_xlabel("mean arrival time (s)")
+    ax.set_xlabel("mean arrival time (time units)")
     ax.set_ylabel("min rho_design over exit cells (map units)")
     ax.grid(alpha=0.3)
     if usable:
@@ -1132,7 +1133,7 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
     else:
         ax.text(0.5, 0.5, "no point has arrival times", ha="center", va="center",
                 transform=ax.transAxes)
-    ax.set_title(f"sweep {name}: robustness against arrival time")
+    ax.set_title(f"{name}:\nrobustness against arrival time", fontsize=10)
     return fig
 
 

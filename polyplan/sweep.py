@@ -430,11 +430,21 @@ def table_csv(rows: list[dict], keys: list[str], front: list[int], best: int | N
     return buf.getvalue()
 
 
+def sweep_title(name: str, rows: list[dict], keys: list[str]) -> str:
+    """'Parameter sweep of MAPS over KEYS', and the sweep's name unless it is the default
+    'sweep' (which read "Sweep sweep")."""
+    maps = list(dict.fromkeys(str(r.get("map")) for r in rows if r.get("map")))
+    title = "Parameter sweep" + (f" of {', '.join(maps)}" if maps else "") + (
+        f" over {', '.join(keys)}" if keys else "")
+    return title + (f" (`{name}`)" if name and name != "sweep" else "")
+
+
 def table_md(name: str, rows: list[dict], keys: list[str], front: list[int],
              best: int | None) -> str:
     head = ["point", *keys, "cells", "certified", "min rho_design", "arrived",
             "mean arrival time", "mean path length", "synthesis s", "Pareto"]
-    lines = [f"# Sweep {name}", "", f"{len(rows)} points. Pareto front: fully certified points "
+    lines = [f"# {sweep_title(name, rows, keys)}", "",
+             f"{len(rows)} points. Pareto front: fully certified points "
              "that all arrive, largest min rho_design and shortest mean arrival time.", ""]
     if best is not None:
         b = rows[best]
@@ -510,7 +520,8 @@ def run_sweep(plan: SweepPlan, out: str | Path = "artifacts", jobs: int = 1,
         files = {
             "sweep.csv": table_csv(rows, plan.keys, front, best).encode(),
             "sweep.md": table_md(plan.name, rows, plan.keys, front, best).encode(),
-            **plots.figure_files("sweep", lambda: plots.pareto_figure(rows, front, best, plan.name),
+            **plots.figure_files("sweep", lambda: plots.pareto_figure(
+                rows, front, best, sweep_title(plan.name, rows, plan.keys)),
                                  ("png",), where=plan.name),
         }
         try:

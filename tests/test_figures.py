@@ -638,3 +638,29 @@ def test_states_figure_has_ids_a_speed_panel_and_u_against_the_input_bound(name)
         assert sp[:, 1].max() <= r.metrics.max_speed * np.sqrt(2) * (1 + 1e-6)
     assert u[:, 1].max() <= sim.input_bound * (1 + 1e-9)
     assert plots.to_png(fig)[:4] == b"\x89PNG"
+
+
+def test_sweep_figure_draws_a_one_point_front_in_time_units_and_titles_read_once():
+    from polyplan.sweep import sweep_title, table_md
+
+    def row(i, rho, t, cert=1.0):
+        return {"point": f"fig2-{i:03d}", "map": "fig2", "gains.K_V": [0.01 * (i + 1)],
+                "error": None, "certified_fraction": cert, "arrived": 1.0, "min_rho_design": rho,
+                "mean_arrival_time": t, "cells": 18, "mean_path_length": 1.0, "synthesis_s": 0.1}
+
+    rows = [row(0, 1.0, 10), row(1, 0.5, 12), row(2, 3.0, 5, cert=0.5)]
+    title = sweep_title("sweep", rows, ["gains.K_V"])
+    fig = plots.pareto_figure(rows, [0], 0, title)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "mean arrival time (time units)"
+    (front,) = [ln for ln in ax.lines if ln.get_gid() == "pareto-front"]
+    assert front.get_marker() not in ("", "None", None) and len(front.get_xdata()) == 1
+    handle = next(h for h in ax.get_legend().legend_handles
+                  if h.get_label().startswith("Pareto front"))
+    assert handle.get_marker() not in ("", "None", None)  # the legend shows a symbol
+    md = table_md("sweep", rows, ["gains.K_V"], [0], 0)
+    assert md.startswith("# Parameter sweep of fig2 over gains.K_V\n")
+    assert "Sweep sweep" not in md and "sweep sweep" not in ax.get_title().lower()
+    assert table_md("sweep-fig2", rows, ["gains.K_V"], [0], 0).startswith(
+        "# Parameter sweep of fig2 over gains.K_V (`sweep-fig2`)")
+    assert plots.to_png(fig)[:4] == b"\x89PNG"
