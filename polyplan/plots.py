@@ -1019,36 +1019,87 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
     return fig
 
 
-def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) -> Figure:
-    """Second order, handoff design: at each point of a grid, the largest speed r such
-    that every velocity with |v_i| <= r starts inside the cell's certified set (5b). It is
-    small near walls and near the corners whose speed limits the cells carry."""
-    pts, cells, step = _field_points(env, dec, 40_000)
+#: start_speed.png: at most this many grid points (the image is interpolated between them).
+SPEED_GRID = 90_000
+
+
+def _speed_grid(env: Environment, dec: Decomposition, ctrl, limit: int = SPEED_GRID):
+    """A regular grid over the map and, at each point, the certified start speed of the
+    cell holding it (of the nearest cell for points just outside every cell, so that the
+    image has no gaps along the walls: it is clipped to the cells when drawn). NaN where the
+    cell has no certified set. Returns ``(extent, values (ny, nx), cell per point)``."""
+    import shapely
+
+    lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
+    span = np.maximum(hi - lo, 1e-300)
+    step = float(np.sqrt(span[0] * span[1] / limit))
+    nx, ny = (max(2, int(np.ceil(v / step))) for v in span)
+    gx = lo[0] + (np.arange(nx) + 0.5) * span[0] / nx
+    gy = lo[1] + (np.arange(ny) + 0.5) * span[1] / ny
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    polys = [shapely.Polygon(dec.cell_vertices(c)) for c in range(len(dec.cells))]
+    tree = shapely.STRtree(polys)
+    geoms = shapely.points(pts)
+    p_idx, c_idx = tree.query(geoms, predicate="intersects")
+    cells = np.full(len(pts), -1)
+    cells[p_idx[::-1]] = c_idx[::-1]  # a point on a shared face: the first cell
+    out = np.flatnonzero(cells < 0)
+    if len(out):  # near a wall or a hole: the nearest cell (the image is clipped to the cells)
+        q_idx, n_idx = tree.query_nearest(geoms[out], all_matches=False)
+        cells[out[q_idx]] = n_idx
     vals = np.full(len(pts), np.nan)
-    for c in np.unique(cells):
+    for c in np.unique(cells[cells >= 0]):
         es = ctrl.cells[c].entry_set
         if es is not None and ctrl.cells[c].status == "optimal":
             k = cells == c
-            vals[k] = np.maximum(es.safe_speed(pts[k]), 0.0)
-    fig, ax = _axes(env, f"{name}: speed from which every direction is certified")
+            r = np.maximum(es.safe_speed(pts[k]), 0.0)  # -inf (no velocity): 0
+            vals[k] = np.where(np.isfinite(r), r, np.nan)
+    extent = (lo[0], hi[0], lo[1], hi[1])
+    return extent, vals.reshape(ny, nx), cells
+
+
+def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) -> Figure:
+    """Second order, handoff design: at each point, the largest speed r such that every
+    velocity with |v_i| <= r starts inside the cell's certified set (5b): a smooth image
+    (interpolated over a grid of at most :data:`SPEED_GRID` points) clipped to the cells,
+    with the cells' outlines and ids. It is small near walls and near the corners whose
+    speed limits the cells carry."""
+    extent, vals, cells = _speed_grid(env, dec, ctrl)
+    fig, ax = _axes(env, f"{name}: certified start speed\n(largest r such that every start "
+                         "velocity with |v_x|, |v_y| <= r is certified, FORMULATION 5b)")
+    ax.title.set_fontsize(10)
     cmap = colormaps["viridis"].with_extremes(bad=_NO_VALUE)
-    # NaN, not a masked array: matplotlib looks for the first finite colour value element by
-    # element, and a masked element converted to a float makes numpy warn; the limits are
-    # given, so that a map without any value is not autoscaled either (NaN is drawn as bad)
     finite = np.isfinite(vals)
     lo, hi = _limits(vals[finite])
-    sc = ax.scatter(pts[:, 0], pts[:, 1], c=vals, vmin=lo, vmax=hi, cmap=cmap, marker="s",
-                    s=max(1.0, (72.0 * step / max(np.ptp(env.boundary[:, 0]), 1e-300) * 6) ** 2),
-                    linewidths=0, zorder=1)
+    im = ax.imshow(np.ma.masked_invalid(vals), origin="lower", extent=extent, cmap=cmap,
+                   vmin=lo, vmax=hi, interpolation="bilinear", zorder=1, aspect="equal")
+    im.set_gid("start-speed")
+    clip = PathPatch(_cell_rings(dec, range(len(dec.cells))), facecolor="none",
+                     edgecolor="none", transform=ax.transData)
+    ax.add_patch(clip)
+    im.set_clip_path(clip)
     coll = PolyCollection([dec.cell_vertices(c) for c in range(len(dec.cells))],
-                          facecolors="none", edgecolors=_EDGE,
+                          facecolors="none", edgecolors="white",
                           linewidths=_edge_width(len(dec.cells)), zorder=2)
     ax.add_collection(coll)
-    _colorbar(fig, ax, sc, "largest |v_i| certified in every direction")
-    handles = [*_hole_handle(env), *_goal(ax, dec)]
-    if not finite.any():
+    _colorbar(fig, ax, im, "certified start speed r (map units / time)")
+    flat = vals.ravel()
+    fills = []
+    norm = im.norm
+    for c in range(len(dec.cells)):
+        v = flat[cells == c]
+        v = v[np.isfinite(v)]
+        fills.append(cmap(norm(float(np.median(v)))) if len(v) else _NO_VALUE)
+    notes = _labels(ax, dec, LABEL_LIMIT, fills)
+    handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
+    none = [c for c in range(len(dec.cells)) if ctrl.cells[c].entry_set is None
+            or ctrl.cells[c].status != "optimal"]
+    if none:
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
-                                label="no certified set (every cell infeasible)"))
+                                label="no certified set (every cell infeasible)"
+                                if len(none) == len(dec.cells)
+                                else f"no certified set ({len(none):,} cells)"))
     if handles:
         _legend(ax, handles)
     return fig

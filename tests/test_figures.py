@@ -664,3 +664,35 @@ def test_sweep_figure_draws_a_one_point_front_in_time_units_and_titles_read_once
     assert table_md("sweep-fig2", rows, ["gains.K_V"], [0], 0).startswith(
         "# Parameter sweep of fig2 over gains.K_V (`sweep-fig2`)")
     assert plots.to_png(fig)[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("name", ["fig2-order2", "fig7-order2"])
+def test_start_speed_is_a_smooth_image_clipped_to_the_cells_with_ids(name):
+    import shapely
+
+    cfg = load_map(ROOT / "maps" / f"{name}.yaml")
+    v = pipeline.compute(cfg, "synthesize")
+    env, dec, ctrl = cfg.environment, v["decompose"], v["synthesize"]
+    assert all(c.entry_set is not None for c in ctrl.cells)
+    fig = plots.start_speed_figure(env, dec, ctrl, name)
+    ax = fig.axes[0]
+    assert "certified start speed" in ax.get_title()
+    (im,) = [a for a in ax.images if a.get_gid() == "start-speed"]
+    assert im.get_interpolation() == "bilinear" and im.get_clip_path() is not None
+    data = np.ma.getdata(im.get_array())
+    assert data.size >= 40_000
+    # no gaps: every grid point has a value, also along walls and holes (the old scatter of
+    # squares left white stripes there); the image is clipped to the cells instead
+    assert np.isfinite(data).all() and data.min() >= 0
+    extent, vals, cells = plots._speed_grid(env, dec, ctrl)
+    union = shapely.union_all([shapely.Polygon(dec.cell_vertices(c)) for c in range(len(dec.cells))])
+    ny, nx = vals.shape
+    gx = extent[0] + (np.arange(nx) + 0.5) * (extent[1] - extent[0]) / nx
+    gy = extent[2] + (np.arange(ny) + 0.5) * (extent[3] - extent[2]) / ny
+    X, Y = np.meshgrid(gx, gy)
+    inside = shapely.contains_xy(union, X, Y)
+    assert inside.mean() > 0.5 and np.isfinite(vals[inside]).all()
+    ids = {int(t.get_text()) for t in ax.texts if t.get_gid() == "cell-label"}
+    assert ids | _unlabelled(fig) == set(range(len(dec.cells)))
+    _assert_labels_apart(fig, dec, name)
+    assert plots.to_png(fig)[:4] == b"\x89PNG"
