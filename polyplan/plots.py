@@ -1010,7 +1010,8 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
                 "goal cell" if len(goal_cells) == 1 else f"{len(goal_cells)} goal cells")
         handles.insert(0, Patch(facecolor="none", edgecolor="#d62728", hatch="//",
                                 label=f"{kind}: {shown}"
-                                + (" (0 by design)" if np.nanmax(gv) == 0 else "")))
+                                + (" (0 by design)" if np.isfinite(gv).any()
+                                   and np.nanmax(gv) == 0 else "")))
     if not finite.all():
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
                                 label=f"no value ({int((~finite).sum()):,} cells)"))

@@ -99,7 +99,8 @@ def _refine_row(ref) -> str:
     if not ref.rounds:
         return "nothing to refine: every cell certified as decomposed"
     return (f"{ref.rounds} round(s): {ref.cells_before} -> {len(ref.decomposition.cells)} cells, "
-            f"{ref.resolved_cells} solved again, {ref.reused_cells} kept ({ref.stopped})")
+            f"{ref.resolved_cells} solved again, {ref.reused_cells} kept "
+            f"({summaries.stopped_label(ref)})")
 
 
 def failure_report_md(cfg, err, values: dict, present: set[str]) -> str:

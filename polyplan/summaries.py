@@ -393,6 +393,27 @@ def deform_summary(rep) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: Each ``Refinement.stopped`` word (``vocab.STOPPED``) as the few words a reader sees;
+#: ``refine.stop_line`` gives the full line with the map key to change.
+STOPPED_LABELS = {
+    "certified": "every cell certified",
+    "max_rounds": "round budget reached (decomposition.max_rounds)",
+    "min_cell_size": "failing cells below decomposition.min_cell_size",
+    "no_cut": "no cut of the failing cells is valid",
+    "max_cells": "cell budget reached (decomposition.max_cells)",
+    "disabled": "refinement is off (decomposition.refine: false)",
+    "not_geometric": "what still fails is not the cells' shape: no cut can fix it",
+    "depth": "the gains need cells too shallow for the cell budget",
+    "stalled": "smaller cells stopped helping",
+    "solver": "a solver failure",
+}
+
+
+def stopped_label(ref) -> str:
+    """Why refinement stopped, in words (never the internal ``stopped`` word)."""
+    return STOPPED_LABELS.get(ref.stopped, "stopped")
+
+
 def refine_summary(name: str, ref) -> str:
     """The refine stage: rounds, cell counts, every split and what still fails."""
     lines = [f"# Refinement: {name}", ""]
@@ -402,14 +423,14 @@ def refine_summary(name: str, ref) -> str:
         lines += [f"Nothing to refine: all {ref.cells_before} cells are certified as "
                   "decomposed."]
     elif not ref.rounds:
-        lines += [f"No round ran ({ref.stopped}): {ref.stop_reason or ref.stopped}."]
+        lines += [f"No round ran: {ref.stop_reason or stopped_label(ref)}."]
     else:
         cut = sum(s.kind == "cut" for s in ref.splits)
         lines += [f"{ref.rounds} round(s): {ref.cells_before} -> {len(ref.decomposition.cells)} "
                   f"cells; {cut} failing cell(s) cut, {len(ref.splits) - cut} neighbour(s) "
                   f"fanned to stay conforming; {ref.resolved_cells} cells solved again, "
-                  f"{ref.reused_cells} kept their controllers. Stopped: {ref.stopped}"
-                  + (f": {ref.stop_reason}." if ref.stop_reason else "."), "",
+                  f"{ref.reused_cells} kept their controllers. Stopped: "
+                  f"{ref.stop_reason or stopped_label(ref)}.", "",
                   "| round | cell | into | kind | why |", "|---:|---:|---|---|---|"]
         shown = ref.splits[:200]
         for s in shown:

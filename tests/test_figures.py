@@ -608,6 +608,13 @@ def test_rho_design_ids_contrast_with_their_cell_and_the_goal_region_is_marked(f
     plain = plots.value_map_figure(cfg.environment, dec, np.where(np.arange(len(vals)) == 3, 0.0,
                                                                    vals), "rho (x)", "m", [3])
     assert "goal cell: rho 0 (0 by design)" in _legend_labels(plain)
+    import warnings
+
+    with warnings.catch_warnings():  # every cell infeasible: no numpy warning (a run's stderr)
+        warnings.simplefilter("error")
+        none = plots.value_map_figure(cfg.environment, dec, np.full(len(vals), np.nan), "rho (x)",
+                                      "m", [3])
+    assert "goal cell: no value" in _legend_labels(none)
 
 
 @pytest.mark.parametrize("name", ["fig2", "fig2-order2"])

@@ -79,7 +79,7 @@ def test_a_hopeless_first_order_gain_stops_before_any_round(tmp_path):
     ref = json.loads((tmp_path / "o" / "hopeless" / "refine" / "refinement.json").read_text())
     assert ref["stopped"] == "depth" and ref["rounds"] == 0 and ref["stop"] in line
     summary = (tmp_path / "o" / "hopeless" / "refine" / "summary.md").read_text()
-    assert "No round ran (depth): refinement cannot certify the map" in summary
+    assert "No round ran: refinement cannot certify the map" in summary
     # skipped on a second run: the same line, read back from refinement.json
     q, _ = _polyplan("run", m, "--out", tmp_path / "o", "--until", "refine")
     assert q.returncode == 1 and _lines(q) == _lines(p)
