@@ -1143,9 +1143,10 @@ def sweep_figure(result, name: str) -> Figure:
 
 
 def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: str) -> Figure:
-    """A parameter sweep (``name``: its title, ``sweep.sweep_title``): robustness (smallest design radius of the exit cells) against the
-    mean arrival time, one point per setting; the Pareto front joined, the suggested point
-    ringed, points that are not fully certified (or do not all arrive) greyed."""
+    """A parameter sweep (``name``: its title, ``sweep.sweep_title``): robustness (smallest
+    design radius of the exit cells) against the mean arrival time, one point per setting;
+    the Pareto front joined (a marker per point), the suggested point ringed, points that are
+    not fully certified (or do not all arrive) greyed."""
     fig = Figure(figsize=(6.5, 4.5))
     ax = fig.add_subplot()
     usable = [i for i, r in enumerate(rows)

@@ -527,7 +527,7 @@ def _assert_labels_apart(fig, dec, what):
 
     found = _label_boxes(fig)
     assert found, what
-    for ax, labels, boxes, stars, others in found:
+    for _ax, labels, boxes, stars, others in found:
         for i, a in enumerate(boxes):
             for b in boxes[i + 1:]:
                 assert not _meet(a, b), (what, labels[i].get_text())

@@ -64,8 +64,8 @@ def radius_figure(s, dec, ctrl: Controllers) -> dict[str, bytes]:
     """With certified sets (the handoff design): the speed certified in every direction
     (``start_speed``, 5b). Else, for a model with radii (first order): the map coloured by
     each cell's design radius (margin design) or its largest radius (paper design),
-    FORMULATION 4d; goal cells (0 by design; a goal region has its own radius) are hatched. ``s``: settings with ``name``, ``environment`` and
-    ``figures``."""
+    FORMULATION 4d; goal cells (0 by design; a goal region has its own radius) are
+    hatched. ``s``: settings with ``name``, ``environment`` and ``figures``."""
     if any(c.entry_set is not None for c in ctrl.cells):
         return figure(s, "start_speed", lambda: plots.start_speed_figure(
             s.environment, dec, ctrl, s.name))
