@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import sys
 from collections.abc import Callable, Iterable
+from functools import lru_cache
 from itertools import chain
 
 import matplotlib
@@ -302,6 +303,7 @@ GOAL_MS = 16
 SKIPPED_LIST_LIMIT = 20
 
 
+@lru_cache(maxsize=4096)
 def _text_size(text: str, size: float) -> tuple[float, float]:
     """Width and height (points) of ``text`` at font ``size`` (the default font)."""
     from matplotlib.font_manager import FontProperties
