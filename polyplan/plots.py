@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import sys
 from collections.abc import Callable, Iterable
+from functools import lru_cache
 from itertools import chain
 
 import matplotlib
@@ -296,23 +297,146 @@ def _edge_width(n: int) -> float:
     return 0.7 if n <= 500 else 0.35 if n <= 3000 else 0.15
 
 
-def _labels(ax, dec: Decomposition, limit: int) -> list:
+#: The goal star's marker size (points) and the room kept free around it for labels.
+GOAL_MS = 16
+#: Cells whose id does not fit are listed in the legend note up to this many.
+SKIPPED_LIST_LIMIT = 20
+
+
+@lru_cache(maxsize=4096)
+def _text_size(text: str, size: float) -> tuple[float, float]:
+    """Width and height (points) of ``text`` at font ``size`` (the default font)."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import TextToPath
+
+    w, h, _ = TextToPath().get_text_width_height_descent(text, FontProperties(size=size),
+                                                         ismath=False)
+    return w, h
+
+
+def _candidates(poly, k: int = 81) -> np.ndarray:
+    """Label positions in a cell, best first: its pole of inaccessibility (shapely's
+    ``polylabel``), then points of a grid over the cell by their distance to its boundary."""
+    import shapely
+    from shapely.ops import polylabel
+
+    x0, y0, x1, y1 = poly.bounds
+    size = max(x1 - x0, y1 - y0)
+    try:
+        pole = polylabel(poly, tolerance=max(size * 1e-3, 1e-12))
+        first = [(pole.x, pole.y)]
+    except Exception:  # noqa: BLE001 - a degenerate cell: the grid below
+        first = []
+    n = 9
+    gx, gy = np.meshgrid(np.linspace(x0, x1, n + 2)[1:-1], np.linspace(y0, y1, n + 2)[1:-1])
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = shapely.points(grid)
+    inside = shapely.contains(poly, pts)
+    grid, pts = grid[inside], pts[inside]
+    depth = shapely.distance(poly.exterior, pts)
+    grid = grid[np.argsort(-depth)][:k]
+    return np.vstack([np.array(first).reshape(-1, 2), grid])
+
+
+def _overlaps(box: np.ndarray, boxes: np.ndarray) -> bool:
+    """Whether ``box`` (x0, y0, x1, y1) meets any of ``boxes`` (k, 4)."""
+    if not len(boxes):
+        return False
+    return bool(np.any((box[0] < boxes[:, 2]) & (boxes[:, 0] < box[2])
+                       & (box[1] < boxes[:, 3]) & (boxes[:, 1] < box[3])))
+
+
+def _contrast(rgba) -> str:
+    """Black or white, whichever reads better on the colour ``rgba`` (WCAG luminance)."""
+    from matplotlib.colors import to_rgba
+
+    r, g, b, _ = to_rgba(rgba)
+    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in (r, g, b)]
+    lum = 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    return "black" if (lum + 0.05) / 0.05 >= 1.05 / (lum + 0.05) else "white"
+
+
+def _labels(ax, dec: Decomposition, limit: int, colors=None, avoid=()) -> list:
     """Cell ids on the cells up to ``limit`` cells; beyond it, a legend note that says
-    they are omitted (``cells.json`` has them)."""
+    they are omitted (``cells.json`` has them).
+
+    Each id goes where its box fits inside its cell without touching the goal star, the
+    points ``avoid`` (data coordinates, each kept free like the star) or an id placed
+    before: the cell's pole of inaccessibility first, then other points deep in the cell,
+    at the normal font size and then a smaller one. Cells where none fits are listed in a
+    legend note. ``colors``: each cell's fill colour (the id is black or white on it). Call
+    it once the axes' size is final (after any colorbar): it measures in points."""
+    import shapely
+
     n = len(dec.cells)
     if n > limit:
         return [_note(f"cell ids omitted ({n:,} cells > {limit})")]
-    size = 8 if n <= 60 else 5
-    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-    for c, p in enumerate(centroids(dec)):
-        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
-            continue  # a text far outside the axes would blow up the rendering
-        ax.text(p[0], p[1], str(c), ha="center", va="center", fontsize=size, zorder=6,
-                clip_on=True)
-    return []
+    sizes = (8, 6.5, 5) if n <= 60 else (5, 4)
+    fig = ax.figure
+    ax.apply_aspect()
+    to_pt = 72.0 / fig.dpi
+    T = ax.transData
+
+    def pts(xy):  # data -> points
+        return T.transform(np.atleast_2d(xy)) * to_pt
+
+    ax_box = ax.get_window_extent().get_points().ravel() * to_pt
+    keep = [np.asarray(p, dtype=float) for p in avoid]
+    if dec.goal is not None:
+        keep.append(np.asarray(dec.goal, dtype=float))
+    r = 0.5 * GOAL_MS + 1.0
+    taken = [np.r_[q - r, q + r] for q in pts(np.array(keep))] if keep else []
+    for t in ax.texts:  # e.g. hole names: centred texts already on the axes
+        w, h = _text_size(t.get_text(), t.get_fontsize())
+        q = pts(t.get_position())[0]
+        taken.append(np.r_[q[0] - 0.5 * w, q[1] - 0.5 * h, q[0] + 0.5 * w, q[1] + 0.5 * h])
+    placed = np.array(taken).reshape(-1, 4)
+    polys = [shapely.Polygon(dec.cell_vertices(c)) for c in range(n)]
+    area = _geometry(dec)[1]
+    skipped = []
+    for c in np.argsort(-area, kind="stable"):  # big cells first: small ones take what is left
+        poly = polys[c]
+        if not poly.is_valid:
+            poly = poly.buffer(0)
+        if poly.is_empty:
+            skipped.append(int(c))
+            continue
+        cand = _candidates(poly)
+        cand_pt = pts(cand)
+        outline = shapely.Polygon(pts(np.asarray(poly.exterior.coords)))
+        done = False
+        for size in sizes:
+            w, h = _text_size(str(c), size)
+            hw, hh = 0.5 * w + 0.5, 0.5 * h + 0.5
+            for xy, q in zip(cand, cand_pt, strict=True):
+                box = np.r_[q[0] - hw, q[1] - hh, q[0] + hw, q[1] + hh]
+                if (box[0] < ax_box[0] or box[2] > ax_box[2] or box[1] < ax_box[1]
+                        or box[3] > ax_box[3]):
+                    continue
+                if not outline.contains(shapely.box(*box)) or _overlaps(box, placed):
+                    continue
+                placed = np.vstack([placed, box])
+                color = "black" if colors is None else _contrast(colors[c])
+                t = ax.text(xy[0], xy[1], str(c), ha="center", va="center", fontsize=size,
+                            zorder=6, clip_on=True, color=color)
+                t.set_gid("cell-label")
+                done = True
+                break
+            if done:
+                break
+        if not done:
+            skipped.append(int(c))
+    if not skipped:
+        return []
+    skipped.sort()
+    shown = ", ".join(map(str, skipped[:SKIPPED_LIST_LIMIT]))
+    more = f" and {len(skipped) - SKIPPED_LIST_LIMIT} more" if len(skipped) > SKIPPED_LIST_LIMIT else ""
+    return [_note(f"no room for the id of cell{'s' if len(skipped) > 1 else ''} "
+                  f"{shown}{more}")]
 
 
-def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
+def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT, labels: bool = True,
+           avoid=()) -> list:
     """The cells, one compound patch per fill colour (``colors``: one colour, or one per
     cell), and their ids (:func:`_labels`). Returns the legend notes."""
     n = len(dec.cells)
@@ -323,7 +447,7 @@ def _cells(ax, dec: Decomposition, colors, limit: int = LABEL_LIMIT) -> list:
     for col, ids in groups.items():
         ax.add_artist(PathPatch(_cell_rings(dec, ids), facecolor=col, edgecolor=_EDGE,
                                linewidth=_edge_width(n), zorder=1))
-    return _labels(ax, dec, limit)
+    return _labels(ax, dec, limit, per_cell, avoid) if labels else []
 
 
 def _goal(ax, dec: Decomposition, ball: float | None = None) -> list:
@@ -345,7 +469,7 @@ def _goal(ax, dec: Decomposition, ball: float | None = None) -> list:
                                    zorder=7))
             out.append(Line2D([], [], color="#d62728", linewidth=1.0, linestyle="--",
                               label=f"certified arrival box (radius {ball:.3g})"))
-    ax.plot(*g, marker="*", ms=16, color="#d62728", mec="black", zorder=8, ls="none")
+    ax.plot(*g, marker="*", ms=GOAL_MS, color="#d62728", mec="black", zorder=8, ls="none")
     return out + [Line2D([], [], marker="*", ms=12, color="#d62728", mec="black", ls="none",
                          label="goal")]
 
@@ -635,7 +759,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     points, coloured by the magnitude (colorbar)."""
     model = getattr(ctrl, "model", None) or model_for(ctrl.order)  # (tests: stand-ins)
     fig, ax = _axes(env, f"{ctrl.map}: closed-loop {model.field_label} per cell")
-    notes = _cells(ax, dec, _CELL, limit=SMALL_LABEL_LIMIT)
+    _cells(ax, dec, _CELL, labels=False)
     pts, cells, step = _field_points(env, dec, MAX_ARROWS)
     M = np.stack([loop.M for loop in loops])[cells]
     c = np.stack([loop.c for loop in loops])[cells]
@@ -648,6 +772,7 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
                   angles="xy", scale_units="xy", scale=1.0 / (0.8 * step), width=0.002,
                   zorder=6)
     _colorbar(fig, ax, q, f"|u| ({model.input_unit})")
+    notes = _labels(ax, dec, SMALL_LABEL_LIMIT, [_CELL] * len(dec.cells))
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="cell"),
                Line2D([], [], color=colormaps["viridis"](0.6), marker=">", ms=6, lw=1.0,
                       label="direction of u\n(unit length; colour: |u|)"), *_hole_handle(env),
@@ -658,9 +783,41 @@ def vector_field_figure(env: Environment, dec: Decomposition, ctrl, loops) -> Fi
     return fig
 
 
-def states_figure(sim) -> Figure:
+def _speed_and_input(sim, model, loops) -> tuple[list, list] | None:
+    """Per run: the speed |v| and max_i |u_i| at its samples, from each sample's cell's
+    closed loop (the nominal loop: under simulated errors the drawn loop differs a little);
+    without ``loops``: the speed alone, from the samples (|u| is None)."""
+    speeds, inputs = [], []
+    if loops:
+        Ms = np.stack([lp.M for lp in loops])
+        cs = np.stack([lp.c for lp in loops])
+    for r in sim.runs:
+        z = np.asarray(r.z, dtype=float)
+        cell = getattr(r, "cell", None)
+        if loops and cell is not None and z.shape[1] == Ms.shape[1]:
+            cell = np.asarray(cell, dtype=int)
+            zdot = np.einsum("nij,nj->ni", Ms[cell], z) + cs[cell]
+            v = model.velocity_of(z.T, zdot.T).T
+            inputs.append(np.abs(zdot[:, model.input_rows]).max(axis=1))
+        elif z.shape[1] >= 4:  # (stand-ins) second order: the velocity is in the state
+            v = z[:, 2:4]
+            inputs.append(None)
+        else:
+            t = np.asarray(r.t, dtype=float)  # forward differences (samples may repeat a time)
+            dt = np.diff(t)[:, None]
+            d = np.divide(np.diff(z[:, :2], axis=0), dt, out=np.full((len(dt), 2), np.nan),
+                          where=dt > 0)
+            v = np.vstack([d, d[-1:]]) if len(d) else np.zeros((len(t), 2))
+            inputs.append(None)
+        speeds.append(np.hypot(v[:, 0], v[:, 1]))
+    return speeds, inputs
+
+
+def states_figure(sim, loops=None) -> Figure:
     """States against time (the paper's Fig. 7b), one colour (and style) per trajectory as
-    in the trajectories figure."""
+    in the trajectories figure, a legend of trajectory ids (up to :data:`TRAJ_LABEL_LIMIT`),
+    then the speed |v| and, with the closed ``loops`` of the cells, max_i |u_i| against the
+    input bound."""
     dyn = getattr(sim, "dynamics", None)  # a Simulation (tests draw stand-ins without it)
     model = model_for(dyn["model"] if dyn else sim.order)
     labels = list(model.state_labels)
@@ -668,24 +825,54 @@ def states_figure(sim) -> Figure:
     if dyn and sim.runs and all(r.body is not None for r in sim.runs):  # the unicycle's body
         labels += ["heading th (rad)", "body clearance\n(map units)"]
         series += [lambda r: r.body.th, lambda r: r.body.clearance]
+    n_state = len(labels)
+    speeds, inputs = _speed_and_input(sim, model, loops) if sim.runs else ([], [])
+    labels.append("speed |v|\n(map units / time)")
+    series.append(lambda r, i: speeds[i])
+    has_u = bool(inputs) and all(u is not None for u in inputs)
+    if has_u:
+        labels.append("max_i |u_i|\n(" + getattr(model, "input_unit", "input") + ")")
+        series.append(lambda r, i: inputs[i])
     rows = len(labels)
-    fig = Figure(figsize=(8, 1.8 * rows + 0.6))
+    fig = Figure(figsize=(8, 1.6 * rows + 0.6))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     styles = [_traj_style(i) for i in range(len(sim.runs))]
     for k in range(rows):
         if sim.runs:
+            get = series[k]
+            ys = [get(r) if k < n_state else get(r, i) for i, r in enumerate(sim.runs)]
             axes[k].add_collection(LineCollection(
-                [np.column_stack([r.t, series[k](r)]) for r in sim.runs],
+                [np.column_stack([r.t, y]) for r, y in zip(sim.runs, ys, strict=True)],
                 colors=[s[0] for s in styles], linestyles=[s[1] for s in styles],
                 linewidths=1.0))
             axes[k].autoscale_view()
         axes[k].set_ylabel(labels[k], fontsize=8)
         axes[k].grid(alpha=0.3)
-    if rows > len(model.state_labels):
-        axes[-1].axhline(0.0, color="crimson", linewidth=0.8)
+    if n_state > len(model.state_labels):  # the body's clearance: >= 0 is safe
+        axes[n_state - 1].axhline(0.0, color="crimson", linewidth=0.8)
+    bound = getattr(sim, "input_bound", None)
+    if has_u and bound:
+        ax_u = axes[-1]
+        ax_u.axhline(bound, color="crimson", linewidth=1.0, ls="--", gid="input-bound")
+        ax_u.set_ylim(0.0, 1.08 * max(bound, max(float(u.max()) for u in inputs if len(u))))
+        ax_u.legend(handles=[Line2D([], [], color="crimson", ls="--",
+                                    label=f"input bound {bound:.3g}")],
+                    loc="lower right", fontsize=7)
     axes[-1].set_xlabel("t (time units)")
     axes[0].set_title(f"{sim.map}: states against time ({len(sim.runs)} trajectories, "
                       "colours as in trajectories)")
+    if sim.runs and len(sim.runs) <= TRAJ_LABEL_LIMIT:
+        handles = [Line2D([], [], color=c, ls=ls, lw=1.2,
+                          label=f"#{i}" + ("" if sim.runs[i].trajectory.ok else " (failed)"))
+                   for i, (c, ls) in enumerate(styles)]
+        axes[0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                       fontsize=7, frameon=False, borderaxespad=0.0, handlelength=1.8,
+                       ncol=1 + len(handles) // 16, title="trajectory", title_fontsize=7)
+        axes[0].get_legend().set_gid("trajectory-ids")
+    elif sim.runs:
+        axes[0].legend(handles=[_note(f"{len(sim.runs):,} trajectories: ids in the "
+                                      "trajectories figure's order")],
+                       loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     return fig
 
 
@@ -701,38 +888,96 @@ def deformation_figure(env: Environment, dec: Decomposition, plan: Plan, sim, va
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
     bad = set(getattr(variant, "invalid", {}))
     ok = set(variant.certified)
-    traj, goal_handles = [], []
+    traj, goal_handles, failed_handles = [], [], []
     for ax, d, s, name in ((axes[0], dec, sim, "original"),
                            (axes[1], deformed, variant.simulation, variant.label)):
         if d is dec:
             _map_axes(ax, env, lo, hi)
             colors = [_GOAL if p.mode == GOAL else _CELL for p in plan.cells]
-        else:  # the deformed holes are the gaps between the deformed cells
+        else:  # the deformed holes are the gaps between the deformed cells (grey)
             _frame(ax, lo, hi)
+            _deformed_holes(ax, d)
             colors = [_INVALID if c in bad else _NOT_CERTIFIED if c not in ok
                       else (_GOAL if p.mode == GOAL else _CELL)
                       for c, p in enumerate(plan.cells)]
-        notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT)
+        from .summaries import failed_trajectories
+
+        stops = [] if s is None or d is dec else [f["point"] for f in failed_trajectories(s)]
+        notes = _cells(ax, d, colors, limit=SMALL_LABEL_LIMIT, avoid=stops)
         if s is not None:
             traj = _trajectories(ax, s, ids=False) or traj
         goal_handles = _goal(ax, d) or goal_handles
+        if s is not None and d is not dec:
+            failed_handles = _failure_marks(ax, s, d)
         ax.set_title(name)
     handles = [Patch(facecolor=_CELL, edgecolor=_EDGE, label="certified cell")]
     if any(p.mode == GOAL for p in plan.cells):
         handles.append(Patch(facecolor=_GOAL, edgecolor=_EDGE, label="certified goal cell"))
     handles += [Patch(facecolor=_NOT_CERTIFIED, edgecolor=_EDGE, label="not certified"),
                 Patch(facecolor=_INVALID, edgecolor=_EDGE, label="invalid deformation"),
-                *_hole_handle(env), *traj, *goal_handles, *notes]
+                *_hole_handle(env), *traj, *failed_handles, *goal_handles, *notes]
     _legend(axes[1], handles)
     fig.suptitle(f"{title}: {len(ok):,} of {len(dec.cells):,} cells certified, "
                  f"{len(bad):,} invalid")
     return fig
 
 
+def _deformed_holes(ax, dec: Decomposition) -> None:
+    """The gaps between the deformed cells, filled in the hole grey (gid ``deformed-holes``),
+    and the deformed boundary (the outline of the cells' union)."""
+    import shapely
+
+    polys = [shapely.Polygon(dec.cell_vertices(c)).buffer(0) for c in range(len(dec.cells))]
+    union = shapely.unary_union([p for p in polys if not p.is_empty])
+    parts = getattr(union, "geoms", [union])
+    outer = [np.asarray(p.exterior.coords)[:-1] for p in parts if not p.is_empty]
+    inner = [np.asarray(r.coords)[:-1] for p in parts if not p.is_empty for r in p.interiors]
+    if inner:
+        patch = PathPatch(_rings(inner), facecolor=_HOLE, edgecolor=_HOLE, linewidth=0.5,
+                          zorder=3)
+        patch.set_gid("deformed-holes")
+        ax.add_artist(patch)
+    for ring in outer:
+        closed = np.vstack([ring, ring[:1]])
+        ax.plot(closed[:, 0], closed[:, 1], color="black", lw=1.8, zorder=4)
+
+
+def _failure_marks(ax, sim, dec: Decomposition) -> list:
+    """Each failed trajectory's last point as a large black-edged cross drawn above the goal
+    star (gid ``failure-marks``), with its id on a leader line pushed away from the goal."""
+    from .summaries import failed_trajectories
+
+    rows = failed_trajectories(sim)
+    if not rows:
+        return []
+    pts = np.array([f["point"] for f in rows], dtype=float)
+    marks = ax.scatter(pts[:, 0], pts[:, 1], marker="X", s=110, color="red", edgecolors="black",
+                       linewidths=1.0, zorder=11)
+    marks.set_gid("failure-marks")
+    g = None if dec.goal is None else np.asarray(dec.goal, dtype=float)
+    if len(rows) <= TRAJ_LABEL_LIMIT:
+        for k, (f, p) in enumerate(zip(rows, pts, strict=True)):
+            away = p - g if g is not None else np.array([1.0, 1.0])
+            n = float(np.hypot(*away))
+            ang = np.arctan2(away[1], away[0]) if n > 0 else 0.0
+            ang += 0.5 * (k - 0.5 * (len(rows) - 1))  # fan out failures that share a point
+            off = 32.0 * np.array([np.cos(ang), np.sin(ang)])
+            ax.annotate(f"#{f['index']}", p, xytext=tuple(off), textcoords="offset points",
+                        fontsize=7, color="darkred", ha="center", va="center", zorder=12,
+                        annotation_clip=True,
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "darkred",
+                              "lw": 0.5, "alpha": 0.9},
+                        arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.6})
+    return [Line2D([], [], marker="X", ms=9, color="red", mec="black", ls="none",
+                   label=f"failed trajectory ({len(rows)}): where it stopped, #id")]
+
+
 def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
-                     name: str) -> Figure:
+                     name: str, goal_cells=None) -> Figure:
     """Cells coloured by one value per cell (e.g. ``rho_design``), with a colorbar labelled
-    ``label``; NaN (no value) is grey."""
+    ``label``; NaN (no value) is grey. The goal cells (``goal_cells``; default: the goal
+    region) are hatched (gid ``goal-cells``) and the legend gives their values; ids are black
+    or white, whichever reads on their cell's colour."""
     vals = np.asarray(values, dtype=float).ravel()
     if len(vals) != len(dec.cells):
         raise ValueError(f"{len(vals)} values for {len(dec.cells)} cells")
@@ -743,12 +988,32 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
                           array=np.ma.masked_invalid(vals), cmap=cmap, edgecolors=_EDGE,
                           linewidths=_edge_width(len(dec.cells)), zorder=1)
     ax.add_collection(coll)
-    notes = _labels(ax, dec, LABEL_LIMIT)
     # the limits are set here: autoscaling a wholly masked array converts a masked element
     # to NaN, and numpy warns about it
     coll.set_clim(*_limits(vals[finite]))
     _colorbar(fig, ax, coll, label)
+    fills = [cmap(coll.norm(v)) if np.isfinite(v) else _NO_VALUE for v in vals]
+    notes = _labels(ax, dec, LABEL_LIMIT, fills)
+    if goal_cells is None:
+        goal_cells = [] if dec.goal_cell is None else [dec.goal_cell]
+    goal_cells = sorted(int(c) for c in goal_cells)
     handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
+    if goal_cells:
+        hatch = PathPatch(_cell_rings(dec, goal_cells), facecolor="none", edgecolor="#d62728",
+                          hatch="//", linewidth=0.0, zorder=1.5)
+        hatch.set_gid("goal-cells")
+        ax.add_artist(hatch)
+        gv = vals[goal_cells]
+        what = label.split(" ", 1)[0]
+        shown = ("no value" if not np.isfinite(gv).any() else
+                 f"{what} {np.nanmin(gv):.3g}" if np.nanmin(gv) == np.nanmax(gv) else
+                 f"{what} {np.nanmin(gv):.3g} to {np.nanmax(gv):.3g}")
+        kind = ("goal region" if goal_cells == [dec.goal_cell] else
+                "goal cell" if len(goal_cells) == 1 else f"{len(goal_cells)} goal cells")
+        handles.insert(0, Patch(facecolor="none", edgecolor="#d62728", hatch="//",
+                                label=f"{kind}: {shown}"
+                                + (" (0 by design)" if np.isfinite(gv).any()
+                                   and np.nanmax(gv) == 0 else "")))
     if not finite.all():
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
                                 label=f"no value ({int((~finite).sum()):,} cells)"))
@@ -757,36 +1022,87 @@ def value_map_figure(env: Environment, dec: Decomposition, values, label: str,
     return fig
 
 
-def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) -> Figure:
-    """Second order, handoff design: at each point of a grid, the largest speed r such
-    that every velocity with |v_i| <= r starts inside the cell's certified set (5b). It is
-    small near walls and near the corners whose speed limits the cells carry."""
-    pts, cells, step = _field_points(env, dec, 40_000)
+#: start_speed.png: at most this many grid points (the image is interpolated between them).
+SPEED_GRID = 90_000
+
+
+def _speed_grid(env: Environment, dec: Decomposition, ctrl, limit: int = SPEED_GRID):
+    """A regular grid over the map and, at each point, the certified start speed of the
+    cell holding it (of the nearest cell for points just outside every cell, so that the
+    image has no gaps along the walls: it is clipped to the cells when drawn). NaN where the
+    cell has no certified set. Returns ``(extent, values (ny, nx), cell per point)``."""
+    import shapely
+
+    lo, hi = env.boundary.min(axis=0), env.boundary.max(axis=0)
+    span = np.maximum(hi - lo, 1e-300)
+    step = float(np.sqrt(span[0] * span[1] / limit))
+    nx, ny = (max(2, int(np.ceil(v / step))) for v in span)
+    gx = lo[0] + (np.arange(nx) + 0.5) * span[0] / nx
+    gy = lo[1] + (np.arange(ny) + 0.5) * span[1] / ny
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    polys = [shapely.Polygon(dec.cell_vertices(c)) for c in range(len(dec.cells))]
+    tree = shapely.STRtree(polys)
+    geoms = shapely.points(pts)
+    p_idx, c_idx = tree.query(geoms, predicate="intersects")
+    cells = np.full(len(pts), -1)
+    cells[p_idx[::-1]] = c_idx[::-1]  # a point on a shared face: the first cell
+    out = np.flatnonzero(cells < 0)
+    if len(out):  # near a wall or a hole: the nearest cell (the image is clipped to the cells)
+        q_idx, n_idx = tree.query_nearest(geoms[out], all_matches=False)
+        cells[out[q_idx]] = n_idx
     vals = np.full(len(pts), np.nan)
-    for c in np.unique(cells):
+    for c in np.unique(cells[cells >= 0]):
         es = ctrl.cells[c].entry_set
         if es is not None and ctrl.cells[c].status == "optimal":
             k = cells == c
-            vals[k] = np.maximum(es.safe_speed(pts[k]), 0.0)
-    fig, ax = _axes(env, f"{name}: speed from which every direction is certified")
+            r = np.maximum(es.safe_speed(pts[k]), 0.0)  # -inf (no velocity): 0
+            vals[k] = np.where(np.isfinite(r), r, np.nan)
+    extent = (lo[0], hi[0], lo[1], hi[1])
+    return extent, vals.reshape(ny, nx), cells
+
+
+def start_speed_figure(env: Environment, dec: Decomposition, ctrl, name: str) -> Figure:
+    """Second order, handoff design: at each point, the largest speed r such that every
+    velocity with |v_i| <= r starts inside the cell's certified set (5b): a smooth image
+    (interpolated over a grid of at most :data:`SPEED_GRID` points) clipped to the cells,
+    with the cells' outlines and ids. It is small near walls and near the corners whose
+    speed limits the cells carry."""
+    extent, vals, cells = _speed_grid(env, dec, ctrl)
+    fig, ax = _axes(env, f"{name}: certified start speed\n(largest r such that every start "
+                         "velocity with |v_x|, |v_y| <= r is certified, FORMULATION 5b)")
+    ax.title.set_fontsize(10)
     cmap = colormaps["viridis"].with_extremes(bad=_NO_VALUE)
-    # NaN, not a masked array: matplotlib looks for the first finite colour value element by
-    # element, and a masked element converted to a float makes numpy warn; the limits are
-    # given, so that a map without any value is not autoscaled either (NaN is drawn as bad)
     finite = np.isfinite(vals)
     lo, hi = _limits(vals[finite])
-    sc = ax.scatter(pts[:, 0], pts[:, 1], c=vals, vmin=lo, vmax=hi, cmap=cmap, marker="s",
-                    s=max(1.0, (72.0 * step / max(np.ptp(env.boundary[:, 0]), 1e-300) * 6) ** 2),
-                    linewidths=0, zorder=1)
+    im = ax.imshow(np.ma.masked_invalid(vals), origin="lower", extent=extent, cmap=cmap,
+                   vmin=lo, vmax=hi, interpolation="bilinear", zorder=1, aspect="equal")
+    im.set_gid("start-speed")
+    clip = PathPatch(_cell_rings(dec, range(len(dec.cells))), facecolor="none",
+                     edgecolor="none", transform=ax.transData)
+    ax.add_patch(clip)
+    im.set_clip_path(clip)
     coll = PolyCollection([dec.cell_vertices(c) for c in range(len(dec.cells))],
-                          facecolors="none", edgecolors=_EDGE,
+                          facecolors="none", edgecolors="white",
                           linewidths=_edge_width(len(dec.cells)), zorder=2)
     ax.add_collection(coll)
-    _colorbar(fig, ax, sc, "largest |v_i| certified in every direction")
-    handles = [*_hole_handle(env), *_goal(ax, dec)]
-    if not finite.any():
+    _colorbar(fig, ax, im, "certified start speed r (map units / time)")
+    flat = vals.ravel()
+    fills = []
+    norm = im.norm
+    for c in range(len(dec.cells)):
+        v = flat[cells == c]
+        v = v[np.isfinite(v)]
+        fills.append(cmap(norm(float(np.median(v)))) if len(v) else _NO_VALUE)
+    notes = _labels(ax, dec, LABEL_LIMIT, fills)
+    handles = [*_hole_handle(env), *_goal(ax, dec), *notes]
+    none = [c for c in range(len(dec.cells)) if ctrl.cells[c].entry_set is None
+            or ctrl.cells[c].status != "optimal"]
+    if none:
         handles.insert(0, Patch(facecolor=_NO_VALUE, edgecolor=_EDGE,
-                                label="no certified set (every cell infeasible)"))
+                                label="no certified set (every cell infeasible)"
+                                if len(none) == len(dec.cells)
+                                else f"no certified set ({len(none):,} cells)"))
     if handles:
         _legend(ax, handles)
     return fig
@@ -829,9 +1145,10 @@ def sweep_figure(result, name: str) -> Figure:
 
 
 def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: str) -> Figure:
-    """A parameter sweep: robustness (smallest design radius of the exit cells) against the
-    mean arrival time, one point per setting; the Pareto front joined, the suggested point
-    ringed, points that are not fully certified (or do not all arrive) greyed."""
+    """A parameter sweep (``name``: its title, ``sweep.sweep_title``): robustness (smallest
+    design radius of the exit cells) against the mean arrival time, one point per setting;
+    the Pareto front joined (a marker per point), the suggested point ringed, points that are
+    not fully certified (or do not all arrive) greyed."""
     fig = Figure(figsize=(6.5, 4.5))
     ax = fig.add_subplot()
     usable = [i for i, r in enumerate(rows)
@@ -845,10 +1162,11 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
     if ok:
         ax.scatter([rows[i]["mean_arrival_time"] for i in ok],
                    [rows[i]["min_rho_design"] for i in ok], color="#4c72b0", label="settings")
-    if front:
+    if front:  # a marker on each point: a front of one point is drawn (and in the legend)
         f = sorted(front, key=lambda i: rows[i]["mean_arrival_time"])
         ax.plot([rows[i]["mean_arrival_time"] for i in f], [rows[i]["min_rho_design"] for i in f],
-                "-", color="#dd8452", lw=1.5, zorder=1, label="Pareto front")
+                "-D", color="#dd8452", lw=1.5, ms=9, mfc="none", mew=1.5, zorder=1,
+                label="Pareto front" + (" (one point)" if len(f) == 1 else ""), gid="pareto-front")
     if best is not None:
         b = rows[best]
         ax.scatter([b["mean_arrival_time"]], [b["min_rho_design"]], s=220, facecolors="none",
@@ -862,7 +1180,7 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
         ax.annotate(",".join(ids), xy, textcoords="offset points", xytext=(5, 5), fontsize=7,
                     color="#444444")
     ax.margins(0.12)
-    ax.set_xlabel("mean arrival time (s)")
+    ax.set_xlabel("mean arrival time (time units)")
     ax.set_ylabel("min rho_design over exit cells (map units)")
     ax.grid(alpha=0.3)
     if usable:
@@ -870,7 +1188,7 @@ def pareto_figure(rows: list[dict], front: list[int], best: int | None, name: st
     else:
         ax.text(0.5, 0.5, "no point has arrival times", ha="center", va="center",
                 transform=ax.transAxes)
-    ax.set_title(f"sweep {name}: robustness against arrival time")
+    ax.set_title(f"{name}:\nrobustness against arrival time", fontsize=10)
     return fig
 
 
