@@ -549,7 +549,7 @@ def _entry_points(cell: CellSpec, es, vel_A, vel_b, frame: Frame, failures: list
 
 def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input_b,
                          vel_A, vel_b, vel_vertices, practical: bool = False,
-                         entry_set=None) -> Certificate:
+                         entry_set=None, rho: float = 0.0, delta: float = 0.0) -> Certificate:
     """FORMULATION 5 for ``xddot = u``, ``u = sum_j K1_j (y_j - x) + K2 v``, at the vertices
     of cell x velocity set (``practical``: as in :func:`certify_first_order`).
 
@@ -557,7 +557,14 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     instead, plus for every kept row ``r`` of ``E`` the row ``gdot_r + c_r g_r >= 0``
     (family ``invariance``, index ``r``); ``E`` must be non-empty with an interior, lie in
     the cell and the velocity set, have a rate ``>= 0`` on every row but the exit face, and
-    an exit cell's ``K_V`` must have real poles (the ECLF's finite-time exit)."""
+    an exit cell's ``K_V`` must have real poles (the ECLF's finite-time exit).
+
+    With ``rho``/``delta`` > 0 (the margin design, FORMULATION 4f) every row with a u-term
+    (ECLF, ECBF, velocity, input, and the psi and velocity rows of ``E``) must also hold under
+    the worst landmark errors ``|delta_j|_inf <= rho`` and acceleration error
+    ``|d|_inf <= delta``: its value grows by exactly ``rho sum_j ||K1_j^T w||_1 + delta
+    ||w||_1`` (each margin's ``sensitivity`` and ``velocity_sensitivity``), and the ECLF
+    must stay strictly negative under them; the h rows of ``E`` have no u-term."""
     K1 = np.asarray(K1, dtype=float)
     K2 = np.asarray(K2, dtype=float)
     k0, k1 = K_h
@@ -606,31 +613,41 @@ def certify_second_order(cell: CellSpec, K1, K2, K_h, K_V, K_vel, input_A, input
     def sens(w):  # max over |delta_j|_inf <= 1 of w . sum_j K1_j delta_j
         return float(sum(np.abs(B.T @ w).sum() for B in blocks))
 
+    robust = rho > 0 or delta > 0
+
+    def vsens(w):  # max over |d|_inf <= 1 of w . d (reported when the design has errors)
+        return float(np.abs(w).sum()) if robust else 0.0
+
     diam = float(np.max(np.ptp(cell.vertices, axis=0)))
     drop = _drop_goal(cell, Xv, practical, 0.0 if entry_set is None else GEOM_TOL * diam)
     margins = []
     if drop is None:
         margins.append(_margin("clf", None, U @ n + c1 * (Vv @ n) + c0 * Vf,
-                               um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), frame))
+                               um + c1 * np.abs(Vv @ n) + c0 * np.abs(Vf), pts, sens(n), frame,
+                               vsens(n)))
     for i in cell.barrier_faces:
         a = cell.A[i]
         h = cell.b[i] - Xv @ a
         margins.append(_margin("barrier", i, _mask(U @ a + k1 * (Vv @ a) - k0 * h, drop, cell, i),
-                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), frame))
+                               um + k1 * np.abs(Vv @ a) + k0 * np.abs(h), pts, sens(a), frame,
+                               vsens(a)))
     for j, (a, bw) in enumerate(zip(vel_A, vel_b, strict=True)):
         hw = bw - Vv @ a
         margins.append(_margin("velocity", j, U @ a - c_w * hw, um + c_w * np.abs(hw), pts,
-                               sens(a), frame))
+                               sens(a), frame, vsens(a)))
     if input_A is not None:
         for r, (a, bu) in enumerate(zip(input_A, input_b, strict=True)):
-            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), frame))
+            margins.append(_margin("input", r, U @ a - bu, um + abs(bu), pts, sens(a), frame,
+                                   vsens(a)))
     if entry_set is not None:
-        margins += _invariance_margins(entry_set, frame, pts, U, Uabs, sens, drop, cell)
-    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq, early)
+        margins += _invariance_margins(entry_set, frame, pts, U, Uabs, sens, drop, cell, vsens)
+    cert = Certificate(cell.id, cell.mode, margins, closed_loop_poles(A_cl), eq, early,
+                       rho=float(rho), delta=float(delta))
     return _finish(cert, glob, "clf", drop is not None)
 
 
-def _invariance_margins(es, frame: Frame, pts, U, Uabs, sens, drop, cell) -> list[Margin]:
+def _invariance_margins(es, frame: Frame, pts, U, Uabs, sens, drop, cell,
+                        vsens=lambda w: 0.0) -> list[Margin]:
     """For every kept row ``g_r = h_r - G_r . s`` of ``E`` (unit-scaled): the row
     ``-(gdot_r + c_r g_r) = G_r^x . v + G_r^v . u - c_r g_r <= 0`` at the points ``pts``
     (``xdot = v``, ``vdot = u``). At a practical goal cell the points at the goal are left
@@ -650,7 +667,7 @@ def _invariance_margins(es, frame: Frame, pts, U, Uabs, sens, drop, cell) -> lis
         if drop is not None:
             val = np.where(drop & (np.abs(gval) <= cert_tol(mags)), -np.inf, val)
         out.append(_margin("invariance", int(r), val, mags, pts, sens(g[2:]), frame,
-                           detail=row_label(es, int(r))))
+                           vsens(g[2:]), detail=row_label(es, int(r))))
     return out
 
 
@@ -691,7 +708,8 @@ def _double_integrator(ctrl, cell, practical: bool) -> Certificate:
     return certify_second_order(cell.spec, gains.K1, gains.K2, g["K_h"], g["K_V"], g["K_vel"],
                                 None if inp is None else inp.A, None if inp is None else inp.b,
                                 vel.A, vel.b, vel.vertices, practical,
-                                getattr(cell, "entry_set", None))
+                                getattr(cell, "entry_set", None), cell.rho_design,
+                                cell.delta_design)
 
 
 #: The certificate evaluator of each robot model (:mod:`polyplan.models`): registered here,

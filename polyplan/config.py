@@ -580,7 +580,7 @@ class SynthesisSpec(_Strict):
     formulation: Literal["dual", "vertex"] = "dual"
     weights: WeightsSpec = WeightsSpec()
     #: FORMULATION 4d: ``margin`` (robust to landmark and velocity errors; the default for
-    #: order 1), ``handoff`` (5b: certified sets that hand off; the default for order 2) or
+    #: order 1; order 2, 4f: opt-in, on the handoff design's sets), ``handoff`` (5b: certified sets that hand off; the default for order 2) or
     #: ``paper`` (4a/4b as in the paper).
     design: Literal["margin", "paper", "handoff"] | None = None
     #: The design radius as a fraction of each cell's largest radius ``rho*`` (margin);
@@ -763,6 +763,8 @@ class MapSpec(_Strict):
             return None
         if self.synthesis.design_for(self.dynamics.robot.key) != "margin":
             return None
+        if self.dynamics.robot.hands_off:  # order 2 (4f): no goal region yet
+            return None
         return self.objective.goal_radius
 
     @property
@@ -828,6 +830,11 @@ class MapSpec(_Strict):
                              "(a goal region, FORMULATION 4e); the " + design + " design keeps "
                              "the goal as a vertex of the cells around it: remove goal_radius "
                              "or use design 'margin'")
+        if design == "margin" and model.hands_off and self.objective.kind == "stabilize" \
+                and self.objective.goal_radius != "auto":
+            raise _PathError(("objective", "goal_radius"), f"is not used with {who}: its "
+                             "margin design keeps the goal as a vertex of the cells around it "
+                             "(FORMULATION 4f; no goal region for order 2): remove goal_radius")
         limit = self.goal_radius_limit
         if limit is not None and self.objective.goal_radius != "auto" \
                 and not self.objective.goal_radius < limit / GOAL_SPEED_FRACTION:

@@ -11,7 +11,7 @@ certified set instead, with an ECBF row per wall carried from a later cell.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from ..synthesis.problem import (
     Layout,
     Rows,
     cost_vector,
+    error_factors,
     slack_bounds,
     with_slack,
 )
@@ -116,6 +117,33 @@ def second_order(cell: CellSpec, frame, K_h, K_V, K_vel, input_set: BoxSet | Non
                        {} if T2 == 1.0 else {"K1": 1.0 / T2, "K2": 1.0})
 
 
+def landmark_columns(prob: CellProblem) -> list[np.ndarray]:
+    """``cols[j][r, c]``: the index in theta of ``(K1_j)_{rc} = K1[r, 2j + c]`` (``K1``
+    stored row-major, 2 x 2m)."""
+    k1 = prob.layout.blocks["K1"]
+    m2 = (k1.stop - k1.start) // 2
+    return [np.array([[k1.start + r * m2 + 2 * j + c for c in range(2)] for r in range(2)])
+            for j in range(m2 // 2)]
+
+
+def with_errors(prob: CellProblem, rho: float, delta: float,
+                progress_rho: float | None = None) -> CellProblem:
+    """:func:`second_order`'s problem ``prob`` (built without errors) robust to landmark
+    errors of radius ``rho`` (``progress_rho`` for the ECLF, row 0) and acceleration errors of
+    radius ``delta`` (FORMULATION 4f): the executed input is ``u + sum_j K1_j delta_j + d``,
+    so every row (all of them have a u-term: ECLF, ECBF, velocity, handoff, input) gains at
+    worst ``rho sum_j ||K1_j^T w||_1 + delta ||w||_1``, written as one error factor (a box)
+    per landmark and one for ``d`` (the dualizer's exact form). The h rows of the certified
+    set are not LP rows (their rate is psi, free of u): untouched."""
+    (rset,) = prob.sets
+    row_rho = np.full(rset.K, float(rho))
+    row_rho[0] = rho if progress_rho is None else float(progress_rho)
+    errors = error_factors(prob.u_dirs, prob.layout.size, landmark_columns(prob), row_rho,
+                           float(delta))
+    return replace(prob, sets=[replace(rset, errors=errors)], rho=float(rho),
+                   delta=float(delta))
+
+
 class DoubleIntegrator(Model):
     """``xddot = u``, ``z = (x, v)``."""
 
@@ -130,14 +158,14 @@ class DoubleIntegrator(Model):
     input_rows = slice(2, 4)
     design_gain_names = ("K_h", "K_V", "K_vel")
     gain_keys = ("K1", "K2")
-    designs = ("paper", "handoff")
+    designs = ("paper", "handoff", "margin")
     default_design = "handoff"
     gain_lengths = {"K_h": 2, "K_V": 2, "K_vel": 1}
     uses_bounds = ("input_bound", "velocity_bound")
     needs_bounds = {"velocity_bound": ""}
     closed_form = False
     hands_off = True
-    radii = False
+    radii = True
     input_is_velocity = False
     field_label = "acceleration u(x, v = 0)"
     input_unit = "map units / time²"
@@ -183,6 +211,9 @@ class DoubleIntegrator(Model):
         """:func:`second_order`; ``options``: ``Q`` (the certified set) and ``walls`` (5b)."""
         return second_order(cell, frame, design_gains["K_h"], design_gains["K_V"],
                             design_gains["K_vel"], input_set, velocity_set, weights, **options)
+
+    def with_errors(self, problem, rho, delta, progress_rho=None):
+        return with_errors(problem, rho, delta, progress_rho)
 
     def characteristic_speed(self, input_bound, velocity_bound):
         return velocity_bound

@@ -28,7 +28,7 @@ from ..models import Model, model_for
 from ..planning import Plan
 from ..poles import check_gains
 from ..vocab import OPTIMAL, DesignKind, Status
-from .designs import DESIGNS, Setup
+from .designs import Setup, design_named
 from .designs.base import Solved
 from .entry import Wall
 from .problem import BoxSet
@@ -153,7 +153,8 @@ def _to_map(q: float | None, frame: Frame, power: int) -> float | None:
 def design_walls(dec: Decomposition, plan: Plan, spec):
     """What the map's design computes once for the whole map before any cell (the handoff
     design's walls), or None; a parallel run computes it once for all its workers."""
-    return DESIGNS[spec.synthesis.design_for(spec.dynamics.robot.key)].shared(dec, plan, spec)
+    robot = spec.dynamics.robot
+    return design_named(spec.synthesis.design_for(robot.key), robot).shared(dec, plan, spec)
 
 
 def _solve_block(how, setup: Setup, prepared, dec: Decomposition, specs: list[CellSpec],
@@ -196,7 +197,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
     t0, inside0 = time.perf_counter(), cache.inside_seconds()
     index = range(len(plan.cells)) if cells is None else cells
     specs = cell_specs(dec, plan, index)  # of the cells solved here only (a worker's block)
-    how = DESIGNS[kind]
+    how = design_named(kind, model)
     setup = Setup(model, gains, input_set, velocity_set, weights, syn, cache,
                   model.characteristic_speed(dyn.input_bound,
                                              getattr(dyn, "velocity_bound", None)))
@@ -245,7 +246,7 @@ def design(name: str, dec: Decomposition, plan: Plan, spec,
                 None if res.lp_objective is None else res.lp_objective * u,
                 solve_time, solver_time, res.tiebreak_time, violations, kind,
                 _to_map(mg.rho_max, fr, 0), fr.size_to_map(mg.rho_design),
-                _to_map(mg.delta_max, fr, 1), fr.size_to_map(mg.delta_design, 1),
+                _to_map(mg.delta_max, fr, model.order), fr.size_to_map(mg.delta_design, model.order),
                 mg.goal_offset_per_error,  # a ratio; per velocity error: a time
                 None if mg.goal_offset_per_velocity_error is None
                 else mg.goal_offset_per_velocity_error * fr.time, entry))

@@ -5,7 +5,9 @@
 * ``margin.py``: 4d, every exit cell robust to landmark and velocity errors at a fraction
   of its largest radii (the first-order default);
 * ``handoff.py``: 5b, the rows over each cell's certified set with carried walls, progress
-  first (the second-order default).
+  first (the second-order default);
+* ``handoff_margin.py``: 4f, the margin design of a model that hands off (order 2): the
+  handoff design's sets and walls, its rows robust to the design's error radii.
 
 A design is a :class:`Design`: ``prepare`` computes what it needs for the whole map once
 (the handoff design's walls and sets), ``entry`` gives a cell's certified set (or None),
@@ -19,10 +21,21 @@ from __future__ import annotations
 
 from .base import Design, Setup
 from .handoff import HANDOFF_DESIGN
+from .handoff_margin import HANDOFF_MARGIN_DESIGN
 from .margin import MARGIN_DESIGN
 from .paper import PAPER_DESIGN
 
 #: every design, by its name in the map's ``synthesis.design``
 DESIGNS: dict[str, Design] = {d.name: d for d in (PAPER_DESIGN, MARGIN_DESIGN, HANDOFF_DESIGN)}
 
-__all__ = ["DESIGNS", "Design", "Setup"]
+
+
+def design_named(name: str, model) -> Design:
+    """The design ``name`` for the robot ``model``: the margin design of a model that hands
+    off is :data:`HANDOFF_MARGIN_DESIGN` (4f), every other the one in :data:`DESIGNS`."""
+    if name == MARGIN_DESIGN.name and model.hands_off:
+        return HANDOFF_MARGIN_DESIGN
+    return DESIGNS[name]
+
+
+__all__ = ["DESIGNS", "Design", "Setup", "design_named"]

@@ -31,12 +31,13 @@ def _radius_violation(cell_id: int, key: str, asked: float, best: float, at: str
             "hint": f"lower synthesis.{key} or use 'auto'", "message": msg}
 
 
-def _radii(radii: Radii, syn, cell_id: int,
-           frame: Frame | None = None) -> tuple[float, float, float, float, list[dict]]:
+def _radii(radii: Radii, syn, cell_id: int, frame: Frame | None = None,
+           power: int = 1) -> tuple[float, float, float, float, list[dict]]:
     """``(rho*, rho_design, delta*, delta_design, violations)`` of one cell from the map's
     ``synthesis`` options (a fraction of the largest radii, or absolute radii, given in map
     units): the radii in the cell's ``frame`` (``radii``' problem is in it), the violations'
-    numbers in map units."""
+    numbers in map units. ``power``: the model's order (``delta`` is a length per time to
+    that power: a velocity error for order 1, an acceleration error for order 2)."""
     fr = frame or Frame(np.zeros(2))
     f, le, ve = syn.margin_fraction, syn.landmark_error, syn.velocity_error
     if ve == "auto":
@@ -45,18 +46,18 @@ def _radii(radii: Radii, syn, cell_id: int,
         delta_d = f * d_star
         r_star = radii.rho_max(delta_d)
     else:
-        delta_d = fr.size(float(ve), 1)
+        delta_d = fr.size(float(ve), power)
         r_star = radii.rho_max(delta_d)
         rho_d = f * r_star if le == "auto" else fr.size(float(le))
         d_star = radii.delta_max(rho_d)
     bad = []
-    rho_m, delta_m = fr.size_to_map(rho_d), fr.size_to_map(delta_d, 1)
+    rho_m, delta_m = fr.size_to_map(rho_d), fr.size_to_map(delta_d, power)
     if le != "auto" and rho_d > r_star * (1 + RADIUS_TOL):
         bad.append(_radius_violation(cell_id, "landmark_error", rho_m, fr.size_to_map(r_star),
                                      f"at velocity_error {delta_m:.4g}"))
     elif ve != "auto" and delta_d > d_star * (1 + RADIUS_TOL):
         bad.append(_radius_violation(cell_id, "velocity_error", delta_m,
-                                     fr.size_to_map(d_star, 1), f"at landmark_error {rho_m:.4g}"))
+                                     fr.size_to_map(d_star, power), f"at landmark_error {rho_m:.4g}"))
     return r_star, rho_d, d_star, delta_d, bad
 
 
