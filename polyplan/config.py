@@ -580,8 +580,9 @@ class SynthesisSpec(_Strict):
     formulation: Literal["dual", "vertex"] = "dual"
     weights: WeightsSpec = WeightsSpec()
     #: FORMULATION 4d: ``margin`` (robust to landmark and velocity errors; the default for
-    #: order 1; order 2, 4f: opt-in, on the handoff design's sets), ``handoff`` (5b: certified sets that hand off; the default for order 2) or
-    #: ``paper`` (4a/4b as in the paper).
+    #: order 1; order 2, 4f: opt-in, on the handoff design's sets), ``handoff`` (5b:
+    #: certified sets that hand off; the default for order 2) or ``paper`` (4a/4b as in
+    #: the paper).
     design: Literal["margin", "paper", "handoff"] | None = None
     #: The design radius as a fraction of each cell's largest radius ``rho*`` (margin);
     #: handoff: the ECLF slack kept, as a fraction of each exit cell's best one.
