@@ -165,7 +165,9 @@ class DoubleIntegrator(Model):
     needs_bounds = {"velocity_bound": ""}
     closed_form = False
     hands_off = True
-    radii = True
+    # False: the paper and handoff designs report no radii (their goldens carry none); the
+    # margin design (4f) computes them itself (synthesis/margins_order2.py)
+    radii = False
     input_is_velocity = False
     field_label = "acceleration u(x, v = 0)"
     input_unit = "map units / time²"
