@@ -851,8 +851,7 @@ class MapSpec(_Strict):
             given = [k for k in keys
                      if getattr(syn, k) != SynthesisSpec.model_fields[k].default]
             if given:
-                raise _PathError(("synthesis", given[0]), "is only used with design 'margin'"
-                                 + ("" if design == "paper" else " (order 1)"))
+                raise _PathError(("synthesis", given[0]), "is only used with design 'margin'")
         names = [d.name for d in self.deformations]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

@@ -274,10 +274,8 @@ def test_configuration_of_the_handoff_design(tmp_path):
 
     base = (ROOT / "maps" / "fig2-order2.yaml").read_text()
     cases = [
-        ("synthesis: {design: margin}", "synthesis.design: the margin design is for "
-         "dynamics.order 1 or model unicycle; order 2 uses 'handoff' (the default) or 'paper'"),
         ("synthesis: {landmark_error: 0.1}",
-         "synthesis.landmark_error: is only used with design 'margin' (order 1)"),
+         "synthesis.landmark_error: is only used with design 'margin'"),
         ("synthesis: {design: paper, margin_fraction: 0.3}",
          "synthesis.margin_fraction: is only used with design 'margin'"),
     ]
@@ -288,6 +286,10 @@ def test_configuration_of_the_handoff_design(tmp_path):
         assert r.exit_code == 2 and message in r.output, (extra, r.output)
     p = tmp_path / "ok.yaml"  # the progress fraction is the handoff design's one option
     p.write_text(base + "synthesis: {design: handoff, margin_fraction: 0.3}\n")
+    r = CliRunner().invoke(main, ["validate", str(p)])
+    assert r.exit_code == 0, r.output
+    # the margin design (FORMULATION 4f) is opt-in for order 2, with its keys
+    p.write_text(base + "synthesis: {design: margin, landmark_error: 0.1}\n")
     r = CliRunner().invoke(main, ["validate", str(p)])
     assert r.exit_code == 0, r.output
 
