@@ -55,6 +55,12 @@ def margin_line(ctrl) -> str:
                 + ").")
     if st is None:
         return "Design `margin`: no exit cells."
+    if ctrl.model.hands_off:
+        return (f"Design `margin` (FORMULATION 4f, on the handoff design's certified sets): exit "
+                f"cells are robust to landmark measurement errors of radius rho design, min "
+                f"{_f(st['min'])}, median {_f(st['median'])}, max {_f(st['max'])} (limited by "
+                f"cell {st['limiting_cell']}); goal cells have no room (rho* = 0 at the goal "
+                "vertex) and keep the nominal rows; the check verifies the handoff.")
     return (f"Design `margin` (FORMULATION 4d): exit cells are robust to landmark measurement "
             f"errors of radius rho design, min {_f(st['min'])}, median {_f(st['median'])}, "
             f"max {_f(st['max'])} (limited by cell {st['limiting_cell']}); goal cells keep the "
