@@ -303,3 +303,10 @@ def test_an_absolute_radius_above_rho_star_is_refused(tmp_path):
     bad = [c for c in ctrl.cells if c.status != "optimal"]
     assert bad and all(c.spec.mode == EXIT for c in bad)
     assert any("landmark_error" in v["message"] for c in bad for v in c.violations)
+
+
+def test_the_simulation_has_teeth_beyond_the_radii():
+    """The same runs at three times the design radii (1.5 rho_max, beyond the exact rho* of
+    some cells) leave the certified set: the worst-case errors above are real."""
+    counts = _simulate("fig7-order2", scale_rho=3.0)
+    assert counts["left"] + counts["time"] + counts["outside_next"] > 0, counts
