@@ -114,7 +114,8 @@ def test_failed_design_is_typed_and_never_silent(tmp_path):
     assert len(d.failures) == 16 and all(isinstance(f, polyplan.Failure) for f in d.failures)
     assert {f.kind for f in d.failures} == {"infeasible"}
     assert d.failures[0].cell == 0 and "CLF decrease fails" in str(d.failures[0])
-    assert repr(d) == "Design('fig2-too-fast': order 1, 17 cells, NOT certified: 16 failure(s), see .failures)"
+    assert repr(d) == ("Design('fig2-too-fast': order 1, 17 cells, NOT certified: 16 failure(s), "
+                       "see .failures)")
     with pytest.raises(polyplan.DesignError, match="16 of 17 cells fail; first: cell 0") as e:
         d.require_certified()
     assert e.value.exit_code == 1

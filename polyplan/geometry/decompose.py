@@ -841,7 +841,7 @@ def _beside_region(dec: Decomposition, c: int, region: int | None, cut):
     w = np.asarray(cut.normal, dtype=float)
     for k in range(len(cell)):
         u, v = cell[k], cell[(k + 1) % len(cell)]
-        if (v, u) not in zip(G, G[1:] + G[:1]):
+        if (v, u) not in zip(G, G[1:] + G[:1], strict=True):
             continue
         su, sv = (w @ dec.vertices[u] - cut.offset, w @ dec.vertices[v] - cut.offset)
         if su * sv >= 0:

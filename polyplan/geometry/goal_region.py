@@ -12,9 +12,10 @@ interior, carved out of a decomposition.
   and the region they covered, minus ``G``, is triangulated again (constrained Delaunay, on
   the decomposition's canonical grid) and merged into strictly convex cells (Hertel-Mehlhorn,
   ``decompose.merge_convex``), but for the triangle on each of ``G``'s faces, which stays
-  whole: its exit is that face (a cell reaching far from a short exit has little room). No point is added: that region's outer boundary keeps every
-  vertex it had, so the cells outside it, which share those faces, stay conforming; ``G``'s
-  faces are faces of the new cells, whole. Every other cell is unchanged.
+  whole: its exit is that face (a cell reaching far from a short exit has little room). No
+  point is added: that region's outer boundary keeps every vertex it had, so the cells
+  outside it, which share those faces, stay conforming; ``G``'s faces are faces of the new
+  cells, whole. Every other cell is unchanged.
 
 The new cells take the place of the first cell taken out, ``G`` is the last cell, and the
 vertices no cell uses any more (a point inside the re-triangulated region) are dropped.
