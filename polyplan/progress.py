@@ -52,6 +52,7 @@ class Progress:
         self.done = 0
         self._drawn_at: float | None = None
         self._logged_at: float | None = None
+        self._logged_done = -1  # the count of the last line logged
         try:
             self.enabled = bool(self.stream.isatty())
         except (AttributeError, ValueError):
@@ -77,7 +78,7 @@ class Progress:
         if not self.enabled:  # a log: whole lines, one every log_every seconds
             if now - (self.start if self._logged_at is None else self._logged_at) \
                     >= self.log_every:
-                self._logged_at = now
+                self._logged_at, self._logged_done = now, self.done
                 self.stream.write(self.line(now) + "\n")
                 self.stream.flush()
                 _wrote()
@@ -97,7 +98,8 @@ class Progress:
             self.stream.write("\r" + self.line() + "\n")
             self.stream.flush()
             _wrote()
-        elif not self.enabled and self._logged_at is not None and self.done > 0:
+        elif not self.enabled and self._logged_at is not None and self.done > 0 \
+                and self._logged_done != self.done:  # (not the line just logged, again)
             self.stream.write(self.line() + "\n")  # a log that showed the bar: its end
             self.stream.flush()
             _wrote()

@@ -250,3 +250,30 @@ def test_quiet_silences_the_qp_solver_too(tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stdout == "" and r.stderr == ""
+
+
+def test_a_logged_progress_bar_ends_with_one_final_line():
+    """Off a terminal the bar logs whole lines; when its last update already logged the
+    final count, closing it does not write that line again."""
+    import io
+
+    from polyplan.progress import Progress
+
+    out = io.StringIO()
+    bar = Progress(3, "deform", stream=out, log_every=0.0)
+    for done in (1, 2, 3):
+        bar.update(done)
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert [ln.split(" elapsed")[0] for ln in lines] == [
+        "deform [##########--------------------] 1/3",
+        "deform [####################----------] 2/3",
+        "deform [##############################] 3/3"]
+    out = io.StringIO()
+    bar = Progress(3, "deform", stream=out, log_every=0.0)
+    bar.update(1)
+    bar.log_every = 1e9  # the last updates are not logged: closing writes the end
+    bar.update(3)
+    bar.close()
+    assert out.getvalue().splitlines()[-1].startswith("deform [####") and \
+        "3/3" in out.getvalue().splitlines()[-1] and len(out.getvalue().splitlines()) == 2
