@@ -445,17 +445,24 @@ def _arrival_time(prop: Propagator, goal, tol: float, horizon: float) -> float |
             return None
         t = -log(E) / prop.s
         return t if t <= horizon else None
-    # otherwise (the double integrator): zdot = (v, a) obeys zdot' = M zdot, so over a span S the speed is at
-    # most |zdot(t)| e^{mu S}: from distance d the goal ball cannot be reached sooner than
-    # (d - tol) / (|zdot(t)| e^{mu S}). Stepping by that never steps over the arrival.
+    # otherwise (the double integrator): zdot = (v, a) obeys zdot' = M zdot
+    return _step_until_near(prop, lambda x: float(np.hypot(*(x - g))) - tol, 1e-6 * tol,
+                            horizon)
+
+
+def _step_until_near(prop: Propagator, distance, eps: float, horizon: float) -> float | None:
+    """The double integrator's arrival search: the first time ``distance(x) <= eps``
+    (``distance``: a distance to a convex goal set, which changes no faster than the speed).
+    Over a span ``S`` the speed is at most ``|zdot(t)| e^{mu S}``, so from distance ``d``
+    the set cannot be reached sooner than ``d / (|zdot(t)| e^{mu S})``: stepping by that
+    never steps over the arrival."""
     M = prop.loop.M
     mu = max(_lognorm(M), 0.0)
     cap = (log(2.0) / mu) if mu > 0 else horizon
-    eps = 1e-6 * tol
     t = 0.0
     for _ in range(MAX_STEPS):
         z = prop.z(t)
-        d = float(np.hypot(*(z[:2] - g))) - tol
+        d = distance(z[:2])
         if d <= eps:
             return t
         speed = float(np.linalg.norm(M @ z + prop.loop.c)) * np.exp(mu * cap)
@@ -494,23 +501,9 @@ def _arrival_time_box(prop: Propagator, goal, radius: float, horizon: float) -> 
         return t if t <= horizon else None
     # the double integrator: the speed bound of _arrival_time, with the Euclidean distance
     # to the box (a convex set: it changes no faster than the speed)
-    M = prop.loop.M
-    mu = max(_lognorm(M), 0.0)
-    cap = (log(2.0) / mu) if mu > 0 else horizon
-    eps = 1e-6 * radius
-    t = 0.0
-    for _ in range(MAX_STEPS):
-        z = prop.z(t)
-        d = float(np.linalg.norm(np.maximum(np.abs(z[:2] - g) - radius, 0.0)))
-        if d <= eps:
-            return t
-        speed = float(np.linalg.norm(M @ z + prop.loop.c)) * np.exp(mu * cap)
-        if speed == 0.0:
-            return None
-        t += min(d / speed, cap)
-        if t > horizon:
-            return None
-    return None
+    return _step_until_near(
+        prop, lambda x: float(np.linalg.norm(np.maximum(np.abs(x - g) - radius, 0.0))),
+        1e-6 * radius, horizon)
 
 
 def sample(traj: Trajectory, loops: list[CellLoop], dt: float):

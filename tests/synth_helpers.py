@@ -89,3 +89,16 @@ def random_cell(draw):
     mode = draw(st.sampled_from(["exit", "goal"]))
     face = draw(st.integers(0, len(ring) - 1))
     return spec(ring + draw(st.sampled_from([0.0, 100.0])), mode, face)
+
+
+def bisect_radius(ok, hi: float) -> float:
+    """The largest radius for which ``ok`` (feasibility, monotone in the radius) holds, by
+    doubling ``hi`` until it fails and then 60 halvings: the tests' independent check of a
+    radius LP."""
+    lo = 0.0
+    while ok(hi):
+        hi *= 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo

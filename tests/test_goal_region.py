@@ -10,15 +10,16 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from partition_checks import assert_valid_partition
 from strategies import environment_and_goal, environments
-from synth_helpers import CACHE, W1
+from synth_helpers import CACHE, W1, bisect_radius
 
 from polyplan.cellspec import cell_spec
 from polyplan.certify import certify_first_order
 from polyplan.errors import GeometryError
 from polyplan.geometry import build_environment
 from polyplan.geometry.decompose import decompose
-from polyplan.geometry.goal_region import AUTO_FRACTION, SIDES, clearance_of, region_ring
+from polyplan.geometry.goal_region import AUTO_FRACTION, SIDES, region_ring
 from polyplan.geometry.polygon import RingInput
+from polyplan.geometry.robot import clearance
 from polyplan.planning import plan_stabilize
 from polyplan.synthesis import BoxSet, first_order
 from polyplan.synthesis.margins import rho_max
@@ -50,16 +51,6 @@ def _feasible(cell, rho, delta=0.0):
     return CACHE.solve("highs", dual_program(p.sets, p.lb, p.ub, p.cost)).ok
 
 
-def _bisect(ok, hi):
-    lo = 0.0
-    while ok(hi):
-        hi *= 2
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo
-
-
 # ------------------------------------------------------------------------ carving
 
 
@@ -67,7 +58,7 @@ def _bisect(ok, hi):
 @settings(max_examples=40, deadline=None)
 def test_the_region_is_a_strictly_convex_cell_around_the_goal_in_a_valid_partition(data, s):
     env, goal = environment_and_goal(data, s)
-    assume(clearance_of(env.polygon, goal) > 1e-3 * env.scale)
+    assume(clearance(env.polygon, np.asarray([goal])) > 1e-3 * env.scale)
     try:
         dec = decompose(env, "auto", goal, goal_radius="auto")
     except GeometryError as err:  # a region that does not fit says so, in one line
@@ -78,7 +69,7 @@ def test_the_region_is_a_strictly_convex_cell_around_the_goal_in_a_valid_partiti
     G = dec.cell_vertices(dec.goal_cell)
     assert len(G) == SIDES
     A, b = dec.halfspaces(dec.goal_cell)
-    r = AUTO_FRACTION * clearance_of(env.polygon, goal)
+    r = AUTO_FRACTION * clearance(env.polygon, np.asarray([goal]))
     assert dec.goal_radius == pytest.approx(r)
     # the goal is interior with the regular polygon's inradius, the region in the free space
     assert np.min(b - A @ goal) == pytest.approx(r * math.cos(math.pi / SIDES), rel=1e-9)
@@ -152,7 +143,7 @@ def test_rho_max_of_a_region_agrees_with_bisection_on_lp_feasibility(r, gx, gy, 
     cell = cell_spec(0, V, "goal", None, None, None, goal_point=g)
     got = rho_max(_problem(cell), 0.0, CACHE)
     assume(got > 1e-6)
-    assert got == pytest.approx(_bisect(lambda rho: _feasible(cell, rho), 2 * got), rel=1e-6)
+    assert got == pytest.approx(bisect_radius(lambda rho: _feasible(cell, rho), 2 * got), rel=1e-6)
 
 
 def _designed(cell, fraction=0.5):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from strategies import environment_and_goal, environments
-from synth_helpers import CACHE, W1, controllers_for, random_cell, solve, spec
+from synth_helpers import CACHE, W1, bisect_radius, controllers_for, random_cell, solve, spec
 
 from polyplan.certify import certify_cell, certify_first_order
 from polyplan.config import JitterDeformation, load_map
@@ -38,16 +38,6 @@ def _feasible(cell, rho, delta):
     return CACHE.solve("highs", dual_program(p.sets, p.lb, p.ub, p.cost)).ok
 
 
-def _bisect(ok, hi):
-    lo = 0.0
-    while ok(hi):
-        hi *= 2
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo
-
-
 @given(random_cell(), st.sampled_from([0.0, 0.01, 0.05]))
 @settings(max_examples=25, deadline=None)
 def test_rho_max_agrees_with_bisection_on_lp_feasibility(cell, delta):
@@ -55,7 +45,7 @@ def test_rho_max_agrees_with_bisection_on_lp_feasibility(cell, delta):
     nominal = _problem(cell)
     r = rho_max(nominal, delta, CACHE)
     assume(r > 1e-6)
-    b = _bisect(lambda rho: _feasible(cell, rho, delta), r * 1.5 + 1e-3)
+    b = bisect_radius(lambda rho: _feasible(cell, rho, delta), r * 1.5 + 1e-3)
     assert r == pytest.approx(b, rel=1e-6)
 
 
@@ -67,7 +57,7 @@ def test_delta_max_agrees_with_bisection_on_lp_feasibility(cell):
     rho = 0.5 * rho_max(nominal, 0.0, CACHE)
     d = delta_max(nominal, rho, CACHE)
     assume(d > 1e-6)
-    b = _bisect(lambda delta: _feasible(cell, rho, delta), d * 1.5 + 1e-3)
+    b = bisect_radius(lambda delta: _feasible(cell, rho, delta), d * 1.5 + 1e-3)
     assert d == pytest.approx(b, rel=1e-6)
 
 

@@ -806,7 +806,8 @@ def _with_goal_region(env: Environment, dec: Decomposition, goal, radius, limit:
     ``limit``: the largest radius ``auto`` may take; with ``max_cell_diameter`` the region
     is at most that wide and the cells around it are halved again (never across the region's
     faces)."""
-    from .goal_region import carve_goal_region, clearance_of
+    from .goal_region import carve_goal_region
+    from .robot import clearance
 
     table, _ = _vertex_table(env)
     lo = table.min(axis=0)
@@ -814,7 +815,8 @@ def _with_goal_region(env: Environment, dec: Decomposition, goal, radius, limit:
     caps = [c for c in (limit, None if max_cell_diameter is None else 0.5 * max_cell_diameter)
             if c is not None]
     vertices, cells, r, kept = carve_goal_region(
-        dec.vertices, dec.cells, goal, radius, clearance_of(env.polygon, goal), env.tol, lo,
+        dec.vertices, dec.cells, goal, radius,
+        clearance(env.polygon, np.asarray([goal], dtype=float)), env.tol, lo,
         extent, cap=min(caps) if caps else None, merge=merge)
     new_id = {int(old): i for i, old in enumerate(kept) if old >= 0}
     anchors = tuple(Anchor(new_id[a.vertex], new_id[a.a], new_id[a.b], a.t) for a in dec.anchors

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 import shapely
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Polygon
 
 from ..errors import GeometryError
 from .polygon import fmt_num, fmt_point
@@ -194,11 +194,3 @@ def _check_strict(vertices: np.ndarray, cells, tol: float, g: np.ndarray) -> Non
                     f"corner at {fmt_point(P[k])}; give objective.goal_radius another value",
                     where="objective.goal_radius")
 
-
-def clearance_of(polygon: Polygon, goal) -> float:
-    """The distance from ``goal`` to the walls of the free space ``polygon``."""
-    p = Point(float(goal[0]), float(goal[1]))
-    d = float(polygon.exterior.distance(p))
-    for ring in polygon.interiors:
-        d = min(d, float(ring.distance(p)))
-    return d
